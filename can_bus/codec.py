@@ -19,11 +19,14 @@ ActuatorCmd(uf=120.5, ur=-80.0, mode=<CtrlMode.ACTIVE: 1>)
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import enum
 import functools
 import logging
 import math
+import operator
+import struct
 import types
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
@@ -41,7 +44,7 @@ __all__ = [
     "DBC_PATH", "GAIN_BOUND", "FORCE_LSB", "STATE_SIGNALS", "ROAD_SIGNAL", "SENSOR_SIGNALS",
     "ENVELOPE", "E2E_SIGNALS",
     "CtrlMode", "PlantSensors", "ActuatorCmd", "CtrlStatus", "PlantStatus", "Frame", "FRAME_TYPES",
-    "RawFrame", "Decoded", "Codec", "load_database", "to_raw", "from_raw",
+    "RawFrame", "Decoded", "Codec", "CodecMessage", "load_database", "to_raw", "from_raw",
     "LsbSensitivity", "lsb_force_sensitivity",
 ]
 
@@ -92,8 +95,18 @@ class CtrlMode(enum.IntEnum):
     FAIL_SAFE = 2
 
 
+#: CtrlMode by value (a list index instead of the enum's call)
+_MODES = tuple(CtrlMode(v) for v in range(max(CtrlMode) + 1))
+
+
 def _sig(name: str) -> Any:
     return dataclasses.field(metadata={"signal": name})
+
+
+# The frozen dataclasses made once per frame (PlantSensors, ActuatorCmd, RawFrame, Decoded) write
+# their ``__init__`` out, with the signature dataclass would generate (a test checks it): the
+# generated one sets every field through ``object.__setattr__``, which costs 3-4x more than filling
+# ``__dict__``; together they were a tenth of a lockstep HIL step.
 
 
 @dataclass(frozen=True)
@@ -115,6 +128,15 @@ class PlantSensors:
     road_vel_f: float = _sig("RoadVelF")
     sample_step: int = _sig("SampleStep")
 
+    def __init__(self, susp_defl_f: float, susp_defl_r: float, body_vel_f: float, body_vel_r: float,
+                 tyre_defl_f: float, tyre_defl_r: float, wheel_vel_f: float, wheel_vel_r: float, road_vel_f: float,
+                 sample_step: int) -> None:
+        # written out (see the note above PlantSensors): one frame per step on each side
+        self.__dict__.update(susp_defl_f=susp_defl_f, susp_defl_r=susp_defl_r, body_vel_f=body_vel_f,
+                             body_vel_r=body_vel_r, tyre_defl_f=tyre_defl_f, tyre_defl_r=tyre_defl_r,
+                             wheel_vel_f=wheel_vel_f, wheel_vel_r=wheel_vel_r, road_vel_f=road_vel_f,
+                             sample_step=sample_step)
+
     @property
     def states(self) -> tuple[float, ...]:
         """The eight states in model order (see :data:`STATE_SIGNALS`)."""
@@ -126,7 +148,9 @@ class PlantSensors:
         """Build from a state vector in model order, the front road velocity and the plant step."""
         if len(x) != 8:
             raise ValueError(f"state vector of length {len(x)}: expected 8")
-        return cls(*(float(v) for v in x), float(road_vel_f), int(sample_step))
+        if isinstance(x, np.ndarray) and x.ndim == 1:
+            x = x.tolist()   # Python scalars with the same values: float() of them is cheaper than of numpy's
+        return cls(*map(float, x), float(road_vel_f), int(sample_step))
 
 
 @dataclass(frozen=True)
@@ -137,6 +161,10 @@ class ActuatorCmd:
     uf: float = _sig("ForceF")
     ur: float = _sig("ForceR")
     mode: CtrlMode = _sig("Mode")
+
+    def __init__(self, uf: float, ur: float, mode: CtrlMode) -> None:
+        # written out (see the note above PlantSensors)
+        self.__dict__.update(uf=uf, ur=ur, mode=mode)
 
 
 @dataclass(frozen=True)
@@ -181,6 +209,10 @@ class RawFrame:
     frame_id: int
     signals: tuple[tuple[str, int], ...]
 
+    def __init__(self, name: str, frame_id: int, signals: tuple[tuple[str, int], ...]) -> None:
+        # written out (see the note above PlantSensors)
+        self.__dict__.update(name=name, frame_id=frame_id, signals=signals)
+
     def __getitem__(self, signal: str) -> int:
         for n, v in self.signals:
             if n == signal:
@@ -207,10 +239,95 @@ class Decoded(Generic[T]):
     raw: RawFrame | None
     value: T | None
 
+    def __init__(self, name: str, frame_id: int, timestamp: float, e2e: E2EResult, raw: RawFrame | None,
+                 value: T | None) -> None:
+        # written out (see the note above PlantSensors)
+        self.__dict__.update(name=name, frame_id=frame_id, timestamp=timestamp, e2e=e2e, raw=raw, value=value)
+
     @property
     def valid(self) -> bool:
         """Whether the frame passed the E2E check."""
         return self.e2e.valid
+
+
+#: the slots of :class:`can.Message` (python-can 4); CodecMessage fills them directly only if they are these
+_MESSAGE_SLOTS = ("timestamp", "arbitration_id", "is_extended_id", "is_remote_frame", "is_error_frame", "channel",
+                  "dlc", "data", "is_fd", "is_rx", "bitrate_switch", "error_state_indicator")
+_DIRECT_SLOTS = set(getattr(can.Message, "__slots__", ())) - {"__weakref__"} == set(_MESSAGE_SLOTS)
+
+
+class CodecMessage(can.Message):
+    """The :class:`can.Message` the codec builds: the same fields, cheaper to make and to copy.
+
+    python-can's virtual bus hands every receiver a ``copy.deepcopy`` of each frame sent, and the
+    generic deep copy of the payload ``bytearray`` (through ``__reduce_ex__``) is most of the cost
+    of a send.  This subclass copies the fields directly (a new ``bytearray`` for the data; the
+    channel deep-copied unless it is None, an int or a str), so the copy equals the one
+    :meth:`can.Message.__deepcopy__` makes, field by field.  When :class:`can.Message` has the slots
+    of python-can 4 (:data:`_MESSAGE_SLOTS`), the codec's frames and their copies fill the slots
+    directly instead of going through ``Message.__init__`` and its keyword arguments; a test checks
+    that the result equals ``can.Message(...)``.
+    """
+
+    __slots__ = ()
+
+    @classmethod
+    def frame(cls, data: bytes, arbitration_id: int, is_extended_id: bool, is_fd: bool,
+              bitrate_switch: bool) -> CodecMessage:
+        """``CodecMessage(data=data, arbitration_id=..., is_extended_id=..., is_fd=..., bitrate_switch=...)``."""
+        if not _DIRECT_SLOTS:  # pragma: no cover - another python-can
+            return cls(data=data, arbitration_id=arbitration_id, is_extended_id=is_extended_id, is_fd=is_fd,
+                       bitrate_switch=bitrate_switch)
+        m = _new_object(cls)
+        buf = bytearray(data)
+        m.timestamp = 0.0
+        m.arbitration_id = arbitration_id
+        m.is_extended_id = is_extended_id
+        m.is_remote_frame = False
+        m.is_error_frame = False
+        m.channel = None
+        m.is_fd = is_fd
+        m.is_rx = True
+        m.bitrate_switch = bitrate_switch
+        m.error_state_indicator = False
+        m.data = buf
+        m.dlc = len(buf)
+        return m
+
+    def __deepcopy__(self, memo: dict[int, Any] | None) -> CodecMessage:
+        data = self.data
+        if type(data) is bytearray and (memo is None or id(data) not in memo):
+            dup = bytearray(data)
+            if memo is not None:
+                memo[id(data)] = dup
+        else:
+            dup = copy.deepcopy(data, memo)
+        ch = self.channel
+        if not (ch is None or type(ch) is int or type(ch) is str):
+            ch = copy.deepcopy(ch, memo)
+        if not _DIRECT_SLOTS:  # pragma: no cover - another python-can
+            return CodecMessage(timestamp=self.timestamp, arbitration_id=self.arbitration_id,
+                                is_extended_id=self.is_extended_id, is_remote_frame=self.is_remote_frame,
+                                is_error_frame=self.is_error_frame, channel=ch, dlc=self.dlc, data=dup,
+                                is_fd=self.is_fd, is_rx=self.is_rx, bitrate_switch=self.bitrate_switch,
+                                error_state_indicator=self.error_state_indicator)
+        m = _new_object(CodecMessage)
+        m.timestamp = self.timestamp
+        m.arbitration_id = self.arbitration_id
+        m.is_extended_id = self.is_extended_id
+        m.is_remote_frame = self.is_remote_frame
+        m.is_error_frame = self.is_error_frame
+        m.channel = ch
+        m.dlc = self.dlc
+        m.data = dup
+        m.is_fd = self.is_fd
+        m.is_rx = self.is_rx
+        m.bitrate_switch = self.bitrate_switch
+        m.error_state_indicator = self.error_state_indicator
+        return m
+
+
+_new_object = object.__new__
 
 
 @functools.lru_cache(maxsize=4)
@@ -356,7 +473,9 @@ class _MsgSpec:
     """Per-message precomputation: signals, raw ranges, field mapping and bit layout."""
 
     __slots__ = ("msg", "name", "frame_id", "length", "all", "data", "data_names", "n_data", "fields", "cls",
-                 "simple", "msg_kwargs")
+                 "simple", "msg_kwargs", "msg_args", "names", "enc_plan", "enc_values", "raw_plan", "dec_plan",
+                 "check_plan", "unpack_plan", "unpack_struct", "unpack_order", "unpack_table", "unpack_bits_at",
+                 "pack_struct", "pack_order")
 
     def __init__(self, msg: Any) -> None:
         self.msg = msg
@@ -380,6 +499,95 @@ class _MsgSpec:
         brs = msg.dbc.attributes.get("CANFD_BRS") if msg.dbc else None
         self.msg_kwargs = dict(arbitration_id=msg.frame_id, is_extended_id=msg.is_extended_frame, is_fd=bool(msg.is_fd),
                                bitrate_switch=bool(msg.is_fd) and (brs is None or int(brs.value) == 1))
+        self.msg_args = (self.msg_kwargs["arbitration_id"], self.msg_kwargs["is_extended_id"], self.msg_kwargs["is_fd"],
+                         self.msg_kwargs["bitrate_switch"])
+        # flat tuples for the hot paths (one tuple unpack per signal instead of attribute look-ups)
+        self.names = tuple(s.name for s in self.all)
+        index = {s.name: i for i, s in enumerate(self.all)}
+        #: encode: (spec, fast float path?, fast int path?, min, max, offset, scale, lo, hi, mask, start) per
+        #: field, and the fields' values of a frame in one call
+        self.enc_plan = tuple((s, not s.identity, s.identity, s.minimum, s.maximum, s.offset, s.scale, s.lo, s.hi,
+                               s.mask, s.start) for _fname, s, _kind in self.fields)
+        names_ = [fname for fname, _s, _kind in self.fields]
+        getter = operator.attrgetter(*names_) if names_ else None
+        self.enc_values = getter if len(names_) > 1 else (lambda v: (getter(v),) if getter else ())
+        #: encode_raw: (signal, lo, hi, mask, start) of the data signals
+        self.raw_plan = tuple((s.name, s.lo, s.hi, s.mask, s.start) for s in self.data)
+        #: decode: (index in the signals, spec, kind, range check?, lo, hi, identity, divisor, offset, scale)
+        #: per field; the range check is skipped where [lo, hi] is the whole raw range of the signal
+        self.dec_plan = tuple((index[s.name], s, kind, (s.lo, s.hi) != _raw_limits(s.sig), s.lo, s.hi, s.identity,
+                               s.div, s.offset, s.scale) for _fname, s, kind in self.fields)
+        self.check_plan = tuple(e for e in self.dec_plan if e[3])
+        self._plan_unpack()
+
+    def _plan_unpack(self) -> None:
+        """Struct layouts for the hot paths (payloads of plain little-endian integer signals).
+
+        unpack: the byte-aligned 8/16/32/64-bit signals are fields of one :class:`struct.Struct`;
+        the others (a few bits) must share one byte, which is a field of the struct too and indexes
+        a 256-entry table of their values; ``unpack_order`` puts everything back in DBC order.  Any
+        other layout unpacks with shifts of ``int.from_bytes`` (``unpack_plan``).
+
+        pack (:meth:`pack_value`): one struct when every data field is byte-aligned (the E2E bytes
+        are left 0 for the sender).
+        """
+        codes = {8: "b", 16: "h", 32: "i", 64: "q"}
+        self.unpack_plan: tuple[tuple[int, int, int, int], ...] = tuple(
+            (s.start, s.mask, s.signbit if s.signed else 0, s.mask + 1) for s in self.all)
+        self.unpack_struct = self.unpack_order = self.unpack_table = None
+        self.unpack_bits_at = -1
+        self.pack_struct = self.pack_order = None
+        if not self.simple:
+            return
+        aligned = [i for i, s in enumerate(self.all) if s.start % 8 == 0 and s.length in codes]
+        other = [i for i in range(len(self.all)) if i not in aligned]
+
+        def code(s: _SigSpec) -> str:
+            return codes[s.length] if s.signed else codes[s.length].upper()
+
+        # struct fields (first byte, code, what): "what" is a signal index or -1 for the shared byte
+        fields = [(self.all[i].start // 8, code(self.all[i]), i) for i in aligned]
+        if other:
+            first = {self.all[i].start // 8 for i in other}
+            last = {(self.all[i].start + self.all[i].length - 1) // 8 for i in other}
+            if len(first | last) != 1:
+                return
+            byte = first.pop()
+            fields.append((byte, "B", -1))
+        fields.sort()
+        fmt, pos = "<", 0
+        for b, c, _i in fields:
+            fmt += "x" * (b - pos) + c
+            pos = b + struct.calcsize("<" + c)
+        self.unpack_struct = struct.Struct(fmt + "x" * (self.length - pos))
+        where = {i: k for k, (_b, _c, i) in enumerate(fields)}     # signal -> index in the unpacked tuple
+        if other:
+            self.unpack_bits_at = where[-1]
+            shift = 8 * byte
+            table = []
+            for w in range(256):
+                n = w << shift
+                vals = []
+                for start, mask, signbit, mod in (self.unpack_plan[i] for i in other):
+                    v = (n >> start) & mask
+                    vals.append(v - mod if v & signbit else v)
+                table.append(tuple(vals))
+            self.unpack_table = tuple(table)
+            for j, i in enumerate(other):
+                where[i] = len(fields) + j
+        inverse = [where[i] for i in range(len(self.all))]
+        self.unpack_order = operator.itemgetter(*inverse) if len(inverse) > 1 else (lambda v: (v[inverse[0]],))
+        # packing: one struct when every field's signal is aligned (the E2E bytes are left 0)
+        field_sigs = [self.all.index(s) for _f, s, _k in self.fields]
+        if len(field_sigs) > 1 and all(i in aligned for i in field_sigs):
+            by_start = sorted(range(len(field_sigs)), key=lambda j: self.all[field_sigs[j]].start)
+            fmt, pos = "<", 0
+            for j in by_start:
+                s = self.all[field_sigs[j]]
+                fmt += "x" * (s.start // 8 - pos) + code(s)
+                pos = s.start // 8 + s.length // 8
+            self.pack_struct = struct.Struct(fmt + "x" * (self.length - pos))
+            self.pack_order = operator.itemgetter(*by_start)
 
     def pack(self, full: Mapping[str, int]) -> bytes:
         """Raw integers of every signal -> payload (as ``msg.encode(scaling=False, padding=False, strict=False)``)."""
@@ -390,19 +598,89 @@ class _MsgSpec:
             n |= (full[s.name] & s.mask) << s.start
         return n.to_bytes(self.length, "little")
 
-    def unpack(self, data: bytes) -> tuple[tuple[str, int], ...]:
-        """Payload -> (signal name, raw integer) of every signal (as ``msg.decode(scaling=False)``)."""
+    def pack_value(self, value: Any) -> bytes:
+        """Physical frame -> payload with Crc and Counter 0 (the checks, messages and raw integers of
+        :meth:`raw_from_value`, then :meth:`pack`).
+
+        Plain floats of scaled signals and plain ints/bools of unscaled ones take a short path with the
+        same formula as :meth:`_SigSpec.to_raw`; anything else (numpy scalars, enums, out-of-range or
+        non-finite values) goes through :meth:`_SigSpec.to_raw` itself.
+        """
+        if not self.simple:
+            full: dict[str, int] = {"Crc": 0, "Counter": 0}
+            full.update(self.raw_from_value(value))
+            return self.pack(full)
+        frame = value.FRAME
+        raws = []
+        append = raws.append
+        for v, (s, fast_float, fast_int, mn, mx, off, sc, lo, hi, _mask, _start) in zip(self.enc_values(value),
+                                                                                     self.enc_plan):
+            t = type(v)
+            if t is float and fast_float and mn <= v <= mx:
+                r = round((v - off) / sc)
+                if not lo <= r <= hi:  # pragma: no cover - a value in [minimum, maximum] rounds into range
+                    r = s.to_raw(frame, v)
+            elif fast_int and (t is int or t is bool) and mn <= v <= mx:
+                r = int(v)
+            else:
+                r = s.to_raw(frame, v)
+            append(r)
+        if self.pack_struct is not None:   # in-range raw integers fit their struct fields
+            return self.pack_struct.pack(*self.pack_order(raws))
+        n = 0
+        for r, e in zip(raws, self.enc_plan):
+            n |= (r & e[9]) << e[10]
+        return n.to_bytes(self.length, "little")
+
+    def unpack_values(self, data: bytes) -> tuple[int, ...]:
+        """Payload -> raw integer of every signal, in :attr:`names` order (as ``msg.decode(scaling=False)``)."""
         if not self.simple:
             vals = self.msg.decode(data, decode_choices=False, scaling=False)
-            return tuple((s.name, int(vals[s.name])) for s in self.all)
+            return tuple(int(vals[s.name]) for s in self.all)
+        if self.unpack_order is not None:
+            vals = self.unpack_struct.unpack(data)
+            if self.unpack_table is not None:
+                vals += self.unpack_table[vals[self.unpack_bits_at]]
+            return self.unpack_order(vals)
         n = int.from_bytes(data, "little")
         out = []
-        for s in self.all:
-            v = (n >> s.start) & s.mask
-            if s.signed and v & s.signbit:
-                v -= s.mask + 1
-            out.append((s.name, v))
+        for start, mask, signbit, mod in self.unpack_plan:
+            v = (n >> start) & mask
+            if v & signbit:
+                v -= mod
+            out.append(v)
         return tuple(out)
+
+    def unpack(self, data: bytes) -> tuple[tuple[str, int], ...]:
+        """Payload -> (signal name, raw integer) of every signal (as ``msg.decode(scaling=False)``)."""
+        return tuple(zip(self.names, self.unpack_values(data)))
+
+    def check_values(self, vals: Sequence[int]) -> None:
+        """Raise :class:`SignalRangeError` (as :meth:`value_from_raw`) for a raw value outside its range."""
+        for i, s, _kind, _chk, lo, hi, *_ in self.check_plan:
+            r = vals[i]
+            if not lo <= r <= hi:
+                raise SignalRangeError(f"{self.name}.{s.name} = {_fmt(s.to_physical(r))}{s.unit} (raw {r}): outside "
+                                       f"the signal range {s.rng}")
+
+    def value_from_values(self, vals: Sequence[int]) -> Any:
+        """:meth:`value_from_raw` of the raw integers ``vals`` in :attr:`names` order (same checks and result)."""
+        args = []
+        append = args.append
+        for i, s, kind, chk, lo, hi, ident, div, off, sc in self.dec_plan:
+            r = vals[i]
+            if chk and not lo <= r <= hi:
+                raise SignalRangeError(f"{self.name}.{s.name} = {_fmt(s.to_physical(r))}{s.unit} (raw {r}): outside "
+                                       f"the signal range {s.rng}")
+            if kind == _K_FLOAT:   # float(s.to_physical(r))
+                append(float(r if ident else (r / div + off if div is not None else r * sc + off)))
+            elif kind == _K_INT:
+                append(r)
+            elif kind == _K_MODE:
+                append(_MODES[r] if 0 <= r < len(_MODES) else CtrlMode(r))
+            else:
+                append(bool(r))
+        return self.cls(*args)
 
     def value_from_raw(self, raw: Mapping[str, int]) -> Any:
         """Same checks, messages and result as :func:`from_raw`."""
@@ -522,6 +800,8 @@ class Codec:
         self._senders = {n: E2ESender(p) for n, p in self.profiles.items()}
         self._by_id = {m.frame_id: m for m in self.db.messages}
         self._specs = {m.name: _spec(m) for m in self.db.messages}
+        #: frame id -> (message, spec, name, extended?) for the receive path
+        self._rx = {m.frame_id: (m, self._specs[m.name], m.name, bool(m.is_extended_frame)) for m in self.db.messages}
 
     def _check_database(self) -> None:
         for m in self.db.messages:
@@ -567,25 +847,27 @@ class Codec:
             self.db.get_message_by_name(name)  # raises for an unknown frame
             sp = _spec(self.db.get_message_by_name(name))  # pragma: no cover
         full: dict[str, int] = {"Crc": 0, "Counter": 0}
-        for s in sp.data:
-            sname = s.name
+        n = 0
+        for sname, lo, hi, mask, start in sp.raw_plan:
             if sname not in raw:
                 raise SignalRangeError(f"{name}.{sname}: missing raw value")
             r = raw[sname]
-            if isinstance(r, bool) or not isinstance(r, _RAW_INT_TYPES):
+            if type(r) is not int and (isinstance(r, bool) or not isinstance(r, _RAW_INT_TYPES)):
                 raise SignalRangeError(f"{name}.{sname} = {r!r}: expected a raw integer")
-            if not s.lo <= r <= s.hi:
-                raise SignalRangeError(f"{name}.{sname} = raw {int(r)}: outside the signal range [{s.lo}, {s.hi}] raw")
-            full[sname] = int(r)
+            if not lo <= r <= hi:
+                raise SignalRangeError(f"{name}.{sname} = raw {int(r)}: outside the signal range [{lo}, {hi}] raw")
+            r = int(r)
+            full[sname] = r
+            n |= (r & mask) << start
         if len(raw) != sp.n_data:
             extra = set(raw) - sp.data_names
             if extra:
                 raise SignalRangeError(f"{name}: unknown signal {sorted(extra)[0]!r}")
-        return self._send(sp, full, counter)
+        payload = n.to_bytes(sp.length, "little") if sp.simple else sp.pack(full)
+        return self._message(sp, payload, counter)
 
-    def _send(self, sp: _MsgSpec, full: Mapping[str, int], counter: int | None) -> can.Message:
-        data = self._senders[sp.name].protect(sp.pack(full), counter)
-        return can.Message(data=data, **sp.msg_kwargs)
+    def _message(self, sp: _MsgSpec, payload: bytes, counter: int | None) -> can.Message:
+        return CodecMessage.frame(self._senders[sp.name].protect(payload, counter), *sp.msg_args)
 
     def encode(self, value: Frame, counter: int | None = None) -> can.Message:
         """Physical frame -> protected :class:`can.Message` (counter advanced, CRC filled).
@@ -598,10 +880,8 @@ class Codec:
         sp = self._specs.get(value.FRAME)
         if sp is None or sp.cls is not type(value):
             return self.encode_raw(value.FRAME, to_raw(value, self.db), counter)
-        # raw_from_value yields in-range ints for exactly the data signals: encode_raw's checks cannot fail
-        full: dict[str, int] = {"Crc": 0, "Counter": 0}
-        full.update(sp.raw_from_value(value))
-        return self._send(sp, full, counter)
+        # pack_value yields in-range ints for exactly the data signals: encode_raw's checks cannot fail
+        return self._message(sp, sp.pack_value(value), counter)
 
     def _lookup(self, message: can.Message) -> Any:
         if message.is_error_frame or message.is_remote_frame:
@@ -612,16 +892,26 @@ class Codec:
             raise BusError(f"frame 0x{message.arbitration_id:X}: not in the DBC (known: {known})")
         return m
 
-    def _check_e2e(self, m: Any, data: bytes, now: float, monitor: E2EMonitor | None) -> E2EResult:
-        p = self.profiles[m.name]
+    def _check_e2e(self, m: Any, data: bytes, now: float, monitor: E2EMonitor | None,
+                   name: str | None = None) -> E2EResult:
+        name = m.name if name is None else name
+        p = self.profiles[name]
         if monitor is not None:
-            if monitor.profile != p:
-                raise ValueError(f"monitor of {monitor.profile.name} used on frame {m.name}")
+            mp = monitor.profile
+            if mp is not p and mp != p:
+                raise ValueError(f"monitor of {mp.name} used on frame {name}")
             return monitor.check(data, now)
         if len(data) != p.length:
             return E2EResult(E2EStatus.WRONG_CRC, -1, 0, -1, -1)
         exp, rec = crc8(data, p), read_crc(data)
         return E2EResult(E2EStatus.OK if exp == rec else E2EStatus.WRONG_CRC, read_counter(data), 0, rec, exp)
+
+    def signal_names(self, name: str) -> tuple[str, ...]:
+        """Signal names of frame ``name`` in DBC order (the order of :meth:`decode_ints`' integers)."""
+        sp = self._specs.get(name)
+        if sp is None:
+            sp = _spec(self.db.get_message_by_name(name))  # raises for an unknown frame
+        return sp.names
 
     def decode_raw(self, message: can.Message) -> RawFrame:
         """:class:`can.Message` -> raw integers of every signal (E2E signals included), E2E unchecked.
@@ -659,18 +949,46 @@ class Codec:
         SignalRangeError
             a frame that passed E2E carries a raw value outside its signal's range.
         """
-        m = self._lookup(message)
+        m, sp, t, res, vals = self._decode_parts(message, monitor, now)
+        raw = None if vals is None else RawFrame(m.name, m.frame_id, tuple(zip(sp.names, vals)))
+        value = sp.value_from_values(vals) if (res.valid and vals is not None) else None
+        return Decoded(m.name, m.frame_id, t, res, raw, value)
+
+    def decode_ints(self, message: can.Message, monitor: E2EMonitor | None = None,
+                    now: float | None = None) -> tuple[E2EResult, tuple[int, ...] | None]:
+        """:meth:`decode` without the physical values: the E2E verdict and the raw integers.
+
+        The same checks, monitor update and errors as :meth:`decode` (a frame that passed E2E with a
+        raw value outside its signal's range raises :class:`SignalRangeError`), for a receiver that
+        works on raw integers (the firmware).
+
+        Returns
+        -------
+        (E2EResult, tuple of int or None)
+            the integers of every signal in :meth:`signal_names` order (E2E signals included), None
+            for a frame of the wrong length.
+        """
+        _m, sp, _t, res, vals = self._decode_parts(message, monitor, now)
+        if res.valid and vals is not None:
+            sp.check_values(vals)
+        return res, vals
+
+    def _decode_parts(self, message: can.Message, monitor: E2EMonitor | None,
+                      now: float | None) -> tuple[Any, _MsgSpec, float, E2EResult, tuple[int, ...] | None]:
+        hit = None if (message.is_error_frame or message.is_remote_frame) else self._rx.get(message.arbitration_id)
+        if hit is None or bool(message.is_extended_id) != hit[3]:
+            self._lookup(message)   # raises the BusError
+        m, sp, name, _ext = hit
         data = bytes(message.data)
         t = float(message.timestamp if now is None else now)
-        res = self._check_e2e(m, data, t, monitor)
-        raw = None
-        sp = self._specs[m.name]
-        if len(data) == m.length:
-            raw = RawFrame(m.name, m.frame_id, sp.unpack(data))
-        value = sp.value_from_raw(dict(raw.signals)) if (res.valid and raw is not None) else None
+        if monitor is not None and monitor.profile is self.profiles[name]:
+            res = monitor.check(data, t)                   # _check_e2e, the usual case
+        else:
+            res = self._check_e2e(m, data, t, monitor, name)
+        vals = sp.unpack_values(data) if len(data) == sp.length else None
         if not res.valid:
-            log.debug("%s: E2E %s", m.name, res.status.value)
-        return Decoded(m.name, m.frame_id, t, res, raw, value)
+            log.debug("%s: E2E %s", name, res.status.value)
+        return m, sp, t, res, vals
 
 
 @dataclass(frozen=True)

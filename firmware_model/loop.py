@@ -74,6 +74,7 @@ from __future__ import annotations
 import collections
 import logging
 import math
+import operator
 import time
 import types
 from collections.abc import Callable, Iterable, Mapping, Sequence
@@ -115,6 +116,8 @@ PLAUSIBILITY_MARGIN = 5.0
 MAX_DELTA_COUNTER = 3
 #: the CtrlStatus counters saturate here (16-bit signals)
 COUNTER_SATURATION = 0xFFFF
+
+_ACTIVE, _FAIL_SAFE = CtrlMode.ACTIVE, CtrlMode.FAIL_SAFE   # (an enum's class attribute costs a look-up)
 
 
 def sensor_raw_limits(codec: Codec | None = None, margin: float = PLAUSIBILITY_MARGIN) -> dict[str, tuple[int, int]]:
@@ -237,6 +240,14 @@ class TickReport:
     recovered: bool
     status_sent: bool
 
+    def __init__(self, tick: int, now: float, mode: CtrlMode, force: tuple[int, int], sample: tuple[int, ...] | None,
+                 fresh: bool, bad: int, out_of_range: int, fault: str | None, recovered: bool,
+                 status_sent: bool) -> None:
+        # written out (the generated signature): a frozen dataclass's generated __init__ sets every
+        # field through object.__setattr__, 3-4x slower, and every tick makes one report
+        self.__dict__.update(tick=tick, now=now, mode=mode, force=force, sample=sample, fresh=fresh, bad=bad,
+                             out_of_range=out_of_range, fault=fault, recovered=recovered, status_sent=status_sent)
+
 
 class ControllerCore(Protocol):
     """What the loop needs from the controller (the generated C's API): :class:`Replica`, ``CCore``."""
@@ -274,6 +285,11 @@ class FirmwareLoop:
         self.rules = rules if rules is not None else LoopRules()
         db = self.codec.db
         self._sensors_id = db.get_message_by_name("PlantSensors").frame_id
+        names = self.codec.signal_names("PlantSensors")
+        #: the nine controller inputs (SENSOR_SIGNALS order) out of Codec.decode_ints' integers
+        self._pick_sensors = operator.itemgetter(*(names.index(n) for n in SENSOR_SIGNALS))
+        #: a codec whose decode() is overridden (e.g. fault injection) is called through decode()
+        self._decode_ints = type(self.codec).decode is Codec.decode
         limits = sensor_raw_limits(self.codec, self.rules.plausibility_margin)
         self._lo = tuple(limits[n][0] for n in SENSOR_SIGNALS)
         self._hi = tuple(limits[n][1] for n in SENSOR_SIGNALS)
@@ -304,7 +320,12 @@ class FirmwareLoop:
     @property
     def mode(self) -> CtrlMode:
         """The core's mode."""
-        return self.core.state.mode
+        return self._core_mode()
+
+    def _core_mode(self) -> CtrlMode:
+        core = self.core
+        # Replica.mode is state.mode without building the state snapshot
+        return core.mode if type(core) is Replica else core.state.mode
 
     @property
     def ticks(self) -> int:
@@ -328,8 +349,9 @@ class FirmwareLoop:
         sample = None
         bad = oor = 0
         lo, hi = self._lo, self._hi
+        codec, monitor, sensors_id, fast = self.codec, self.monitor, self._sensors_id, self._decode_ints
         for msg in frames:
-            if msg.arbitration_id != self._sensors_id:
+            if msg.arbitration_id != sensors_id:
                 self._n["foreign"] += 1
                 continue
             if msg.is_error_frame or msg.is_remote_frame or msg.is_extended_id:
@@ -337,20 +359,24 @@ class FirmwareLoop:
                 bad += 1
                 continue
             try:
-                dec = self.codec.decode(msg, self.monitor, now=now)
+                if fast:
+                    e2e, ints = codec.decode_ints(msg, monitor, now=now)
+                else:
+                    dec = codec.decode(msg, monitor, now=now)
+                    e2e, raw = dec.e2e, dec.raw
             except (BusError, SignalRangeError) as exc:  # pragma: no cover - filtered above / full-range signals
                 log.debug("PlantSensors undecodable: %s", exc)
                 self._n["malformed"] += 1
                 bad += 1
                 continue
-            if not dec.valid or dec.raw is None:
-                if dec.e2e.status is E2EStatus.WRONG_SEQUENCE:
+            if not e2e.valid or (ints is None if fast else raw is None):
+                if e2e.status is E2EStatus.WRONG_SEQUENCE:
                     self._n["wrong_sequence"] += 1
                 bad += 1
                 continue
-            raw = dec.raw
-            values = tuple(raw[n] for n in SENSOR_SIGNALS)
-            if not all(a <= v <= b for a, v, b in zip(lo, values, hi)):
+            values = self._pick_sensors(ints) if fast else tuple(raw[n] for n in SENSOR_SIGNALS)
+            # lo <= v <= hi for each
+            if not (all(map(operator.le, lo, values)) and all(map(operator.le, values, hi))):
                 log.debug("PlantSensors out of range: %s", values)
                 oor += 1
                 continue
@@ -375,8 +401,10 @@ class FirmwareLoop:
         """
         rules = self.rules
         sample, bad, oor = self._receive(now, frames)
-        self._n["bad"] += bad
-        self._n["out_of_range"] += oor
+        if bad:
+            self._n["bad"] += bad
+        if oor:
+            self._n["out_of_range"] += oor
         if len(self._window) == self._window.maxlen:
             self._window_sum -= self._window[0]
         self._window.append(bad)
@@ -401,11 +429,11 @@ class FirmwareLoop:
         elif oor >= rules.out_of_range_trip:
             fault = FaultReason.OUT_OF_RANGE
 
-        mode = self.core.state.mode
+        mode = self._core_mode()
         used = None
         recovered = False
         entered = None
-        if mode == CtrlMode.FAIL_SAFE:
+        if mode == _FAIL_SAFE:
             self._good_run = self._good_run + 1 if (fresh and bad == 0 and oor == 0 and fault is None) else 0
             if self._good_run >= rules.recovery_good_frames and self.core.state.force == (0, 0):
                 self.core.init()
@@ -428,7 +456,7 @@ class FirmwareLoop:
         elif fresh:
             mode, force = self.core.step(sample)
             used = sample
-        elif mode == CtrlMode.ACTIVE and self._last_sample is not None:
+        elif mode == _ACTIVE and self._last_sample is not None:
             mode, force = self.core.step(self._last_sample)
             used = self._last_sample
         else:
@@ -442,17 +470,20 @@ class FirmwareLoop:
             out.append(self.codec.encode_raw("CtrlStatus", self._status_raw(mode)))
         for m in out:
             m.timestamp = now
-        self.last_report = TickReport(self._tick, now, CtrlMode(mode), (int(force[0]), int(force[1])), used, fresh,
-                                      bad, oor, entered, recovered, status_sent)
+        self.last_report = TickReport(self._tick, now, mode if type(mode) is CtrlMode else CtrlMode(mode),
+                                      (int(force[0]), int(force[1])), used, fresh, bad, oor, entered, recovered,
+                                      status_sent)
         self._tick += 1
         return out
 
     def _status_raw(self, mode: int) -> dict[str, int]:
-        s = self.status
+        # the LoopStatus fields behind the signals, without building the snapshots
+        c = self.monitor.counters
+        n = self._n
         sat = COUNTER_SATURATION
-        return {"Mode": int(mode), "CrcErrors": min(sat, s.crc_errors), "CounterJumps": min(sat, s.counter_jumps),
-                "RepeatedCounters": min(sat, s.repeated_counters), "Timeouts": min(sat, s.timeouts),
-                "OutOfRange": min(sat, s.out_of_range)}
+        return {"Mode": int(mode), "CrcErrors": min(sat, c.crc_errors + n["malformed"]),
+                "CounterJumps": min(sat, c.counter_jumps), "RepeatedCounters": min(sat, c.repeated_counters),
+                "Timeouts": min(sat, n["timeouts"]), "OutOfRange": min(sat, n["out_of_range"])}
 
     # -- over a bus ----------------------------------------------------------------------------
     def run(self, bus: can.BusABC | str | None = None, *, ticks: int | None = None, duration_s: float | None = None,

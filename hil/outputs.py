@@ -100,30 +100,91 @@ class CanLog:
 
     Timestamps are the run's virtual time, so the frames of two identical runs are identical.
 
+    For ``*.asc`` the CAN FD data frames (every frame of the DBC) are formatted here, with the format
+    strings of python-can's :class:`can.ASCWriter` and the same numbers, and written in blocks of
+    ``buffer_lines`` lines; the file header, the first frame and any other kind of frame (classic,
+    remote, error) go through the ASCWriter itself, after the block so far, so the file is the one
+    the ASCWriter would write, line for line.  :meth:`close` (also on Ctrl-C, through the context
+    manager) writes what is buffered before the ASCWriter's footer.
+
     Parameters
     ----------
     path : path
         ``*.asc`` or ``*.blf`` (python-can picks the writer from the suffix).
+    buffer_lines : int
+        ASC lines kept in memory before they are written (>= 1).
     """
 
-    def __init__(self, path: Path) -> None:
+    def __init__(self, path: Path, buffer_lines: int = 2048) -> None:
+        if buffer_lines < 1:
+            raise ValueError(f"CanLog buffer_lines = {buffer_lines!r}: expected >= 1")
         self.path = Path(path)
         self._writer: can.Listener = can.Logger(str(self.path))
         self.frames = 0
+        self._asc = type(self._writer) is can.ASCWriter
+        self._buffer_lines = int(buffer_lines)
+        self._lines: list[str] = []
+        self._started: float | None = None      # the ASCWriter's start time, once it wrote the first frame
+        self._layout: dict[tuple, tuple[str, str]] = {}
+        self._stamp: tuple[float, str] = (float("nan"), "")   # (time, its ASC text) of the last frame
 
     def write(self, msg: can.Message, t: float, tx: bool) -> None:
         """Log ``msg`` at virtual time ``t``; ``tx``: sent by the plant (else received from the ECU)."""
         msg.timestamp = t
         msg.is_rx = not tx
         msg.channel = 1
-        self._writer.on_message_received(msg)
         self.frames += 1
+        started = self._started
+        if started is not None and msg.is_fd and not (msg.is_error_frame or msg.is_remote_frame):
+            key = (msg.arbitration_id, msg.is_extended_id, tx, msg.bitrate_switch, msg.error_state_indicator,
+                   msg.dlc, len(msg.data))
+            layout = self._layout.get(key)
+            if layout is None:
+                layout = self._layout[key] = self._fd_layout(msg)
+            stamp = self._stamp
+            if stamp[0] != t:   # the frames of one step share their time
+                rel = t - started if t >= started else t   # ASCWriter.log_event: relative to the first frame
+                stamp = self._stamp = (t, f"{rel: 9.6f} ")
+            self._lines.append(f"{stamp[1]}{layout[0]}{msg.data.hex(' ').upper()}{layout[1]}\n")
+            if len(self._lines) >= self._buffer_lines:
+                self.flush()
+            return
+        self.flush()
+        self._writer.on_message_received(msg)
+        if self._asc and self._started is None:
+            self._started = float(self._writer.started)
+
+    def _fd_layout(self, msg: can.Message) -> tuple[str, str]:
+        """The text before and after the data bytes of an ASC CAN FD line (``ASCWriter.on_message_received``)."""
+        w = self._writer
+        channel = can.util.channel2int(msg.channel)
+        channel = w.channel if channel is None else channel + 1
+        arb_id = f"{msg.arbitration_id:X}" + ("x" if msg.is_extended_id else "")
+        flags = (1 << 12) | ((1 << 13) if msg.bitrate_switch else 0) | ((1 << 14) if msg.error_state_indicator else 0)
+        mark = "\x00"
+        line = w.FORMAT_MESSAGE_FD.format(
+            channel=channel, id=arb_id, dir="Rx" if msg.is_rx else "Tx", symbolic_name="",
+            brs=1 if msg.bitrate_switch else 0, esi=1 if msg.error_state_indicator else 0,
+            dlc=can.util.len2dlc(msg.dlc), data_length=len(msg.data), data=mark, message_duration=0,
+            message_length=0, flags=flags, crc=0, bit_timing_conf_arb=0, bit_timing_conf_data=0,
+            bit_timing_conf_ext_arb=0, bit_timing_conf_ext_data=0)
+        before, after = line.split(mark)
+        return before, after
+
+    def flush(self) -> None:
+        """Write the buffered lines to the file."""
+        if self._lines:
+            self._writer.file.write("".join(self._lines))
+            self._lines.clear()
 
     def close(self) -> None:
         """Flush and close (idempotent)."""
         if self._writer is not None:
-            self._writer.stop()
-            self._writer = None  # type: ignore[assignment]
+            try:
+                self.flush()
+            finally:
+                self._writer.stop()
+                self._writer = None  # type: ignore[assignment]
 
     def __enter__(self) -> "CanLog":
         return self

@@ -14,10 +14,26 @@ The emulator is a discrete-event simulation that is exact for its inputs:
   integrated in closed form in its modal coordinates (``e^{lambda h}`` and the first-order-hold
   integrals), so a piecewise-constant road velocity (the ISO 8608 profiles) is integrated exactly and a
   smooth one (the bump) to third order in the sub-step, which is capped at ``max_substep``.
+
+  With ``E(s) = e^{lambda (t1 - s)}`` (one value per mode) the step from ``t0`` to ``t1`` is::
+
+      z(t1) = E(t0) z(t0) + sum_i [(E(t_i) - E(t_{i+1})) b_i / lambda + E(t_{i+1}) phi2(h_i) r_i]
+
+  over the intervals ``[t_i, t_{i+1}]`` of length ``h_i`` between the events, ``b_i`` the modal
+  input at the start of the interval and ``r_i`` its change over it (zero where the road velocity is
+  constant).  The first sum is taken by parts::
+
+      z(t1) = E(t0) (z(t0) + b(t0+) / lambda) + (sum_s E(s) [b(s+) - b(s-)] - b(t1-)) / lambda + ...
+
+  so a step costs one ``e^{lambda (t1 - s)}`` per event ``s`` at which an input jumps, and
+  ``E(t0)`` is the same for every step.  The eigenvalues of the real matrix A come in
+  complex-conjugate pairs (and real ones): one mode of each pair is integrated, in Python complex
+  arithmetic, and ``x = Re(sum_m w_m V_m z_m)`` with ``w_m = 2`` for a pair.
 """
 
 from __future__ import annotations
 
+import cmath
 import logging
 import math
 from dataclasses import dataclass, field
@@ -65,12 +81,13 @@ class DelaySchedule:
 
     def tau(self, t: float) -> float:
         """tau at time t (for ``random``: the mid value; per-command draws come from :meth:`arrivals`)."""
-        if self.kind == "zero":
-            return 0.0
-        if self.kind == "constant":
-            return self.mean
-        if self.kind == "sine":
+        kind = self.kind
+        if kind == "sine":
             return self.mean + self.amplitude * math.sin(t / self.period_s)
+        if kind == "zero":
+            return 0.0
+        if kind == "constant":
+            return self.mean
         return 0.5 * (self.lo + self.hi)
 
     def arrival(self, t_issue: float, rng: np.random.Generator | None = None) -> float:
@@ -78,8 +95,14 @@ class DelaySchedule:
         if self.kind == "random":
             assert rng is not None
             return t_issue + float(rng.uniform(self.lo, self.hi))
+        if self.kind == "sine":   # tau() inlined (the same expression), 5 evaluations
+            mean, amp, period, sin = self.mean, self.amplitude, self.period_s, math.sin
+            a = t_issue + (mean + amp * sin(t_issue / period))
+            for _ in range(4):  # contraction: |d tau/dt| = amplitude/period << 1
+                a = t_issue + (mean + amp * sin(a / period))
+            return a
         a = t_issue + self.tau(t_issue)
-        for _ in range(4):  # contraction: |d tau/dt| = amplitude/period << 1
+        for _ in range(4):
             a = t_issue + self.tau(a)
         return a
 
@@ -95,6 +118,13 @@ class PlantSample:
     force_applied: np.ndarray  # saturated force acting at t, N
     tau: float               # tau(t), s
     saturated: tuple[bool, bool]
+
+    def __init__(self, k: int, t: float, x: np.ndarray, road_vel_front: float, force_applied: np.ndarray, tau: float,
+                 saturated: tuple[bool, bool]) -> None:
+        # written out (the generated signature): a frozen dataclass's generated __init__ sets every
+        # field through object.__setattr__, 3-4x slower, and one sample is made per step
+        self.__dict__.update(k=k, t=t, x=x, road_vel_front=road_vel_front, force_applied=force_applied, tau=tau,
+                             saturated=saturated)
 
 
 @dataclass
@@ -142,11 +172,12 @@ class PlantEmulator:
         self._Bt = self._Vi @ self.B
         self.d = self.vehicle.preview_delay
         self.x = np.zeros(8) if self.x0 is None else np.asarray(self.x0, dtype=float).copy()
-        self._z = self._Vi @ self.x
-        self._pending: list[tuple[float, int, np.ndarray]] = []  # (arrival, j, u)
-        self._u = np.zeros(2)       # commanded force currently acting (before saturation)
+        self._pending: list[tuple[float, int, tuple[float, float]]] = []  # (arrival, j, u), by (arrival, j)
+        self._u: tuple[float, float] | np.ndarray = (0.0, 0.0)  # commanded force acting (before saturation)
         self._u_index = -1
         self._rng = np.random.default_rng(self.delay.seed)
+        self._setup_modes()
+        self._z = [complex(v) for v in self._Vi[self._modes] @ self.x]
         self._setup_fast_paths()
 
     # ------------------------------------------------------------------ interface
@@ -156,17 +187,34 @@ class PlantEmulator:
 
     def sample(self) -> PlantSample:
         """The sensor sample at the current instant ``k Ts``."""
-        self._apply_arrivals(self.t)
-        u = self._sat(self._u)
-        return PlantSample(k=self.k, t=self.t, x=self.x.copy(), road_vel_front=self._vel(self.t),
-                           force_applied=u, tau=self.delay.tau(self.t),
-                           saturated=(bool(abs(self._u[0]) > self.umax), bool(abs(self._u[1]) > self.umax)))
+        t = self.k * self.Ts
+        if self._pending and self._pending[0][0] <= t + 1e-12:
+            self._apply_arrivals(t)
+        umax = self.umax
+        u0, u1 = self._u
+        f0 = -umax if u0 < -umax else (umax if u0 > umax else float(u0))   # np.clip, per element
+        f1 = -umax if u1 < -umax else (umax if u1 > umax else float(u1))
+        return PlantSample(self.k, t, self.x.copy(), self._vel(t), np.array((f0, f1)), self.delay.tau(t),
+                           (bool(abs(u0) > umax), bool(abs(u1) > umax)))
 
     def command(self, j: int, u) -> float:
         """Register the command computed from sample ``j``; returns its arrival time."""
         a = self.delay.arrival(j * self.Ts, self._rng)
-        self._pending.append((a, j, np.asarray(u, dtype=float).copy()))
-        self._pending.sort(key=lambda e: (e[0], e[1]))
+        if type(u) is tuple and len(u) == 2:
+            uu = (float(u[0]), float(u[1]))
+        else:
+            arr = np.asarray(u, dtype=float)
+            if arr.shape != (2,):
+                raise ValueError(f"command of shape {arr.shape}: expected 2 forces")
+            uu = (float(arr[0]), float(arr[1]))
+        pending = self._pending
+        late = False
+        if pending:
+            last = pending[-1]
+            late = last[0] > a or (last[0] == a and last[1] > j)   # (arrival, j) order
+        pending.append((a, j, uu))
+        if late:  # out of order (a jumping delay): the stable sort keeps equal keys in arrival order
+            pending.sort(key=lambda e: (e[0], e[1]))
         return a
 
     def body_accelerations(self, x: np.ndarray, u_applied: np.ndarray) -> np.ndarray:
@@ -174,113 +222,297 @@ class PlantEmulator:
         return self.Cacc @ x + self.Dacc @ u_applied
 
     def advance(self) -> None:
-        """Integrate exactly from ``k Ts`` to ``(k + 1) Ts``."""
-        t0, t1 = self.t, (self.k + 1) * self.Ts
+        """Integrate exactly from ``k Ts`` to ``(k + 1) Ts`` (see the module docstring for the formula)."""
+        Ts = self.Ts
+        t0, t1 = self.k * Ts, (self.k + 1) * Ts
         d = self.d
+        pending = self._pending
         ev = {t0, t1}
-        for a, _, _ in self._pending:
-            if t0 < a < t1:
+        for a, _, _ in pending:   # sorted by arrival
+            if a >= t1:
+                break
+            if a > t0:
                 ev.add(a)
-        for b in self._breakpoints(t0, t1):
-            ev.add(min(max(b, t0), t1))
-        for b in self._breakpoints(t0 - d, t1 - d):
-            ev.add(min(max(b + d, t0), t1))
-        ev = sorted(ev)
+        bps = self._breakpoints
+        for b in bps(t0, t1):
+            ev.add(t0 if b < t0 else (t1 if b > t1 else b))      # min(max(b, t0), t1)
+        for b in bps(t0 - d, t1 - d):
+            b += d
+            ev.add(t0 if b < t0 else (t1 if b > t1 else b))
+        edges = sorted(ev)
         # sub-steps only where the road velocity is smooth but not constant (a declared property of
-        # the profile; piecewise-constant roads are integrated exactly in one step per interval)
+        # the profile; elsewhere it is constant between the events)
+        foh: list[bool] | None = None
+        if self._smooth:
+            edges, foh = self._substeps(edges)
+            if not any(foh):
+                foh = None
+        E0 = self._e_step(t1 - t0)
+        F: list[complex] | None = None      # first-order-hold terms of the smooth intervals
+        if foh is None:
+            J, f0, r0, f, r, g0, bu = self._jumps_constant_road(edges, t1)
+        else:
+            J, F, f0, r0, f, r, g0, bu = self._jumps_intervals(edges, foh, t1)
+        bw0, bw1 = self._mbw0, self._mbw1
+        # z(t1) = E(t0) (z(t0) + b(t0+) / lambda) + (J - b(t1-)) / lambda   [E(t1) = 1]
+        if J is None:
+            z = [e * (zz + (c0 * f0 + c1 * r0 + u0) * il) - (c0 * f + c1 * r + u1) * il
+                 for e, zz, c0, c1, u0, u1, il in zip(E0, self._z, bw0, bw1, g0, bu, self._minv)]
+        else:
+            z = [e * (zz + (c0 * f0 + c1 * r0 + u0) * il) + (j - (c0 * f + c1 * r + u1)) * il
+                 for e, zz, c0, c1, u0, u1, j, il in zip(E0, self._z, bw0, bw1, g0, bu, J, self._minv)]
+        if F is not None:
+            z = [zz + ff for zz, ff in zip(z, F)]
+        self._z = z
+        self.k += 1
+        self.x = (self._out @ np.array(z)).real
+        t = self.k * Ts
+        if pending and pending[0][0] <= t + 1e-12:
+            self._apply_arrivals(t)
+
+    def _jumps_intervals(self, edges: list[float], foh: list[bool], t1: float) -> tuple:
+        """Walk the intervals between ``edges``: the force, the road values at each interval's start
+        (``min(1e-9, h/4)`` after it) and the first-order-hold terms of the smooth ones.
+
+        Returns ``(J, F, f0, r0, f1, r1, g0, g1)``: the sum of ``E(s)`` times the jump of the modal
+        input at each event ``s``, the FOH terms (or None), the road velocities (front, rear) at
+        ``t0+`` and on the last interval, and the modal force at ``t0+`` and ``t1-``.
+        """
+        pending = self._pending
+        lam, bw0, bw1 = self._mlam, self._mbw0, self._mbw1
+        exp = cmath.exp
+        vel = self._vel
+        d = self.d
+        J: list[complex] | None = None      # sum over the events s of E(s) x (jump of the modal input at s)
+        F: list[complex] | None = None      # first-order-hold terms of the smooth intervals
+        f0 = r0 = f = r = 0.0
+        g0 = bu = self._bu
+        for i in range(len(edges) - 1):
+            ta, tb = edges[i], edges[i + 1]
+            if pending and pending[0][0] <= ta + 1e-12:
+                self._apply_arrivals(ta)
+            du = None
+            if self._u is not self._bu_of:
+                old = bu
+                bu = self._modal_force()
+                du = [bn - bo for bn, bo in zip(bu, old)]
+            h = tb - ta
+            eps = 0.25 * h
+            if eps > 1e-9:   # min(1e-9, h / 4)
+                eps = 1e-9
+            if not foh[i]:
+                t = ta + eps
+                fa, ra = vel(t), vel(t - d)
+            else:
+                fa, ra, fb, rb = vel(ta + eps), vel(ta + eps - d), vel(tb - eps), vel(tb - eps - d)
+                if h > 2 * eps:
+                    den = max(h - 2 * eps, 1e-30)
+                    sf, sr = (fb - fa) / den, (rb - ra) / den
+                else:
+                    sf = sr = 0.0
+                fa, ra, fb, rb = fa - sf * eps, ra - sr * eps, fb + sf * eps, rb + sr * eps
+                if fb != fa or rb != ra:
+                    F = self._foh(F, t1 - tb, h, fb - fa, rb - ra)
+            if i == 0:
+                f0, r0, g0 = fa, ra, bu
+            else:
+                df, dr = fa - f, ra - r
+                if du is not None:
+                    s = t1 - ta
+                    if J is None:
+                        J = [exp(lv * s) * (c0 * df + c1 * dr + g) for lv, c0, c1, g in zip(lam, bw0, bw1, du)]
+                    else:
+                        J = [j + exp(lv * s) * (c0 * df + c1 * dr + g)
+                             for j, lv, c0, c1, g in zip(J, lam, bw0, bw1, du)]
+                elif df or dr:
+                    s = t1 - ta
+                    if J is None:
+                        J = [exp(lv * s) * (c0 * df + c1 * dr) for lv, c0, c1 in zip(lam, bw0, bw1)]
+                    else:
+                        J = [j + exp(lv * s) * (c0 * df + c1 * dr) for j, lv, c0, c1 in zip(J, lam, bw0, bw1)]
+            f, r = fa, ra
+        return J, F, f0, r0, f, r, g0, bu
+
+    def _jumps_constant_road(self, edges: list[float], t1: float) -> tuple:
+        """:meth:`_jumps_intervals` for a step without smooth road sections (no FOH terms): the same
+        values, fewer operations."""
+        pending = self._pending
+        lam, bw0, bw1 = self._mlam, self._mbw0, self._mbw1
+        exp = cmath.exp
+        vel = self._vel
+        d = self.d
+        ta = edges[0]
+        # an ISO 8608 road well inside its grid: vel() inlined (its formula, without the range check
+        # and the index clamp, which cannot trigger there)
+        grid = self._grid
+        if grid is not None and grid[4] <= ta - d and t1 <= grid[5]:
+            v, x0, dx, vk = grid[:4]
+            floor = math.floor
+        else:
+            grid = None
+        if pending and pending[0][0] <= ta + 1e-12:
+            self._apply_arrivals(ta)
+        g0 = bu = self._bu if self._u is self._bu_of else self._modal_force()
+        eps = 0.25 * (edges[1] - ta)
+        t = ta + (1e-9 if eps > 1e-9 else eps)
+        f0 = f = vel(t)
+        r0 = r = vel(t - d)
+        J: list[complex] | None = None
+        for i in range(1, len(edges) - 1):
+            ta = edges[i]
+            du = None
+            if pending and pending[0][0] <= ta + 1e-12:
+                self._apply_arrivals(ta)
+                if self._u is not self._bu_of:
+                    old = bu
+                    bu = self._modal_force()
+                    du = [bn - bo for bn, bo in zip(bu, old)]
+            eps = 0.25 * (edges[i + 1] - ta)
+            t = ta + (1e-9 if eps > 1e-9 else eps)
+            if grid is None:
+                fa, ra = vel(t), vel(t - d)
+            else:
+                fa = vk[floor((t * v - x0) / dx + 1e-7)]
+                ra = vk[floor(((t - d) * v - x0) / dx + 1e-7)]
+            if du is not None:
+                df, dr, s = fa - f, ra - r, t1 - ta
+                if J is None:
+                    J = [exp(lv * s) * (c0 * df + c1 * dr + g) for lv, c0, c1, g in zip(lam, bw0, bw1, du)]
+                else:
+                    J = [j + exp(lv * s) * (c0 * df + c1 * dr + g) for j, lv, c0, c1, g in zip(J, lam, bw0, bw1, du)]
+            elif fa != f or ra != r:
+                df, dr, s = fa - f, ra - r, t1 - ta
+                if J is None:
+                    J = [exp(lv * s) * (c0 * df + c1 * dr) for lv, c0, c1 in zip(lam, bw0, bw1)]
+                else:
+                    J = [j + exp(lv * s) * (c0 * df + c1 * dr) for j, lv, c0, c1 in zip(J, lam, bw0, bw1)]
+            f, r = fa, ra
+        return J, f0, r0, f, r, g0, bu
+
+    def _e_step(self, h: float) -> list[complex]:
+        """``e^{lambda h}`` per mode, cached for the (few) step lengths ``(k+1) Ts - k Ts`` seen."""
+        e = self._eT.get(h)
+        if e is None:
+            if len(self._eT) > 64:
+                self._eT.clear()
+            e = self._eT[h] = [cmath.exp(lv * h) for lv in self._mlam]
+        return e
+
+    # ------------------------------------------------------------------ integrator internals
+    def _setup_modes(self) -> None:
+        """One mode of each complex-conjugate pair (weight 2) and every real mode (weight 1).
+
+        Falls back to every mode with weight 1 (``x = Re(V z)``) if the eigen-decomposition does not
+        come in exact conjugate pairs.
+        """
+        lam, V, Bt = self._lam, self._V, self._Bt
+        n = lam.size
+        modes: list[int] = []
+        weights: list[float] = []
+        taken: set[int] = set()
+        for i in range(n):
+            if i in taken:
+                continue
+            taken.add(i)
+            if lam[i].imag == 0.0:
+                modes.append(i)
+                weights.append(1.0)
+                continue
+            partner = next((j for j in range(n) if j not in taken and lam[j] == np.conj(lam[i])
+                            and np.array_equal(V[:, j], np.conj(V[:, i]))), None)
+            if partner is None:
+                modes, weights = list(range(n)), [1.0] * n
+                break
+            taken.add(partner)
+            modes.append(i)
+            weights.append(2.0)
+        self._modes = np.array(modes, dtype=int)
+        self._mlam = [complex(lam[i]) for i in modes]
+        self._minv = [1.0 / lv for lv in self._mlam]
+        self._mbw0 = [complex(Bt[i, 0]) for i in modes]
+        self._mbw1 = [complex(Bt[i, 1]) for i in modes]
+        self._mbu0 = [complex(Bt[i, 2]) for i in modes]
+        self._mbu1 = [complex(Bt[i, 3]) for i in modes]
+        #: x = Re(sum_m w_m V_m z_m) = Re(_out @ z)
+        self._out = np.ascontiguousarray(V[:, modes] * np.asarray(weights))
+        self._eT: dict[float, list[complex]] = {}   # e^{lambda h} for the step lengths seen
+        self._bu_of: object = None
+        self._bu = [0j] * len(modes)
+
+    def _modal_force(self) -> list[complex]:
+        """Modal input of the saturated force now acting (cached until the command changes)."""
+        umax = self.umax
+        u0, u1 = self._u
+        u0 = -umax if u0 < -umax else (umax if u0 > umax else float(u0))
+        u1 = -umax if u1 < -umax else (umax if u1 > umax else float(u1))
+        self._bu = [a * u0 + b * u1 for a, b in zip(self._mbu0, self._mbu1)]
+        self._bu_of = self._u
+        return self._bu
+
+    def _foh(self, F: list[complex] | None, s: float, h: float, dvf: float, dvr: float) -> list[complex]:
+        """Add ``E(t_{i+1}) phi2(h) r`` of one interval whose road velocity ramps by ``(dvf, dvr)``."""
+        out = []
+        for m, (lv, c0, c1) in enumerate(zip(self._mlam, self._mbw0, self._mbw1)):
+            lh = lv * h
+            if abs(lh) < 1e-4:
+                phi2 = h * (0.5 + lh / 6 + lh**2 / 24)
+            else:
+                phi2 = (cmath.exp(lh) - 1 - lh) / (lv**2 * h)
+            term = cmath.exp(lv * s) * phi2 * (c0 * dvf + c1 * dvr)
+            out.append(term if F is None else F[m] + term)
+        return out
+
+    def _substeps(self, ev: list[float]) -> tuple[list[float], list[bool]]:
+        """Split the intervals that overlap a smooth window into ``max_substep`` sub-steps."""
         smooth = self._smooth
         edges = [ev[0]]
+        foh: list[bool] = []
         for ta, tb in zip(ev[:-1], ev[1:]):
             if tb - ta <= 0:
                 continue
-            n = 1
-            if smooth and any(ta < hi and tb > lo for lo, hi in smooth):
+            if any(ta < hi and tb > lo for lo, hi in smooth):
                 n = max(1, int(math.ceil((tb - ta) / self.max_substep - 1e-9)))
-            if n == 1:
+                if n == 1:
+                    edges.append(tb)
+                else:
+                    edges.extend(np.linspace(ta, tb, n + 1)[1:].tolist())
+                foh.extend([True] * n)
+            else:
                 edges.append(tb)
-            else:
-                edges.extend(np.linspace(ta, tb, n + 1)[1:].tolist())
-        vel = self._vel
-        nint = len(edges) - 1
-        h = np.empty(nint)
-        W = np.empty((nint, 2, 2))   # [interval, (start, end), (front, rear)]
-        for i in range(nint):
-            ta, tb = edges[i], edges[i + 1]
-            hi_ = tb - ta
-            h[i] = hi_
-            eps = min(1e-9, 0.25 * hi_)
-            fa, ra_ = vel(ta + eps), vel(ta + eps - d)
-            fb, rb = vel(tb - eps), vel(tb - eps - d)
-            if hi_ > 2 * eps:
-                den = max(hi_ - 2 * eps, 1e-30)
-                sf, sr = (fb - fa) / den, (rb - ra_) / den
-            else:
-                sf = sr = 0.0
-            W[i, 0, 0], W[i, 0, 1] = fa - sf * eps, ra_ - sr * eps
-            W[i, 1, 0], W[i, 1, 1] = fb + sf * eps, rb + sr * eps
-        wa, wb = W[:, 0, :], W[:, 1, :]
-        e, phi1, phi2 = self._phis(h)
-        Bw = self._Bt[:, :2]
-        ra = wa @ Bw.T            # road part of Bt @ va, per interval
-        rd = (wb - wa) @ Bw.T     # road part of Bt @ dv
-        z = self._z
-        Bu0, Bu1 = self._Bu0, self._Bu1
-        umax = self.umax
-        for i in range(nint):
-            self._apply_arrivals(edges[i])
-            u0, u1 = self._u
-            u0 = -umax if u0 < -umax else (umax if u0 > umax else float(u0))
-            u1 = -umax if u1 < -umax else (umax if u1 > umax else float(u1))
-            z = e[i] * z + phi1[i] * (ra[i] + (Bu0 * u0 + Bu1 * u1)) + phi2[i] * rd[i]
-        self._z = z
-        self.k += 1
-        self.x = (self._V @ z).real
-        self._apply_arrivals(self.t)
-
-    def _phis(self, h: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """e^{lambda h} and the first-order-hold integrals for each sub-interval length in ``h``."""
-        lh = self._lam[None, :] * h[:, None]
-        e = np.exp(lh)
-        small = np.abs(lh) < 1e-4
-        lam = np.where(small, 1.0, self._lam[None, :])
-        phi1 = np.where(small, h[:, None] * (1 + lh / 2 + lh**2 / 6), (e - 1) / lam)
-        phi2 = np.where(small, h[:, None] * (0.5 + lh / 6 + lh**2 / 24), (e - 1 - lh) / (lam**2 * h[:, None]))
-        return e, phi1, phi2
+                foh.append(False)
+        return edges, foh
 
     def _setup_fast_paths(self) -> None:
         """Scalar road evaluation and breakpoints without numpy overhead (same formulas as vehicle.road)."""
         road = self.road
         self._smooth = self._smooth_windows()
-        self._Bu0 = np.ascontiguousarray(self._Bt[:, 2])
-        self._Bu1 = np.ascontiguousarray(self._Bt[:, 3])
+        self._grid: tuple | None = None
         from vehicle.road import Bump, RandomRoad
 
         if type(road) is RandomRoad:
             v, x0, dx = road.speed, road.x_start, road.dx
-            slope = road._slope.tolist()
-            kmax = len(slope) - 1
+            vk = (v * road._slope).tolist()   # v * slope[k], as vehicle.road's velocity() computes it
+            kmax = len(vk) - 1
             nz = road.z.size
             lo, hi = road.x_start, road.x_end
             tol = 1e-9 * max(1.0, abs(lo), abs(hi))
             floor = math.floor
+            # the knot times, as breakpoints() computes them (strictly increasing)
+            knots = [(x0 + dx * kk) / v for kk in range(nz)]
+            from bisect import bisect_left, bisect_right
 
             def vel(t: float) -> float:
                 x = t * v
                 if x < lo - tol or x > hi + tol:
                     return float(road.velocity(t))  # raises the road's own ConfigError
                 k = floor((x - x0) / dx + 1e-7)
-                k = 0 if k < 0 else (kmax if k > kmax else k)
-                return v * slope[k]
+                return vk[0 if k < 0 else (kmax if k > kmax else k)]
 
             def bps(t0: float, t1: float) -> list[float]:
-                k0 = max(0, int(floor((t0 * v - x0) / dx)))
-                k1 = min(nz - 1, int(math.ceil((t1 * v - x0) / dx)))
-                out = []
-                for kk in range(k0, k1 + 1):
-                    tk = (x0 + dx * kk) / v
-                    if t0 <= tk <= t1:
-                        out.append(tk)
-                return out
+                return knots[bisect_left(knots, t0):bisect_right(knots, t1)]
+
+            # times within which vel() neither raises nor clamps its index (margins >> rounding)
+            self._grid = (v, x0, dx, vk, (lo + 1e-6) / v, (hi - 0.5 * dx) / v - 1e-6)
         elif type(road) is Bump:
             ts, te, amp, T = road.start_time, road.end_time, 0.5 * road.height * (2.0 * math.pi / road.duration), \
                 road.duration
@@ -314,9 +546,6 @@ class PlantEmulator:
         return base + [(lo + self.d, hi + self.d) for lo, hi in base]
 
     # ------------------------------------------------------------------ internals
-    def _sat(self, u: np.ndarray) -> np.ndarray:
-        return np.clip(u, -self.umax, self.umax)
-
     def _apply_arrivals(self, t: float) -> None:
         eps = 1e-12
         while self._pending and self._pending[0][0] <= t + eps:

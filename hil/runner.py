@@ -27,11 +27,15 @@ Examples
 
 from __future__ import annotations
 
+import collections
 import hashlib
 import json
 import logging
 import math
 import os
+import re
+import shutil
+import tempfile
 import time
 import uuid
 from collections.abc import Callable
@@ -45,13 +49,14 @@ import numpy as np
 from can_bus.codec import Codec, CtrlMode, PlantSensors, PlantStatus
 from can_bus.e2e import E2EMonitor
 from can_bus.factory import open_bus, resolve_spec
+from hil.firmware_node import LockstepServer
 from hil.outputs import CAN_LOG_FILE, METRICS_FILE, SIGNALS_FILE, CanLog, make_run_dir, write_json, write_signals_csv
 from hil.plant import DelaySchedule, PlantEmulator
 from suspension.errors import BusTimeoutError, ConfigError
 from vehicle.metrics import ConstraintLimits, RideMetrics
 
-__all__ = ["UNCONTROLLED", "ROADS", "ROAD_CLASSES", "PLANT_STATUS_PERIOD", "Scenario", "RunResult", "parse_delay",
-           "run_scenario", "SIGNAL_COLUMNS"]
+__all__ = ["UNCONTROLLED", "MODES", "FIRMWARE_PLACES", "ROADS", "ROAD_CLASSES", "PLANT_STATUS_PERIOD", "Scenario",
+           "RunResult", "parse_delay", "pipeline_depth", "run_scenario", "SIGNAL_COLUMNS"]
 
 log = logging.getLogger(__name__)
 
@@ -63,6 +68,14 @@ ROAD_CLASSES = tuple("ABCDEFGH")
 PLANT_STATUS_PERIOD = 10
 #: how long a node waits for the other's frame of the same step (wall clock) before giving up
 LOCKSTEP_TIMEOUT_S = 2.0
+#: driving modes of :func:`run_scenario`
+MODES = ("lockstep", "realtime")
+#: where the firmware node may run
+FIRMWARE_PLACES = ("inprocess", "process")
+#: real time: the plant stops collecting commands this long before the next sample, to integrate
+RT_GUARD_S = 2.5e-4
+#: real time: the wait for the next sample instant busy-polls its last this many seconds
+RT_SPIN_S = 3e-4
 #: longest scenario accepted (s)
 MAX_DURATION_S = 3600.0
 
@@ -237,44 +250,56 @@ class _PlantNode:
         self.ctrl_status: dict[str, int] | None = None
         self.last_cmd = (0.0, 0.0)
         self.last_mode = -1 if not controlled else int(CtrlMode.INIT)
+        self.last_arrival: float | None = None   # arrival time of the last command registered
+        self._deferred: collections.deque[tuple[float, list[can.Message]]] = collections.deque()
 
-    def emit(self, k: int, t: float):
+    def emit(self, k: int, t: float, defer_log: bool = False):
+        """Send the frames of step ``k`` stamped ``t``: ``PlantStatus`` (every 10th step) first, then
+        ``PlantSensors`` -- the sensor frame is the last of the step, so a node that has it has all.
+        With ``defer_log`` the frames are logged by :meth:`log_deferred` (pipelined lockstep: the log
+        keeps the order of steps)."""
         s = self.plant.sample()
-        msgs = [self.codec.encode(PlantSensors.from_states(s.x, s.road_vel_front, k))]
+        msgs = []
         if k % PLANT_STATUS_PERIOD == 0:
             msgs.append(self.codec.encode(PlantStatus(step=k, delay_us=min(65535, round(s.tau * 1e6)),
                                                       sat_front=s.saturated[0], sat_rear=s.saturated[1])))
+        msgs.append(self.codec.encode(PlantSensors.from_states(s.x, s.road_vel_front, k)))
         for m in msgs:
             m.timestamp = t
             self.bus.send(m)
-            if self.canlog is not None:
-                self.canlog.write(m, t, tx=True)
+        if self.canlog is not None:
+            if defer_log:
+                self._deferred.append((t, msgs))
+            else:
+                for m in msgs:
+                    self.canlog.write(m, t, tx=True)
         return s
 
+    def log_deferred(self) -> None:
+        """Log the oldest deferred step's transmitted frames."""
+        if self.canlog is not None:
+            t, msgs = self._deferred.popleft()
+            for m in msgs:
+                self.canlog.write(m, t, tx=True)
+
     def receive(self, k: int, t: float) -> tuple[float, float]:
-        """Wait for the ActuatorCmd of step ``k`` (drain anything else), register it with the plant."""
+        """Wait for the ActuatorCmd of step ``k``, handling what comes before it (the firmware sends a
+        tick's CtrlStatus first), and register it with the plant."""
+        bus = self.bus
         got = None
-        deadline = None
         while got is None:
-            msg = self.bus.recv(timeout=0.0)
+            msg = bus.recv(timeout=LOCKSTEP_TIMEOUT_S)
             if msg is None:
-                if deadline is None:
-                    deadline = time.monotonic() + LOCKSTEP_TIMEOUT_S
-                remaining = deadline - time.monotonic()
-                if remaining <= 0:
-                    raise BusTimeoutError(f"step {k}: no ActuatorCmd from the firmware within {LOCKSTEP_TIMEOUT_S} s")
-                msg = self.bus.recv(timeout=remaining)
-                if msg is None:
-                    continue
-            got = self._handle(msg, t)
-        while True:  # the CtrlStatus of this tick follows the ActuatorCmd
-            msg = self.bus.recv(timeout=0.0)
-            if msg is None:
-                break
-            self._handle(msg, t)
+                raise BusTimeoutError(f"step {k}: no ActuatorCmd from the firmware within {LOCKSTEP_TIMEOUT_S} s")
+            if msg.arbitration_id == self.id_cmd:
+                got = self._handle(msg, t)
+            else:
+                self._handle(msg, t)
         return got
 
-    def _handle(self, msg: can.Message, t: float) -> tuple[float, float] | None:
+    def _handle(self, msg: can.Message, t: float, issue: float | None = None) -> tuple[float, float] | None:
+        """Process one received frame at virtual time ``t``.  A valid ActuatorCmd is registered with the
+        plant as issued at step ``round(t / Ts)`` (lockstep) or at virtual time ``issue`` (real time)."""
         aid = msg.arbitration_id
         if aid not in (self.id_cmd, self.id_status):
             self.foreign += 1
@@ -290,46 +315,61 @@ class _PlantNode:
         if dec.valid and dec.value is not None:
             u = (float(dec.value.uf), float(dec.value.ur))
             self.last_cmd, self.last_mode = u, int(dec.value.mode)
-            self.plant.command(round(t / self.plant.Ts), u)
+            Ts = self.plant.Ts
+            self.last_arrival = self.plant.command(round(t / Ts) if issue is None else issue / Ts, u)
         else:
             self.bad_cmd += 1   # the actuator keeps its last setpoint
         return self.last_cmd
 
 
-class _FirmwareNode:
-    """The ECU side: the firmware loop and its bus endpoint; nothing else."""
-
-    def __init__(self, fw: Any, bus: can.BusABC, codec: Codec) -> None:
-        self.fw, self.bus = fw, bus
-        self.id_sensors = codec.db.get_message_by_name("PlantSensors").frame_id
-
-    def step(self, k: int, t: float) -> None:
-        frames: list[can.Message] = []
-        deadline = time.monotonic() + LOCKSTEP_TIMEOUT_S
-        while not any(f.arbitration_id == self.id_sensors for f in frames):
-            msg = self.bus.recv(timeout=0.0)
-            if msg is None:
-                remaining = deadline - time.monotonic()
-                if remaining <= 0:
-                    raise BusTimeoutError(f"step {k}: the firmware got no PlantSensors within {LOCKSTEP_TIMEOUT_S} s")
-                msg = self.bus.recv(timeout=remaining)
+    def poll(self, until: float, clock: Callable[[], float], start: float, *, until_command: bool = False,
+             spin_s: float = 0.0) -> float | None:
+        """Real time: handle the frames received until wall time ``until`` (or, with ``until_command``,
+        until the first ActuatorCmd); commands are issued at their reception, virtual time
+        ``clock() - start``.  The last ``spin_s`` before ``until`` are busy-polled (a blocking wait
+        overshoots by ~0.1 ms).  Returns the wall time of the first ActuatorCmd received, or None."""
+        first = None
+        bus = self.bus
+        id_cmd = self.id_cmd
+        while True:
+            remaining = until - clock()
+            if remaining > spin_s:
+                msg = bus.recv(timeout=remaining - spin_s)
+            elif remaining > 0:
+                msg = bus.recv(timeout=0.0)
                 if msg is None:
                     continue
-            frames.append(msg)
-        while True:
-            msg = self.bus.recv(timeout=0.0)
+            else:
+                msg = bus.recv(timeout=0.0)
+                if msg is None:
+                    return first
             if msg is None:
-                break
-            frames.append(msg)
-        for m in self.fw.tick(t, frames):
-            self.bus.send(m)
+                continue
+            now = clock()
+            tv = now - start
+            self._handle(msg, tv, issue=tv)
+            if first is None and msg.arbitration_id == id_cmd:
+                first = now
+                if until_command:
+                    return first
+
+
+class _FirmwareNode(LockstepServer):
+    """The ECU side in this process: the firmware loop and its own bus endpoint; nothing else
+    (the same :class:`hil.firmware_node.LockstepServer` the separate node process runs)."""
+
+    def __init__(self, fw: Any, bus: can.BusABC, codec: Codec) -> None:
+        super().__init__(fw, bus, LOCKSTEP_TIMEOUT_S)
 
 
 # ---------------------------------------------------------------------------------------------- runner
 def _bus_specs(bus: str | None) -> tuple[str, dict[str, Any]]:
-    """Resolve the user's bus choice: ``virtual`` -> a private virtual channel (timestamps preserved)."""
+    """Resolve the user's bus choice: ``virtual`` -> a private virtual channel (timestamps preserved);
+    a bare SocketCAN interface name such as ``vcan0`` -> ``socketcan:vcan0``."""
     if bus is None or bus == "virtual":
         return f"virtual:hil-{uuid.uuid4().hex[:12]}", {"preserve_timestamps": True}
+    if isinstance(bus, str) and re.fullmatch(r"v?can\d{1,3}", bus.strip()):
+        bus = f"socketcan:{bus.strip()}"
     spec = resolve_spec(bus)
     if spec.interface == "virtual":
         return f"virtual:{spec.channel}", {"preserve_timestamps": True}
@@ -362,8 +402,8 @@ def _build_world(scenario: Scenario, cfg: Any) -> tuple[Any, Any, Any, Constrain
 def run_scenario(scenario: Scenario, *, config: Any = None, bus: str | None = "virtual",
                  runs_dir: str | Path = "runs", name: str | None = None,
                  on_step: Callable[[int, int], None] | None = None, codec_factory: Callable[[], Codec] = Codec,
-                 ) -> RunResult:
-    """Run ``scenario`` in lockstep and write ``runs/<id>/``.
+                 mode: str = "lockstep", firmware: str | None = None) -> RunResult:
+    """Run ``scenario`` and write ``runs/<id>/``.
 
     Parameters
     ----------
@@ -381,6 +421,15 @@ def run_scenario(scenario: Scenario, *, config: Any = None, bus: str | None = "v
         ``on_step(k, n)`` after every step (progress; raising KeyboardInterrupt stops the run).
     codec_factory : callable
         makes each node's codec (default :class:`can_bus.codec.Codec`).
+    mode : {"lockstep", "realtime"}
+        lockstep: virtual time, deterministic, as fast as the nodes go (the plant waits for the
+        actuator frame of step ``k``); realtime: the plant samples on the wall clock every Ts and
+        applies whatever arrived (commands are issued at their reception time, so the loop's own
+        latency adds to tau); cycle jitter, deadline misses and command latency are recorded.
+    firmware : {"inprocess", "process"}, optional
+        where the firmware node runs: in this process (the virtual bus: cooperatively in lockstep,
+        in a thread in real time) or as a separate process (``python -m hil.firmware_node``; needs
+        SocketCAN).  Default: ``process`` on SocketCAN, ``inprocess`` on the virtual bus.
 
     Returns
     -------
@@ -395,69 +444,261 @@ def run_scenario(scenario: Scenario, *, config: Any = None, bus: str | None = "v
         from suspension.config import load_config
 
         config = load_config()
+    if mode not in MODES:
+        raise ConfigError(f"HIL mode {mode!r}: expected one of {', '.join(MODES)}")
     if scenario.controlled and not scenario.gain_path.is_file():
         raise ConfigError(f"gain file {str(scenario.gain_path)!r} not found")
+    spec, bus_kw = _bus_specs(bus)
+    virtual = spec.startswith("virtual:")
+    if firmware is None:
+        firmware = "inprocess" if virtual else "process"
+    if firmware not in FIRMWARE_PLACES:
+        raise ConfigError(f"firmware placement {firmware!r}: expected one of {', '.join(FIRMWARE_PLACES)}")
+    if firmware == "process" and virtual:
+        raise ConfigError(f"firmware = 'process' over {bus or 'virtual'!r}: the virtual bus is in-process; "
+                          "separate processes need SocketCAN (--bus socketcan:vcan0)")
     Ts = float(config.controller.Ts)
     n = int(round(scenario.duration / Ts))
     vehicle, road, design, limits = _build_world(scenario, config)
     plant = PlantEmulator(vehicle, road, scenario.delay, Ts, float(config.design.umax), ms=scenario.mass)
-    spec, bus_kw = _bus_specs(bus)
     run_dir = make_run_dir(runs_dir, name or f"{scenario.name}-{scenario.digest()}", user_given=name is not None)
     files = {"signals": run_dir / SIGNALS_FILE, "can_log": run_dir / CAN_LOG_FILE, "metrics": run_dir / METRICS_FILE}
     rows: list[tuple] = []
-    interrupted = False
-    fw = None
-    t_plant = t_fw = 0.0
+    state = _RunState()
+    fw_status: dict[str, Any] | None = None
     wall0 = time.perf_counter()
-    k = 0
-    with CanLog(files["can_log"]) as canlog, open_bus(spec, **bus_kw) as bus_p:
-        fw_bus = open_bus(spec, **bus_kw) if scenario.controlled else None
-        try:
+
+    try:
+        with CanLog(files["can_log"]) as canlog, open_bus(spec, **bus_kw) as bus_p, \
+                tempfile.TemporaryDirectory(prefix="hil-node-") as node_dir:
             pnode = _PlantNode(plant, bus_p, codec_factory(), canlog, scenario.controlled)
-            fnode = None
-            if scenario.controlled:
-                from firmware_model.loop import FirmwareLoop
-
-                fw = FirmwareLoop(design, codec=codec_factory())
-                fnode = _FirmwareNode(fw, fw_bus, fw.codec)
-            pc = time.perf_counter
+            fw = proc = fw_bus = None
             try:
-                for k in range(n):
-                    t = k * Ts
-                    a = pc()
-                    s = pnode.emit(k, t)
-                    b = pc()
-                    if fnode is not None:
-                        fnode.step(k, t)
-                        c = pc()
-                        u = pnode.receive(k, t)
+                if scenario.controlled and firmware == "inprocess":
+                    from firmware_model.loop import FirmwareLoop
+
+                    fw_bus = open_bus(spec, **bus_kw)
+                    fw = FirmwareLoop(design, codec=codec_factory())
+                elif scenario.controlled:
+                    from hil.firmware_node import FirmwareProcess
+
+                    proc = FirmwareProcess(scenario.gain_path, spec, mode, n, Ts, config.vehicle.preview_delay,
+                                           float(config.design.umax), node_dir, lockstep_timeout_s=LOCKSTEP_TIMEOUT_S)
+                    proc.start()
+                try:
+                    if mode == "lockstep":
+                        fnode = _FirmwareNode(fw, fw_bus, fw.codec) if fw is not None else None
+                        _lockstep(pnode, fnode, plant, n, Ts, rows, on_step, state, external=proc is not None)
                     else:
-                        c = b
-                        u = (0.0, 0.0)
-                    plant.advance()
-                    d = pc()
-                    t_plant += (b - a) + (d - c)
-                    t_fw += c - b
-                    x = s.x
-                    fa = s.force_applied
-                    rows.append((t, *x.tolist(), s.road_vel_front, u[0], u[1], float(fa[0]), float(fa[1]), s.tau,
-                                 int(s.saturated[0]), int(s.saturated[1]), pnode.last_mode))
-                    if on_step is not None:
-                        on_step(k, n)
-            except KeyboardInterrupt:
-                interrupted = True
-                log.warning("interrupted at step %d of %d: keeping the partial run", len(rows), n)
-        finally:
-            if fw_bus is not None:
-                fw_bus.shutdown()
+                        _realtime(pnode, plant, n, Ts, rows, on_step, state, fw, fw_bus)
+                except KeyboardInterrupt:
+                    state.interrupted = True
+                    log.warning("interrupted at step %d of %d: keeping the partial run", len(rows), n)
+                if fw is not None:
+                    from hil.firmware_node import status_dict
+
+                    fw_status = status_dict(fw)
+                elif proc is not None:
+                    out = proc.stop() if state.interrupted else proc.finish()
+                    fw_status = out["status"] if out else None
+                    proc = None
+            finally:
+                if proc is not None:
+                    proc.kill()
+                if fw_bus is not None:
+                    fw_bus.shutdown()
+    except Exception:
+        if not rows:   # failed while setting up: leave no empty run folder behind
+            shutil.rmtree(run_dir, ignore_errors=True)
+        raise
     wall = time.perf_counter() - wall0
+    timing = dict(mode=mode, firmware=(firmware if scenario.controlled else None), wall_time_s=wall,
+                  plant_node_s=state.t_plant, firmware_node_s=state.t_fw, **state.realtime_stats(Ts))
     steps = len(rows)
-    metrics = _finish(scenario, rows, plant, road, limits, files, steps, n, interrupted, fw, pnode, canlog,
-                      dict(wall_time_s=wall, plant_node_s=t_plant, firmware_node_s=t_fw), spec, Ts)
-    return RunResult(run_dir=run_dir, steps=steps, partial=interrupted, metrics=metrics, files=files)
+    metrics = _finish(scenario, rows, plant, road, limits, files, steps, n, state.interrupted, fw_status, pnode,
+                      canlog, timing, spec, Ts)
+    return RunResult(run_dir=run_dir, steps=steps, partial=state.interrupted, metrics=metrics, files=files)
 
 
-def _finish(scenario, rows, plant, road, limits, files, steps, n, interrupted, fw, pnode, canlog, timing, spec, Ts):
+@dataclass
+class _RunState:
+    """What the driving loops accumulate besides the signal rows."""
+
+    interrupted: bool = False
+    t_plant: float = 0.0
+    t_fw: float = 0.0
+    jitter: list[float] = field(default_factory=list)      # real time: cycle start - schedule (s)
+    latency: list[float] = field(default_factory=list)     # real time: sensor frame sent -> command received (s)
+    misses: int = 0       # real time: no ActuatorCmd within the period of its sample
+    overruns: int = 0     # real time: the cycle's work ended after the next sample instant
+
+    def realtime_stats(self, Ts: float) -> dict[str, Any]:
+        if not self.jitter:
+            return {}
+        j = np.asarray(self.jitter) * 1e6
+        out: dict[str, Any] = {
+            "cycle_jitter_us": {"p50": float(np.percentile(j, 50)), "p99": float(np.percentile(j, 99)),
+                                "max": float(j.max()), "mean": float(j.mean())},
+            "deadline_misses": self.misses, "overruns": self.overruns, "period_us": Ts * 1e6}
+        if self.latency:
+            lat = np.asarray(self.latency) * 1e6
+            out["command_latency_us"] = {"p50": float(np.percentile(lat, 50)), "p99": float(np.percentile(lat, 99)),
+                                         "max": float(lat.max())}
+        return out
+
+
+def _record(rows: list[tuple], t: float, s: Any, u: tuple[float, float], mode: int) -> None:
+    fa = s.force_applied
+    rows.append((t, *s.x.tolist(), s.road_vel_front, u[0], u[1], float(fa[0]), float(fa[1]), s.tau,
+                 int(s.saturated[0]), int(s.saturated[1]), mode))
+
+
+def _lockstep(pnode: _PlantNode, fnode: _FirmwareNode | None, plant: PlantEmulator, n: int, Ts: float,
+              rows: list[tuple], on_step: Callable[[int, int], None] | None, state: _RunState,
+              external: bool) -> None:
+    """Virtual time: emit sample k, let the firmware answer (here or in its process), integrate."""
+    if external:
+        _lockstep_pipelined(pnode, plant, n, Ts, rows, on_step)
+        return
+    pc = time.perf_counter
+    controlled = fnode is not None
+    for k in range(n):
+        t = k * Ts
+        a = pc()
+        s = pnode.emit(k, t)
+        b = pc()
+        if fnode is not None:
+            fnode.step(k, t)
+        c = pc()
+        u = pnode.receive(k, t) if controlled else (0.0, 0.0)
+        plant.advance()
+        d = pc()
+        state.t_plant += (b - a) + (d - c)
+        state.t_fw += c - b
+        _record(rows, t, s, u, pnode.last_mode)
+        if on_step is not None:
+            on_step(k, n)
+
+
+def pipeline_depth(delay: DelaySchedule, Ts: float) -> int:
+    """How many steps the plant may run ahead of the firmware without changing anything.
+
+    A command computed from sample ``j`` acts from ``a_j >= j Ts + tau_lo`` on (``tau_lo`` the
+    schedule's smallest delay).  Integrating ``[k Ts, (k + 1) Ts]`` and taking sample ``k + 1`` need
+    the commands with ``a_j <= (k + 1) Ts``, i.e. ``j <= k + 1 - tau_lo / Ts``; the plant may run
+    ``depth = -floor(1 - tau_lo / Ts)`` steps ahead (0: plain lockstep; 4 for tau >= 5 ms at 1 ms).
+
+    Examples
+    --------
+    >>> pipeline_depth(DelaySchedule(), 1e-3), pipeline_depth(DelaySchedule(kind="zero"), 1e-3)
+    (4, 0)
+    """
+    lo = {"zero": 0.0, "constant": delay.mean, "sine": delay.mean - abs(delay.amplitude),
+          "random": delay.lo}[delay.kind]
+    return max(0, -math.floor(1.0 - lo / Ts + 1e-9))
+
+
+def _lockstep_pipelined(pnode: _PlantNode, plant: PlantEmulator, n: int, Ts: float, rows: list[tuple],
+                        on_step: Callable[[int, int], None] | None) -> None:
+    """Lockstep with the firmware in another process, pipelined by the known least delay.
+
+    The plant sends the sensor frame of step ``k`` and integrates ``[k Ts, (k + 1) Ts]`` as soon as
+    it holds every command that can act in it (:func:`pipeline_depth`): the commands of the last
+    ``depth`` steps are still in flight, so the two processes do not wait for each other at every
+    step (on a real kernel they run on two cores; inside user-mode Linux, where a process switch is
+    what a step costs, they switch ``depth`` times less often).  Every command is still registered as
+    issued at its own step, checked to act no earlier than now, and the signals and the CAN log are
+    written in step order: the results are identical to the unpipelined run (a test compares them).
+    """
+    depth = pipeline_depth(plant.delay, Ts)
+    pending: collections.deque[tuple[float, Any]] = collections.deque()
+    j = 0
+
+    def take() -> None:
+        nonlocal j
+        tj, sj = pending.popleft()
+        pnode.log_deferred()
+        pnode.last_arrival = None
+        u = pnode.receive(j, tj)
+        a = pnode.last_arrival
+        if depth and a is not None and a <= plant.t + 1e-12:   # the depth rule guarantees this never happens
+            raise RuntimeError(f"step {j}: its command acts at {a:.6f} s, before the pipelined plant's time "
+                               f"{plant.t:.6f} s (depth {depth})")
+        _record(rows, tj, sj, u, pnode.last_mode)
+        if on_step is not None:
+            on_step(j, n)
+        j += 1
+
+    for k in range(n):
+        t = k * Ts
+        pending.append((t, pnode.emit(k, t, defer_log=True)))
+        while j <= k - depth:
+            take()
+        plant.advance()
+    while pending:
+        take()
+
+
+def _realtime(pnode: _PlantNode, plant: PlantEmulator, n: int, Ts: float, rows: list[tuple],
+              on_step: Callable[[int, int], None] | None, state: _RunState, fw: Any, fw_bus: Any) -> None:
+    """Wall clock: sample every Ts, collect what arrives during the period, integrate, repeat."""
+    import sys
+    import threading
+
+    from hil.firmware_node import serve_realtime
+
+    clock = time.perf_counter
+    stop = threading.Event()
+    errors: list[BaseException] = []
+    thread = None
+    if fw is not None:
+        def _serve() -> None:
+            try:
+                serve_realtime(fw, fw_bus, steps=n, idle_s=max(1.0, 50 * Ts), should_stop=stop.is_set)
+            except BaseException as exc:   # reported in the plant's thread
+                errors.append(exc)
+
+        thread = threading.Thread(target=_serve, name="hil-firmware", daemon=True)
+    switch = sys.getswitchinterval()
+    sys.setswitchinterval(1e-4)   # the two nodes share the GIL: hand over within 0.1 ms, not 5 ms
+    try:
+        if thread is not None:
+            thread.start()
+        start = clock() + 0.05
+        controlled = pnode.controlled
+        for k in range(n):
+            target = start + k * Ts
+            pnode.poll(target, clock, start, spin_s=RT_SPIN_S)
+            now = clock()
+            state.jitter.append(now - target)
+            t = k * Ts
+            s = pnode.emit(k, now - start)
+            sent = clock()
+            got = pnode.poll(target + Ts - RT_GUARD_S, clock, start, until_command=True) if controlled else None
+            if controlled:
+                if got is None:
+                    state.misses += 1
+                else:
+                    state.latency.append(got - sent)
+            plant.advance()
+            if clock() > target + Ts:
+                state.overruns += 1
+            _record(rows, t, s, pnode.last_cmd if controlled else (0.0, 0.0), pnode.last_mode)
+            if errors:
+                raise errors[0]
+            if on_step is not None:
+                on_step(k, n)
+    finally:
+        stop.set()
+        if thread is not None:
+            thread.join(timeout=5.0)
+        sys.setswitchinterval(switch)
+    if errors:
+        raise errors[0]
+
+
+def _finish(scenario, rows, plant, road, limits, files, steps, n, interrupted, fw_status, pnode, canlog, timing, spec,
+            Ts):
     cols_in = 1 + 8 + 1 + 2 + 2 + 1 + 2 + 1
     arr = np.asarray(rows, dtype=float).reshape(-1, cols_in)
     t = arr[:, 0]
@@ -478,10 +719,9 @@ def _finish(scenario, rows, plant, road, limits, files, steps, n, interrupted, f
                                             "tyre_deflection": tyre, "force": uapp}, limits).to_dict()
     e2e: dict[str, Any] = {"plant": {"actuator_bad_frames": pnode.bad_cmd, "foreign_frames": pnode.foreign,
                                      **{f"actuator_{k}": v for k, v in asdict(pnode.monitor.counters).items()}}}
-    if fw is not None:
-        st = asdict(fw.status)
-        st["mode"] = CtrlMode(st["mode"]).name
-        e2e["firmware"] = st
+    if fw_status is not None:
+        e2e["firmware"] = fw_status
+    if scenario.controlled:
         e2e["ctrl_status_frame"] = pnode.ctrl_status
     wall = timing["wall_time_s"]
     sim = steps * Ts

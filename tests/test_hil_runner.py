@@ -173,8 +173,10 @@ def test_progress_line_writes_to_the_current_stderr(capsys):
     from suspension.commands.hil import _Progress
 
     p = _Progress(after_s=0.0)
-    p(0, 100)
-    assert "hil: [" in capsys.readouterr().err
+    p(0, 128)          # the first step starts the clock (setup such as a node process is not in the eta)
+    p(64, 128)
+    err = capsys.readouterr().err
+    assert "hil: [" in err and " 50.8 %" in err
 
 
 def test_cli_writes_the_response_plot(tmp_path, capsys):

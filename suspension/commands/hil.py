@@ -28,7 +28,14 @@ def register(sub) -> None:
     p.add_argument("--speed", type=float, help="forward speed, m/s (default: the configuration's)")
     p.add_argument("--delay", default="sine",
                    help="sine | zero | constant:<ms> | random[:<lo>:<hi> ms] (default: %(default)s)")
-    p.add_argument("--bus", default="virtual", help="virtual | virtual:<name> | socketcan:vcan0 | auto (default: virtual)")
+    p.add_argument("--bus", default="virtual",
+                   help="virtual | vcan0 (= socketcan:vcan0) | socketcan:<if> | virtual:<name> | auto (default: virtual)")
+    p.add_argument("--mode", default="lockstep", choices=["lockstep", "realtime"],
+                   help="lockstep: virtual time, deterministic, as fast as possible; realtime: wall clock at Ts, "
+                        "jitter and deadline misses recorded (default: %(default)s)")
+    p.add_argument("--firmware", choices=["inprocess", "process"],
+                   help="where the firmware node runs (default: a separate process on SocketCAN, in-process on "
+                        "the virtual bus)")
     p.add_argument("--name", help="run id (refused if it exists; default: <scenario>-<hash>)")
     p.add_argument("--runs-dir", type=Path, default=Path("runs"), help="output root (default: %(default)s)")
     p.add_argument("--no-plots", action="store_true", help="do not write response.png")
@@ -41,8 +48,8 @@ class _Progress:
     def __init__(self, stream=None, after_s: float = 2.0) -> None:
         self.stream = stream if stream is not None else sys.stderr  # resolved now, not at import
         self.after = after_s
-        self.t0 = time.perf_counter()
-        self.next = self.t0 + after_s
+        self.t0: float | None = None   # set at the first step (setup, e.g. a node process starting, excluded)
+        self.next = 0.0
         self.shown = False
         self.tty = bool(getattr(stream, "isatty", lambda: False)())
 
@@ -50,6 +57,9 @@ class _Progress:
         if k & 63:
             return
         now = time.perf_counter()
+        if self.t0 is None:
+            self.t0, self.next = now, now + self.after
+            return
         if now < self.next:
             return
         self.next = now + (0.5 if self.tty else 5.0)
@@ -84,7 +94,8 @@ def run(args: argparse.Namespace) -> int:
                   duration=args.duration, label=label)
     prog = _Progress()
     try:
-        res = run_scenario(sc, config=cfg, bus=args.bus, runs_dir=args.runs_dir, name=args.name, on_step=prog)
+        res = run_scenario(sc, config=cfg, bus=args.bus, runs_dir=args.runs_dir, name=args.name, on_step=prog,
+                           mode=args.mode, firmware=args.firmware)
     finally:
         prog.close()
     m, tm = res.metrics, res.metrics["timing"]
@@ -96,6 +107,10 @@ def run(args: argparse.Namespace) -> int:
         from hil.plots import plot_run
 
         print(f"  {plot_run(res.run_dir, cfg)}")
+    if res.steps >= 2:
+        from hil.report import write_run_report
+
+        print(f"  {write_run_report(res.run_dir)}")
     r = m["ride"]
     if r is not None:
         print(f"  RMS d2zc {r['rms_d2zc']:.4f} m/s^2 (Wk {r['wk_rms_d2zc']:.4f}), RMS d2phi {r['rms_d2phi']:.4f} rad/s^2; "
@@ -109,5 +124,11 @@ def run(args: argparse.Namespace) -> int:
         print(f"  firmware: mode {fw['mode']}, CRC errors {fw['crc_errors']}, counter jumps {fw['counter_jumps']}, "
               f"timeouts {fw['timeouts']}, out of range {fw['out_of_range']}")
     if tm["real_time_factor"]:
-        print(f"  {tm['us_per_step']:.0f} us/step, {tm['real_time_factor']:.2f}x real time")
+        print(f"  {tm['mode']}: {tm['us_per_step']:.0f} us/step, {tm['real_time_factor']:.2f}x real time")
+    if tm.get("cycle_jitter_us"):
+        j = tm["cycle_jitter_us"]
+        lat = tm.get("command_latency_us")
+        extra = f"; command latency p50 {lat['p50']:.0f} us, p99 {lat['p99']:.0f} us" if lat else ""
+        print(f"  cycle jitter p50 {j['p50']:.0f} us, p99 {j['p99']:.0f} us, max {j['max']:.0f} us; deadline misses "
+              f"{tm['deadline_misses']}, overruns {tm['overruns']}{extra}")
     return 130 if res.partial else 0

@@ -1,0 +1,152 @@
+"""HIL in real time and over vcan0 (issue 6, part 7; the lockstep figure is benchmarks/bench_hil.py).
+
+    python benchmarks/bench_hil_modes.py [--gain tests/data/gain_pang2019_I.json] [--quick]
+
+Rows:
+
+* ``realtime_virtual``: ``run_scenario(mode="realtime")`` over the in-process virtual bus (the
+  firmware node in a thread), a 20 s class-B run of Controller I with tau(t): cycle jitter
+  (actual start of each plant cycle minus its wall-clock schedule) p50 / p99 / max, deadline misses
+  (no ActuatorCmd within the period of its sample), overruns (a cycle's work ending after the next
+  sample instant), and the command latency (sensor frame sent -> ActuatorCmd received).
+* ``vcan_uml_lockstep``: inside user-mode Linux (``scripts/uml-run --fd``) with the plant in one
+  process and the firmware in another over SocketCAN vcan0, lockstep, 5 s: real-time factor
+  (target >= 1).  Also the same inside UML over the virtual bus (one process), to separate the
+  bus and process-switch cost from the rest.
+* ``vcan_uml_realtime``: the same inside UML in real-time mode: jitter and misses.
+* ``pingpong_floor_us_per_round_trip``: inside UML, two processes exchanging one 48-byte and one
+  6-byte frame per round trip over vcan0 with python-can and nothing else -- the least one lockstep
+  step between two processes can cost there.
+
+The UML rows are skipped (with the reason) where linux.uml is not installed.  Results go to
+``benchmarks/results/hil_modes.json``.  The machine is shared: wall-clock figures vary run to run.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import platform
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from can_bus import uml  # noqa: E402
+from hil.runner import Scenario, parse_delay, run_scenario  # noqa: E402
+from suspension.config import load_config  # noqa: E402
+
+log = logging.getLogger("bench_hil_modes")
+RESULTS = ROOT / "benchmarks" / "results" / "hil_modes.json"
+DEFAULT_GAIN = ROOT / "tests" / "data" / "gain_pang2019_I.json"
+
+_INNER = r"""
+import json, sys, tempfile
+sys.path.insert(0, {root!r})
+from hil.runner import Scenario, parse_delay, run_scenario
+from suspension.config import load_config
+cfg = load_config()
+out = {{}}
+for key, bus, mode in {cases!r}:
+    sc = Scenario(controller={gain!r}, road="random", duration={dur!r}, delay=parse_delay("sine"), label="I")
+    r = run_scenario(sc, config=cfg, bus=bus, runs_dir=tempfile.mkdtemp(), mode=mode)
+    out[key] = {{"timing": r.metrics["timing"], "rms_d2zc": r.metrics["ride"]["rms_d2zc"],
+                "e2e_firmware": r.metrics["e2e"]["firmware"]}}
+# the floor: the same exchange with no work at all -- a second process echoes a 6-byte frame for each
+# 48-byte frame, python-can on both sides, blocking receives (what one lockstep step costs at least)
+import subprocess, time, can
+echo = ("import can,sys\n"
+        "b = can.Bus(interface='socketcan', channel='vcan0', fd=True)\n"
+        "print('READY', flush=True)\n"
+        "while True:\n"
+        "    m = b.recv(timeout=2.0)\n"
+        "    if m is None or m.arbitration_id == 0x7FF: break\n"
+        "    b.send(can.Message(arbitration_id=0x100, data=bytes(6), is_fd=True, is_extended_id=False))\n"
+        "b.shutdown()\n")
+p = subprocess.Popen([sys.executable, "-c", echo], stdout=subprocess.PIPE, text=True)
+p.stdout.readline()
+bus = can.Bus(interface="socketcan", channel="vcan0", fd=True)
+msg = can.Message(arbitration_id=0x110, data=bytes(48), is_fd=True, is_extended_id=False)
+n = 2000
+t = time.perf_counter()
+for _ in range(n):
+    bus.send(msg)
+    bus.recv(timeout=2.0)
+out["pingpong_floor_us"] = (time.perf_counter() - t) / n * 1e6
+bus.send(can.Message(arbitration_id=0x7FF, data=bytes(1), is_fd=True, is_extended_id=False))
+bus.shutdown()
+p.wait()
+print("RESULT " + json.dumps(out))
+"""
+
+
+def _summary(tm: dict) -> dict:
+    keys = ("mode", "firmware", "us_per_step", "real_time_factor", "cycle_jitter_us", "deadline_misses", "overruns",
+            "command_latency_us", "steps", "wall_time_s")
+    return {k: tm[k] for k in keys if k in tm}
+
+
+def bench_realtime(gain: Path, duration: float) -> dict:
+    cfg = load_config()
+    sc = Scenario(controller=gain, road="random", duration=duration, delay=parse_delay("sine"), label="I")
+    with tempfile.TemporaryDirectory() as d:
+        r = run_scenario(sc, config=cfg, runs_dir=d, mode="realtime")
+        lock = run_scenario(sc, config=cfg, runs_dir=d, mode="lockstep")
+    out = _summary(r.metrics["timing"])
+    out["rms_d2zc"] = r.metrics["ride"]["rms_d2zc"]
+    out["rms_d2zc_lockstep"] = lock.metrics["ride"]["rms_d2zc"]
+    return out
+
+
+def bench_uml(gain: Path, duration: float) -> dict:
+    try:
+        uml.discover()
+    except uml.UmlNotInstalled as exc:
+        return {"skipped": str(exc)}
+    cases = [("vcan_uml_lockstep", "socketcan:vcan0", "lockstep"), ("virtual_uml_lockstep", "virtual", "lockstep"),
+             ("vcan_uml_realtime", "socketcan:vcan0", "realtime")]
+    code = _INNER.format(root=str(ROOT), cases=cases, gain=str(gain), dur=duration)
+    t = time.perf_counter()
+    proc = subprocess.run([sys.executable, str(ROOT / "scripts" / "uml-run"), "--fd", "--timeout", "600", "--",
+                           "python", "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=900,
+                          stdin=subprocess.DEVNULL)
+    if proc.returncode != 0:
+        raise SystemExit(f"UML run failed ({proc.returncode}):\n{proc.stdout}\n{proc.stderr}")
+    line = next(ln for ln in proc.stdout.splitlines() if ln.startswith("RESULT "))
+    res = json.loads(line[len("RESULT "):])
+    floor = res.pop("pingpong_floor_us")
+    out = {k: {**_summary(v["timing"]), "rms_d2zc": v["rms_d2zc"]} for k, v in res.items()}
+    out["pingpong_floor_us_per_round_trip"] = floor
+    out["uml_wall_s"] = time.perf_counter() - t
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--gain", type=Path, default=DEFAULT_GAIN)
+    p.add_argument("--quick", action="store_true", help="shorter runs (4 s real time, 2 s in UML)")
+    p.add_argument("--no-uml", action="store_true")
+    p.add_argument("--out", type=Path, default=RESULTS)
+    args = p.parse_args(argv)
+    logging.basicConfig(level=logging.WARNING)
+    res: dict = {"machine": {"python": platform.python_version(), "platform": platform.platform(),
+                             "cpus": __import__("os").cpu_count()}}
+    rt_dur, uml_dur = (4.0, 2.0) if args.quick else (20.0, 5.0)
+    res["realtime_virtual"] = bench_realtime(args.gain, rt_dur)
+    print("realtime_virtual:", json.dumps(res["realtime_virtual"]))
+    if not args.no_uml:
+        res["uml"] = bench_uml(args.gain, uml_dur)
+        print("uml:", json.dumps(res["uml"]))
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(json.dumps(res, indent=2, sort_keys=True) + "\n")
+    print(f"wrote {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

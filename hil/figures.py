@@ -1,0 +1,341 @@
+"""Figures of the comparison report: the paper's Fig. 2-3 (frequency responses) and Fig. 4-7 (time
+responses), as deterministic PNGs (matplotlib Agg, no software/date metadata).
+
+Frequency responses (Fig. 2-3)
+------------------------------
+The paper plots the maximum singular value of the body heave and pitch accelerations against
+frequency.  Here the input is the front road velocity ``w = dzrf`` alone (one input, so the maximum
+singular value of each output is ``|H(j omega)|``), and the plant is the **true** one: the rear wheel
+sees ``dzrr = e^{-j omega d} dzrf`` with the exact wheelbase delay ``d = (a + b)/v``, while a preview
+controller runs its Pade filter ``eta`` on ``dzrf`` as the ECU does.  The actuator delay is the exact
+``e^{-j omega tau}`` (constant ``tau``):
+
+    (s I - A - e B2 Kx) x = B1 [1; e^{-s d}] w + e B2 Keta Heta w,   Heta = (s I - Aeta)^-1 Beta
+    [d2zc; d2phi] = (Cacc + e Dacc Kx) x + e Dacc Keta Heta w,      e = e^{-s tau}
+
+so every controller (II has no ``eta``) and the uncontrolled car (K = 0) see the same road.  With
+``wheelbase="pade"`` the rear input is the Pade model instead, and ``sqrt(q1^2 |H_zc|^2 + q2^2 |H_phi|^2)``
+is exactly the design model's :func:`synthesis.certificate.sigma_max_response`.
+
+Examples
+--------
+>>> from suspension.config import load_config
+>>> cfg = load_config()
+>>> H = accel_response(cfg.vehicle, np.zeros((2, 8)), 0.0, 690.0, np.array([2 * np.pi * 1.0]))
+>>> H.shape
+(1, 2)
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from vehicle.halfcar import half_car, pade_filter
+from vehicle.params import VehicleParams
+
+__all__ = ["FIG2_FILE", "FIG3_FILE", "TIME_FIGURES", "COMFORT_BANDS_HZ", "accel_response", "SigmaSet",
+           "sigma_set", "band_peaks", "plot_sigma_controllers", "plot_sigma_mass", "plot_time_comparison"]
+
+log = logging.getLogger(__name__)
+
+FIG2_FILE = "fig2_sigma_controllers.png"
+FIG3_FILE = "fig3_sigma_mass.png"
+#: (road, delay kind) -> file name of the Fig. 4-7-like time-response comparison
+TIME_FIGURES = {("bump", "zero"): "fig4_bump_tau0.png", ("bump", "sine"): "fig5_bump_tau.png",
+                ("random", "zero"): "fig6_random_tau0.png", ("random", "sine"): "fig7_random_tau.png"}
+#: ISO 2631 sensitive ranges quoted by the paper (Section 4.1): 4-8 Hz vertical, 1-2 Hz pitch
+COMFORT_BANDS_HZ = {"d2zc": (4.0, 8.0), "d2phi": (1.0, 2.0)}
+
+_COLORS = {"uncontrolled": "k", "I": "tab:red", "II": "tab:blue", "III": "tab:green"}
+
+
+def accel_response(vehicle: VehicleParams, K: np.ndarray, tau: float, ms: float, omega: np.ndarray, *,
+                   wheelbase: str = "exact") -> np.ndarray:
+    """``[d2zc, d2phi] / dzrf`` of the delayed closed loop on the true half-car.
+
+    Parameters
+    ----------
+    vehicle : VehicleParams
+    K : ndarray, shape (2, 10) or (2, 8)
+        gain in this project's state order (10 columns: with the preview filter states); zeros give
+        the uncontrolled car.
+    tau : float
+        constant actuator delay, s.
+    ms : float
+        body mass, kg.
+    omega : ndarray
+        frequencies, rad/s.
+    wheelbase : {"exact", "pade"}
+        the rear road input: the exact wheelbase delay (default) or the controller's Pade model.
+
+    Returns
+    -------
+    ndarray, shape (len(omega), 2), complex
+        heave (1/s) and pitch (rad/(m s)) acceleration per unit front road velocity.
+    """
+    K = np.asarray(K, dtype=float)
+    if K.ndim != 2 or K.shape[0] != 2 or K.shape[1] not in (8, 10):
+        raise ValueError(f"gain of shape {K.shape}: expected (2, 8) or (2, 10)")
+    if wheelbase not in ("exact", "pade"):
+        raise ValueError(f"wheelbase = {wheelbase!r}: expected 'exact' or 'pade'")
+    car = half_car(vehicle, ms)
+    w = np.atleast_1d(np.asarray(omega, dtype=float))
+    s = 1j * w
+    N = len(w)
+    d = vehicle.preview_delay
+    Ae, Be, Ce, De = pade_filter(d)
+    Re = s[:, None, None] * np.eye(2) - Ae[None]
+    He = np.linalg.solve(Re, np.broadcast_to(Be.astype(complex), (N, 2, 1)))          # (N, 2, 1)
+    rear = np.exp(-s * d) if wheelbase == "exact" else (Ce @ He)[:, 0, 0] + De
+    W = np.stack([np.ones(N, dtype=complex), rear], axis=1)[:, :, None]                 # (N, 2, 1)
+    Kx = K[:, :8]
+    Ke = K[:, 8:] if K.shape[1] == 10 else np.zeros((2, 2))
+    e = np.exp(-s * tau)[:, None, None]
+    M = s[:, None, None] * np.eye(8) - car.A[None] - e * (car.B2 @ Kx)[None]
+    u_eta = e * (Ke @ He)                                                                # (N, 2, 1)
+    x = np.linalg.solve(M, car.B1[None] @ W + car.B2[None] @ u_eta)
+    y = (car.Cacc[None] + e * (car.Dacc @ Kx)[None]) @ x + car.Dacc[None] @ u_eta
+    return y[:, :, 0]
+
+
+@dataclass(frozen=True)
+class SigmaSet:
+    """Frequency responses for the Fig. 2-3 plots.
+
+    ``curves[(label, ms, tau)]`` = (|H_zc|, |H_phi|) on ``freq_hz``; ``stable[(label, ms, tau)]`` is the
+    Nyquist verdict of the delayed loop (an unstable loop's curve is not a gain).
+    """
+
+    freq_hz: np.ndarray
+    labels: tuple[str, ...]
+    masses: tuple[float, ...]
+    taus: tuple[float, ...]
+    curves: dict
+    stable: dict
+
+    def envelope(self, label: str, ms: float, taus: Sequence[float]) -> tuple[np.ndarray, np.ndarray]:
+        """Upper envelope over ``taus`` of (|H_zc|, |H_phi|)."""
+        zc = np.max([self.curves[(label, ms, t)][0] for t in taus], axis=0)
+        ph = np.max([self.curves[(label, ms, t)][1] for t in taus], axis=0)
+        return zc, ph
+
+    def all_stable(self, label: str, ms: float, taus: Sequence[float]) -> bool:
+        return all(self.stable[(label, ms, t)] for t in taus)
+
+
+def sigma_set(cfg, gains: Mapping[str, np.ndarray], *, freq_hz: np.ndarray | None = None,
+              taus: Sequence[float] | None = None, masses: Sequence[float] | None = None) -> SigmaSet:
+    """Responses of every gain (and ``"uncontrolled"``) at every mass and delay.
+
+    Parameters
+    ----------
+    cfg : ProjectConfig
+    gains : mapping
+        label -> K (project state order).  ``"uncontrolled"`` is added.
+    freq_hz : ndarray, optional
+        default 600 points, 0.1 ... 100 Hz.
+    taus : sequence of float, optional
+        constant delays, s (default 0 and 6 points over [tau_min, tau_max]).
+    masses : sequence of float, optional
+        body masses, kg (default ms_min, nominal, ms_max).
+    """
+    from synthesis.certificate import delay_stability
+    from synthesis.polytope import model_at
+
+    f = np.logspace(-1, 2, 600) if freq_hz is None else np.asarray(freq_hz, dtype=float)
+    omega = 2 * math.pi * f
+    sp, v = cfg.design, cfg.vehicle
+    if taus is None:
+        taus = (0.0,) + tuple(float(t) for t in np.linspace(sp.tau_min, sp.tau_max, 6))
+    if masses is None:
+        masses = (float(sp.ms_min), float(v.ms), float(sp.ms_max))
+    allg = {"uncontrolled": np.zeros((2, 8)), **{k: np.asarray(g, dtype=float) for k, g in gains.items()}}
+    curves, stable = {}, {}
+    for label, K in allg.items():
+        for ms in masses:
+            model = model_at(v, sp, ms, K.shape[1] == 10)
+            for tau in taus:
+                H = accel_response(v, K, tau, ms, omega)
+                curves[(label, ms, tau)] = (np.abs(H[:, 0]), np.abs(H[:, 1]))
+                stable[(label, ms, tau)] = bool(delay_stability(model, K, tau).stable)
+    return SigmaSet(freq_hz=f, labels=tuple(allg), masses=tuple(masses), taus=tuple(taus), curves=curves,
+                    stable=stable)
+
+
+def band_peaks(ss: SigmaSet, label: str, ms: float, taus: Sequence[float]) -> tuple[float, float]:
+    """Largest |H_zc| over 4-8 Hz and largest |H_phi| over 1-2 Hz, worst over ``taus``."""
+    zc, ph = ss.envelope(label, ms, taus)
+    f = ss.freq_hz
+    lo, hi = COMFORT_BANDS_HZ["d2zc"]
+    b1 = (f >= lo) & (f <= hi)
+    lo, hi = COMFORT_BANDS_HZ["d2phi"]
+    b2 = (f >= lo) & (f <= hi)
+    return float(np.max(zc[b1])), float(np.max(ph[b2]))
+
+
+# ------------------------------------------------------------------------------------------- plotting
+def _plt():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _save(fig, path: Path) -> Path:
+    """Write the PNG through a temporary file (deterministic: no software metadata)."""
+    path = Path(path)
+    tmp = path.with_name(f".{path.name}.tmp.png")
+    fig.savefig(tmp, dpi=100, metadata={"Software": None})
+    _plt().close(fig)
+    tmp.replace(path)
+    log.info("wrote %s", path)
+    return path
+
+
+def _shade(ax, which: str) -> None:
+    lo, hi = COMFORT_BANDS_HZ[which]
+    ax.axvspan(lo, hi, color="0.9", zorder=0)
+
+
+def _style(ax, which: str) -> None:
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    ax.grid(True, which="both", lw=0.3)
+    _shade(ax, which)
+    ax.set_xlabel("frequency [Hz]")
+    ax.set_ylabel("$\\sigma_{max}$ $\\ddot z_c/\\dot z_{rf}$ [1/s]" if which == "d2zc"
+                  else "$\\sigma_{max}$ $\\ddot\\varphi/\\dot z_{rf}$ [rad/(m s)]")
+
+
+def _name(label: str) -> str:
+    return "Uncontrolled" if label == "uncontrolled" else f"Controller {label}"
+
+
+def plot_sigma_controllers(path: Path, ss: SigmaSet, nominal_ms: float) -> Path:
+    """Fig. 2: every controller and the uncontrolled car at the nominal mass; top row tau = 0,
+    bottom row the upper envelope (line) and range (band) over the constant delays in ``ss.taus``
+    other than 0."""
+    plt = _plt()
+    dtaus = [t for t in ss.taus if t > 0]
+    fig, ax = plt.subplots(2, 2, figsize=(11, 8), constrained_layout=True)
+    f = ss.freq_hz
+    for label in ss.labels:
+        c = _COLORS.get(label, None)
+        zc, ph = ss.curves[(label, nominal_ms, 0.0)]
+        ok0 = ss.stable[(label, nominal_ms, 0.0)]
+        tag = "" if ok0 else " (UNSTABLE)"
+        ax[0, 0].plot(f, zc, color=c, lw=1.0, ls="-" if ok0 else ":", label=_name(label) + tag)
+        ax[0, 1].plot(f, ph, color=c, lw=1.0, ls="-" if ok0 else ":", label=_name(label) + tag)
+        if dtaus:
+            okd = ss.all_stable(label, nominal_ms, dtaus)
+            tag = "" if okd else " (UNSTABLE in range)"
+            for k in (0, 1):
+                arr = np.array([ss.curves[(label, nominal_ms, t)][k] for t in dtaus])
+                ax[1, k].plot(f, arr.max(axis=0), color=c, lw=1.0, ls="-" if okd else ":",
+                              label=_name(label) + tag)
+                ax[1, k].fill_between(f, arr.min(axis=0), arr.max(axis=0), color=c, alpha=0.2, lw=0)
+    for k, which in enumerate(("d2zc", "d2phi")):
+        _style(ax[0, k], which)
+        _style(ax[1, k], which)
+        ax[0, k].set_title(("(a) body heave" if k == 0 else "(b) pitch") + f" acceleration, τ = 0, "
+                           f"ms = {nominal_ms:g} kg", fontsize=10)
+        if dtaus:
+            ax[1, k].set_title(("(c) body heave" if k == 0 else "(d) pitch") +
+                               f" acceleration, τ = {min(dtaus) * 1e3:g}-{max(dtaus) * 1e3:g} ms "
+                               f"(max of {len(dtaus)}; band: range)", fontsize=10)
+        ax[0, k].legend(fontsize=8, loc="lower left")
+        ax[1, k].legend(fontsize=8, loc="lower left")
+    fig.suptitle("Maximum singular value, front road velocity to body accelerations (true plant: exact "
+                 "wheelbase delay); grey: ISO 2631 sensitive band", fontsize=10)
+    return _save(fig, path)
+
+
+def plot_sigma_mass(path: Path, ss: SigmaSet, label: str) -> Path:
+    """Fig. 3: ``label`` and the uncontrolled car at every mass of ``ss``; top row tau = 0, bottom row
+    the upper envelope over the non-zero delays."""
+    plt = _plt()
+    dtaus = [t for t in ss.taus if t > 0]
+    fig, ax = plt.subplots(2, 2, figsize=(11, 8), constrained_layout=True)
+    f = ss.freq_hz
+    styles = ("--", "-", ":")
+    order = sorted(ss.masses)
+    for lab in ("uncontrolled", label):
+        c = _COLORS.get(lab, None)
+        for i, ms in enumerate(order):
+            ls = styles[i % 3] if len(order) == 3 else "-"
+            name = f"{_name(lab)}, ms = {ms:g} kg"
+            zc, ph = ss.curves[(lab, ms, 0.0)]
+            bad = "" if ss.stable[(lab, ms, 0.0)] else " (UNSTABLE)"
+            ax[0, 0].plot(f, zc, color=c, ls=ls, lw=1.0, label=name + bad)
+            ax[0, 1].plot(f, ph, color=c, ls=ls, lw=1.0, label=name + bad)
+            if dtaus:
+                ezc, eph = ss.envelope(lab, ms, dtaus)
+                bad = "" if ss.all_stable(lab, ms, dtaus) else " (UNSTABLE in range)"
+                ax[1, 0].plot(f, ezc, color=c, ls=ls, lw=1.0, label=name + bad)
+                ax[1, 1].plot(f, eph, color=c, ls=ls, lw=1.0, label=name + bad)
+    for k, which in enumerate(("d2zc", "d2phi")):
+        _style(ax[0, k], which)
+        _style(ax[1, k], which)
+        ax[0, k].set_title(("(a) body heave" if k == 0 else "(b) pitch") + " acceleration, τ = 0", fontsize=10)
+        if dtaus:
+            ax[1, k].set_title(("(c) body heave" if k == 0 else "(d) pitch") +
+                               f" acceleration, max over τ = {min(dtaus) * 1e3:g}-{max(dtaus) * 1e3:g} ms",
+                               fontsize=10)
+        ax[0, k].legend(fontsize=7, loc="lower left")
+        ax[1, k].legend(fontsize=7, loc="lower left")
+    fig.suptitle(f"Maximum singular value with the body mass at -10 %, nominal, +10 %: {_name(label)} and "
+                 "Uncontrolled (true plant)", fontsize=10)
+    return _save(fig, path)
+
+
+def plot_time_comparison(path: Path, runs: Mapping[str, Path], cfg, title: str) -> Path:
+    """Fig. 4-7: time responses of several HIL runs on one road, overlaid (label -> run folder).
+
+    Panels: (a) heave and (b) pitch acceleration, (c, d) front/rear suspension deflection, (e, f)
+    front/rear dynamic tyre-load ratio, (g, h) front/rear applied force.
+    """
+    from hil.plots import load_signals
+
+    plt = _plt()
+    fig, ax = plt.subplots(4, 2, figsize=(12, 11), sharex=True, constrained_layout=True)
+    ft = cfg.vehicle.static_tyre_loads()
+    zmax, umax = cfg.design.zmax, cfg.design.umax
+    for label, run_dir in runs.items():
+        s = load_signals(run_dir)
+        t = s["t"]
+        c = _COLORS.get(label, None)
+        kw = dict(color=c, lw=0.8, label=_name(label))
+        ax[0, 0].plot(t, s["d2zc"], **kw)
+        ax[0, 1].plot(t, s["d2phi"], **kw)
+        ax[1, 0].plot(t, s["defl_f"], **kw)
+        ax[1, 1].plot(t, s["defl_r"], **kw)
+        ax[2, 0].plot(t, (ft[0] - s["tyre_load_f"]) / ft[0], **kw)
+        ax[2, 1].plot(t, (ft[1] - s["tyre_load_r"]) / ft[1], **kw)
+        ax[3, 0].plot(t, s["u_applied_f"], **kw)
+        ax[3, 1].plot(t, s["u_applied_r"], **kw)
+    labels = (("(a) $\\ddot z_c$ [m/s$^2$]", "(b) $\\ddot\\varphi$ [rad/s$^2$]"),
+              ("(c) $z_{sf}-z_{uf}$ [m]", "(d) $z_{sr}-z_{ur}$ [m]"),
+              ("(e) front dynamic tyre-load ratio", "(f) rear dynamic tyre-load ratio"),
+              ("(g) $u_f$ [N]", "(h) $u_r$ [N]"))
+    lims = (None, zmax, 1.0, umax)
+    for i in range(4):
+        for k in range(2):
+            a = ax[i, k]
+            a.set_ylabel(labels[i][k], fontsize=9)
+            a.grid(True, lw=0.3)
+            if lims[i] is not None:
+                a.axhline(lims[i], color="k", ls=":", lw=0.8)
+                a.axhline(-lims[i], color="k", ls=":", lw=0.8)
+    for k in range(2):
+        ax[3, k].set_xlabel("time [s]")
+    ax[0, 0].legend(fontsize=8, loc="upper right")
+    fig.suptitle(title, fontsize=10)
+    return _save(fig, path)

@@ -1,0 +1,363 @@
+"""The firmware node of a HIL run: the ECU side, fed only by CAN frames.
+
+The same node runs in three places:
+
+* in the runner's own thread (lockstep over the in-process virtual bus: :class:`LockstepServer`
+  is stepped by the runner, one sensor frame at a time);
+* in a thread beside the real-time plant loop (real-time mode over the virtual bus:
+  :func:`serve_realtime`);
+* in a **separate process** over SocketCAN (``python -m hil.firmware_node``; the runner starts it
+  for ``--bus socketcan:<if>``), in either mode.
+
+Lockstep: the node waits for the ``PlantSensors`` frame of step ``k`` and ticks at virtual time
+``k Ts``.  Real time: the node is *frame-triggered* (it ticks as soon as a sensor frame arrives, at
+its own wall-clock time) with a watchdog: without a sensor frame for 1.5 Ts it ticks anyway, every Ts,
+so that the firmware's timeout and fail-safe logic runs exactly as on an ECU whose sensor frames stop.
+
+The process protocol: the node opens its bus, prints ``READY`` on stdout, serves ``--steps`` sensor
+frames (or until it sees none for ``--idle`` seconds), then writes its :class:`~firmware_model.loop.LoopStatus`
+as JSON to ``--status`` and exits 0.  SIGTERM / SIGINT stop it cleanly (status written, exit 130).
+
+Examples
+--------
+::
+
+    python -m hil.firmware_node --gain build/pang2019_II/gain.json --bus socketcan:vcan0 \\
+        --mode lockstep --steps 3000 --status /tmp/fw.json
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import signal
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import asdict
+from pathlib import Path
+from typing import Any
+
+import can
+
+from suspension.errors import BusError, BusTimeoutError, SuspensionError
+
+__all__ = ["LockstepServer", "FirmwareProcess", "serve_lockstep", "serve_realtime", "status_dict", "load_firmware", "main",
+           "READY_LINE", "WATCHDOG_FACTOR"]
+
+log = logging.getLogger(__name__)
+
+#: printed on stdout by the node process once its bus is open
+READY_LINE = "READY"
+#: real time: tick without a sensor frame after this many periods of silence (then every period)
+WATCHDOG_FACTOR = 1.5
+
+
+def status_dict(fw: Any) -> dict[str, Any]:
+    """The firmware loop's counters, JSON-ready (``mode`` by name)."""
+    from can_bus.codec import CtrlMode
+
+    st = asdict(fw.status)
+    st["mode"] = CtrlMode(st["mode"]).name
+    return st
+
+
+def load_firmware(gain: str | Path, Ts: float, preview_delay: float, umax: float) -> Any:
+    """A :class:`~firmware_model.loop.FirmwareLoop` for ``gain`` as exported (period ``Ts``, the preview
+    delay of the configuration's nominal speed, force limit ``umax``)."""
+    from codegen.fixedpoint import design_from_artifact
+    from firmware_model.loop import FirmwareLoop
+    from synthesis.artifact import read_gain
+
+    art = read_gain(Path(gain))
+    return FirmwareLoop(design_from_artifact(art, Ts, preview_delay, umax))
+
+
+class LockstepServer:
+    """Lockstep firmware: wait for the sensor frame of step ``k``, tick at ``k Ts``, send.
+
+    Parameters
+    ----------
+    fw : FirmwareLoop
+    bus : can.BusABC
+    timeout_s : float
+        wall-clock wait for a sensor frame before :class:`~suspension.errors.BusTimeoutError`.
+    """
+
+    def __init__(self, fw: Any, bus: can.BusABC, timeout_s: float = 2.0) -> None:
+        self.fw, self.bus, self.timeout_s = fw, bus, timeout_s
+        self.id_sensors = fw.codec.db.get_message_by_name("PlantSensors").frame_id
+
+    def step(self, k: int, t: float) -> None:
+        """Serve step ``k`` (virtual time ``t``).
+
+        Everything up to the sensor frame, which the plant sends last in a step, is this step's
+        input.  The tick's frames are sent ``CtrlStatus`` first, ``ActuatorCmd`` last, so that the
+        plant, too, has all of a tick's frames once it has the one it waits for (no polling for
+        stragglers: each poll is a system call, and system calls are what a SocketCAN round trip
+        inside user-mode Linux costs).  In virtual time the order within a tick changes nothing else.
+        """
+        bus = self.bus
+        ids = self.id_sensors
+        timeout = self.timeout_s
+        frames: list[can.Message] = []
+        while True:
+            msg = bus.recv(timeout=timeout)   # any frame resets the wait: a live but silent plant still times out
+            if msg is None:
+                raise BusTimeoutError(f"step {k}: the firmware got no PlantSensors within {timeout} s")
+            frames.append(msg)
+            if msg.arbitration_id == ids:
+                break
+        out = self.fw.tick(t, frames)
+        for m in reversed(out):
+            bus.send(m)
+
+
+def serve_lockstep(fw: Any, bus: can.BusABC, steps: int, Ts: float, *, timeout_s: float = 2.0,
+                   should_stop: Callable[[], bool] = lambda: False) -> int:
+    """Serve ``steps`` lockstep steps; returns the number served."""
+    srv = LockstepServer(fw, bus, timeout_s)
+    k = 0
+    while k < steps and not should_stop():
+        srv.step(k, k * Ts)
+        k += 1
+    return k
+
+
+def serve_realtime(fw: Any, bus: can.BusABC, *, steps: int | None = None, idle_s: float = 1.0,
+                   should_stop: Callable[[], bool] = lambda: False,
+                   clock: Callable[[], float] = time.perf_counter) -> int:
+    """Frame-triggered real-time firmware with a watchdog tick; returns the number of sensor frames served.
+
+    Parameters
+    ----------
+    fw : FirmwareLoop
+    bus : can.BusABC
+    steps : int, optional
+        stop after this many sensor-triggered ticks.
+    idle_s : float
+        stop after this long without any frame once the first one was seen (the plant has gone).
+    should_stop : callable
+        polled at least every period.
+    clock : callable
+        the node's own clock (s); tick times are ``clock() - clock at start``.
+    """
+    Ts = fw.Ts
+    ids = fw.codec.db.get_message_by_name("PlantSensors").frame_id
+    t0 = clock()
+    frames: list[can.Message] = []
+    served = 0
+    seen = False
+    last_frame = t0
+    watchdog: float | None = None     # next watchdog tick (only once the first sensor frame came)
+    while not should_stop() and (steps is None or served < steps):
+        now = clock()
+        wait = Ts if watchdog is None else max(0.0, watchdog - now)
+        msg = bus.recv(timeout=wait)
+        now = clock()
+        if msg is None:
+            if seen and now - last_frame > idle_s:
+                break
+            if watchdog is not None and now >= watchdog:
+                for m in fw.tick(now - t0, frames):
+                    bus.send(m)
+                frames = []
+                watchdog += Ts
+            continue
+        seen = True
+        last_frame = now
+        frames.append(msg)
+        if msg.arbitration_id != ids:
+            continue
+        while True:
+            more = bus.recv(timeout=0.0)
+            if more is None:
+                break
+            frames.append(more)
+        for m in fw.tick(now - t0, frames):
+            try:
+                bus.send(m)
+            except can.CanError as exc:
+                log.warning("send of 0x%X failed: %s", m.arbitration_id, exc)
+        frames = []
+        served += 1
+        watchdog = now + WATCHDOG_FACTOR * Ts
+    return served
+
+
+# ------------------------------------------------------------------------------------------- process
+class FirmwareProcess:
+    """The firmware node as a separate process (``python -m hil.firmware_node``), for SocketCAN runs.
+
+    Parameters
+    ----------
+    gain : path
+        the controller's gain.json.
+    bus : str
+        the bus specification the node opens (``socketcan:<if>``).
+    mode : {"lockstep", "realtime"}
+    steps : int
+        sensor frames to serve.
+    Ts, preview_delay, umax : float
+        what the firmware was exported for.
+    workdir : path
+        where the node writes its status (``firmware_status.json``) and its stderr.
+    """
+
+    def __init__(self, gain: str | Path, bus: str, mode: str, steps: int, Ts: float, preview_delay: float,
+                 umax: float, workdir: str | Path, lockstep_timeout_s: float = 2.0) -> None:
+        self.workdir = Path(workdir)
+        self.status_path = self.workdir / "firmware_status.json"
+        self.stderr_path = self.workdir / "firmware_stderr.txt"
+        self.argv = [sys.executable, "-m", "hil.firmware_node", "--gain", str(Path(gain).resolve()), "--bus", bus,
+                     "--mode", mode, "--steps", str(int(steps)), "--Ts", repr(float(Ts)),
+                     "--preview-delay", repr(float(preview_delay)), "--umax", repr(float(umax)),
+                     "--timeout", repr(float(lockstep_timeout_s)), "--status", str(self.status_path)]
+        self.proc: subprocess.Popen[str] | None = None
+        self._err: Any = None
+
+    def start(self, timeout_s: float = 60.0) -> None:
+        """Start the node and wait until it has opened its bus (its ``READY`` line)."""
+        import os
+        import select
+
+        root = Path(__file__).resolve().parent.parent
+        env = dict(os.environ)
+        env["PYTHONPATH"] = str(root) + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
+        self._err = open(self.stderr_path, "w", encoding="utf-8")
+        self.proc = subprocess.Popen(self.argv, stdout=subprocess.PIPE, stderr=self._err, stdin=subprocess.DEVNULL,
+                                     text=True, env=env, cwd=root)
+        deadline = time.monotonic() + timeout_s
+        assert self.proc.stdout is not None
+        while True:
+            remaining = deadline - time.monotonic()
+            if remaining <= 0:
+                self.kill()
+                raise BusError(f"firmware node did not open {self.argv[6]} within {timeout_s:g} s")
+            ready, _, _ = select.select([self.proc.stdout], [], [], remaining)
+            if not ready:
+                continue
+            line = self.proc.stdout.readline()
+            if line.strip() == READY_LINE:
+                log.info("firmware node pid %d ready", self.proc.pid)
+                return
+            if line == "":   # exited before READY
+                rc = self.proc.wait()
+                self._close_err()
+                raise BusError(f"firmware node exited with status {rc} before opening the bus: {self._last_error()}")
+
+    def _close_err(self) -> None:
+        if self._err is not None:
+            self._err.close()
+            self._err = None
+
+    def _last_error(self) -> str:
+        try:
+            lines = [ln for ln in self.stderr_path.read_text(encoding="utf-8").splitlines() if ln.strip()]
+        except OSError:
+            return "(no stderr)"
+        return lines[-1] if lines else "(no stderr)"
+
+    def finish(self, timeout_s: float = 10.0) -> dict[str, Any]:
+        """Wait for the node to finish; returns its status (``status``, ``exit``)."""
+        assert self.proc is not None
+        try:
+            rc = self.proc.wait(timeout=timeout_s)
+        except subprocess.TimeoutExpired:
+            self.kill()
+            raise BusError(f"firmware node did not finish within {timeout_s:g} s of the last step") from None
+        finally:
+            self._close_err()
+        try:
+            out = json.loads(self.status_path.read_text(encoding="utf-8"))
+        except (OSError, ValueError):
+            raise BusError(f"firmware node exited with status {rc} and no status: {self._last_error()}") from None
+        if rc not in (0, 130):
+            raise BusError(f"firmware node exited with status {rc}: {self._last_error()}")
+        return out
+
+    def stop(self, timeout_s: float = 5.0) -> dict[str, Any] | None:
+        """Ask the node to stop (SIGTERM) and collect its status if it wrote one."""
+        if self.proc is None:
+            return None
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGTERM)
+            try:
+                self.proc.wait(timeout=timeout_s)
+            except subprocess.TimeoutExpired:
+                self.kill()
+        self._close_err()
+        try:
+            return json.loads(self.status_path.read_text(encoding="utf-8"))
+        except (OSError, ValueError):
+            return None
+
+    def kill(self) -> None:
+        """Kill the node (if running) and reap it."""
+        if self.proc is not None and self.proc.poll() is None:
+            self.proc.kill()
+            self.proc.wait()
+        self._close_err()
+
+
+# ------------------------------------------------------------------------------------------- main
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="python -m hil.firmware_node", description=__doc__.splitlines()[0])
+    p.add_argument("--gain", type=Path, required=True, help="gain.json of the controller")
+    p.add_argument("--Ts", type=float, required=True, help="sample period, s")
+    p.add_argument("--preview-delay", type=float, required=True, help="wheelbase preview delay exported, s")
+    p.add_argument("--umax", type=float, required=True, help="force limit, N")
+    p.add_argument("--bus", required=True, help="socketcan:<if> or virtual:<name>")
+    p.add_argument("--mode", choices=["lockstep", "realtime"], default="lockstep")
+    p.add_argument("--steps", type=int, required=True, help="sensor frames to serve")
+    p.add_argument("--timeout", type=float, default=2.0, help="lockstep: wait for a sensor frame, s")
+    p.add_argument("--idle", type=float, default=1.0, help="real time: stop after this long without frames, s")
+    p.add_argument("--status", type=Path, required=True, help="where to write the final status (JSON)")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of the node process (exit 0 done, 130 stopped by a signal, 1 bus timeout, 2 bad input)."""
+    args = _parser().parse_args(argv)
+    logging.basicConfig(level=logging.WARNING, format="firmware_node: %(levelname)s: %(message)s")
+    if args.steps < 0:
+        print(f"firmware_node: error: --steps {args.steps}: expected >= 0", file=sys.stderr)
+        return 2
+    stop = threading.Event()
+
+    def _on_signal(signum, frame):   # noqa: ARG001 - signal handler signature
+        stop.set()
+
+    signal.signal(signal.SIGTERM, _on_signal)
+    signal.signal(signal.SIGINT, _on_signal)
+    from can_bus.factory import open_bus
+    from hil.outputs import write_json
+    rc = 0
+    fw = None
+    try:
+        fw = load_firmware(args.gain, args.Ts, args.preview_delay, args.umax)
+        with open_bus(args.bus) as bus:
+            print(READY_LINE, flush=True)
+            if args.mode == "lockstep":
+                served = serve_lockstep(fw, bus, args.steps, fw.Ts, timeout_s=args.timeout, should_stop=stop.is_set)
+            else:
+                served = serve_realtime(fw, bus, steps=args.steps, idle_s=args.idle, should_stop=stop.is_set)
+        if stop.is_set():
+            rc = 130
+        log.info("served %d of %d steps", served, args.steps)
+    except BusTimeoutError as exc:
+        print(f"firmware_node: error: {exc}", file=sys.stderr)
+        rc = 1
+    except SuspensionError as exc:
+        print(f"firmware_node: error: {exc}", file=sys.stderr)
+        rc = 2
+    if fw is not None:
+        write_json(args.status, {"status": status_dict(fw), "exit": rc})
+    return rc
+
+
+if __name__ == "__main__":   # pragma: no cover - exercised through the runner's subprocess
+    sys.exit(main())

@@ -1,0 +1,120 @@
+"""``suspension demo``: the main job end to end on the embedded default.
+
+1. synthesise Controllers I, II, III (or reuse ``build/<name>_<C>/gain.json`` when the spec is
+   unchanged) and certify them;
+2. export each to fixed-point C and build it (gcc; arm-none-eabi-gcc for Cortex-M4 when installed);
+3. HIL: Controller I on the bump and on an ISO 8608 class-B road over CAN (``vcan0`` when it is up,
+   otherwise the in-process virtual bus), with plots and a run report;
+4. the comparison report with the paper (``suspension report``);
+
+printing where everything went.
+"""
+
+from __future__ import annotations
+
+import argparse
+import shutil
+import sys
+import time
+from pathlib import Path
+
+from suspension.config import DEFAULT_CONFIG
+
+__all__ = ["register", "run"]
+
+DEMO_CONTROLLERS = ("I", "II", "III")
+
+
+def register(sub) -> None:
+    p = sub.add_parser("demo", help="synthesise, export, build, HIL (bump + random road) and report, end to end",
+                       description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--config", type=Path, default=DEFAULT_CONFIG, help="configuration TOML (default: %(default)s)")
+    p.add_argument("--build-dir", type=Path, default=Path("build"), help="gains and C (default: %(default)s)")
+    p.add_argument("--runs-dir", type=Path, default=Path("runs"), help="HIL runs (default: %(default)s)")
+    p.add_argument("--reports-dir", type=Path, default=Path("reports"), help="reports (default: %(default)s)")
+    p.add_argument("--bus", default="auto",
+                   help="auto (vcan0 when up, else the virtual bus) | virtual | socketcan:<if> (default: %(default)s)")
+    p.add_argument("--random-duration", type=float, default=10.0, help="random-road runs, s (default: %(default)s)")
+    p.add_argument("--bump-duration", type=float, default=3.0, help="bump runs, s (default: %(default)s)")
+    p.add_argument("--no-arm", action="store_true", help="skip the Cortex-M4 build")
+    p.set_defaults(func=run)
+
+
+def _step(title: str) -> float:
+    print(f"\n== {title}", flush=True)
+    return time.perf_counter()
+
+
+def run(args: argparse.Namespace) -> int:
+    from can_bus.factory import interface_up, resolve_spec
+    from hil.plots import plot_run
+    from hil.report import make_report, write_run_report
+    from hil.runner import Scenario, _bus_specs, parse_delay, run_scenario
+    from suspension.commands.export import export
+    from suspension.config import load_config
+    from suspension.errors import BusError, ToolchainError
+    from synthesis.pipeline import synthesize
+
+    t_all = time.perf_counter()
+    cfg = load_config(args.config)
+    bus_name = "virtual"
+    if args.bus == "auto":
+        spec = resolve_spec(None)   # vcan0 when it is up (or python-can's configuration), else virtual
+        if spec.interface != "virtual":
+            bus_name = f"{spec.interface}:{spec.channel}"
+    elif args.bus != "virtual":
+        bus_name = _bus_specs(args.bus)[0]   # validated now: a bad bus is refused before anything is written
+        if bus_name.startswith("socketcan:") and not interface_up(bus_name.split(":", 1)[1]):
+            raise BusError(f"bus {args.bus!r}: interface {bus_name.split(':', 1)[1]} is absent or down "
+                           "(scripts/vcan-up, or run inside scripts/uml-run --fd)")
+
+    t0 = _step("1/4 synthesis (reused when the spec is unchanged)")
+    gains = {}
+    for c in DEMO_CONTROLLERS:
+        art, path, reused = synthesize(cfg, c, args.build_dir)
+        gains[c] = path
+        cert = art.certificate
+        print(f"Controller {c}: certified gamma {art.gamma:.4f}, achieved worst {cert['worst_norm']:.4f} "
+              f"(uncontrolled {cert['uncontrolled_norm']:.4f}); {'reused' if reused else 'wrote'} {path}")
+    print(f"({time.perf_counter() - t0:.1f} s)")
+
+    t0 = _step("2/4 export to fixed-point C and build")
+    from codegen.build import ARM_CC
+
+    arm = not args.no_arm and shutil.which(ARM_CC) is not None
+    if not args.no_arm and not arm:
+        print(f"{ARM_CC} not found: skipping the Cortex-M4 build (install gcc-arm-none-eabi, or .ci/install-cross)")
+    for c in DEMO_CONTROLLERS:
+        try:
+            c_dir, files, d, rep, host, arm_build = export(gains[c], args.config, arm=arm)
+        except ToolchainError as exc:
+            print(f"Controller {c}: C not built: {exc}")
+            continue
+        fig = f"; Cortex-M4 flash {arm_build.flash} B, RAM {arm_build.ram} B" if arm_build is not None else ""
+        print(f"Controller {c}: {len(files)} files in {c_dir}/, host library {host.shared_library}{fig}")
+    print(f"({time.perf_counter() - t0:.1f} s)")
+
+    t0 = _step(f"3/4 HIL over CAN ({bus_name}): Controller I, bump and ISO 8608 class-B road, tau(t)")
+    for road, dur in (("bump", args.bump_duration), ("random", args.random_duration)):
+        sc = Scenario(controller=gains["I"], road=road, duration=dur, delay=parse_delay("sine"), label="I")
+        res = run_scenario(sc, config=cfg, bus=bus_name, runs_dir=args.runs_dir)
+        if res.partial:
+            print(f"interrupted: partial run kept in {res.run_dir}/")
+            return 130
+        plot_run(res.run_dir, cfg)
+        write_run_report(res.run_dir)
+        r, tm = res.metrics["ride"], res.metrics["timing"]
+        print(f"{sc.name}: RMS d2zc {r['rms_d2zc']:.4f} m/s^2, RMS d2phi {r['rms_d2phi']:.4f} rad/s^2, "
+              f"{tm['real_time_factor']:.1f}x real time; {res.run_dir}/ (signals.csv, can.asc, metrics.json, "
+              f"response.png, report.md)")
+    print(f"({time.perf_counter() - t0:.1f} s)")
+
+    t0 = _step("4/4 comparison report (paper Tables 2-3, requirements, certificates, Fig. 2-3)")
+    out = args.reports_dir / cfg.name
+    report = make_report(cfg, build_dir=args.build_dir, runs_dir=args.runs_dir, out_dir=out, bus=bus_name,
+                         bump_duration=args.bump_duration, random_duration=args.random_duration)
+    print(f"report: {report}")
+    print(f"({time.perf_counter() - t0:.1f} s)")
+    print(f"\ndemo complete in {time.perf_counter() - t_all:.1f} s: gains and C in {args.build_dir}/, HIL runs in "
+          f"{args.runs_dir}/, report {report}", file=sys.stdout)
+    return 0

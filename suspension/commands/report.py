@@ -1,0 +1,52 @@
+"""``suspension report``: the comparison with the seed paper (HIL runs of Uncontrolled, I, II, III under the
+bump and the random road, tau = 0 and tau(t); Tables 2-3 with the paper's numbers; requirements;
+certificates; the paper's printed gains; Fig. 2-7-like figures) into reports/<config name>/."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+from suspension.config import DEFAULT_CONFIG
+
+__all__ = ["register", "run"]
+
+
+def register(sub) -> None:
+    p = sub.add_parser("report", help="comparison with the seed paper: HIL matrix, Tables 2-3, requirements, "
+                                      "certificates, printed gains, figures", description=__doc__)
+    p.add_argument("--config", type=Path, default=DEFAULT_CONFIG, help="configuration TOML (default: %(default)s)")
+    p.add_argument("--build-dir", type=Path, default=Path("build"),
+                   help="where synth wrote <name>_<C>/gain.json (default: %(default)s)")
+    p.add_argument("--runs-dir", type=Path, default=Path("runs"), help="parent of the HIL run folders (default: %(default)s)")
+    p.add_argument("--out", type=Path, help="report folder (default: reports/<config name>)")
+    p.add_argument("--bus", default="virtual", help="virtual | virtual:<name> | socketcan:vcan0 (default: virtual)")
+    p.add_argument("--bump-duration", type=float, default=3.0, help="simulated time of the bump runs, s (default: %(default)s)")
+    p.add_argument("--random-duration", type=float, default=10.0,
+                   help="simulated time of the random-road runs, s (default: %(default)s)")
+    p.add_argument("--controllers", nargs="+", default=["I", "II", "III"], choices=["I", "II", "III"],
+                   help="controllers to compare (default: I II III)")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from hil.report import make_report
+    from suspension.config import load_config
+
+    cfg = load_config(args.config)
+    def progress(i: int, n: int, what: str) -> None:
+        print(f"report: [{i:>2}/{n}] {what}", file=sys.stderr, flush=True)
+
+    t0 = time.perf_counter()
+    path = make_report(cfg, build_dir=args.build_dir, runs_dir=args.runs_dir, out_dir=args.out, bus=args.bus,
+                       bump_duration=args.bump_duration, random_duration=args.random_duration,
+                       controllers=args.controllers, on_progress=progress)
+    wall = time.perf_counter() - t0
+    print(f"report written in {wall:.0f} s: {path}")
+    for f in sorted(path.parent.iterdir()):
+        if f != path:
+            print(f"  {f}")
+    print(f"  HIL runs (each with its report.md) in {args.runs_dir}/")
+    return 0

@@ -1,0 +1,63 @@
+"""HIL over real SocketCAN: the plant here, the firmware in a separate process, frames over vcan0.
+
+These need a ``vcan0`` (CAN FD, mtu 72); the host kernels of the dev machines and CI have none, so
+``tests/test_hil_modes.py`` runs this file inside user-mode Linux::
+
+    scripts/uml-run --fd -- python -m pytest -m socketcan tests/test_hil_vcan.py
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from hil.runner import Scenario, parse_delay, run_scenario
+
+IFACE = "vcan0"
+SYS_NET = Path("/sys/class/net") / IFACE
+DATA = Path(__file__).parent / "data"
+GAIN_I = DATA / "gain_pang2019_I.json"
+
+
+def _reason() -> str:
+    if not SYS_NET.exists():
+        return f"{IFACE} not present: run through scripts/uml-run --fd (tests/test_hil_modes.py does)"
+    if int((SYS_NET / "mtu").read_text()) != 72:
+        return f"{IFACE} mtu is not 72 (CAN FD): scripts/uml-run --fd"
+    return ""
+
+
+pytestmark = [pytest.mark.socketcan, pytest.mark.skipif(bool(_reason()), reason=_reason() or "n/a")]
+
+
+@pytest.mark.parametrize("delay", ["sine", "random:5:10", "constant:2.5", "zero"])
+def test_lockstep_over_vcan0_with_a_firmware_process_equals_the_in_process_run(cfg, tmp_path, delay):
+    """Same scenario, virtual bus in one process vs vcan0 with the firmware as its own process,
+    pipelined by the least delay (depth 4, 4, 2, 0 steps): lockstep is deterministic, so the signals
+    and the frames must be identical."""
+    sc = Scenario(controller=GAIN_I, road="random", duration=0.4, delay=parse_delay(delay, seed=7), label="I")
+    a = run_scenario(sc, config=cfg, bus="virtual", runs_dir=tmp_path / "virtual")
+    b = run_scenario(sc, config=cfg, bus=f"socketcan:{IFACE}", runs_dir=tmp_path / "vcan")
+    assert b.metrics["timing"]["firmware"] == "process" and b.metrics["bus"] == "socketcan"
+    assert a.steps == b.steps == 400 and not b.partial
+    assert a.files["signals"].read_bytes() == b.files["signals"].read_bytes()
+    fw = b.metrics["e2e"]["firmware"]
+    assert fw["mode"] == "ACTIVE" and fw["ticks"] == 400 and fw["crc_errors"] == 0 and fw["timeouts"] == 0
+    assert b.metrics["e2e"] == a.metrics["e2e"]
+    assert b.metrics["can_frames"] == a.metrics["can_frames"] == 2 * 400 + 2 * 40
+    assert sorted(p.name for p in b.run_dir.iterdir()) == ["can.asc", "metrics.json", "signals.csv"]
+    la = [ln for ln in a.files["can_log"].read_text().splitlines() if not ln.startswith("date")]
+    lb = [ln for ln in b.files["can_log"].read_text().splitlines() if not ln.startswith("date")]
+    assert la == lb      # same frames, same order, same (virtual) timestamps
+
+
+def test_realtime_over_vcan0_records_timing(cfg, tmp_path):
+    sc = Scenario(controller=GAIN_I, road="bump", duration=0.5, label="I")
+    r = run_scenario(sc, config=cfg, bus=f"socketcan:{IFACE}", runs_dir=tmp_path, mode="realtime")
+    tm = json.loads(r.files["metrics"].read_text())["timing"]
+    assert r.steps == 500 and tm["mode"] == "realtime" and tm["firmware"] == "process"
+    assert 0 <= tm["deadline_misses"] <= 500 and tm["cycle_jitter_us"]["p99"] >= tm["cycle_jitter_us"]["p50"]
+    assert r.metrics["e2e"]["firmware"]["crc_errors"] == 0
+    assert r.metrics["e2e"]["firmware"]["ticks"] >= 450      # frame-triggered (plus watchdog ticks)
