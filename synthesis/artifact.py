@@ -9,7 +9,7 @@ import math
 import os
 import platform
 import tempfile
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -56,6 +56,10 @@ class GainArtifact:
     certificate: dict
     spec: dict
     versions: dict
+    #: design method ("paper" for Theorem 2 / the BRL; files written before methods existed read as "paper")
+    method: str = "paper"
+    #: method-specific record (gamma of the criterion, H2 bound, what each bound covers)
+    design_extra: dict = field(default_factory=dict)
 
     def to_json(self) -> dict[str, Any]:
         d = asdict(self)
@@ -126,4 +130,19 @@ def read_gain(path: str | Path) -> GainArtifact:
         masses_kg=tuple(_req(d, "masses_kg", list, path)), w_l2_bound=d.get("w_l2_bound"),
         solver=_req(d, "solver", dict, path), lmi_margins=_req(d, "lmi_margins", dict, path),
         certificate=_req(d, "certificate", dict, path), spec=_req(d, "spec", dict, path),
-        versions=_req(d, "versions", dict, path))
+        versions=_req(d, "versions", dict, path), method=_opt_str(d, "method", "paper", path),
+        design_extra=_opt_dict(d, "design_extra", path))
+
+
+def _opt_str(d: dict, key: str, default: str, path: Path) -> str:
+    v = d.get(key, default)
+    if not isinstance(v, str):
+        raise ArtifactError(f"{path}: {key} = {v!r}: expected str")
+    return v
+
+
+def _opt_dict(d: dict, key: str, path: Path) -> dict:
+    v = d.get(key, {})
+    if not isinstance(v, dict):
+        raise ArtifactError(f"{path}: {key} = {v!r}: expected dict")
+    return v

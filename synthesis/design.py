@@ -83,6 +83,10 @@ class GainDesign:
     w_l2_bound: float | None
     solve: SolveInfo
     lmi_margins: dict[str, float]
+    #: design method (:data:`synthesis.robust.METHODS`); ``"paper"`` for Theorem 2 / the BRL
+    method: str = "paper"
+    #: method-specific record (e.g. the H2 bound of the comfort design)
+    extra: dict = field(default_factory=dict)
 
     @property
     def verified(self) -> bool:

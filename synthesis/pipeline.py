@@ -16,9 +16,15 @@ __all__ = ["gain_path", "synthesize", "certificate_summary", "certify_artifact"]
 log = logging.getLogger(__name__)
 
 
-def gain_path(build_dir: Path, config_name: str, controller: str) -> Path:
-    """``<build_dir>/<config name>_<controller>/gain.json``."""
-    return Path(build_dir) / f"{config_name}_{controller}" / "gain.json"
+def artifact_name(config_name: str, controller: str, method: str = "paper") -> str:
+    """``<config name>_<controller>`` for the paper's method, ``<config name>_<controller>-<method>`` otherwise
+    (so that e.g. ``build/pang2019_I-comfort`` never clobbers the reproduction ``build/pang2019_I``)."""
+    return f"{config_name}_{controller}" + ("" if method == "paper" else f"-{method}")
+
+
+def gain_path(build_dir: Path, config_name: str, controller: str, method: str = "paper") -> Path:
+    """``<build_dir>/<artifact_name(...)>/gain.json``."""
+    return Path(build_dir) / artifact_name(config_name, controller, method) / "gain.json"
 
 
 def certificate_summary(r: CertificateResult) -> dict:
@@ -37,14 +43,55 @@ def certify_artifact(cfg, art: GainArtifact) -> CertificateResult:
                    preview=art.preview, delay_free=(art.controller == "III"))
 
 
+def _extra(d, method: str) -> dict:
+    if method == "paper":
+        return {}
+    out = dict(d.extra)
+    if method in ("comfort", "hinf"):
+        out["covers"] = {
+            "gamma": "LMI (synthesis/analysis.py, K fixed, Wirtinger + reciprocally convex): every time-varying "
+                     "tau(t) in [tau_min, tau_max] (no rate bound), every mass of the polytope",
+            "constraint_rows": "not an LMI: bump peaks (|u_i| <= bump_margin*umax, deflection, tyre load) checked "
+                               "by FFT with exact delays at constant tau in {tau_min, tau_max} x 3 masses",
+            "comfort": "stationary RMS on ISO 8608 class B at the spec speed, exact delays, constant-delay x mass "
+                       "grid (synthesis/tune.py); a prediction, measured in HIL",
+            "certificate": "frequency sweep, exact e^{-j w tau}, constant delays x masses (necessary condition only)",
+        }
+        return out
+    out["covers"] = {
+        "gamma": "LMI: every time-varying tau(t) in [tau_min, tau_max] (no rate bound), every mass of the polytope",
+        "constraint_rows": "LMI: |deflection|/zmax, tyre-load ratio <= 1 for ||w||_2 <= design.w_l2_bound; "
+                           "|u_i| <= umax for ||w||_2 <= u_w_l2_bound",
+        "certificate": "frequency sweep, exact e^{-j w tau}, constant delays x masses (necessary condition only)",
+        "h2_bound": "guaranteed-cost bound of the H2 functional (see synthesis/wirtinger.py caveat); "
+                    "constant delays checked by synthesis.comfort.h2_norm",
+    }
+    return out
+
+
 def synthesize(cfg, controller: str, build_dir: Path = Path("build"), *, force: bool = False,
-               solver: str = "SUSPENSION_IPM", form: str = "reduced", verbose: bool = False) -> tuple[GainArtifact, Path, bool]:
+               solver: str | None = None, form: str = "reduced", verbose: bool = False,
+               method: str = "paper") -> tuple[GainArtifact, Path, bool]:
     """Design, certify and write the gain; returns ``(artifact, path, reused)``.
 
-    An existing ``gain.json`` with the same spec hash, controller, solver and formulation is reused
-    unless ``force``.  Nothing is written when the design is infeasible or its certificate fails.
+    ``method``: ``"paper"`` (Theorem 2 / the BRL, default solver SUSPENSION_IPM) or ``"rcc"`` /
+    ``"comfort"`` (:mod:`synthesis.robust`, default solver CLARABEL), written to
+    ``build/<name>_<controller>-<method>/``.  An existing ``gain.json`` with the same spec hash,
+    controller, method, solver and formulation is reused unless ``force``.  Nothing is written when the
+    design is infeasible or its certificate fails.
     """
-    path = gain_path(build_dir, cfg.name, controller)
+    from synthesis.robust import METHODS, design_method
+
+    if method not in METHODS:
+        raise ValueError(f"method = {method!r}: expected one of {', '.join(METHODS)}")
+    if solver is None:
+        if method in ("comfort", "hinf"):
+            from synthesis.robust import _analysis_solver
+
+            solver = _analysis_solver(None)
+        else:
+            solver = "SUSPENSION_IPM" if method == "paper" else "CLARABEL"
+    path = gain_path(build_dir, cfg.name, controller, method)
     spec_hash = cfg.spec_hash()
     if path.exists() and not force:
         try:
@@ -52,23 +99,30 @@ def synthesize(cfg, controller: str, build_dir: Path = Path("build"), *, force: 
         except ArtifactError as exc:
             log.warning("ignoring unreadable %s: %s", path, exc)
         else:
-            if (old.spec_hash == spec_hash and old.controller == controller
-                    and old.solver.get("solver") == solver and old.solver.get("formulation") == form
+            same_form = old.solver.get("formulation") == form if method == "paper" else True
+            if (old.spec_hash == spec_hash and old.controller == controller and old.method == method
+                    and old.solver.get("solver") == solver and same_form
                     and old.certificate.get("passed")):
                 log.info("reusing %s (spec unchanged: %s)", path, spec_hash[:12])
                 return old, path, True
             log.info("spec or settings changed: solving again")
-    d = design(cfg.vehicle, cfg.design, controller, solver=solver, form=form, verbose=verbose)
+    if method == "paper":
+        d = design(cfg.vehicle, cfg.design, controller, solver=solver, form=form, verbose=verbose)
+        label = CONTROLLERS[controller]["label"]
+    else:
+        d = design_method(cfg.vehicle, cfg.design, controller, method, solver=solver, verbose=verbose)
+        label = f"{CONTROLLERS[controller]['label'].split(' (')[0]} ({METHODS[method]})"
     cert = certify(cfg.vehicle, cfg.design, d.K, d.gamma, controller=controller, preview=d.preview,
                    delay_free=(controller == "III"))
     if not cert.passed:
         raise CertificateError(cert.failure())
     art = GainArtifact(
-        name=f"{cfg.name}_{controller}", controller=controller, label=CONTROLLERS[controller]["label"],
+        name=artifact_name(cfg.name, controller, method), controller=controller, label=label,
         spec_hash=spec_hash, K=d.K, state_names=tuple(d.state_names), state_units=tuple(d.state_units),
         input_names=("uf [N]", "ur [N]"), gamma=d.gamma, preview=d.preview,
         tau_certified_s=tuple(d.delay_certified), masses_kg=tuple(d.masses), w_l2_bound=d.w_l2_bound,
         solver=asdict(d.solve), lmi_margins=d.lmi_margins, certificate=certificate_summary(cert),
-        spec={"vehicle": asdict(cfg.vehicle), "design": asdict(cfg.design)}, versions=package_versions())
+        spec={"vehicle": asdict(cfg.vehicle), "design": asdict(cfg.design)}, versions=package_versions(),
+        method=method, design_extra=_extra(d, method))
     write_gain(path, art)
     return art, path, False

@@ -1,0 +1,173 @@
+"""Ride comfort in the frequency domain: RMS on an ISO 8608 road and the H2 norm, with exact delays.
+
+Two independent checks that use neither the LMIs nor a Pade approximant of the *actuator* delay:
+
+* :func:`predicted_ride` - the RMS of body heave / pitch acceleration (optionally ISO 2631 Wk / We
+  weighted), suspension deflection, tyre load and actuator force that a gain ``K`` produces on an
+  ISO 8608 random road, for a **constant** actuator delay ``tau`` and body mass ``ms``.  The rear
+  wheel sees the front road **exactly** delayed by the wheelbase time ``d`` (``e^{-j omega d}``), as in
+  the HIL plant emulator; the controller's preview filter (the Pade model ``eta``) is driven by the
+  front road velocity, as on the ECU.  So this is the stationary RMS the HIL run estimates from a
+  finite record (up to the 1 ms sample-and-hold, which ``extra_delay`` can add as ``Ts/2``).
+* :func:`h2_norm` - the H2 norm from the design model's input ``w`` to ``z1`` (the quantity the mixed
+  design bounds), ``||H||_2^2 = (1/pi) int_0^inf ||H(j omega)||_F^2 d omega`` with the exact
+  ``e^{-j omega tau}``.  Meaningful only for a stable loop (see :func:`synthesis.certificate.delay_stability`).
+
+Road model (see :mod:`vehicle.road`): the one-sided PSD of the front road **velocity** at temporal
+frequency ``f`` is ``(2 pi f)^2 G0 n0^2 v / (f^2 + (n00 v)^2)``, i.e. white at
+``(2 pi n0)^2 G0 v`` above ``f0 = n00 v`` (0.14 Hz at 45 km/h).  The design's H2 objective takes ``w``
+white; that is this road to within the sub-0.14 Hz roll-off.
+
+Examples
+--------
+>>> from suspension.config import load_config
+>>> cfg = load_config()
+>>> r = predicted_ride(cfg.vehicle, cfg.design, None, 0.0, cfg.vehicle.ms)   # uncontrolled
+>>> 0.2 < r.rms["d2zc"] < 0.5
+True
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass, field
+from typing import Sequence
+
+import numpy as np
+
+from synthesis.polytope import model_at
+from synthesis.spec import DesignSpec
+from vehicle.halfcar import PreviewModel, half_car, pade_filter
+from vehicle.params import VehicleParams
+from vehicle.road import N0, N00_DEFAULT, iso8608_g0
+
+__all__ = ["RIDE_KEYS", "RideResponse", "road_velocity_psd", "ride_frequency_response", "predicted_ride",
+           "h2_norm", "ride_grid"]
+
+log = logging.getLogger(__name__)
+
+#: outputs of :func:`ride_frequency_response`, in order
+RIDE_KEYS = ("d2zc", "d2phi", "defl_f", "defl_r", "tyre_f", "tyre_r", "u_f", "u_r")
+
+
+def ride_grid(f_min: float = 0.01, f_max: float = 500.0, n: int = 6000) -> np.ndarray:
+    """The default frequency grid (Hz) for the RMS integrals (log-spaced)."""
+    return np.logspace(math.log10(f_min), math.log10(f_max), n)
+
+
+def road_velocity_psd(f: np.ndarray, road_class: str = "B", speed: float = 12.5,
+                      n00: float = N00_DEFAULT) -> np.ndarray:
+    """One-sided PSD of the front road vertical velocity (m^2/s^2 per Hz) at ``f`` Hz (module notes)."""
+    f = np.asarray(f, dtype=float)
+    g0 = iso8608_g0(road_class)
+    return (2 * math.pi * f) ** 2 * g0 * N0**2 * speed / (f**2 + (n00 * speed) ** 2)
+
+
+def ride_frequency_response(vehicle: VehicleParams, spec: DesignSpec, K: np.ndarray | None, tau: float,
+                            ms: float, f: np.ndarray, *, preview: bool | None = None,
+                            speed: float | None = None) -> np.ndarray:
+    """Response of :data:`RIDE_KEYS` to the front road velocity, exact wheelbase and actuator delays.
+
+    Returns an array of shape ``(len(f), 8)``: body heave / pitch acceleration (SI, unweighted),
+    deflections (m), tyre-load ratios ``kt (zu - zr)/Ft`` and forces (N), per unit front road velocity.
+    ``K`` of 10 columns acts on ``[x, eta]`` (the ECU's Pade filter driven by the front road velocity),
+    8 columns on ``x``; ``None`` is the passive car.
+    """
+    v = vehicle.speed if speed is None else speed
+    d = vehicle.wheelbase / v
+    car = half_car(vehicle, ms, q1=1.0, q2=1.0, zmax=1.0, umax=1.0, static_mass=vehicle.ms)
+    s = 2j * math.pi * np.asarray(f, dtype=float)
+    N = len(s)
+    n = 8
+    rear = np.exp(-s * d)
+    r = np.stack([np.ones(N, complex), rear], axis=-1)            # (N, 2) [dzrf, dzrr] per unit dzrf
+    bw = (car.B1[None] @ r[..., None])[..., 0]                    # (N, 8)
+    R = s[:, None, None] * np.eye(n) - car.A[None]
+    if K is None or not np.any(K):
+        X = np.linalg.solve(R, bw[..., None])[..., 0]
+        U = np.zeros((N, 2), complex)
+    else:
+        K = np.asarray(K, dtype=float)
+        pv = K.shape[1] == 10 if preview is None else preview
+        Kx = K[:, :8]
+        e = np.exp(-s * tau)[:, None, None]
+        if pv:
+            Ae, Be, _, _ = pade_filter(vehicle.preview_delay)       # the ECU's filter (nominal speed)
+            eta = np.linalg.solve(s[:, None, None] * np.eye(2) - Ae[None], np.broadcast_to(Be, (N, 2, 1)))
+            ue = (K[:, 8:][None] @ eta)[..., 0]                     # (N, 2) feed-forward part
+        else:
+            ue = np.zeros((N, 2), complex)
+        M = R - e * (car.B2 @ Kx)[None]
+        rhs = bw + (e * car.B2[None] @ ue[..., None])[..., 0]
+        X = np.linalg.solve(M, rhs[..., None])[..., 0]
+        U = (e[..., 0] * ((Kx[None] @ X[..., None])[..., 0] + ue))
+    acc = (car.Cacc[None] @ X[..., None])[..., 0] + (car.Dacc[None] @ U[..., None])[..., 0]
+    Ft = vehicle.static_tyre_loads(vehicle.ms)
+    tyre = np.stack([vehicle.ktf / Ft[0] * X[:, 4], vehicle.ktr / Ft[1] * X[:, 5]], axis=-1)
+    return np.column_stack([acc, X[:, 0:2], tyre, U])
+
+
+@dataclass(frozen=True)
+class RideResponse:
+    """Stationary RMS values predicted by :func:`predicted_ride` (keys :data:`RIDE_KEYS`)."""
+
+    tau: float
+    ms: float
+    road_class: str
+    speed: float
+    rms: dict = field(default_factory=dict)
+    weighted: dict = field(default_factory=dict)
+
+
+def predicted_ride(vehicle: VehicleParams, spec: DesignSpec, K: np.ndarray | None, tau: float, ms: float, *,
+                   road_class: str = "B", speed: float | None = None, extra_delay: float = 0.0,
+                   f: np.ndarray | None = None) -> RideResponse:
+    """Stationary RMS on an ISO 8608 road for the delayed loop (module notes).
+
+    ``weighted`` holds the ISO 2631-1 Wk-weighted heave and We-weighted pitch RMS.
+    """
+    from vehicle.metrics import WE, WK
+
+    v = vehicle.speed if speed is None else speed
+    ff = ride_grid() if f is None else np.asarray(f, dtype=float)
+    H = ride_frequency_response(vehicle, spec, K, tau + extra_delay, ms, ff, speed=v)
+    S = road_velocity_psd(ff, road_class, v)
+    P = np.abs(H) ** 2 * S[:, None]
+    ms2 = np.trapezoid(P, ff, axis=0)
+    rms = {k: float(math.sqrt(x)) for k, x in zip(RIDE_KEYS, ms2)}
+    wk = np.abs(WK.response(ff)) ** 2
+    we = np.abs(WE.response(ff)) ** 2
+    weighted = {"d2zc_Wk": float(math.sqrt(np.trapezoid(P[:, 0] * wk, ff))),
+                "d2phi_We": float(math.sqrt(np.trapezoid(P[:, 1] * we, ff)))}
+    return RideResponse(tau=float(tau), ms=float(ms), road_class=road_class, speed=float(v), rms=rms,
+                        weighted=weighted)
+
+
+def h2_norm(model: PreviewModel, K: np.ndarray, tau: float, *, omega_max: float = 1e5,
+            n: int = 20000) -> float:
+    """H2 norm from ``w`` to ``z1`` of the delayed design model (exact ``e^{-j omega tau}``).
+
+    ``||H||_2^2 = (1/pi) int_0^inf ||H(j omega)||_F^2 d omega`` on a log grid up to ``omega_max``, plus the
+    analytic ``1/omega^2`` tail.  The loop must be stable for this to be a norm.
+    """
+    from synthesis.certificate import _closed_loop
+
+    w = np.logspace(-3, math.log10(omega_max), n)
+    H = _closed_loop(model, np.asarray(K, float), np.array([float(tau)]), w)[0]
+    F2 = np.sum(np.abs(H) ** 2, axis=(-2, -1))
+    total = np.trapezoid(F2, w) + F2[-1] * w[-1]          # tail ~ c/omega^2: int = c/omega_max
+    return float(math.sqrt(total / math.pi))
+
+
+def worst_h2(vehicle: VehicleParams, spec: DesignSpec, K: np.ndarray, taus: Sequence[float],
+             masses: Sequence[float], preview: bool = True) -> tuple[float, float, float]:
+    """Largest :func:`h2_norm` over a grid of constant delays and masses: ``(norm, tau, ms)``."""
+    best = (-1.0, math.nan, math.nan)
+    for m in masses:
+        model = model_at(vehicle, spec, m, preview)
+        for t in taus:
+            h = h2_norm(model, K, t)
+            if h > best[0]:
+                best = (h, float(t), float(m))
+    return best
