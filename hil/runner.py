@@ -17,6 +17,11 @@ signals, metrics and CAN frames.  The two nodes are run alternately in one threa
 lockstep schedule); neither reads the other's objects.  An *uncontrolled* run has no firmware node
 (zero force) and is the reference for comparisons.
 
+With ``faults`` (a :class:`hil.faults.FaultPlan`; lockstep, in-process firmware) the plant node's
+transmitted frames pass through a :class:`hil.faults.FaultInjector` (lost, corrupted, repeated,
+out-of-range sensor frames; firmware restarts); a step whose sensor frame was lost is still ticked
+by the firmware, on what did arrive, and ``metrics.json`` records ``faults_injected``.
+
 Examples
 --------
 >>> sc = Scenario(controller="uncontrolled", road="bump", duration=0.05)   # doctest: +SKIP
@@ -49,7 +54,8 @@ import numpy as np
 from can_bus.codec import Codec, CtrlMode, PlantSensors, PlantStatus
 from can_bus.e2e import E2EMonitor
 from can_bus.factory import open_bus, resolve_spec
-from hil.firmware_node import LockstepServer
+from hil.faults import FaultInjector, FaultPlan
+from hil.firmware_node import LockstepServer, status_dict
 from hil.outputs import CAN_LOG_FILE, METRICS_FILE, SIGNALS_FILE, CanLog, make_run_dir, write_json, write_signals_csv
 from hil.plant import DelaySchedule, PlantEmulator
 from suspension.errors import BusTimeoutError, ConfigError
@@ -238,8 +244,11 @@ class _PlantNode:
     """The plant side: its emulator, its codec, its bus endpoint; nothing else."""
 
     def __init__(self, plant: PlantEmulator, bus: can.BusABC, codec: Codec, canlog: CanLog | None,
-                 controlled: bool) -> None:
+                 controlled: bool, injector: FaultInjector | None = None) -> None:
         self.plant, self.bus, self.codec, self.canlog = plant, bus, codec, canlog
+        self.injector = injector
+        #: False when the fault injector withheld the sensor frame of the last emitted step
+        self.sensor_sent = True
         self.controlled = controlled
         db = codec.db
         self.id_cmd = db.get_message_by_name("ActuatorCmd").frame_id
@@ -257,7 +266,8 @@ class _PlantNode:
         """Send the frames of step ``k`` stamped ``t``: ``PlantStatus`` (every 10th step) first, then
         ``PlantSensors`` -- the sensor frame is the last of the step, so a node that has it has all.
         With ``defer_log`` the frames are logged by :meth:`log_deferred` (pipelined lockstep: the log
-        keeps the order of steps)."""
+        keeps the order of steps).  With a fault injector, what is sent and logged is what it lets
+        through (:attr:`sensor_sent` tells whether the sensor frame is among it)."""
         s = self.plant.sample()
         msgs = []
         if k % PLANT_STATUS_PERIOD == 0:
@@ -266,6 +276,9 @@ class _PlantNode:
         msgs.append(self.codec.encode(PlantSensors.from_states(s.x, s.road_vel_front, k)))
         for m in msgs:
             m.timestamp = t
+        if self.injector is not None:
+            msgs, self.sensor_sent = self.injector.apply(k, msgs)
+        for m in msgs:
             self.bus.send(m)
         if self.canlog is not None:
             if defer_log:
@@ -361,6 +374,27 @@ class _FirmwareNode(LockstepServer):
     def __init__(self, fw: Any, bus: can.BusABC, codec: Codec) -> None:
         super().__init__(fw, bus, LOCKSTEP_TIMEOUT_S)
 
+    def step_without_sensors(self, k: int, t: float) -> None:
+        """Serve step ``k`` whose sensor frame was lost (fault injection): tick on whatever did arrive
+        (the in-process virtual bus delivers at send time, so nothing is still on its way) and send,
+        as :meth:`step` does, so that the plant gets the ActuatorCmd of step ``k`` (no deadlock)."""
+        bus = self.bus
+        frames: list[can.Message] = []
+        while True:
+            msg = bus.recv(timeout=0.0)
+            if msg is None:
+                break
+            frames.append(msg)
+        for m in reversed(self.fw.tick(t, frames)):
+            bus.send(m)
+
+    def restart(self) -> dict[str, Any]:
+        """Power-on reset of the firmware (fault injection); returns its counters just before."""
+        before = status_dict(self.fw)
+        self.fw.reset()
+        log.info("firmware restarted after %d ticks", before["ticks"])
+        return before
+
 
 # ---------------------------------------------------------------------------------------------- runner
 def _bus_specs(bus: str | None) -> tuple[str, dict[str, Any]]:
@@ -402,7 +436,7 @@ def _build_world(scenario: Scenario, cfg: Any) -> tuple[Any, Any, Any, Constrain
 def run_scenario(scenario: Scenario, *, config: Any = None, bus: str | None = "virtual",
                  runs_dir: str | Path = "runs", name: str | None = None,
                  on_step: Callable[[int, int], None] | None = None, codec_factory: Callable[[], Codec] = Codec,
-                 mode: str = "lockstep", firmware: str | None = None) -> RunResult:
+                 mode: str = "lockstep", firmware: str | None = None, faults: FaultPlan | None = None) -> RunResult:
     """Run ``scenario`` and write ``runs/<id>/``.
 
     Parameters
@@ -430,6 +464,10 @@ def run_scenario(scenario: Scenario, *, config: Any = None, bus: str | None = "v
         where the firmware node runs: in this process (the virtual bus: cooperatively in lockstep,
         in a thread in real time) or as a separate process (``python -m hil.firmware_node``; needs
         SocketCAN).  Default: ``process`` on SocketCAN, ``inprocess`` on the virtual bus.
+    faults : FaultPlan, optional
+        faults injected into the frames the plant sends, and firmware restarts
+        (:mod:`hil.faults`); lockstep with an in-process firmware only.  ``metrics.json`` records
+        them under ``faults_injected``.
 
     Returns
     -------
@@ -457,11 +495,26 @@ def run_scenario(scenario: Scenario, *, config: Any = None, bus: str | None = "v
     if firmware == "process" and virtual:
         raise ConfigError(f"firmware = 'process' over {bus or 'virtual'!r}: the virtual bus is in-process; "
                           "separate processes need SocketCAN (--bus socketcan:vcan0)")
+    if faults is not None:
+        if not isinstance(faults, FaultPlan):
+            raise ConfigError(f"faults = {faults!r}: expected a FaultPlan (hil.faults.parse_faults)")
+        if not scenario.controlled:
+            raise ConfigError("faults with controller 'uncontrolled': fault injection needs a firmware node")
+        if mode != "lockstep" or firmware != "inprocess":
+            raise ConfigError(f"faults with mode {mode!r} and firmware {firmware!r}: fault injection is "
+                              "available in lockstep with an in-process firmware only (the virtual bus)")
     Ts = float(config.controller.Ts)
     n = int(round(scenario.duration / Ts))
+    injector = None
+    if faults is not None:
+        injector = FaultInjector(faults, codec_factory(), Ts, n)   # validates the plan against the run
     vehicle, road, design, limits = _build_world(scenario, config)
     plant = PlantEmulator(vehicle, road, scenario.delay, Ts, float(config.design.umax), ms=scenario.mass)
-    run_dir = make_run_dir(runs_dir, name or f"{scenario.name}-{scenario.digest()}", user_given=name is not None)
+    default_name = f"{scenario.name}-{scenario.digest()}"
+    if faults is not None:
+        fh = hashlib.sha256(f"{scenario.digest()}|{faults.spec()}".encode()).hexdigest()[:8]
+        default_name = f"{scenario.name}-faults-{fh}"
+    run_dir = make_run_dir(runs_dir, name or default_name, user_given=name is not None)
     files = {"signals": run_dir / SIGNALS_FILE, "can_log": run_dir / CAN_LOG_FILE, "metrics": run_dir / METRICS_FILE}
     rows: list[tuple] = []
     state = _RunState()
@@ -471,7 +524,8 @@ def run_scenario(scenario: Scenario, *, config: Any = None, bus: str | None = "v
     try:
         with CanLog(files["can_log"]) as canlog, open_bus(spec, **bus_kw) as bus_p, \
                 tempfile.TemporaryDirectory(prefix="hil-node-") as node_dir:
-            pnode = _PlantNode(plant, bus_p, codec_factory(), canlog, scenario.controlled)
+            pcodec = injector.codec if injector is not None else codec_factory()
+            pnode = _PlantNode(plant, bus_p, pcodec, canlog, scenario.controlled, injector)
             fw = proc = fw_bus = None
             try:
                 if scenario.controlled and firmware == "inprocess":
@@ -495,8 +549,6 @@ def run_scenario(scenario: Scenario, *, config: Any = None, bus: str | None = "v
                     state.interrupted = True
                     log.warning("interrupted at step %d of %d: keeping the partial run", len(rows), n)
                 if fw is not None:
-                    from hil.firmware_node import status_dict
-
                     fw_status = status_dict(fw)
                 elif proc is not None:
                     out = proc.stop() if state.interrupted else proc.finish()
@@ -516,7 +568,7 @@ def run_scenario(scenario: Scenario, *, config: Any = None, bus: str | None = "v
                   plant_node_s=state.t_plant, firmware_node_s=state.t_fw, **state.realtime_stats(Ts))
     steps = len(rows)
     metrics = _finish(scenario, rows, plant, road, limits, files, steps, n, state.interrupted, fw_status, pnode,
-                      canlog, timing, spec, Ts)
+                      canlog, timing, spec, Ts, injector)
     return RunResult(run_dir=run_dir, steps=steps, partial=state.interrupted, metrics=metrics, files=files)
 
 
@@ -562,13 +614,19 @@ def _lockstep(pnode: _PlantNode, fnode: _FirmwareNode | None, plant: PlantEmulat
         return
     pc = time.perf_counter
     controlled = fnode is not None
+    injector = pnode.injector
     for k in range(n):
         t = k * Ts
         a = pc()
         s = pnode.emit(k, t)
         b = pc()
         if fnode is not None:
-            fnode.step(k, t)
+            if injector is not None and injector.restart_at(k):
+                injector.restart_status.append(fnode.restart())
+            if pnode.sensor_sent:
+                fnode.step(k, t)
+            else:
+                fnode.step_without_sensors(k, t)
         c = pc()
         u = pnode.receive(k, t) if controlled else (0.0, 0.0)
         plant.advance()
@@ -698,7 +756,7 @@ def _realtime(pnode: _PlantNode, plant: PlantEmulator, n: int, Ts: float, rows: 
 
 
 def _finish(scenario, rows, plant, road, limits, files, steps, n, interrupted, fw_status, pnode, canlog, timing, spec,
-            Ts):
+            Ts, injector=None):
     cols_in = 1 + 8 + 1 + 2 + 2 + 1 + 2 + 1
     arr = np.asarray(rows, dtype=float).reshape(-1, cols_in)
     t = arr[:, 0]
@@ -735,5 +793,7 @@ def _finish(scenario, rows, plant, road, limits, files, steps, n, interrupted, f
                "partial": interrupted, "steps": steps, "steps_planned": n, "bus": spec.split(":")[0],
                "scenario": scenario.to_dict(), "ride": ride, "e2e": e2e, "can_frames": canlog.frames,
                "timing": timing}
+    if injector is not None:
+        metrics["faults_injected"] = injector.summary()
     write_json(files["metrics"], metrics)
     return metrics

@@ -36,6 +36,10 @@ def register(sub) -> None:
     p.add_argument("--firmware", choices=["inprocess", "process"],
                    help="where the firmware node runs (default: a separate process on SocketCAN, in-process on "
                         "the virtual bus)")
+    p.add_argument("--faults", metavar="SPEC",
+                   help="inject faults (lockstep, in-process firmware): comma-separated loss:<p>, crc:<p>, repeat:<p>, "
+                        "burst:<t s>:<d s>, silence:<t s>:<d s>, oor:<t s>:<d s>, restart:<t s>, seed:<n> "
+                        "(default seed: --seed), e.g. loss:0.01,burst:2.0:0.03,restart:4.0")
     p.add_argument("--name", help="run id (refused if it exists; default: <scenario>-<hash>)")
     p.add_argument("--runs-dir", type=Path, default=Path("runs"), help="output root (default: %(default)s)")
     p.add_argument("--no-plots", action="store_true", help="do not write response.png")
@@ -76,10 +80,12 @@ class _Progress:
 
 
 def run(args: argparse.Namespace) -> int:
+    from hil.faults import parse_faults
     from hil.runner import UNCONTROLLED, Scenario, parse_delay, run_scenario
     from suspension.config import load_config
 
     cfg = load_config(args.config)
+    faults = parse_faults(args.faults, seed=args.seed) if args.faults else None
     if args.controller == "none":
         controller, label = UNCONTROLLED, None
     else:
@@ -95,7 +101,7 @@ def run(args: argparse.Namespace) -> int:
     prog = _Progress()
     try:
         res = run_scenario(sc, config=cfg, bus=args.bus, runs_dir=args.runs_dir, name=args.name, on_step=prog,
-                           mode=args.mode, firmware=args.firmware)
+                           mode=args.mode, firmware=args.firmware, faults=faults)
     finally:
         prog.close()
     m, tm = res.metrics, res.metrics["timing"]
@@ -123,6 +129,13 @@ def run(args: argparse.Namespace) -> int:
     if fw:
         print(f"  firmware: mode {fw['mode']}, CRC errors {fw['crc_errors']}, counter jumps {fw['counter_jumps']}, "
               f"timeouts {fw['timeouts']}, out of range {fw['out_of_range']}")
+    fi = m.get("faults_injected")
+    if fi:
+        got = ", ".join(f"{k} {v}" for k, v in fi["counts"].items() if v) or "none"
+        print(f"  faults injected ({fi['plan']['spec']}): {got}")
+        if fw:
+            print(f"  firmware: lost frames {fw['lost_frames']}, repeated counters {fw['repeated_counters']}, "
+                  f"fail-safe entries {fw['fail_safe_entries']}, recoveries {fw['recoveries']}")
     if tm["real_time_factor"]:
         print(f"  {tm['mode']}: {tm['us_per_step']:.0f} us/step, {tm['real_time_factor']:.2f}x real time")
     if tm.get("cycle_jitter_us"):
