@@ -26,9 +26,8 @@ from typing import Any
 import numpy as np
 
 from hil.plant import PlantEmulator
-from hil.runner import Scenario, _build_world
+from hil.runner import Scenario, _build_world, ride_metrics
 from suspension.errors import ConfigError
-from vehicle.metrics import RideMetrics
 
 __all__ = ["OfflineResult", "simulate_float"]
 
@@ -92,7 +91,6 @@ def simulate_float(scenario: Scenario, config: Any = None) -> OfflineResult:
             plant.command(k, (float(u[0]), float(u[1])))
         plant.advance()
     t = np.arange(n) * Ts
-    acc = X @ plant.Cacc.T + uapp @ plant.Dacc.T
-    ride = RideMetrics.from_signals(t, {"d2zc": acc[:, 0], "d2phi": acc[:, 1], "deflection": X[:, 0:2],
-                                        "tyre_deflection": X[:, 4:6], "force": uapp}, limits).to_dict()
+    acc = plant.body_accelerations(X, uapp)
+    ride = ride_metrics(t, X, uapp, acc, limits)
     return OfflineResult(t=t, x=X, road_vel_front=vf, u_cmd=ucmd, u_applied=uapp, acc=acc, ride=ride)

@@ -218,8 +218,8 @@ class PlantEmulator:
         return a
 
     def body_accelerations(self, x: np.ndarray, u_applied: np.ndarray) -> np.ndarray:
-        """[d2zc, d2phi] of the true plant."""
-        return self.Cacc @ x + self.Dacc @ u_applied
+        """[d2zc, d2phi] of the true plant; ``x`` (8,) or rows of states (n, 8), ``u_applied`` (2,) or (n, 2)."""
+        return np.asarray(x) @ self.Cacc.T + np.asarray(u_applied) @ self.Dacc.T
 
     def advance(self) -> None:
         """Integrate exactly from ``k Ts`` to ``(k + 1) Ts`` (see the module docstring for the formula)."""

@@ -62,7 +62,8 @@ from suspension.errors import BusTimeoutError, ConfigError
 from vehicle.metrics import ConstraintLimits, RideMetrics
 
 __all__ = ["UNCONTROLLED", "MODES", "FIRMWARE_PLACES", "ROADS", "ROAD_CLASSES", "PLANT_STATUS_PERIOD", "Scenario",
-           "RunResult", "parse_delay", "pipeline_depth", "run_scenario", "SIGNAL_COLUMNS"]
+           "RunResult", "parse_delay", "pipeline_depth", "resolve_bus", "run_scenario", "ride_metrics",
+           "SIGNAL_COLUMNS"]
 
 log = logging.getLogger(__name__)
 
@@ -397,7 +398,7 @@ class _FirmwareNode(LockstepServer):
 
 
 # ---------------------------------------------------------------------------------------------- runner
-def _bus_specs(bus: str | None) -> tuple[str, dict[str, Any]]:
+def resolve_bus(bus: str | None) -> tuple[str, dict[str, Any]]:
     """Resolve the user's bus choice: ``virtual`` -> a private virtual channel (timestamps preserved);
     a bare SocketCAN interface name such as ``vcan0`` -> ``socketcan:vcan0``."""
     if bus is None or bus == "virtual":
@@ -486,7 +487,7 @@ def run_scenario(scenario: Scenario, *, config: Any = None, bus: str | None = "v
         raise ConfigError(f"HIL mode {mode!r}: expected one of {', '.join(MODES)}")
     if scenario.controlled and not scenario.gain_path.is_file():
         raise ConfigError(f"gain file {str(scenario.gain_path)!r} not found")
-    spec, bus_kw = _bus_specs(bus)
+    spec, bus_kw = resolve_bus(bus)
     virtual = spec.startswith("virtual:")
     if firmware is None:
         firmware = "inprocess" if virtual else "process"
@@ -755,6 +756,13 @@ def _realtime(pnode: _PlantNode, plant: PlantEmulator, n: int, Ts: float, rows: 
         raise errors[0]
 
 
+def ride_metrics(t: np.ndarray, X: np.ndarray, u_applied: np.ndarray, acc: np.ndarray,
+                 limits: ConstraintLimits) -> dict[str, Any]:
+    """:class:`~vehicle.metrics.RideMetrics` of sampled signals, as a dict (what ``metrics.json`` holds)."""
+    return RideMetrics.from_signals(t, {"d2zc": acc[:, 0], "d2phi": acc[:, 1], "deflection": X[:, 0:2],
+                                        "tyre_deflection": X[:, 4:6], "force": u_applied}, limits).to_dict()
+
+
 def _finish(scenario, rows, plant, road, limits, files, steps, n, interrupted, fw_status, pnode, canlog, timing, spec,
             Ts, injector=None):
     cols_in = 1 + 8 + 1 + 2 + 2 + 1 + 2 + 1
@@ -765,16 +773,13 @@ def _finish(scenario, rows, plant, road, limits, files, steps, n, interrupted, f
     road_r = np.asarray(road.velocity(t - plant.d), dtype=float).reshape(-1) if steps else np.zeros(0)
     ucmd, uapp, tau = arr[:, 10:12], arr[:, 12:14], arr[:, 14]
     sat, mode = arr[:, 15:17], arr[:, 17]
-    acc = X @ plant.Cacc.T + uapp @ plant.Dacc.T
+    acc = plant.body_accelerations(X, uapp)
     defl, tyre = X[:, 0:2], X[:, 4:6]
     kt = np.asarray(limits.kt)
     load = np.asarray(limits.static_tyre_loads) - kt * tyre
     data = np.column_stack([t, X, road_f, road_r, ucmd, uapp, tau, acc, defl, tyre, load, sat, mode])
     write_signals_csv(files["signals"], SIGNAL_COLUMNS, data, _INT_COLUMNS)
-    ride = None
-    if steps >= 2:
-        ride = RideMetrics.from_signals(t, {"d2zc": acc[:, 0], "d2phi": acc[:, 1], "deflection": defl,
-                                            "tyre_deflection": tyre, "force": uapp}, limits).to_dict()
+    ride = ride_metrics(t, X, uapp, acc, limits) if steps >= 2 else None
     e2e: dict[str, Any] = {"plant": {"actuator_bad_frames": pnode.bad_cmd, "foreign_frames": pnode.foreign,
                                      **{f"actuator_{k}": v for k, v in asdict(pnode.monitor.counters).items()}}}
     if fw_status is not None:

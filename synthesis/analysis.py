@@ -148,12 +148,10 @@ def _vars(n, nv, common):
 
 
 def _cons(blocks, margin: float = MARGIN):
-    cons = []
-    for b in blocks:
-        M = (b.matrix + b.matrix.T) / 2
-        I = np.eye(M.shape[0])
-        cons.append(M << -margin * I if b.sign < 0 else M >> margin * I)
-    return cons
+    """The design module's LMI constraints, with this module's (larger) default margin."""
+    from synthesis.design import _constraints
+
+    return _constraints(blocks, margin)
 
 
 def _run(prob, solver, options):

@@ -144,12 +144,13 @@ def _make_vars(kind: str, n: int, N: int, nv: int, form: str):
         g=cp.Variable(nonneg=True))
 
 
-def _constraints(blocks):
+def _constraints(blocks, margin: float = MARGIN):
+    """cvxpy constraints ``sym(M) < -margin I`` (sign < 0) or ``> margin I`` for each LMI block."""
     cons = []
     for b in blocks:
         Mx = (b.matrix + b.matrix.T) / 2
         I = np.eye(Mx.shape[0])
-        cons.append(Mx << -MARGIN * I if b.sign < 0 else Mx >> MARGIN * I)
+        cons.append(Mx << -margin * I if b.sign < 0 else Mx >> margin * I)
     return cons
 
 

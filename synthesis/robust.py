@@ -31,8 +31,8 @@ import numpy as np
 
 from suspension.errors import InfeasibleSpecError, SolverError
 from synthesis import sdp, wirtinger as W
-from synthesis.design import (CONTROLLERS, MARGIN, SOLVER_PRESETS, GainDesign, SolveInfo, _np_block,
-                              _scaled_models)
+from synthesis.design import (CONTROLLERS, SOLVER_PRESETS, GainDesign, SolveInfo, _constraints,
+                              _np_block, _scaled_models)
 from synthesis.spec import DesignSpec
 from vehicle.halfcar import AUG_STATE_NAMES, AUG_STATE_UNITS
 from vehicle.params import VehicleParams
@@ -92,15 +92,6 @@ def _vars(n: int, nv: int, common: bool):
         return [cp.Variable((n, n), symmetric=symmetric) for _ in range(nv)]
 
     return dict(P=mat(True), Q1=mat(True), Q2=mat(True), R1=mat(True), R2=mat(True), S12=mat(False))
-
-
-def _constraints(blocks):
-    cons = []
-    for b in blocks:
-        Mx = (b.matrix + b.matrix.T) / 2
-        I = np.eye(Mx.shape[0])
-        cons.append(Mx << -MARGIN * I if b.sign < 0 else Mx >> MARGIN * I)
-    return cons
 
 
 def _gh2(ms, v, spec: DesignSpec, opts: MethodOptions, bmat):

@@ -191,17 +191,22 @@ class TuneProblem:
                 pk["tyre"] = max(pk["tyre"], float(np.abs(y[:, 4:6]).max()))
         return pk
 
+    def _ride_ratios(self, K: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """RMS d2zc and d2phi over every ride case and RMS delay, relative to the passive car."""
+        rz, rp = [], []
+        for o in self.ride:
+            for tau in self.s.taus_rms:
+                r = self._ride_rms(K, o, tau)
+                rz.append(r[0] / self.passive[0])
+                rp.append(r[1] / self.passive[1])
+        return np.array(rz), np.array(rp)
+
     def comfort_terms(self, K: np.ndarray) -> np.ndarray:
         """``[J, bump |u| / (margin umax), bump defl / margin, bump tyre / margin]`` (smooth except at peaks)."""
         self.n_eval += 1
         s = self.s
-        rz, rp = [], []
-        for o in self.ride:
-            for tau in s.taus_rms:
-                r = self._ride_rms(K, o, tau)
-                rz.append(r[0] / self.passive[0])
-                rp.append(r[1] / self.passive[1])
-        J = float(np.mean(np.square(rz)) + s.w_phi * np.mean(np.square(rp)))
+        rz, rp = self._ride_ratios(K)
+        J = float(np.mean(rz**2) + s.w_phi * np.mean(rp**2))
         bp = self.bump_peaks(K)
         return np.array([J, bp["u"] / (s.bump_margin * self.spec.umax), bp["defl"] / s.bump_margin,
                          bp["tyre"] / s.bump_margin])
@@ -209,13 +214,7 @@ class TuneProblem:
     def evaluate(self, K: np.ndarray) -> tuple[float, dict]:
         self.n_eval += 1
         s = self.s
-        rz, rp = [], []
-        for o in self.ride:
-            for tau in s.taus_rms:
-                r = self._ride_rms(K, o, tau)
-                rz.append(r[0] / self.passive[0])
-                rp.append(r[1] / self.passive[1])
-        rz, rp = np.array(rz), np.array(rp)
+        rz, rp = self._ride_ratios(K)
         J = float(np.mean(rz**2) + s.w_phi * np.mean(rp**2))
         h = self.hinf_values(K)
         bp = self.bump_peaks(K)

@@ -138,7 +138,7 @@ def rcc_lmis(models: list[PreviewModel], v: RccVars, h1: float, h2: float, eps: 
     if not 0 <= h1 <= h2:
         raise ValueError(f"delay range [{h1!r}, {h2!r}]: expected 0 <= tau_min <= tau_max")
     out = []
-    n, nw, nz = models[0].n, models[0].Bg1.shape[1], models[0].C1.shape[0]
+    nw, nz = models[0].Bg1.shape[1], models[0].C1.shape[0]
     for i, m in enumerate(models):
         Phi, RS, E = _phi(m, v.X, v.K, v.P[i], v.Q1[i], v.Q2[i], v.R1[i], v.R2[i], v.S12[i], h1, h2, eps,
                           nw, bmat, with_w=True)

@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from codegen.fixedpoint import design_from_artifact, output_error_bound
+from codegen.fixedpoint import design_from_artifact, l1_impulse, output_error_bound
 from firmware_model.float_ref import FloatController
 from hil.offline import simulate_float
 from hil.runner import SIGNAL_COLUMNS, Scenario, run_scenario
@@ -46,17 +46,9 @@ def sensor_quantisation_term(design) -> np.ndarray:
     K = np.asarray(design.K, float)
     lsb = np.asarray(design.input_lsb, float)
     term = 0.5 * np.abs(K[:, :8]) @ lsb[:8]
-    if design.n_eta:
-        Ad, Bd = np.asarray(design.Ad, float), np.asarray(design.Bd, float).reshape(-1)
-        Ke = K[:, 8:]
-        v, l1 = Bd.copy(), np.zeros(2)
-        for _ in range(200_000):            # l1 norm of K_eta Ad^k Bd (one step of delay)
-            h = Ke @ v
-            l1 += np.abs(h)
-            v = Ad @ v
-            if np.max(np.abs(h)) < 1e-14 * max(1.0, l1.max()):
-                break
-        term = term + 0.5 * lsb[8] * l1
+    if design.n_eta:    # the road velocity reaches the force through the preview filter: its l1 gain
+        Ad, Bd = np.asarray(design.Ad, float), np.asarray(design.Bd, float).reshape(-1, 1)
+        term = term + 0.5 * lsb[8] * l1_impulse(Ad, Bd, K[:, 8:])[:, 0]
     return term
 
 

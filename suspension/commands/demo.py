@@ -49,7 +49,7 @@ def run(args: argparse.Namespace) -> int:
     from can_bus.factory import interface_up, resolve_spec
     from hil.plots import plot_run
     from hil.report import make_report, write_run_report
-    from hil.runner import Scenario, _bus_specs, parse_delay, run_scenario
+    from hil.runner import Scenario, parse_delay, resolve_bus, run_scenario
     from suspension.commands.export import export
     from suspension.config import load_config
     from suspension.errors import BusError, ToolchainError
@@ -63,7 +63,7 @@ def run(args: argparse.Namespace) -> int:
         if spec.interface != "virtual":
             bus_name = f"{spec.interface}:{spec.channel}"
     elif args.bus != "virtual":
-        bus_name = _bus_specs(args.bus)[0]   # validated now: a bad bus is refused before anything is written
+        bus_name = resolve_bus(args.bus)[0]   # validated now: a bad bus is refused before anything is written
         if bus_name.startswith("socketcan:") and not interface_up(bus_name.split(":", 1)[1]):
             raise BusError(f"bus {args.bus!r}: interface {bus_name.split(':', 1)[1]} is absent or down "
                            "(scripts/vcan-up, or run inside scripts/uml-run --fd)")
