@@ -23,6 +23,7 @@ import ctypes
 import logging
 from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
+from typing import Any
 
 from can_bus.codec import CtrlMode
 from codegen.fixedpoint import FixedPointDesign
@@ -42,7 +43,8 @@ def state_struct(n_eta: int) -> type[ctypes.Structure]:
 
 def render_and_build(design: FixedPointDesign, out_dir: str | Path,
                      patch: Callable[[Mapping[str, str]], Mapping[str, str]] | None = None,
-                     extra_sources: Mapping[str, str] | None = None) -> Path:
+                     extra_sources: Mapping[str, str] | None = None, rules: Any = None,
+                     extra_flags: Sequence[str] = ()) -> Path:
     """Render the C of ``design`` into ``out_dir/c`` and build the host shared library.
 
     Parameters
@@ -52,6 +54,10 @@ def render_and_build(design: FixedPointDesign, out_dir: str | Path,
         one generated constant).
     extra_sources : mapping, optional
         additional C files (name -> text) compiled into the same library (e.g. a test harness).
+    rules : LoopRules, optional
+        thresholds of the firmware loop (:func:`codegen.render.render_all`; default the constants).
+    extra_flags : sequence of str
+        more compiler flags (e.g. ``-fsanitize=undefined`` for a fuzz run).
 
     Returns
     -------
@@ -61,7 +67,7 @@ def render_and_build(design: FixedPointDesign, out_dir: str | Path,
     from codegen.build import build_host
     from codegen.render import render_all
 
-    files = dict(render_all(design))
+    files = dict(render_all(design, rules=rules))
     if patch is not None:
         files = dict(patch(files))
     files.update(extra_sources or {})
@@ -70,7 +76,7 @@ def render_and_build(design: FixedPointDesign, out_dir: str | Path,
     c_dir.mkdir(parents=True, exist_ok=True)
     for name, text in files.items():
         (c_dir / name).write_text(text, encoding="utf-8")
-    lib = build_host(c_dir, out / "host").shared_library
+    lib = build_host(c_dir, out / "host", extra_flags=tuple(extra_flags)).shared_library
     if lib is None:  # pragma: no cover - build_host(shared=True) always links one
         raise RuntimeError("build_host returned no shared library")
     return lib

@@ -48,7 +48,9 @@ Each tick
    ``RepeatedCounters`` (the E2E monitor's), ``Timeouts`` (episodes, as defined above) and
    ``OutOfRange`` (frames).
 
-The thresholds are the constants below and can be changed together through :class:`LoopRules`.
+The thresholds are the constants below (defined in :mod:`codegen.loop_rules`, which the generated C
+loop ``suspension_fw.c`` is rendered from, and re-exported here) and can be changed together through
+:class:`LoopRules`.
 Everything is deterministic: the tick outcome depends only on the frames and the tick count (the
 ``now`` argument only timestamps the monitor and the outgoing frames).
 
@@ -73,7 +75,6 @@ from __future__ import annotations
 
 import collections
 import logging
-import math
 import operator
 import time
 import types
@@ -83,9 +84,23 @@ from typing import Protocol
 
 import can
 
-from can_bus.codec import ENVELOPE, SENSOR_SIGNALS, Codec, CtrlMode
+from can_bus.codec import SENSOR_SIGNALS, Codec, CtrlMode
 from can_bus.e2e import E2EMonitor, E2EStatus
 from codegen.fixedpoint import FixedPointDesign
+from codegen.loop_rules import (
+    COUNTER_SATURATION,
+    E2E_MAX_BAD_FRAMES,
+    E2E_WINDOW_TICKS,
+    MAX_DELTA_COUNTER,
+    OUT_OF_RANGE_TRIP,
+    PLAUSIBILITY_MARGIN,
+    PLAUSIBLE_RAW,
+    RECOVERY_GOOD_FRAMES,
+    SENSOR_TIMEOUT_TICKS,
+    STATUS_PERIOD_TICKS,
+    LoopRules,
+    sensor_raw_limits,
+)
 from firmware_model.replica import Replica, ReplicaState
 from suspension.errors import BusError, SignalRangeError
 
@@ -98,50 +113,7 @@ __all__ = [
 
 log = logging.getLogger(__name__)
 
-#: sensor timeout: this many consecutive ticks without a good PlantSensors frame (3 Ts = 3 ms)
-SENSOR_TIMEOUT_TICKS = 3
-#: length of the sliding window of the E2E error rule, ticks (20 ms)
-E2E_WINDOW_TICKS = 20
-#: fail-safe when MORE than this many bad frames fall within the window (i.e. 4 of the last 20)
-E2E_MAX_BAD_FRAMES = 3
-#: fail-safe on this many out-of-range frames in one tick (a single implausible frame trips)
-OUT_OF_RANGE_TRIP = 1
-#: recovery from FAIL_SAFE after this many consecutive good ticks (100 ms), once the ramp reached 0 N
-RECOVERY_GOOD_FRAMES = 100
-#: CtrlStatus period, ticks (the DBC's CyclePeriods of CtrlStatus)
-STATUS_PERIOD_TICKS = 10
-#: plausibility envelope = this x the design envelope ENVELOPE of each sensor signal
-PLAUSIBILITY_MARGIN = 5.0
-#: E2E MaxDeltaCounter: counter steps 2 .. this are accepted (frames lost), larger ones refused
-MAX_DELTA_COUNTER = 3
-#: the CtrlStatus counters saturate here (16-bit signals)
-COUNTER_SATURATION = 0xFFFF
-
 _ACTIVE, _FAIL_SAFE = CtrlMode.ACTIVE, CtrlMode.FAIL_SAFE   # (an enum's class attribute costs a look-up)
-
-
-def sensor_raw_limits(codec: Codec | None = None, margin: float = PLAUSIBILITY_MARGIN) -> dict[str, tuple[int, int]]:
-    """Accepted raw range of each sensor signal: the DBC range intersected with ``+-margin * ENVELOPE``.
-
-    Returns
-    -------
-    dict
-        signal name -> ``(lo, hi)`` raw integers (inclusive).
-    """
-    codec = codec if codec is not None else Codec()
-    msg = codec.db.get_message_by_name("PlantSensors")
-    out = {}
-    for name in SENSOR_SIGNALS:
-        sig = msg.get_signal_by_name(name)
-        lo = math.ceil((sig.minimum - sig.offset) / sig.scale - 1e-6)
-        hi = math.floor((sig.maximum - sig.offset) / sig.scale + 1e-6)
-        env = math.floor(margin * ENVELOPE[name] / sig.scale * (1.0 + 1e-12))
-        out[name] = (max(lo, -env), min(hi, env))
-    return out
-
-
-#: the default accepted raw ranges (:func:`sensor_raw_limits` with :data:`PLAUSIBILITY_MARGIN`)
-PLAUSIBLE_RAW: Mapping[str, tuple[int, int]] = types.MappingProxyType(sensor_raw_limits())
 
 
 class FaultReason:
@@ -150,31 +122,6 @@ class FaultReason:
     TIMEOUT = "sensor_timeout"
     E2E = "e2e_errors"
     OUT_OF_RANGE = "out_of_range"
-
-
-@dataclass(frozen=True)
-class LoopRules:
-    """The mode and fault thresholds (defaults: the module constants; see the module docstring)."""
-
-    timeout_ticks: int = SENSOR_TIMEOUT_TICKS
-    e2e_window_ticks: int = E2E_WINDOW_TICKS
-    e2e_max_bad_frames: int = E2E_MAX_BAD_FRAMES
-    out_of_range_trip: int = OUT_OF_RANGE_TRIP
-    recovery_good_frames: int = RECOVERY_GOOD_FRAMES
-    status_period_ticks: int = STATUS_PERIOD_TICKS
-    plausibility_margin: float = PLAUSIBILITY_MARGIN
-    max_delta_counter: int = MAX_DELTA_COUNTER
-
-    def __post_init__(self) -> None:
-        for name in ("timeout_ticks", "e2e_window_ticks", "out_of_range_trip", "recovery_good_frames",
-                     "status_period_ticks", "max_delta_counter"):
-            v = getattr(self, name)
-            if not isinstance(v, int) or v < 1:
-                raise ValueError(f"LoopRules.{name} = {v!r}: expected an integer >= 1")
-        if not isinstance(self.e2e_max_bad_frames, int) or self.e2e_max_bad_frames < 0:
-            raise ValueError(f"LoopRules.e2e_max_bad_frames = {self.e2e_max_bad_frames!r}: expected an integer >= 0")
-        if not self.plausibility_margin > 0:
-            raise ValueError(f"LoopRules.plausibility_margin = {self.plausibility_margin!r}: expected > 0")
 
 
 @dataclass(frozen=True)
@@ -443,7 +390,7 @@ class FirmwareLoop:
                 used, recovered = sample, True
                 self._good_run = 0
                 self._n["recoveries"] += 1
-                log.info("tick %d: recovered from FAIL_SAFE (init + step)", self._tick)
+                log.debug("tick %d: recovered from FAIL_SAFE (init + step)", self._tick)
             else:
                 mode, force = self.core.fail_safe()
         elif fault is not None:
@@ -452,7 +399,7 @@ class FirmwareLoop:
             self._good_run = 0
             self._n["fail_safe"] += 1
             self._last_fault = fault
-            log.info("tick %d: FAIL_SAFE (%s)", self._tick, fault)
+            log.debug("tick %d: FAIL_SAFE (%s)", self._tick, fault)
         elif fresh:
             mode, force = self.core.step(sample)
             used = sample

@@ -14,13 +14,28 @@ repeat     ``repeat:<p>``         the previous sensor frame is sent again instea
 oor        ``oor:<t>:<d>``        in ``[t, t + d)`` SuspDeflF is replaced by 2 m (out of the plausibility
                                   envelope, inside the DBC range), counter kept and CRC recomputed
 restart    ``restart:<t>``        the firmware is reset (power-on ``reset()``) before its tick at ``t``
+cmdloss    ``cmdloss:<p>``        the firmware's ActuatorCmd is lost with probability ``p`` (the actuator
+                                  keeps its last setpoint; its E2E monitor sees the counter jump)
+babble     ``babble:<t>:<d>[:<l>]`` in ``[t, t + d)`` a babbling node floods the bus with frames of identifier
+                                  :data:`BABBLE_ID` (the highest priority) taking the share ``l`` of the bus
+                                  time (default 1: a saturated bus).  The frames are really sent (both
+                                  nodes receive them as foreign frames); the step's own frames get the
+                                  remaining ``(1 - l) Ts`` of bus time, in the order they are queued and
+                                  arbitrated (PlantSensors, PlantStatus, then ActuatorCmd, CtrlStatus),
+                                  each worst-case frame time from :func:`can_bus.busload.frame_time_s`;
+                                  a frame that does not fit is lost (starved)
 seed       ``seed:<n>``           the random generator's seed (default: the scenario's)
 ========== ====================== =========================================================================
 
 At most one frame fault hits a step's sensor frame; the windows (burst, silence, oor) take precedence
 over the random kinds, drawn in the order loss, crc, repeat from one :class:`numpy.random.Generator`
 (three draws per step whatever happens, so adding one kind does not move another's faults).  A lost
-sensor frame does not stall the lockstep: the runner ticks the firmware without it.
+sensor frame does not stall the lockstep: the runner ticks the firmware without it.  The command
+path (``cmdloss``) has its own generator (seeded from ``(seed, 1)``, one draw per step), and a babble
+window starves the command path as well as the sensor path.
+
+A delay beyond the design's tau range (15 ms, 30 ms) is not a frame fault: it is the scenario's
+delay (``suspension hil --delay constant:15``), and the fault campaign (:mod:`hil.campaign`) runs it.
 
 Examples
 --------
@@ -49,13 +64,36 @@ import numpy as np
 from can_bus.e2e import read_counter
 from suspension.errors import ConfigError
 
-__all__ = ["FAULT_KINDS", "OOR_RAW", "OOR_SIGNAL", "FaultInjector", "FaultPlan", "parse_faults"]
+__all__ = [
+    "BABBLE_ID",
+    "FATE_CRC",
+    "FATE_MISSING",
+    "FATE_OK",
+    "FATE_OUT_OF_RANGE",
+    "FATE_REPEATED",
+    "FAULT_KINDS",
+    "OOR_RAW",
+    "OOR_SIGNAL",
+    "FaultInjector",
+    "FaultPlan",
+    "expected_e2e",
+    "pack_fates",
+    "parse_faults",
+    "unpack_fates",
+]
 
 log = logging.getLogger(__name__)
 
 #: the kinds counted in ``metrics.json`` ``faults_injected.counts``
 FAULT_KINDS = ("lost", "burst_lost", "silenced", "crc_corrupted", "repeated", "out_of_range", "restarts",
-               "status_lost")
+               "status_lost", "cmd_lost", "babble_steps", "babble_frames", "starved_sensors", "starved_status",
+               "starved_cmd", "starved_ctrl_status")
+#: what became of a step's sensor frame or command (:attr:`FaultInjector.sensor_fate`, ``cmd_fate``)
+FATE_OK, FATE_MISSING, FATE_CRC, FATE_REPEATED, FATE_OUT_OF_RANGE = range(5)
+#: identifier of the babbling node's frames: 0x001 wins arbitration against every frame of the DBC
+BABBLE_ID = 0x001
+#: payload of a babbling frame (8 bytes, sent as a CAN FD frame with bit-rate switch on an FD bus)
+BABBLE_LENGTH = 8
 #: the sensor signal an ``oor`` window overwrites, and its raw value (2.0 m at 1 nm: 4x the 0.5 m envelope)
 OOR_SIGNAL = "SuspDeflF"
 OOR_RAW = 2_000_000_000
@@ -105,6 +143,10 @@ class FaultPlan:
         windows.
     restarts : tuple of float
         firmware restart times, s.
+    cmd_loss : float
+        per-ActuatorCmd loss probability.
+    babble : tuple of (start s, duration s, load)
+        babbling-node windows and the share of bus time they take, in (0, 1].
     """
 
     seed: int = 0
@@ -115,6 +157,8 @@ class FaultPlan:
     silences: tuple[tuple[float, float], ...] = ()
     out_of_range: tuple[tuple[float, float], ...] = ()
     restarts: tuple[float, ...] = field(default=())
+    cmd_loss: float = 0.0
+    babble: tuple[tuple[float, float, float], ...] = ()
 
     def __post_init__(self) -> None:
         if isinstance(self.seed, bool) or not isinstance(self.seed, (int, np.integer)) or self.seed < 0:
@@ -122,6 +166,8 @@ class FaultPlan:
         object.__setattr__(self, "seed", int(self.seed))
         for name in ("loss", "crc", "repeat"):
             object.__setattr__(self, name, _prob(name, getattr(self, name)))
+        object.__setattr__(self, "cmd_loss", _prob("cmdloss", self.cmd_loss))
+        object.__setattr__(self, "babble", _babble_windows(self.babble))
         if self.loss + self.crc + self.repeat > 1.0 + 1e-12:
             raise ConfigError(f"fault loss + crc + repeat = {self.loss + self.crc + self.repeat:g}: expected <= 1")
         object.__setattr__(self, "bursts", _windows("burst", self.bursts))
@@ -137,7 +183,7 @@ class FaultPlan:
     def empty(self) -> bool:
         """True when the plan injects nothing."""
         return not (self.loss or self.crc or self.repeat or self.bursts or self.silences or self.out_of_range
-                    or self.restarts)
+                    or self.restarts or self.cmd_loss or self.babble)
 
     def spec(self) -> str:
         """The plan as a :func:`parse_faults` string (canonical order)."""
@@ -145,6 +191,9 @@ class FaultPlan:
         for key, ws in (("burst", self.bursts), ("silence", self.silences), ("oor", self.out_of_range)):
             parts += [f"{key}:{a:g}:{d:g}" for a, d in ws]
         parts += [f"restart:{r:g}" for r in self.restarts]
+        if self.cmd_loss:
+            parts.append(f"cmdloss:{self.cmd_loss:g}")
+        parts += [f"babble:{a:g}:{d:g}:{ld:g}" for a, d, ld in self.babble]
         parts.append(f"seed:{self.seed}")
         return ",".join(parts)
 
@@ -152,13 +201,14 @@ class FaultPlan:
         """JSON-ready description."""
         return {"spec": self.spec(), "seed": self.seed, "loss": self.loss, "crc": self.crc, "repeat": self.repeat,
                 "bursts": [list(w) for w in self.bursts], "silences": [list(w) for w in self.silences],
-                "out_of_range": [list(w) for w in self.out_of_range], "restarts": list(self.restarts)}
+                "out_of_range": [list(w) for w in self.out_of_range], "restarts": list(self.restarts),
+                "cmd_loss": self.cmd_loss, "babble": [list(w) for w in self.babble]}
 
 
 _PROB_KINDS = ("loss", "crc", "repeat")
 _WINDOW_KINDS = {"burst": "bursts", "silence": "silences", "oor": "out_of_range"}
 _EXPECTED = ("loss:<p>, crc:<p>, repeat:<p>, burst:<t s>:<d s>, silence:<t s>:<d s>, oor:<t s>:<d s>, "
-             "restart:<t s>, seed:<n>")
+             "restart:<t s>, cmdloss:<p>, babble:<t s>:<d s>[:<load>], seed:<n>")
 
 
 def parse_faults(spec: str, seed: int = 0) -> FaultPlan:
@@ -173,7 +223,8 @@ def parse_faults(spec: str, seed: int = 0) -> FaultPlan:
     """
     if not isinstance(spec, str) or not spec.strip():
         raise ConfigError(f"faults {spec!r}: expected comma-separated items ({_EXPECTED})")
-    kw: dict[str, Any] = {"seed": seed, "bursts": [], "silences": [], "out_of_range": [], "restarts": []}
+    kw: dict[str, Any] = {"seed": seed, "bursts": [], "silences": [], "out_of_range": [], "restarts": [],
+                          "babble": []}
     seen: set[str] = set()
     for item in spec.split(","):
         item = item.strip().lower()
@@ -198,6 +249,17 @@ def parse_faults(spec: str, seed: int = 0) -> FaultPlan:
             if len(vals) != 2:
                 raise ConfigError(f"fault item {item!r}: expected {kind}:<start s>:<duration s>")
             kw[_WINDOW_KINDS[kind]].append((vals[0], vals[1]))
+        elif kind == "cmdloss":
+            if len(vals) != 1:
+                raise ConfigError(f"fault item {item!r}: expected cmdloss:<p>")
+            if kind in seen:
+                raise ConfigError(f"fault item {item!r}: {kind} given twice")
+            seen.add(kind)
+            kw["cmd_loss"] = vals[0]
+        elif kind == "babble":
+            if len(vals) not in (2, 3):
+                raise ConfigError(f"fault item {item!r}: expected babble:<start s>:<duration s>[:<load in (0, 1]>]")
+            kw["babble"].append((vals[0], vals[1], vals[2] if len(vals) == 3 else 1.0))
         elif kind == "restart":
             if len(vals) != 1:
                 raise ConfigError(f"fault item {item!r}: expected restart:<t s>")
@@ -208,6 +270,23 @@ def parse_faults(spec: str, seed: int = 0) -> FaultPlan:
     if plan.empty:
         raise ConfigError(f"faults {spec!r}: injects nothing (expected {_EXPECTED})")
     return plan
+
+
+def _babble_windows(ws: Any) -> tuple[tuple[float, float, float], ...]:
+    try:
+        items = tuple(ws)
+    except TypeError:
+        raise ConfigError(f"fault babble windows = {ws!r}: expected a sequence of (start s, duration s, load)") \
+            from None
+    out = []
+    for w in items:
+        if not isinstance(w, Sequence) or isinstance(w, str) or len(w) != 3:
+            raise ConfigError(f"fault babble window = {w!r}: expected (start s, duration s, load)")
+        load = w[2]
+        if isinstance(load, bool) or not isinstance(load, (int, float)) or not (math.isfinite(load) and 0 < load <= 1):
+            raise ConfigError(f"fault babble load = {load!r}: expected a share of the bus time in (0, 1]")
+        out.append((_time("babble start", w[0]), _time("babble duration", w[1], positive=True), float(load)))
+    return tuple(sorted(out))
 
 
 def _window_steps(name: str, ws: tuple[tuple[float, float], ...], Ts: float, n: int) -> list[tuple[int, int]]:
@@ -247,9 +326,24 @@ class FaultInjector:
         runs of consecutive steps without a sensor frame (any cause), and the longest.
     """
 
-    def __init__(self, plan: FaultPlan, codec: Any, Ts: float, n: int) -> None:
+    def __init__(self, plan: FaultPlan, codec: Any, Ts: float, n: int, can_config: Any = None) -> None:
         self.plan, self.codec, self.Ts, self.n = plan, codec, float(Ts), int(n)
-        self.id_sensors = codec.db.get_message_by_name("PlantSensors").frame_id
+        db = codec.db
+        self.id_sensors = db.get_message_by_name("PlantSensors").frame_id
+        self.id_cmd = db.get_message_by_name("ActuatorCmd").frame_id
+        self._babble = [(a, b, load) for (a, b), (_t, _d, load) in
+                        zip(_window_steps("babble", tuple((t, d) for t, d, _ in plan.babble), Ts, n), plan.babble)]
+        self._frame_time = self._frame_timer(db, can_config)
+        self._cmd_rng = np.random.default_rng([plan.seed, 1])
+        #: bus time left for the firmware's frames of the current step (None: no babble this step)
+        self._budget: float | None = None
+        #: the babbling node's frames of the current step (the runner sends them before the plant's)
+        self.babble_out: list[can.Message] = []
+        #: False when the ActuatorCmd of the last filtered step did not reach the bus
+        self.cmd_sent = True
+        #: per step, what became of the sensor frame / the ActuatorCmd (``FATE_*``; allocated once)
+        self.sensor_fate = bytearray(self.n)
+        self.cmd_fate = bytearray(self.n)
         self._bursts = _window_steps("burst", plan.bursts, Ts, n)
         self._silences = _window_steps("silence", plan.silences, Ts, n)
         self._oor = _window_steps("oor", plan.out_of_range, Ts, n)
@@ -271,8 +365,14 @@ class FaultInjector:
         """True when the firmware is to be restarted before its tick of step ``k`` (counted)."""
         if k in self._restarts:
             self.counts["restarts"] += 1
+            self._prev = None      # a repeat after a restart would be the new monitor's first frame
             return True
         return False
+
+    @property
+    def restart_steps(self) -> tuple[int, ...]:
+        """The steps before whose tick the firmware is restarted."""
+        return tuple(sorted(self._restarts))
 
     def apply(self, k: int, msgs: list[can.Message]) -> tuple[list[can.Message], bool]:
         """The frames of step ``k`` as they reach the bus, and whether the sensor frame is among them.
@@ -281,31 +381,111 @@ class FaultInjector:
         """
         r_loss, r_crc, r_rep = self._rng.random(3)
         p = self.plan
+        self._budget = None
+        self.babble_out = []
+        load = next((ld for a, b, ld in self._babble if a <= k < b), None)
+        if load is not None:
+            msgs = self._babble_step(k, msgs, load)
+            if not msgs or msgs[-1].arbitration_id != self.id_sensors:
+                return self._sent(k, msgs, False, FATE_MISSING)
         if _in(k, self._bursts):
             self.counts["burst_lost"] += 1
             self.counts["status_lost"] += sum(m.arbitration_id != self.id_sensors for m in msgs)
-            return self._sent([], False)
+            return self._sent(k, [], False, FATE_MISSING)
         *others, sensor = msgs
         if _in(k, self._silences):
             self.counts["silenced"] += 1
-            return self._sent(others, False)
+            return self._sent(k, others, False, FATE_MISSING)
         if _in(k, self._oor):
             self.counts["out_of_range"] += 1
-            return self._sent(others + [self._out_of_range(sensor)], True)
+            return self._sent(k, others + [self._out_of_range(sensor)], True, FATE_OUT_OF_RANGE)
         if r_loss < p.loss:
             self.counts["lost"] += 1
-            return self._sent(others, False)
+            return self._sent(k, others, False, FATE_MISSING)
         if r_crc < p.crc:
             self.counts["crc_corrupted"] += 1
-            return self._sent(others + [self._corrupt(sensor)], True)
+            return self._sent(k, others + [self._corrupt(sensor)], True, FATE_CRC)
         if r_rep < p.repeat and self._prev is not None:
             self.counts["repeated"] += 1
-            return self._sent(others + [self._copy(self._prev, bytes(self._prev.data), sensor.timestamp)], True)
-        return self._sent(msgs, True)
+            return self._sent(k, others + [self._copy(self._prev, bytes(self._prev.data), sensor.timestamp)], True,
+                              FATE_REPEATED)
+        return self._sent(k, msgs, True, FATE_OK)
 
-    def _sent(self, out: list[can.Message], sensor_sent: bool) -> tuple[list[can.Message], bool]:
+    def filter_commands(self, k: int, out: list[can.Message]) -> list[can.Message]:
+        """The firmware's frames of step ``k`` (``ActuatorCmd`` first) that reach the bus.
+
+        Called once per step by the firmware node (one ``cmdloss`` draw per step whatever happens);
+        sets :attr:`cmd_sent`.
+        """
+        r = self._cmd_rng.random()
+        kept = []
+        for m in out:
+            is_cmd = m.arbitration_id == self.id_cmd
+            if is_cmd and r < self.plan.cmd_loss:
+                self.counts["cmd_lost"] += 1
+                continue
+            if self._budget is not None:
+                need = self._frame_time(m)
+                if need > self._budget:
+                    self.counts["starved_cmd" if is_cmd else "starved_ctrl_status"] += 1
+                    continue
+                self._budget -= need
+            kept.append(m)
+        self.cmd_sent = any(m.arbitration_id == self.id_cmd for m in kept)
+        if 0 <= k < self.n:
+            self.cmd_fate[k] = FATE_OK if self.cmd_sent else FATE_MISSING
+        return kept
+
+    def _babble_step(self, k: int, msgs: list[can.Message], load: float) -> list[can.Message]:
+        """A babble step: make the babbling frames, and keep the plant's frames that fit the bus time left
+        (sensor frame first: lower identifier)."""
+        t = msgs[-1].timestamp
+        tb = self._frame_time(can.Message(arbitration_id=BABBLE_ID, is_extended_id=False, data=bytes(BABBLE_LENGTH),
+                                          is_fd=self._fd, bitrate_switch=self._fd))
+        nb = max(1, math.ceil(load * self.Ts / tb - 1e-9))
+        self.babble_out = [can.Message(timestamp=t, arbitration_id=BABBLE_ID, is_extended_id=False,
+                                       data=bytes([0xBA, k & 0xFF, i & 0xFF]) + bytes(BABBLE_LENGTH - 3),
+                                       is_fd=self._fd, bitrate_switch=self._fd) for i in range(nb)]
+        self.counts["babble_steps"] += 1
+        self.counts["babble_frames"] += nb
+        budget = (1.0 - load) * self.Ts
+        kept_sensor = kept_status = None
+        *others, sensor = msgs
+        for m in [sensor, *others]:
+            need = self._frame_time(m)
+            if need <= budget:
+                budget -= need
+                if m is sensor:
+                    kept_sensor = m
+                else:
+                    kept_status = m
+            else:
+                self.counts["starved_sensors" if m is sensor else "starved_status"] += 1
+        self._budget = budget
+        return [m for m in (kept_status, kept_sensor) if m is not None]
+
+    def _frame_timer(self, db: Any, can_config: Any) -> Any:
+        from can_bus.busload import frame_time_s
+
+        fd = bool(getattr(can_config, "fd", True))
+        br = float(getattr(can_config, "bitrate_bps", 500_000))
+        dbr = float(getattr(can_config, "data_bitrate_bps", 2_000_000))
+        self._fd = fd
+        cache: dict[int, float] = {}
+
+        def frame_time(m: can.Message) -> float:
+            n = len(m.data)
+            if n not in cache:
+                cache[n] = frame_time_s(n, fd=fd, bitrate_bps=br, data_bitrate_bps=dbr)
+            return cache[n]
+        return frame_time
+
+    def _sent(self, k: int, out: list[can.Message], sensor_sent: bool, fate: int) -> tuple[list[can.Message], bool]:
+        if 0 <= k < self.n:
+            self.sensor_fate[k] = fate
         if sensor_sent:
-            self._prev = out[-1]
+            if fate != FATE_CRC:       # a repeat copies the last frame that passes E2E
+                self._prev = out[-1]
             self._run = 0
         else:
             if self._run == 0:
@@ -338,6 +518,113 @@ class FaultInjector:
         """What ``metrics.json`` records under ``faults_injected``."""
         c = self.counts
         return {"plan": self.plan.to_dict(), "counts": dict(c),
-                "sensor_frames_missing": c["lost"] + c["burst_lost"] + c["silenced"],
+                "sensor_frames_missing": c["lost"] + c["burst_lost"] + c["silenced"] + c["starved_sensors"],
+                "commands_missing": c["cmd_lost"] + c["starved_cmd"],
                 "loss_runs": self.loss_runs, "longest_loss_run": self.longest_loss_run,
-                "firmware_before_restart": list(self.restart_status)}
+                "firmware_before_restart": list(self.restart_status),
+                "sensor_fates": pack_fates(self.sensor_fate), "cmd_fates": pack_fates(self.cmd_fate)}
+
+
+def pack_fates(fates: bytes | bytearray) -> list[list[int]]:
+    """Run-length form of the non-OK fates: ``[[start step, length, fate], ...]`` (JSON-ready, compact)."""
+    out: list[list[int]] = []
+    k, n = 0, len(fates)
+    while k < n:
+        f = fates[k]
+        j = k + 1
+        while j < n and fates[j] == f:
+            j += 1
+        if f != FATE_OK:
+            out.append([k, j - k, f])
+        k = j
+    return out
+
+
+def unpack_fates(runs: Sequence[Sequence[int]], n: int) -> bytes:
+    """Inverse of :func:`pack_fates` for a run of ``n`` steps."""
+    b = bytearray(n)
+    for k, m, f in runs:
+        b[k:k + m] = bytes([f]) * m
+    return bytes(b[:n])
+
+
+def expected_e2e(fates: bytes | bytearray, restarts: Sequence[int] = (), *, steps: int | None = None,
+                 timeout_ticks: int = 3, max_delta_counter: int = 3, modulo: int = 16,
+                 fresh_out: bytearray | None = None, oor_out: bytearray | None = None,
+                 bad_out: bytearray | None = None) -> list[dict[str, int]]:
+    """What a receiver's E2E profile-2 monitor and sensor timeout must count, from the injected fates.
+
+    An oracle independent of the firmware: it works on what was injected (one ``FATE_*`` per step;
+    the frame of step ``k`` carries the alive counter ``k mod 16``), not on the bytes.  One dict per
+    segment between firmware restarts (a restart resets the receiver's counters), with the keys of
+    :class:`firmware_model.loop.LoopStatus` it predicts: ``crc_errors``, ``repeated_counters``,
+    ``counter_jumps``, ``lost_frames``, ``wrong_sequence``, ``out_of_range``, ``timeouts``.
+
+    Parameters
+    ----------
+    fates : bytes
+        per step, :data:`FATE_OK`, :data:`FATE_MISSING`, :data:`FATE_CRC`, :data:`FATE_REPEATED`
+        (a copy of the last valid frame) or :data:`FATE_OUT_OF_RANGE` (valid E2E, implausible data).
+    restarts : sequence of int
+        steps before which the receiver was reset.
+    steps : int, optional
+        only the first ``steps`` (an interrupted run).
+    fresh_out, oor_out, bad_out : bytearray, optional
+        filled per step with 1 where a good sample arrives / an out-of-range frame is accepted by E2E /
+        a frame is refused by E2E (CRC, repeated counter, wrong sequence).
+    """
+    n = len(fates) if steps is None else min(len(fates), steps)
+    cuts = sorted({r for r in restarts if 0 < r < n}) + [n]
+    out = []
+    start = 0
+    for end in cuts:
+        c = {"crc_errors": 0, "repeated_counters": 0, "counter_jumps": 0, "lost_frames": 0, "wrong_sequence": 0,
+                 "out_of_range": 0, "timeouts": 0}
+        last = None
+        seen_good = in_timeout = False
+        missing = 0
+        for k in range(start, end):
+            f = fates[k]
+            fresh = False
+            if f == FATE_CRC:
+                c["crc_errors"] += 1
+                if bad_out is not None:
+                    bad_out[k] = 1
+            elif f == FATE_REPEATED and last is not None:
+                c["repeated_counters"] += 1
+                if bad_out is not None:
+                    bad_out[k] = 1
+            elif f in (FATE_OK, FATE_OUT_OF_RANGE, FATE_REPEATED):
+                counter = k % modulo
+                delta = None if last is None else (counter - last) % modulo
+                if delta == 0:
+                    c["repeated_counters"] += 1
+                    if bad_out is not None:
+                        bad_out[k] = 1
+                else:
+                    if delta is not None and delta > 1:
+                        c["counter_jumps"] += 1
+                        c["lost_frames"] += delta - 1
+                    last = counter
+                    if delta is not None and delta > max_delta_counter:
+                        c["wrong_sequence"] += 1
+                        if bad_out is not None:
+                            bad_out[k] = 1
+                    elif f == FATE_OUT_OF_RANGE:
+                        c["out_of_range"] += 1
+                        if oor_out is not None:
+                            oor_out[k] = 1
+                    else:
+                        fresh = True
+                        if fresh_out is not None:
+                            fresh_out[k] = 1
+            if fresh:
+                seen_good, in_timeout, missing = True, False, 0
+            else:
+                missing += 1
+                if seen_good and missing >= timeout_ticks and not in_timeout:
+                    in_timeout = True
+                    c["timeouts"] += 1
+        out.append(c)
+        start = end
+    return out

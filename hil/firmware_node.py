@@ -90,6 +90,8 @@ class LockstepServer:
     def __init__(self, fw: Any, bus: can.BusABC, timeout_s: float = 2.0) -> None:
         self.fw, self.bus, self.timeout_s = fw, bus, timeout_s
         self.id_sensors = fw.codec.db.get_message_by_name("PlantSensors").frame_id
+        #: ``tx_filter(k, frames) -> frames``: what of a tick's output reaches the bus (fault injection)
+        self.tx_filter: Callable[[int, list[can.Message]], list[can.Message]] | None = None
 
     def step(self, k: int, t: float) -> None:
         """Serve step ``k`` (virtual time ``t``).
@@ -112,6 +114,8 @@ class LockstepServer:
             if msg.arbitration_id == ids:
                 break
         out = self.fw.tick(t, frames)
+        if self.tx_filter is not None:
+            out = self.tx_filter(k, out)
         for m in reversed(out):
             bus.send(m)
 

@@ -43,8 +43,18 @@ import numpy as np
 from hil.outputs import METRICS_FILE, atomic_write_text, write_json
 from suspension.errors import ArtifactError, ConfigError
 
-__all__ = ["REPORT_FILE", "REPORT_JSON", "RUN_REPORT_FILE", "REPORT_FORMAT", "PAPER_TABLE2", "PAPER_TABLE3",
-           "CONTROLLERS", "DELAYS", "make_report", "write_run_report"]
+__all__ = [
+    "CONTROLLERS",
+    "DELAYS",
+    "PAPER_TABLE2",
+    "PAPER_TABLE3",
+    "REPORT_FILE",
+    "REPORT_FORMAT",
+    "REPORT_JSON",
+    "RUN_REPORT_FILE",
+    "make_report",
+    "write_run_report",
+]
 
 log = logging.getLogger(__name__)
 
@@ -167,7 +177,7 @@ def _signal_extras(run_dir: Path, road: str, umax: float) -> dict[str, Any]:
 
 
 def _gain_paths(cfg, build_dir: Path, controllers: Sequence[str]) -> dict[str, Path]:
-    from synthesis.artifact import read_gain
+    from synthesis.artifact import check_gain_matches, read_gain
 
     bad = [c for c in controllers if c not in CONTROLLERS]
     if bad:
@@ -187,6 +197,7 @@ def _gain_paths(cfg, build_dir: Path, controllers: Sequence[str]) -> dict[str, P
                                 f"({cfg.spec_hash()[:12]}): run `suspension synth --controller {c} --force`")
         if art.controller != c:
             raise ArtifactError(f"{p}: holds controller {art.controller!r}, expected {c!r}")
+        check_gain_matches(art, p, spec_hash=cfg.spec_hash(), config=cfg.name)   # and the DBC it was made for
     return paths
 
 
@@ -227,7 +238,7 @@ def _publish(staging: Path, out_dir: Path) -> None:
 def make_report(config: Any, *, build_dir: Path = Path("build"), runs_dir: Path = Path("runs"),
                 out_dir: Path | None = None, bus: str | None = "virtual", bump_duration: float = 3.0,
                 random_duration: float = 10.0, controllers: Sequence[str] = CONTROLLERS,
-                on_progress: Progress | None = None) -> Path:
+                on_progress: Progress | None = None, fault_duration: float | None = 2.0) -> Path:
     """Run the comparison with the seed paper and write ``<out_dir>/report.md``.
 
     Parameters
@@ -249,6 +260,10 @@ def make_report(config: Any, *, build_dir: Path = Path("build"), runs_dir: Path 
         which of I, II, III to compare (each needs its ``gain.json``).
     on_progress : callable, optional
         ``on_progress(i, n, what)`` before each of the ``n`` steps (``i`` from 1).
+    fault_duration : float or None
+        simulated time of each case of the fault campaign (:mod:`hil.campaign`, Controller I or the
+        first controller given; its table is section 8, ``faults.md`` / ``faults.json`` beside the
+        report); None leaves the campaign out.
 
     Returns
     -------
@@ -285,7 +300,8 @@ def make_report(config: Any, *, build_dir: Path = Path("build"), runs_dir: Path 
     staging = out_dir.parent / f".{out_dir.name}.tmp-{uuid.uuid4().hex[:8]}"
     staging.mkdir()
     try:
-        path = _build(cfg, staging, out_dir, gains, runs_dir, bus, bump_duration, random_duration, on_progress)
+        path = _build(cfg, staging, out_dir, gains, runs_dir, bus, bump_duration, random_duration, on_progress,
+                      fault_duration)
         _publish(staging, out_dir)
     except BaseException:
         shutil.rmtree(staging, ignore_errors=True)
@@ -295,7 +311,7 @@ def make_report(config: Any, *, build_dir: Path = Path("build"), runs_dir: Path 
 
 
 def _build(cfg, staging: Path, out_dir: Path, gains: dict[str, Path], runs_dir: Path, bus, bump_duration: float,
-           random_duration: float, on_progress: Progress | None) -> Path:
+           random_duration: float, on_progress: Progress | None, fault_duration: float | None = None) -> Path:
     from hil import figures
     from hil.paper_gains import PAPER_GAMMA_I, evaluate_paper_gains, paper_gain_artifact
     from hil.runner import UNCONTROLLED, Scenario, parse_delay, run_scenario
@@ -309,7 +325,7 @@ def _build(cfg, staging: Path, out_dir: Path, gains: dict[str, Path], runs_dir: 
     matrix = [(road, delay, lab) for road in ("bump", "random") for delay in DELAYS for lab in labels]
     # ---- analysis (no HIL): certificates, printed gains, frequency responses
     pre_steps = 3
-    total = pre_steps + len(matrix) + 2          # + paper-gain runs, added once known
+    total = pre_steps + len(matrix) + 2 + (fault_duration is not None)   # + paper-gain runs, added once known
     step = 0
 
     def progress(what: str) -> None:
@@ -359,7 +375,7 @@ def _build(cfg, staging: Path, out_dir: Path, gains: dict[str, Path], runs_dir: 
             if ok:
                 for road in ("bump", "random"):
                     paper_runs.append((road, delay, ev))
-    total = pre_steps + len(matrix) + len(paper_runs) + 2
+    total = pre_steps + len(matrix) + len(paper_runs) + 2 + (fault_duration is not None)
     paper_gain_dir = runs_dir / ".paper-gains"
 
     runs: dict[tuple[str, str, str], _Run] = {}
@@ -406,12 +422,26 @@ def _build(cfg, staging: Path, out_dir: Path, gains: dict[str, Path], runs_dir: 
         figures.plot_time_comparison(staging / fname, sel, cfg, title)
     timings["time figures"] = time.perf_counter() - t0
 
+    campaign = None
+    if fault_duration is not None:
+        from hil.campaign import run_campaign, write_campaign
+
+        progress("fault campaign")
+        t0 = time.perf_counter()
+        lab = "I" if "I" in gains else next(iter(gains))
+        campaign = run_campaign(cfg, gains[lab], label=lab, duration=fault_duration, runs_dir=runs_dir / ".faults")
+        write_campaign(campaign, staging)
+        timings["fault campaign"] = time.perf_counter() - t0
+
     progress("report.md")
     data = _report_data(cfg, arts, gains, runs, recheck, iii_delay, paper, paper_hil, ss, bump_duration,
                         random_duration, bus, PAPER_GAMMA_I)
+    if campaign is not None:
+        data["faults"] = {"ok": campaign.ok, "controller": campaign.controller, "cases": {
+            c.case.key: {"ok": c.ok, **{x.name: x.ok for x in c.checks}} for c in campaign.cases}}
     write_json(staging / REPORT_JSON, data)
     text = _markdown(cfg, data, labels, runs, paper, paper_hil, ss, fig3_label, out_dir, wall, timings,
-                     time.perf_counter() - t_start, runs_dir)
+                     time.perf_counter() - t_start, runs_dir, campaign)
     path = staging / REPORT_FILE
     atomic_write_text(path, text)
     return path
@@ -561,7 +591,7 @@ def _yn(b: bool | None) -> str:
 
 
 def _markdown(cfg, data, labels, runs, paper, paper_hil, ss, fig3_label, out_dir: Path, wall, timings,
-              total_wall: float, runs_dir: Path) -> str:
+              total_wall: float, runs_dir: Path, campaign: Any = None) -> str:
     from hil import figures
     from hil.paper_gains import ORDERING_DESCRIPTIONS, PAPER_GAINS
 
@@ -779,6 +809,20 @@ def _markdown(cfg, data, labels, runs, paper, paper_hil, ss, fig3_label, out_dir
     for (road, delay), fname in figures.TIME_FIGURES.items():
         add(f"![{road}, {_DELAY_SHORT[delay]}]({fname})")
         add("")
+    # ---- faults
+    if campaign is not None:
+        from hil.campaign import campaign_markdown
+
+        add("## 8. Faults: what the firmware does when things go wrong")
+        add("")
+        add("Each fault injected into the lockstep HIL (`suspension faults`; `faults.md` and `faults.json` beside "
+            "this report). The checks: the command stays within ±umax; a sensor loss of 3 ticks, an "
+            "out-of-range frame or more than 3 E2E errors in 20 ticks puts the firmware in FAIL_SAFE, where the "
+            "force ramps to 0 N within 0.1 s; it returns to ACTIVE after 100 good samples; every counter equals "
+            "what an independent oracle predicts from the injected faults, and the CtrlStatus frame carries it; "
+            "the four design requirements.")
+        add("")
+        add(campaign_markdown(campaign, run_ids=False))
     # ---- this invocation
     add("## This invocation (not deterministic: run ids and wall-clock times)")
     add("")
@@ -924,7 +968,7 @@ def write_run_report(run_dir: Path) -> Path:
     if ride is None:
         add("No ride metrics (fewer than two steps).")
     else:
-        fr = lambda k, nd=4: "/".join(_fmt(float(x), nd) for x in ride[k])  # noqa: E731
+        fr = lambda k, nd=4: "/".join(_fmt(float(x), nd) for x in ride[k])
         add(_md_table(["quantity", "value"], [
             ["RMS z̈c [m/s²] (ISO 2631 Wk-weighted)", f"{_fmt(ride['rms_d2zc'])} ({_fmt(ride['wk_rms_d2zc'])})"],
             ["RMS φ̈ [rad/s²] (We-weighted)", f"{_fmt(ride['rms_d2phi'])} ({_fmt(ride['we_rms_d2phi'])})"],

@@ -56,14 +56,35 @@ from can_bus.e2e import E2EMonitor
 from can_bus.factory import open_bus, resolve_spec
 from hil.faults import FaultInjector, FaultPlan
 from hil.firmware_node import LockstepServer, status_dict
-from hil.outputs import CAN_LOG_FILE, METRICS_FILE, SIGNALS_FILE, CanLog, make_run_dir, write_json, write_signals_csv
+from hil.outputs import (
+    CAN_LOG_FILE,
+    METRICS_FILE,
+    SIGNALS_FILE,
+    CanLog,
+    make_run_dir,
+    write_json,
+    write_signals_csv,
+)
 from hil.plant import DelaySchedule, PlantEmulator
 from suspension.errors import BusTimeoutError, ConfigError
 from vehicle.metrics import ConstraintLimits, RideMetrics
 
-__all__ = ["UNCONTROLLED", "MODES", "FIRMWARE_PLACES", "ROADS", "ROAD_CLASSES", "PLANT_STATUS_PERIOD", "Scenario",
-           "RunResult", "parse_delay", "pipeline_depth", "resolve_bus", "run_scenario", "ride_metrics",
-           "SIGNAL_COLUMNS"]
+__all__ = [
+    "FIRMWARE_PLACES",
+    "MODES",
+    "PLANT_STATUS_PERIOD",
+    "ROADS",
+    "ROAD_CLASSES",
+    "SIGNAL_COLUMNS",
+    "UNCONTROLLED",
+    "RunResult",
+    "Scenario",
+    "parse_delay",
+    "pipeline_depth",
+    "resolve_bus",
+    "ride_metrics",
+    "run_scenario",
+]
 
 log = logging.getLogger(__name__)
 
@@ -221,7 +242,7 @@ def parse_delay(spec: str, seed: int = 0) -> DelaySchedule:
     if kind == "constant" and len(vals) == 1:
         return DelaySchedule(kind="constant", mean=vals[0])
     if kind == "random" and len(vals) in (0, 2):
-        return DelaySchedule(kind="random", seed=seed, **(dict(lo=vals[0], hi=vals[1]) if vals else {}))
+        return DelaySchedule(kind="random", seed=seed, **({"lo": vals[0], "hi": vals[1]} if vals else {}))
     raise ConfigError(f"delay {spec!r}: expected sine, zero, constant:<ms> or random[:<lo ms>:<hi ms>]")
 
 
@@ -248,6 +269,8 @@ class _PlantNode:
                  controlled: bool, injector: FaultInjector | None = None) -> None:
         self.plant, self.bus, self.codec, self.canlog = plant, bus, codec, canlog
         self.injector = injector
+        #: the babbling node's bus endpoint (fault injection with babble windows)
+        self.babbler: can.BusABC | None = None
         #: False when the fault injector withheld the sensor frame of the last emitted step
         self.sensor_sent = True
         self.controlled = controlled
@@ -279,6 +302,10 @@ class _PlantNode:
             m.timestamp = t
         if self.injector is not None:
             msgs, self.sensor_sent = self.injector.apply(k, msgs)
+            if self.babbler is not None:
+                self._babble(self.injector.babble_out)
+            elif self.injector.babble_out:
+                raise RuntimeError("babble frames without a babbling node's bus")
         for m in msgs:
             self.bus.send(m)
         if self.canlog is not None:
@@ -288,6 +315,26 @@ class _PlantNode:
                 for m in msgs:
                     self.canlog.write(m, t, tx=True)
         return s
+
+    def _babble(self, frames: list[can.Message]) -> None:
+        """Send a babbling node's frames (fault injection) from its own bus endpoint; they reach the
+        plant, too, which logs them as received and counts them as foreign.  The endpoint's own
+        receive queue is emptied every step (it never reads, and would otherwise grow for ever)."""
+        b = self.babbler
+        while b.recv(timeout=0.0) is not None:
+            pass
+        for m in frames:
+            b.send(m)
+
+    def receive_none(self, k: int, t: float) -> tuple[float, float]:
+        """Step ``k`` whose ActuatorCmd was lost (fault injection): handle what did arrive (the
+        in-process virtual bus delivers at send time); the actuator keeps its last setpoint."""
+        bus = self.bus
+        while True:
+            msg = bus.recv(timeout=0.0)
+            if msg is None:
+                return self.last_cmd
+            self._handle(msg, t)
 
     def log_deferred(self) -> None:
         """Log the oldest deferred step's transmitted frames."""
@@ -317,6 +364,8 @@ class _PlantNode:
         aid = msg.arbitration_id
         if aid not in (self.id_cmd, self.id_status):
             self.foreign += 1
+            if self.canlog is not None:
+                self.canlog.write(msg, t, tx=False)
             return None
         if self.canlog is not None:
             self.canlog.write(msg, t, tx=False)
@@ -386,14 +435,17 @@ class _FirmwareNode(LockstepServer):
             if msg is None:
                 break
             frames.append(msg)
-        for m in reversed(self.fw.tick(t, frames)):
+        out = self.fw.tick(t, frames)
+        if self.tx_filter is not None:
+            out = self.tx_filter(k, out)
+        for m in reversed(out):
             bus.send(m)
 
     def restart(self) -> dict[str, Any]:
         """Power-on reset of the firmware (fault injection); returns its counters just before."""
         before = status_dict(self.fw)
         self.fw.reset()
-        log.info("firmware restarted after %d ticks", before["ticks"])
+        log.debug("firmware restarted after %d ticks", before["ticks"])
         return before
 
 
@@ -505,10 +557,10 @@ def run_scenario(scenario: Scenario, *, config: Any = None, bus: str | None = "v
             raise ConfigError(f"faults with mode {mode!r} and firmware {firmware!r}: fault injection is "
                               "available in lockstep with an in-process firmware only (the virtual bus)")
     Ts = float(config.controller.Ts)
-    n = int(round(scenario.duration / Ts))
+    n = round(scenario.duration / Ts)
     injector = None
     if faults is not None:
-        injector = FaultInjector(faults, codec_factory(), Ts, n)   # validates the plan against the run
+        injector = FaultInjector(faults, codec_factory(), Ts, n, config.can)   # validates the plan against the run
     vehicle, road, design, limits = _build_world(scenario, config)
     plant = PlantEmulator(vehicle, road, scenario.delay, Ts, float(config.design.umax), ms=scenario.mass)
     default_name = f"{scenario.name}-{scenario.digest()}"
@@ -517,7 +569,7 @@ def run_scenario(scenario: Scenario, *, config: Any = None, bus: str | None = "v
         default_name = f"{scenario.name}-faults-{fh}"
     run_dir = make_run_dir(runs_dir, name or default_name, user_given=name is not None)
     files = {"signals": run_dir / SIGNALS_FILE, "can_log": run_dir / CAN_LOG_FILE, "metrics": run_dir / METRICS_FILE}
-    rows: list[tuple] = []
+    rows = _Rows(n)
     state = _RunState()
     fw_status: dict[str, Any] | None = None
     wall0 = time.perf_counter()
@@ -543,6 +595,10 @@ def run_scenario(scenario: Scenario, *, config: Any = None, bus: str | None = "v
                 try:
                     if mode == "lockstep":
                         fnode = _FirmwareNode(fw, fw_bus, fw.codec) if fw is not None else None
+                        if injector is not None and fnode is not None:
+                            fnode.tx_filter = injector.filter_commands
+                            if faults.babble:
+                                pnode.babbler = open_bus(spec, **bus_kw)
                         _lockstep(pnode, fnode, plant, n, Ts, rows, on_step, state, external=proc is not None)
                     else:
                         _realtime(pnode, plant, n, Ts, rows, on_step, state, fw, fw_bus)
@@ -560,6 +616,8 @@ def run_scenario(scenario: Scenario, *, config: Any = None, bus: str | None = "v
                     proc.kill()
                 if fw_bus is not None:
                     fw_bus.shutdown()
+                if pnode.babbler is not None:
+                    pnode.babbler.shutdown()
     except Exception:
         if not rows:   # failed while setting up: leave no empty run folder behind
             shutil.rmtree(run_dir, ignore_errors=True)
@@ -600,14 +658,38 @@ class _RunState:
         return out
 
 
-def _record(rows: list[tuple], t: float, s: Any, u: tuple[float, float], mode: int) -> None:
+class _Rows:
+    """The signal rows of a run, in a buffer allocated (and touched) once at the start, so that a long
+    run's memory does not grow as it goes: what grows after the start is a leak (the soak checks it)."""
+
+    COLUMNS = 1 + 8 + 1 + 2 + 2 + 1 + 2 + 1
+
+    def __init__(self, n: int) -> None:
+        self.buf = np.full((max(0, n), self.COLUMNS), np.nan)
+        self.n = 0
+
+    def append(self, row: tuple) -> None:
+        self.buf[self.n] = row
+        self.n += 1
+
+    def __len__(self) -> int:
+        return self.n
+
+    def __bool__(self) -> bool:
+        return self.n > 0
+
+    def array(self) -> np.ndarray:
+        return self.buf[:self.n]
+
+
+def _record(rows: _Rows, t: float, s: Any, u: tuple[float, float], mode: int) -> None:
     fa = s.force_applied
     rows.append((t, *s.x.tolist(), s.road_vel_front, u[0], u[1], float(fa[0]), float(fa[1]), s.tau,
                  int(s.saturated[0]), int(s.saturated[1]), mode))
 
 
 def _lockstep(pnode: _PlantNode, fnode: _FirmwareNode | None, plant: PlantEmulator, n: int, Ts: float,
-              rows: list[tuple], on_step: Callable[[int, int], None] | None, state: _RunState,
+              rows: _Rows, on_step: Callable[[int, int], None] | None, state: _RunState,
               external: bool) -> None:
     """Virtual time: emit sample k, let the firmware answer (here or in its process), integrate."""
     if external:
@@ -629,7 +711,12 @@ def _lockstep(pnode: _PlantNode, fnode: _FirmwareNode | None, plant: PlantEmulat
             else:
                 fnode.step_without_sensors(k, t)
         c = pc()
-        u = pnode.receive(k, t) if controlled else (0.0, 0.0)
+        if not controlled:
+            u = (0.0, 0.0)
+        elif injector is not None and not injector.cmd_sent:
+            u = pnode.receive_none(k, t)
+        else:
+            u = pnode.receive(k, t)
         plant.advance()
         d = pc()
         state.t_plant += (b - a) + (d - c)
@@ -657,7 +744,7 @@ def pipeline_depth(delay: DelaySchedule, Ts: float) -> int:
     return max(0, -math.floor(1.0 - lo / Ts + 1e-9))
 
 
-def _lockstep_pipelined(pnode: _PlantNode, plant: PlantEmulator, n: int, Ts: float, rows: list[tuple],
+def _lockstep_pipelined(pnode: _PlantNode, plant: PlantEmulator, n: int, Ts: float, rows: _Rows,
                         on_step: Callable[[int, int], None] | None) -> None:
     """Lockstep with the firmware in another process, pipelined by the known least delay.
 
@@ -698,7 +785,7 @@ def _lockstep_pipelined(pnode: _PlantNode, plant: PlantEmulator, n: int, Ts: flo
         take()
 
 
-def _realtime(pnode: _PlantNode, plant: PlantEmulator, n: int, Ts: float, rows: list[tuple],
+def _realtime(pnode: _PlantNode, plant: PlantEmulator, n: int, Ts: float, rows: _Rows,
               on_step: Callable[[int, int], None] | None, state: _RunState, fw: Any, fw_bus: Any) -> None:
     """Wall clock: sample every Ts, collect what arrives during the period, integrate, repeat."""
     import sys
@@ -765,8 +852,7 @@ def ride_metrics(t: np.ndarray, X: np.ndarray, u_applied: np.ndarray, acc: np.nd
 
 def _finish(scenario, rows, plant, road, limits, files, steps, n, interrupted, fw_status, pnode, canlog, timing, spec,
             Ts, injector=None):
-    cols_in = 1 + 8 + 1 + 2 + 2 + 1 + 2 + 1
-    arr = np.asarray(rows, dtype=float).reshape(-1, cols_in)
+    arr = rows.array()
     t = arr[:, 0]
     X = arr[:, 1:9]
     road_f = arr[:, 9]

@@ -2,7 +2,8 @@
 
 Each subcommand lives in ``suspension/commands/<name>.py`` and exposes ``register(subparsers)``,
 which adds its parser and sets ``func(args) -> int``.  Errors of the project's own tree are printed
-as one line on stderr with their exit code; ``--debug`` shows the traceback instead.
+as one line on stderr with their exit code (:data:`EXIT_CODES`); a file-system error on a path the
+user gave (``OSError``) is bad input too; ``--debug`` shows the traceback instead.
 """
 
 from __future__ import annotations
@@ -15,14 +16,27 @@ import sys
 from suspension import __version__
 from suspension.errors import SuspensionError
 
-__all__ = ["main", "COMMANDS"]
+__all__ = ["main", "COMMANDS", "EXIT_CODES"]
 
 #: subcommand modules, in the order of the pipeline
-COMMANDS = ["synth", "certify", "export", "hil", "report", "demo", "bus"]
+COMMANDS = ["synth", "certify", "export", "hil", "faults", "report", "demo", "bus"]
+
+#: exit status -> meaning (the table of :mod:`suspension.errors`, shown by ``suspension --help``)
+EXIT_CODES = {
+    0: "success",
+    1: "internal error (a bug: please report the traceback shown by --debug)",
+    2: "bad input: a configuration, an argument, a path or an artifact (gain.json) was refused; "
+       "an infeasible design specification",
+    4: "a certificate check or a verification failed",
+    5: "a bus / transport problem (CAN interface missing, timeout)",
+    130: "interrupted (Ctrl-C)",
+}
 
 
 def _parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="suspension", description=__doc__.splitlines()[0])
+    epilog = "exit codes:\n" + "\n".join(f"  {k:<4} {v}" for k, v in EXIT_CODES.items())
+    p = argparse.ArgumentParser(prog="suspension", description=__doc__.splitlines()[0], epilog=epilog,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
     p.add_argument("--debug", action="store_true", help="show tracebacks and debug logging")
     p.add_argument("-q", "--quiet", action="store_true", help="only warnings and errors")
@@ -55,8 +69,15 @@ def main(argv: list[str] | None = None) -> int:
     except SuspensionError as exc:
         if args.debug:
             raise
-        print(f"suspension {args.command}: error: {type(exc).__name__}: {exc}", file=sys.stderr)
+        one_line = " ".join(str(exc).split())   # never more than one line, whatever a message holds
+        print(f"suspension {args.command}: error: {type(exc).__name__}: {one_line}", file=sys.stderr)
         return exc.exit_code
+    except OSError as exc:   # a path the user gave: unwritable, a directory for a file, a full disk, ...
+        if args.debug or getattr(exc, "filename", None) is None:
+            raise                # no path: not the user's input, a bug (exit 1 with the traceback)
+        print(f"suspension {args.command}: error: {type(exc).__name__}: {str(exc.filename)!r}: "
+              f"{exc.strerror or exc}", file=sys.stderr)
+        return 2
     except KeyboardInterrupt:
         print(f"suspension {args.command}: interrupted", file=sys.stderr)
         return 130

@@ -48,6 +48,11 @@ def _cross_checks(cfg: ProjectConfig) -> None:
         check(d.w_l2_bound > 0, "design.w_l2_bound", d.w_l2_bound, "a positive number or 'none'")
     check(cfg.controller.Ts_ms <= max(d.tau_max_ms, 1.0) * 10, "controller.Ts_ms", cfg.controller.Ts_ms,
           "a sample period shorter than ten times the largest delay")
+    from can_bus.codec import load_database
+
+    force = load_database().get_message_by_name("ActuatorCmd").get_signal_by_name("ForceF")
+    check(d.umax <= force.maximum, "design.umax", d.umax,
+          f"<= {force.maximum:g} N, the largest force the DBC's ActuatorCmd.ForceF can carry")
     check(bool(cfg.name.strip()) and all(c.isalnum() or c in "-_." for c in cfg.name), "name", cfg.name,
           "a non-empty name of letters, digits, '-', '_' or '.'")
 

@@ -8,8 +8,9 @@ Exit codes
 ----------
 0  success
 1  internal error (a bug: please report the traceback shown by ``--debug``)
-2  bad input: a configuration, an argument or an artifact that was refused
-   (an infeasible design specification is bad input too: exit 2, no gain written)
+2  bad input: a configuration, an argument, a path or an artifact that was refused (a gain.json that is
+   corrupt, edited, of another format, or made for another spec or DBC; an output directory that
+   cannot be written); an infeasible design specification is bad input too: exit 2, no gain written
 4  a certificate check or a verification failed
 5  a bus / transport problem (CAN interface missing, timeout)
 130 interrupted (Ctrl-C)

@@ -6,7 +6,7 @@ import logging
 from dataclasses import asdict
 from pathlib import Path
 
-from suspension.errors import ArtifactError, CertificateError
+from suspension.errors import ArtifactError, CertificateError, ConfigError
 from synthesis.artifact import GainArtifact, package_versions, read_gain, write_gain
 from synthesis.certificate import CertificateResult, certify
 from synthesis.design import CONTROLLERS, design
@@ -77,13 +77,14 @@ def synthesize(cfg, controller: str, build_dir: Path = Path("build"), *, force: 
     ``method``: ``"paper"`` (Theorem 2 / the BRL, default solver SUSPENSION_IPM) or ``"rcc"`` /
     ``"comfort"`` (:mod:`synthesis.robust`, default solver CLARABEL), written to
     ``build/<name>_<controller>-<method>/``.  An existing ``gain.json`` with the same spec hash,
-    controller, method, solver and formulation is reused unless ``force``.  Nothing is written when the
+    DBC fingerprint, controller, method, solver and formulation is reused unless ``force``; an unreadable,
+    edited or old-format one is solved again (with a warning).  Nothing is written when the
     design is infeasible or its certificate fails.
     """
     from synthesis.robust import METHODS, design_method
 
     if method not in METHODS:
-        raise ValueError(f"method = {method!r}: expected one of {', '.join(METHODS)}")
+        raise ConfigError(f"method = {method!r}: expected one of {', '.join(METHODS)}")
     if solver is None:
         if method in ("comfort", "hinf"):
             from synthesis.robust import _analysis_solver
@@ -91,16 +92,20 @@ def synthesize(cfg, controller: str, build_dir: Path = Path("build"), *, force: 
             solver = _analysis_solver(None)
         else:
             solver = "SUSPENSION_IPM" if method == "paper" else "CLARABEL"
+    from can_bus.fingerprint import dbc_record
+
     path = gain_path(build_dir, cfg.name, controller, method)
     spec_hash = cfg.spec_hash()
+    dbc = dbc_record()
     if path.exists() and not force:
         try:
             old = read_gain(path)
         except ArtifactError as exc:
-            log.warning("ignoring unreadable %s: %s", path, exc)
+            log.warning("solving again: %s", exc)
         else:
             same_form = old.solver.get("formulation") == form if method == "paper" else True
-            if (old.spec_hash == spec_hash and old.controller == controller and old.method == method
+            if (old.spec_hash == spec_hash and (old.dbc or {}).get("sha256") == dbc["sha256"]
+                    and old.controller == controller and old.method == method
                     and old.solver.get("solver") == solver and same_form
                     and old.certificate.get("passed")):
                 log.info("reusing %s (spec unchanged: %s)", path, spec_hash[:12])
@@ -123,6 +128,6 @@ def synthesize(cfg, controller: str, build_dir: Path = Path("build"), *, force: 
         tau_certified_s=tuple(d.delay_certified), masses_kg=tuple(d.masses), w_l2_bound=d.w_l2_bound,
         solver=asdict(d.solve), lmi_margins=d.lmi_margins, certificate=certificate_summary(cert),
         spec={"vehicle": asdict(cfg.vehicle), "design": asdict(cfg.design)}, versions=package_versions(),
-        method=method, design_extra=_extra(d, method))
+        method=method, design_extra=_extra(d, method), dbc=dbc)
     write_gain(path, art)
     return art, path, False

@@ -60,7 +60,7 @@ def test_golden_files(rendered):
         gdir.mkdir(parents=True, exist_ok=True)
         for name, text in files.items():
             (gdir / name).write_text(text, encoding="utf-8")
-    for name in (render.HEADER_NAME, render.SOURCE_NAME):
+    for name in (render.HEADER_NAME, render.SOURCE_NAME, render.FW_HEADER_NAME, render.FW_SOURCE_NAME):
         assert files[name] == (gdir / name).read_text(encoding="utf-8"), f"{case}/{name} differs from the golden file"
 
 
@@ -240,12 +240,20 @@ def test_c_rounding_matches_python(rendered, tmp_path):
 
 # ---- suspension export -----------------------------------------------------------------------------
 
+def _write_resealed(p: Path, d: dict) -> None:
+    """Write a deliberately edited gain with a fresh checksum (so the field checks, not the checksum, see it)."""
+    from synthesis.artifact import canonical_checksum
+
+    d = {k: v for k, v in d.items() if k != "checksum"}
+    p.write_text(json.dumps({**d, "checksum": canonical_checksum(d)}))
+
+
 def _gain_for_default_config(tmp_path: Path, name="pang2019_I") -> Path:
     d = json.loads((DATA / f"gain_{name}.json").read_text())
     d["spec_hash"] = load_config(DEFAULT_CONFIG).spec_hash()
     p = tmp_path / name / "gain.json"
     p.parent.mkdir(parents=True)
-    p.write_text(json.dumps(d))
+    _write_resealed(p, d)
     return p
 
 
@@ -278,14 +286,15 @@ def test_export_refuses_corrupt_gain(tmp_path, capsys):
     gain.write_text(gain.read_text()[:200])
     _refused(capsys, ["export", "--gain", str(gain)], gain.parent, r"ArtifactError: .*not valid JSON")
     gain.write_text(json.dumps({"format": "suspension-gain/1"}))
-    _refused(capsys, ["export", "--gain", str(gain)], gain.parent, r"ArtifactError: .*missing key")
+    _refused(capsys, ["export", "--gain", str(gain)], gain.parent,
+             r"ArtifactError: .*format = 'suspension-gain/1': expected 'suspension-gain/2'")
 
 
 def test_export_refuses_spec_hash_mismatch(tmp_path, capsys):
     gain = _gain_for_default_config(tmp_path)
     d = json.loads(gain.read_text())
     d["spec_hash"] = "0" * 64
-    gain.write_text(json.dumps(d))
+    _write_resealed(gain, d)
     _refused(capsys, ["export", "--gain", str(gain)], gain.parent, r"ArtifactError: .*spec_hash 000000000000\.\.\. differs")
 
 
@@ -293,11 +302,11 @@ def test_export_refuses_gain_that_does_not_fit(tmp_path, capsys):
     gain = _gain_for_default_config(tmp_path)
     d = json.loads(gain.read_text())
     d["K"][1][5] = 8.4e12  # 84 000 force LSB per sensor LSB: no int32 format at or above Q15.16 holds it
-    gain.write_text(json.dumps(d))
+    _write_resealed(gain, d)
     _refused(capsys, ["export", "--gain", str(gain)], gain.parent,
              r"GainOverflowError: K\[1,5\] = 8\.4e\+12 N/m .* does not fit Q15\.16 \(max 32767\.99\)")
     d["K"][1][5] = 3.0e5  # fits the integers, beyond the sensors' sizing bound
-    gain.write_text(json.dumps(d))
+    _write_resealed(gain, d)
     _refused(capsys, ["export", "--gain", str(gain)], gain.parent, r"GainOverflowError: K\[1,5\] = 300000 exceeds")
 
 

@@ -16,7 +16,12 @@ import pytest
 from can_bus.factory import open_buses
 from hil import report as rep
 from hil.figures import accel_response
-from hil.paper_gains import ORDERINGS, PAPER_GAINS, evaluate_paper_gain, in_project_order
+from hil.paper_gains import (
+    ORDERINGS,
+    PAPER_GAINS,
+    evaluate_paper_gain,
+    in_project_order,
+)
 from hil.report import PAPER_TABLE2, PAPER_TABLE3, make_report, write_run_report
 from hil.runner import UNCONTROLLED, Scenario, parse_delay, run_scenario
 from suspension.errors import ArtifactError, ConfigError
@@ -49,7 +54,7 @@ def made(cfg, tmp_path_factory):
     calls = []
     path = make_report(cfg, build_dir=build, runs_dir=root / "runs", out_dir=root / "reports" / "r",
                        bump_duration=BUMP_S, random_duration=RANDOM_S, controllers=("I", "II"),
-                       on_progress=lambda i, n, what: calls.append((i, n, what)))
+                       on_progress=lambda i, n, what: calls.append((i, n, what)), fault_duration=1.6)
     return path, root, calls
 
 
@@ -189,7 +194,7 @@ def test_same_inputs_give_the_same_report(cfg, tmp_path):
     outs = []
     for k in range(2):
         p = make_report(cfg, build_dir=build, runs_dir=tmp_path / "runs", out_dir=tmp_path / f"rep{k}",
-                        bump_duration=0.3, random_duration=0.3, controllers=("II",))
+                        bump_duration=0.3, random_duration=0.3, controllers=("II",), fault_duration=None)
         outs.append(p)
     a, b = (p.read_text(encoding="utf-8") for p in outs)
     cut = "## This invocation"
@@ -204,7 +209,8 @@ def test_missing_gain_is_refused_in_one_line(cfg, tmp_path, capsys):
     build = _build_dir(tmp_path / "build", cfg, ("I",))
     out = tmp_path / "rep"
     with pytest.raises(ConfigError) as ei:
-        make_report(cfg, build_dir=build, runs_dir=tmp_path / "runs", out_dir=out, controllers=("I", "II", "III"))
+        make_report(cfg, build_dir=build, runs_dir=tmp_path / "runs", out_dir=out, controllers=("I", "II", "III"),
+                    fault_duration=None)
     msg = str(ei.value)
     assert "\n" not in msg
     assert str(build / "pang2019_II" / "gain.json") in msg and "suspension synth --controller II III" in msg
@@ -226,11 +232,15 @@ def test_missing_gain_is_refused_in_one_line(cfg, tmp_path, capsys):
 def test_gain_of_another_spec_is_refused(cfg, tmp_path):
     build = _build_dir(tmp_path / "build", cfg, ("I",))
     p = build / "pang2019_I" / "gain.json"
+    from synthesis.artifact import canonical_checksum
+
     d = json.loads(p.read_text())
     d["spec_hash"] = "0" * 64
-    p.write_text(json.dumps(d))
+    del d["checksum"]
+    p.write_text(json.dumps({**d, "checksum": canonical_checksum(d)}))   # edited on purpose, resealed
     with pytest.raises(ArtifactError, match=r"spec_hash 000000000000 does not match .*--force"):
-        make_report(cfg, build_dir=build, runs_dir=tmp_path / "runs", out_dir=tmp_path / "rep", controllers=("I",))
+        make_report(cfg, build_dir=build, runs_dir=tmp_path / "runs", out_dir=tmp_path / "rep", controllers=("I",),
+                    fault_duration=None)
 
 
 def test_a_folder_that_is_not_a_report_is_not_replaced(cfg, tmp_path):
@@ -239,7 +249,8 @@ def test_a_folder_that_is_not_a_report_is_not_replaced(cfg, tmp_path):
     out.mkdir()
     (out / "notes.txt").write_text("keep me")
     with pytest.raises(ConfigError, match="not a report"):
-        make_report(cfg, build_dir=build, runs_dir=tmp_path / "runs", out_dir=out, controllers=("I",))
+        make_report(cfg, build_dir=build, runs_dir=tmp_path / "runs", out_dir=out, controllers=("I",),
+                    fault_duration=None)
     assert (out / "notes.txt").read_text() == "keep me" and len(list(out.iterdir())) == 1
 
 
@@ -263,7 +274,7 @@ def test_nothing_half_written_when_interrupted(cfg, tmp_path, fail_at, exc):
 
     with pytest.raises(exc):
         make_report(cfg, build_dir=build, runs_dir=tmp_path / "runs", out_dir=out, bump_duration=0.2,
-                    random_duration=0.2, controllers=("I",), on_progress=boom)
+                    random_duration=0.2, controllers=("I",), on_progress=boom, fault_duration=None)
     assert {p.name: p.read_bytes() for p in out.iterdir()} == before
     assert sorted(p.name for p in out.parent.iterdir()) == ["r"]
 
@@ -286,7 +297,7 @@ def test_ctrl_c_inside_a_hil_run_publishes_nothing(cfg, tmp_path, monkeypatch):
     out = tmp_path / "reports" / "r"
     with pytest.raises(KeyboardInterrupt):
         make_report(cfg, build_dir=build, runs_dir=tmp_path / "runs", out_dir=out, bump_duration=0.2,
-                    random_duration=0.2, controllers=("I",))
+                    random_duration=0.2, controllers=("I",), fault_duration=None)
     assert len(seen) == 1 and not out.exists() and list(out.parent.iterdir()) == []
     (run,) = [d for d in (tmp_path / "runs").iterdir()]
     assert json.loads((run / "metrics.json").read_text())["partial"] is True
@@ -381,3 +392,15 @@ def test_printed_gains_are_the_seeds():
                 break
         else:
             raise AssertionError(f"{g.name}: {want} not found in the seed's numbers {nums}")
+
+
+def test_report_has_the_fault_table(made):
+    path, _root, calls = made
+    text = path.read_text(encoding="utf-8")
+    sec = _section(text, "## 8. Faults", "## This invocation")
+    assert "| loss-10 |" in sec and "| babble |" in sec and "All requirements held: yes." in sec
+    assert "run `" not in sec                      # deterministic: no run ids in the report body
+    data = json.loads((path.parent / "faults.json").read_text())
+    assert data["ok"] and data["duration_s"] == 1.6
+    assert json.loads((path.parent / "report.json").read_text())["faults"]["ok"] is True
+    assert any(what == "fault campaign" for _, _, what in calls)

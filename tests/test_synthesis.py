@@ -98,7 +98,7 @@ def test_gain_json_contents_and_reuse(built, cfg):
     root, arts = built
     art, path = arts["I"]
     d = json.loads(path.read_text())
-    assert d["format"] == "suspension-gain/1"
+    assert d["format"] == "suspension-gain/2"
     assert len(d["K"]) == 2 and len(d["K"][0]) == len(d["state_names"]) == 10
     assert d["state_names"][0] == "zsf-zuf" and d["state_units"][0] == "m"
     assert d["spec_hash"] == cfg.spec_hash()
@@ -146,17 +146,23 @@ def test_synth_cli_writes_and_reuses(tmp_path):
     assert r3.returncode == 0 and "III" in r3.stdout
 
 
-@pytest.mark.parametrize("mutate, match", [
-    (lambda d: d.update(K=[[1.0, 2.0]]), "shape"),
-    (lambda d: d.update(format="other/9"), "format"),
-    (lambda d: d.pop("gamma"), "gamma"),
-    (lambda d: d.update(gamma=-1.0), "gamma"),
+@pytest.mark.parametrize("mutate, match, reseal", [
+    (lambda d: d.update(K=[[1.0, 2.0]]), "shape", True),
+    (lambda d: d.update(format="other/9"), "format", True),
+    (lambda d: d.pop("gamma"), "gamma", True),
+    (lambda d: d.update(gamma=-1.0), "gamma", True),
+    (lambda d: d.update(gamma=d["gamma"] * 0.5), "checksum mismatch", False),   # hand-edited
 ])
-def test_corrupt_gain_json_is_refused(tmp_path, mutate, match):
+def test_corrupt_gain_json_is_refused(tmp_path, mutate, match, reseal):
+    from synthesis.artifact import canonical_checksum
+
     out = tmp_path / "build"
     art, path, _ = synthesize(load_config(), "III", out)
     d = json.loads(path.read_text())
     mutate(d)
+    if reseal:   # a fresh checksum, so that the field check (not the checksum) refuses it
+        d.pop("checksum")
+        d["checksum"] = canonical_checksum(d)
     path.write_text(json.dumps(d))
     with pytest.raises(ArtifactError, match=match):
         read_gain(path)
@@ -167,7 +173,7 @@ def test_corrupt_gain_json_is_refused(tmp_path, mutate, match):
 
 def test_truncated_gain_json_is_refused(tmp_path):
     p = tmp_path / "gain.json"
-    p.write_text('{"format": "suspension-gain/1", "K": [[1')
+    p.write_text('{"format": "suspension-gain/2", "K": [[1')
     with pytest.raises(ArtifactError, match="not valid JSON"):
         read_gain(p)
 

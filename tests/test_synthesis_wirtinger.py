@@ -82,20 +82,23 @@ def test_artifact_names_do_not_clobber_the_reproduction(tmp_path):
     assert gain_path(tmp_path, "pang2019", "I", "hinf").parent.name == "pang2019_I-hinf"
 
 
-def test_old_gain_files_read_as_paper(tmp_path):
-    from synthesis.artifact import GainArtifact, write_gain
+def test_method_round_trips_and_is_required(tmp_path):
+    from suspension.errors import ArtifactError
+    from synthesis.artifact import GainArtifact, canonical_checksum, write_gain
 
-    art = GainArtifact(name="x", controller="I", label="l", spec_hash="h", K=np.zeros((2, 10)),
+    art = GainArtifact(name="x", controller="I", label="l", spec_hash="0" * 64, K=np.zeros((2, 10)),
                        state_names=tuple(f"s{i}" for i in range(10)), state_units=("m",) * 10,
                        input_names=("uf [N]", "ur [N]"), gamma=1.0, preview=True, tau_certified_s=(0.005, 0.01),
                        masses_kg=(621.0, 759.0), w_l2_bound=0.05, solver={}, lmi_margins={}, certificate={},
                        spec={}, versions={})
     p = write_gain(tmp_path / "g.json", art)
-    d = json.loads(p.read_text())
-    del d["method"], d["design_extra"]                  # a file written before methods existed
-    p.write_text(json.dumps(d))
     back = read_gain(p)
     assert back.method == "paper" and back.design_extra == {}
+    d = json.loads(p.read_text())
+    del d["method"], d["checksum"]                      # format/2 always records the method
+    p.write_text(json.dumps({**d, "checksum": canonical_checksum(d)}))
+    with pytest.raises(ArtifactError, match="missing key 'method'"):
+        read_gain(p)
 
 
 @pytest.mark.slow

@@ -20,7 +20,7 @@ def _load(args: argparse.Namespace) -> int:
     from suspension.config import DEFAULT_CONFIG, load_config
 
     cfg = load_config(args.config or DEFAULT_CONFIG).can
-    rate = args.rate or cfg.rate_hz
+    rate = cfg.rate_hz if args.rate is None else args.rate
     bl = bus_load(rate_hz=rate, bitrate_bps=cfg.bitrate_bps,
                   data_bitrate_bps=cfg.data_bitrate_bps if cfg.fd else None, fd=cfg.fd)
     bus = (f"CAN FD {cfg.bitrate_bps / 1e6:g} / {cfg.data_bitrate_bps / 1e6:g} Mbit/s" if cfg.fd

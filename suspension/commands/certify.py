@@ -27,8 +27,9 @@ def run(args: argparse.Namespace) -> int:
     for g in args.gain:
         art = read_gain(g)
         if art.spec_hash != cfg.spec_hash():
-            raise ArtifactError(f"{g}: spec_hash {art.spec_hash[:12]} does not match config {args.config} "
-                                f"({cfg.spec_hash()[:12]}): made for another spec")
+            raise ArtifactError(f"{g}: spec_hash {art.spec_hash[:12]}... does not match config {args.config} "
+                                f"({cfg.spec_hash()[:12]}...): made for another spec; run `suspension synth "
+                                f"--config {args.config}` again")
         results.append(certify_artifact(cfg, art))
     print(format_certificate_table(results))
     failed = [r for r in results if not r.passed]

@@ -49,14 +49,24 @@ def run(args: argparse.Namespace) -> int:
     from can_bus.factory import interface_up, resolve_spec
     from hil.plots import plot_run
     from hil.report import make_report, write_run_report
-    from hil.runner import Scenario, parse_delay, resolve_bus, run_scenario
+    from hil.runner import UNCONTROLLED, Scenario, parse_delay, resolve_bus, run_scenario
     from suspension.commands.export import export
     from suspension.config import load_config
-    from suspension.errors import BusError, ToolchainError
+    from suspension.errors import BusError, ConfigError, ToolchainError
+    from suspension.paths import check_output_dir
     from synthesis.pipeline import synthesize
 
     t_all = time.perf_counter()
     cfg = load_config(args.config)
+    # every argument is checked before the first (minutes-long) step writes anything
+    for opt, road, dur in (("--bump-duration", "bump", args.bump_duration),
+                           ("--random-duration", "random", args.random_duration)):
+        try:
+            Scenario(controller=UNCONTROLLED, road=road, duration=dur)
+        except ConfigError as exc:
+            raise ConfigError(f"{opt} {dur!r}: {exc}") from None
+    for opt, d in (("--build-dir", args.build_dir), ("--runs-dir", args.runs_dir), ("--reports-dir", args.reports_dir)):
+        check_output_dir(d, opt)
     bus_name = "virtual"
     if args.bus == "auto":
         spec = resolve_spec(None)   # vcan0 when it is up (or python-can's configuration), else virtual

@@ -1,12 +1,14 @@
 """``suspension export``: gain.json -> fixed-point C for the ECU in ``build/<name>/c/``, checked and built.
 
-Steps: read the gain and the configuration (their spec hashes must match), choose the fixed-point
+Steps: read the gain and the configuration (their spec hashes must match, and the gain must have been
+made for the frames of the current DBC; see :func:`synthesis.artifact.check_gain_matches`), choose the fixed-point
 formats (refusing a gain that does not fit), run the sampled-data check at Ts (both mass vertices
 and the nominal mass, every delay on a grid over [tau_min, tau_max]), render the C and the cantools
 pack/unpack code, compile it with gcc (objects + ctypes shared library) and arm-none-eabi-gcc for
 Cortex-M4, and print the flash/RAM figures.  Everything is staged in a temporary directory next to
 the output and renamed into place only when every step passed, so a refused gain leaves nothing
-half-written.
+half-written; an ``--out`` (or its sibling ``obj/``) that holds anything but a previous export's files
+is refused before any work is done.
 """
 
 from __future__ import annotations
@@ -17,7 +19,8 @@ import tempfile
 from pathlib import Path
 
 from suspension.config import DEFAULT_CONFIG, load_config
-from suspension.errors import ArtifactError
+from suspension.errors import ConfigError
+from suspension.paths import check_replaceable_dir
 
 __all__ = ["register", "run", "export"]
 
@@ -44,15 +47,24 @@ def _replace_dir(src: Path, dst: Path) -> None:
         src.rename(dst)
 
 
+def _remove_empty(dirs: list[Path]) -> None:
+    for d in dirs:   # deepest first
+        try:
+            d.rmdir()
+        except OSError:
+            return
+
+
 def export(gain_path: Path, config_path: Path = DEFAULT_CONFIG, out: Path | None = None, arm: bool = True):
     """Run the export; returns ``(c_dir, files, design, report, host, arm_build)``.
 
     Raises
     ------
     ArtifactError
-        corrupt gain, spec-hash mismatch.
+        corrupt gain, spec-hash or DBC mismatch.
     ConfigError
-        the sampled-data check refused Ts.
+        the sampled-data check refused Ts; an output directory that cannot be written or holds
+        files export did not write.
     GainOverflowError
         a gain coefficient does not fit its format.
     ToolchainError
@@ -61,24 +73,33 @@ def export(gain_path: Path, config_path: Path = DEFAULT_CONFIG, out: Path | None
     from codegen.build import build_arm, build_host
     from codegen.fixedpoint import design_from_artifact
     from codegen.render import render_all
-    from synthesis.artifact import read_gain
+    from synthesis.artifact import check_gain_matches, read_gain
     from synthesis.discretize import check_gain_sampled
 
     art = read_gain(gain_path)
     cfg = load_config(config_path)
-    if art.spec_hash != cfg.spec_hash():
-        raise ArtifactError(f"{gain_path}: spec_hash {art.spec_hash[:12]}... differs from {config_path} "
-                            f"({cfg.spec_hash()[:12]}...): the gain was designed for another vehicle/design; "
-                            f"run `suspension synth --config {config_path}` again")
+    check_gain_matches(art, gain_path, spec_hash=cfg.spec_hash(), config=config_path)
+    c_dir = Path(out) if out is not None else Path(gain_path).resolve().parent / "c"
+    obj_dir = c_dir.with_name("obj")
+    check_replaceable_dir(c_dir, "--out", suffixes=(".c", ".h"))
+    check_replaceable_dir(obj_dir, "object directory (beside --out)", subdirs=("host", "arm"))
     design = design_from_artifact(art, cfg.controller.Ts, cfg.vehicle.preview_delay, cfg.design.umax)
     report = check_gain_sampled(cfg.vehicle, cfg.design, art.K, art.preview, cfg.controller.Ts, gamma=art.gamma,
                                 gamma_delays=tuple(art.tau_certified_s))
     files = render_all(design)
 
-    c_dir = Path(out) if out is not None else Path(gain_path).resolve().parent / "c"
-    obj_dir = c_dir.with_name("obj")
-    c_dir.parent.mkdir(parents=True, exist_ok=True)
-    stage = Path(tempfile.mkdtemp(prefix=".export-", dir=c_dir.parent))
+    created = []   # the parents of --out made here, removed again if the export fails
+    a = c_dir.parent
+    while not a.exists() and a != a.parent:
+        created.append(a)
+        a = a.parent
+    ok = False
+    try:
+        c_dir.parent.mkdir(parents=True, exist_ok=True)
+        stage = Path(tempfile.mkdtemp(prefix=".export-", dir=c_dir.parent))
+    except OSError as exc:
+        _remove_empty(created)
+        raise ConfigError(f"--out {str(c_dir)!r}: cannot write ({exc.strerror or exc})") from None
     try:
         s_c, s_obj = stage / "c", stage / "obj"
         s_c.mkdir()
@@ -88,8 +109,11 @@ def export(gain_path: Path, config_path: Path = DEFAULT_CONFIG, out: Path | None
         arm_build = build_arm(s_c, s_obj / "arm") if arm else None
         _replace_dir(s_c, c_dir)
         _replace_dir(s_obj, obj_dir)
+        ok = True
     finally:
         shutil.rmtree(stage, ignore_errors=True)
+        if not ok:
+            _remove_empty(created)
     host = type(host)(host.compiler, host.flags, tuple(obj_dir / "host" / p.name for p in host.objects),
                       obj_dir / "host" / host.shared_library.name if host.shared_library else None)
     return c_dir, sorted(files), design, report, host, arm_build

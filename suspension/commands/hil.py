@@ -38,7 +38,8 @@ def register(sub) -> None:
                         "the virtual bus)")
     p.add_argument("--faults", metavar="SPEC",
                    help="inject faults (lockstep, in-process firmware): comma-separated loss:<p>, crc:<p>, repeat:<p>, "
-                        "burst:<t s>:<d s>, silence:<t s>:<d s>, oor:<t s>:<d s>, restart:<t s>, seed:<n> "
+                        "burst:<t s>:<d s>, silence:<t s>:<d s>, oor:<t s>:<d s>, restart:<t s>, cmdloss:<p>, "
+                        "babble:<t s>:<d s>[:<bus share>], seed:<n> "
                         "(default seed: --seed), e.g. loss:0.01,burst:2.0:0.03,restart:4.0")
     p.add_argument("--name", help="run id (refused if it exists; default: <scenario>-<hash>)")
     p.add_argument("--runs-dir", type=Path, default=Path("runs"), help="output root (default: %(default)s)")
@@ -83,17 +84,22 @@ def run(args: argparse.Namespace) -> int:
     from hil.faults import parse_faults
     from hil.runner import UNCONTROLLED, Scenario, parse_delay, run_scenario
     from suspension.config import load_config
+    from suspension.errors import ArtifactError
+    from suspension.paths import check_output_dir
+    from synthesis.artifact import check_gain_matches, read_gain
 
     cfg = load_config(args.config)
-    faults = parse_faults(args.faults, seed=args.seed) if args.faults else None
+    faults = parse_faults(args.faults, seed=args.seed) if args.faults is not None else None
+    check_output_dir(args.runs_dir, "--runs-dir")
     if args.controller == "none":
         controller, label = UNCONTROLLED, None
     else:
         gain = args.gain or (args.build_dir / f"{cfg.name}_{args.controller}" / "gain.json")
-        if not gain.is_file():
-            print(f"suspension hil: error: {gain} not found: run `suspension synth --controller {args.controller}` first",
-                  file=sys.stderr)
-            return 2
+        if not gain.exists():
+            raise ArtifactError(f"{gain} not found: run `suspension synth --controller {args.controller}` first")
+        # refused here, before anything is written: a corrupt, old-format or edited gain, or one made for
+        # another configuration or DBC (the runner reads the file again to build the firmware)
+        check_gain_matches(read_gain(gain), gain, spec_hash=cfg.spec_hash(), config=args.config)
         controller, label = gain, args.controller
     sc = Scenario(controller=controller, road=args.road, road_class=args.road_class, seed=args.seed,
                   speed=args.speed, mass=args.mass, delay=parse_delay(args.delay, seed=args.seed),

@@ -26,6 +26,8 @@ def register(sub) -> None:
     p.add_argument("--bump-duration", type=float, default=3.0, help="simulated time of the bump runs, s (default: %(default)s)")
     p.add_argument("--random-duration", type=float, default=10.0,
                    help="simulated time of the random-road runs, s (default: %(default)s)")
+    p.add_argument("--fault-duration", type=float, default=2.0,
+                   help="simulated time of each fault-campaign case, s (>= 1.6; 0: no campaign; default: %(default)s)")
     p.add_argument("--controllers", nargs="+", default=["I", "II", "III"], choices=["I", "II", "III"],
                    help="controllers to compare (default: I II III)")
     p.set_defaults(func=run)
@@ -42,7 +44,8 @@ def run(args: argparse.Namespace) -> int:
     t0 = time.perf_counter()
     path = make_report(cfg, build_dir=args.build_dir, runs_dir=args.runs_dir, out_dir=args.out, bus=args.bus,
                        bump_duration=args.bump_duration, random_duration=args.random_duration,
-                       controllers=args.controllers, on_progress=progress)
+                       controllers=args.controllers, on_progress=progress,
+                       fault_duration=args.fault_duration or None)
     wall = time.perf_counter() - t0
     print(f"report written in {wall:.0f} s: {path}")
     for f in sorted(path.parent.iterdir()):

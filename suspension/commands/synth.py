@@ -32,9 +32,11 @@ def register(sub) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from suspension.paths import check_output_dir
     from synthesis.pipeline import synthesize
 
     cfg = load_config(args.config)
+    check_output_dir(args.build_dir, "--build-dir")
     rows = []
     for c in args.controller:
         if args.method != "paper" and c == "III":

@@ -1,0 +1,94 @@
+"""``suspension faults`` and ``suspension soak``: the fault campaign and the long run with random faults."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from suspension.config import DEFAULT_CONFIG
+
+__all__ = ["register", "run_faults", "run_soak_cmd"]
+
+
+def _common(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--config", type=Path, default=DEFAULT_CONFIG, help="configuration TOML (default: %(default)s)")
+    p.add_argument("--controller", default="I", choices=["I", "II", "III"],
+                   help="controller (its build/<name>_<C>/gain.json) (default: %(default)s)")
+    p.add_argument("--gain", type=Path, help="gain.json to use instead of build/<name>_<C>/gain.json")
+    p.add_argument("--build-dir", type=Path, default=Path("build"), help="where synth wrote the gains (default: build)")
+    p.add_argument("--seed", type=int, default=1, help="road and fault seed (default: %(default)s)")
+    p.add_argument("--runs-dir", type=Path, default=Path("runs"), help="parent of the run folders (default: %(default)s)")
+
+
+def register(sub) -> None:
+    p = sub.add_parser("faults", help="fault campaign: every fault kind in the lockstep HIL, requirements checked",
+                       description=__doc__)
+    _common(p)
+    p.add_argument("--duration", type=float, default=2.0, help="simulated time per case, s (>= 1.6; default: 2)")
+    p.add_argument("--out", type=Path, help="where faults.md / faults.json go (default: reports/<config name>)")
+    p.set_defaults(func=run_faults)
+    s = sub.add_parser("soak", help="long lockstep run with random faults: memory, speed and E2E counters checked",
+                       description=__doc__)
+    _common(s)
+    s.add_argument("--minutes", type=float, default=10.0, help="simulated time, minutes (default: %(default)s)")
+    s.add_argument("--out", type=Path, help="soak.json path (default: reports/<config name>/soak.json)")
+    s.set_defaults(func=run_soak_cmd)
+
+
+def _gain(args: argparse.Namespace, cfg) -> Path:
+    from suspension.errors import ArtifactError
+    from synthesis.artifact import check_gain_matches, read_gain
+
+    gain = args.gain or (args.build_dir / f"{cfg.name}_{args.controller}" / "gain.json")
+    if not gain.exists():
+        raise ArtifactError(f"{gain} not found: run `suspension synth --controller {args.controller}` first")
+    check_gain_matches(read_gain(gain), gain, spec_hash=cfg.spec_hash(), config=args.config)
+    return gain
+
+
+def run_faults(args: argparse.Namespace) -> int:
+    from hil.campaign import run_campaign, write_campaign
+    from suspension.config import load_config
+    from suspension.paths import check_output_dir
+
+    cfg = load_config(args.config)
+    check_output_dir(args.runs_dir, "--runs-dir")
+    gain = _gain(args, cfg)
+
+    def progress(i: int, n: int, key: str) -> None:
+        print(f"faults: case {i}/{n} {key}", file=sys.stderr, flush=True)
+
+    res = run_campaign(cfg, gain, label=args.controller, duration=args.duration, runs_dir=args.runs_dir,
+                       seed=args.seed, on_progress=progress)
+    files = write_campaign(res, args.out or Path("reports") / cfg.name)
+    for c in res.cases:
+        bad = [x.name for x in c.checks if x.ok is False]
+        print(f"  {c.case.key:<11} {'ok' if c.ok else 'FAILED'}{'' if not bad else ' (' + ', '.join(bad) + ')'}"
+              f"  {c.behaviour}")
+    print(f"fault campaign: {sum(c.ok for c in res.cases)} of {len(res.cases)} cases held; "
+          f"table in {files['markdown']}, data in {files['json']}")
+    return 0 if res.ok else 4
+
+
+def run_soak_cmd(args: argparse.Namespace) -> int:
+    from hil.campaign import run_soak, soak_summary, write_soak
+    from suspension.config import load_config
+    from suspension.errors import ConfigError
+    from suspension.paths import check_output_dir
+
+    cfg = load_config(args.config)
+    if not (args.minutes == args.minutes and 10 / 60 <= args.minutes <= 600):
+        raise ConfigError(f"--minutes {args.minutes!r}: expected 10/60 .. 600 minutes")
+    check_output_dir(args.runs_dir, "--runs-dir")
+    gain = _gain(args, cfg)
+
+    def sample(t: float, rss: float, us: float) -> None:
+        print(f"soak: {t:6.0f} s simulated, RSS {rss:.1f} MiB, {us:.0f} us/step", file=sys.stderr, flush=True)
+
+    s = run_soak(cfg, gain, duration=60.0 * args.minutes, seed=args.seed, label=args.controller,
+                 runs_dir=args.runs_dir, on_sample=sample)
+    path = write_soak(s, args.out or Path("reports") / cfg.name / "soak.json")
+    print(soak_summary(s))
+    print(f"  run runs/{s.run_id}/, soak record {path}")
+    return 0 if s.case.ok else 4
