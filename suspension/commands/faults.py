@@ -64,8 +64,12 @@ def run_faults(args: argparse.Namespace) -> int:
     files = write_campaign(res, args.out or Path("reports") / cfg.name)
     for c in res.cases:
         bad = [x.name for x in c.checks if x.ok is False]
-        print(f"  {c.case.key:<11} {'ok' if c.ok else 'FAILED'}{'' if not bad else ' (' + ', '.join(bad) + ')'}"
-              f"  {c.behaviour}")
+        note = ""
+        if bad and c.ok:      # only the design check, where it is not expected to hold
+            note = " (design requirements not met: outside the certified delay range)"
+        elif bad:
+            note = " (" + ", ".join(bad) + ")"
+        print(f"  {c.case.key:<11} {'ok' if c.ok else 'FAILED'}{note}  {c.behaviour}")
     print(f"fault campaign: {sum(c.ok for c in res.cases)} of {len(res.cases)} cases held; "
           f"table in {files['markdown']}, data in {files['json']}")
     return 0 if res.ok else 4
