@@ -58,7 +58,7 @@ from firmware_model.loop import (
 )
 from hil.faults import FaultPlan, expected_e2e, parse_faults, unpack_fates
 from hil.outputs import atomic_write_text, write_json
-from hil.runner import SIGNAL_COLUMNS, RunResult, Scenario, run_scenario
+from hil.runner import SIGNAL_COLUMNS, RunResult, Scenario, parse_delay, run_scenario
 from suspension.errors import ConfigError
 
 __all__ = [
@@ -382,14 +382,11 @@ def run_campaign(config: Any, gain: str | Path, *, label: str = "I", duration: f
         if on_progress is not None:
             on_progress(i, len(cases), case.key)
         plan: FaultPlan | None = parse_faults(case.faults, seed=seed) if case.faults else None
-        from hil.runner import parse_delay
-
         sc = Scenario(controller=Path(gain), road="random", road_class=road_class, duration=duration, label=label,
                       delay=parse_delay(case.delay, seed=seed), seed=seed)
         try:
-            res = run_scenario(sc, config=config, runs_dir=runs_dir, faults=plan,
-                               name=None)
-        except ConfigError:
+            res = run_scenario(sc, config=config, runs_dir=runs_dir, faults=plan)
+        except ConfigError:       # the campaign's own set-up is wrong: not a finding about the firmware
             raise
         except Exception as exc:     # "no exception escapes": recorded as this case's failure
             log.exception("case %s raised", case.key)

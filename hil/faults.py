@@ -331,8 +331,8 @@ class FaultInjector:
         db = codec.db
         self.id_sensors = db.get_message_by_name("PlantSensors").frame_id
         self.id_cmd = db.get_message_by_name("ActuatorCmd").frame_id
-        self._babble = [(a, b, load) for (a, b), (_t, _d, load) in
-                        zip(_window_steps("babble", tuple((t, d) for t, d, _ in plan.babble), Ts, n), plan.babble)]
+        steps = _window_steps("babble", tuple((t, d) for t, d, _ in plan.babble), Ts, n)
+        self._babble = [(a, b, w[2]) for (a, b), w in zip(steps, plan.babble)]   # (first step, end, bus share)
         self._frame_time = self._frame_timer(db, can_config)
         self._cmd_rng = np.random.default_rng([plan.seed, 1])
         #: bus time left for the firmware's frames of the current step (None: no babble this step)

@@ -177,14 +177,14 @@ def _signal_extras(run_dir: Path, road: str, umax: float) -> dict[str, Any]:
 
 
 def _gain_paths(cfg, build_dir: Path, controllers: Sequence[str]) -> dict[str, Path]:
-    from synthesis.artifact import check_gain_matches, read_gain
+    from synthesis.artifact import check_gain_matches, gain_path, read_gain
 
     bad = [c for c in controllers if c not in CONTROLLERS]
     if bad:
         raise ConfigError(f"controller {bad[0]!r}: expected some of {', '.join(CONTROLLERS)}")
     if len(set(controllers)) != len(controllers):
         raise ConfigError(f"controllers {list(controllers)!r}: each at most once")
-    paths = {c: Path(build_dir) / f"{cfg.name}_{c}" / "gain.json" for c in controllers}
+    paths = {c: gain_path(Path(build_dir), cfg.name, c) for c in controllers}
     missing = [c for c, p in paths.items() if not p.is_file()]
     if missing:
         raise ConfigError(f"{paths[missing[0]]} not found: run `suspension synth --controller {' '.join(missing)}` "

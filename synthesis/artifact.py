@@ -32,12 +32,23 @@ import numpy as np
 from suspension.errors import ArtifactError
 
 __all__ = ["FORMAT", "GainArtifact", "write_gain", "read_gain", "check_gain_matches", "canonical_checksum",
-           "package_versions"]
+           "package_versions", "artifact_name", "gain_path", "checked_gain"]
 
 FORMAT = "suspension-gain/2"
 _REGEN = "regenerate it with `suspension synth`"
 _HEX64 = re.compile(r"[0-9a-f]{64}")
 _PKGS = ("numpy", "scipy", "cvxpy", "clarabel", "suspension-ecu")
+
+
+def artifact_name(config_name: str, controller: str, method: str = "paper") -> str:
+    """``<config name>_<controller>`` for the paper's method, ``<config name>_<controller>-<method>`` otherwise
+    (so that e.g. ``build/pang2019_I-comfort`` never clobbers the reproduction ``build/pang2019_I``)."""
+    return f"{config_name}_{controller}" + ("" if method == "paper" else f"-{method}")
+
+
+def gain_path(build_dir: Path, config_name: str, controller: str, method: str = "paper") -> Path:
+    """``<build_dir>/<artifact_name(...)>/gain.json``."""
+    return Path(build_dir) / artifact_name(config_name, controller, method) / "gain.json"
 
 
 def package_versions() -> dict[str, str]:
@@ -309,3 +320,21 @@ def check_gain_matches(art: GainArtifact, path: str | Path, *, spec_hash: str, c
         raise ArtifactError(f"{path}: made for DBC {(art.dbc or {}).get('file')!r} sha256 {str(have)[:12]}..., "
                             f"but {dbc['file']!r} is sha256 {dbc['sha256'][:12]}... (frames "
                             f"{', '.join(dbc['frames'])} differ): run `suspension synth` again")
+
+
+def checked_gain(cfg: Any, config: str | Path, controller: str, gain: str | Path | None = None,
+                 build_dir: str | Path = "build") -> Path:
+    """The gain.json a command is about to use -- ``gain``, or ``build_dir``'s one of ``controller`` --
+    refused before anything is written when it is absent, corrupt, of an old format, edited, or made
+    for another specification (``cfg``, read from ``config``) or DBC (:func:`check_gain_matches`).
+
+    Raises
+    ------
+    ArtifactError
+        one line naming the file and what to do.
+    """
+    path = Path(gain) if gain is not None else gain_path(Path(build_dir), cfg.name, controller)
+    if not path.exists():
+        raise ArtifactError(f"{path} not found: run `suspension synth --controller {controller}` first")
+    check_gain_matches(read_gain(path), path, spec_hash=cfg.spec_hash(), config=config)
+    return path

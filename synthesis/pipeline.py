@@ -7,24 +7,13 @@ from dataclasses import asdict
 from pathlib import Path
 
 from suspension.errors import ArtifactError, CertificateError, ConfigError
-from synthesis.artifact import GainArtifact, package_versions, read_gain, write_gain
+from synthesis.artifact import GainArtifact, artifact_name, gain_path, package_versions, read_gain, write_gain
 from synthesis.certificate import CertificateResult, certify
 from synthesis.design import CONTROLLERS, design
 
 __all__ = ["gain_path", "synthesize", "certificate_summary", "certify_artifact"]
 
 log = logging.getLogger(__name__)
-
-
-def artifact_name(config_name: str, controller: str, method: str = "paper") -> str:
-    """``<config name>_<controller>`` for the paper's method, ``<config name>_<controller>-<method>`` otherwise
-    (so that e.g. ``build/pang2019_I-comfort`` never clobbers the reproduction ``build/pang2019_I``)."""
-    return f"{config_name}_{controller}" + ("" if method == "paper" else f"-{method}")
-
-
-def gain_path(build_dir: Path, config_name: str, controller: str, method: str = "paper") -> Path:
-    """``<build_dir>/<artifact_name(...)>/gain.json``."""
-    return Path(build_dir) / artifact_name(config_name, controller, method) / "gain.json"
 
 
 def certificate_summary(r: CertificateResult) -> dict:

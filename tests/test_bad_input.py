@@ -13,7 +13,6 @@ Each refusal: exit status 2, exactly one line on stderr naming the offending key
 
 from __future__ import annotations
 
-import copy
 import dataclasses
 import json
 import math
@@ -24,6 +23,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from tomlcases import DROP, dumps, mutate, set_dotted
 
 from suspension.cli import EXIT_CODES, main
 from suspension.config import DEFAULT_CONFIG, ProjectConfig, load_config
@@ -33,36 +33,10 @@ from synthesis.artifact import FORMAT, canonical_checksum, read_gain, write_gain
 DATA = Path(__file__).parent / "data"
 GAIN_I = DATA / "gain_pang2019_I.json"
 ROOT = Path(__file__).resolve().parents[1]
-DROP = object()
 
 
 # ---------------------------------------------------------------------------------------------------------
 # helpers
-
-def _toml(v) -> str:
-    if isinstance(v, bool):
-        return "true" if v else "false"
-    if isinstance(v, float):
-        return "nan" if math.isnan(v) else ("inf" if v == math.inf else "-inf" if v == -math.inf else repr(v))
-    if isinstance(v, int):
-        return str(v)
-    if isinstance(v, str):
-        return json.dumps(v)
-    if isinstance(v, list):
-        return "[" + ", ".join(_toml(x) for x in v) + "]"
-    if isinstance(v, dict):
-        return "{" + ", ".join(f"{k} = {_toml(x)}" for k, x in v.items()) + "}"
-    raise TypeError(v)
-
-
-def dumps(data: dict) -> str:
-    lines = [f"{k} = {_toml(v)}" for k, v in data.items() if not isinstance(v, dict)]
-    for name, table in data.items():
-        if isinstance(table, dict):
-            lines.append(f"\n[{name}]")
-            lines += [f"{k} = {_toml(v)}" for k, v in table.items()]
-    return "\n".join(lines) + "\n"
-
 
 def shipped() -> dict:
     import tomllib
@@ -71,16 +45,7 @@ def shipped() -> dict:
 
 
 def mutated(dotted: str, value) -> dict:
-    out = copy.deepcopy(shipped())
-    *head, last = dotted.split(".")
-    t = out
-    for h in head:
-        t = t[h]
-    if value is DROP:
-        del t[last]
-    else:
-        t[last] = value
-    return out
+    return mutate(shipped(), dotted, value)
 
 
 def refused(capsys, argv: list[str], *needles: str) -> str:
@@ -367,14 +332,7 @@ def test_write_then_read_round_trips_and_the_writer_refuses_what_the_reader_woul
 
 def _edit(key, value):
     def f(d):
-        *head, last = (int(k) if k.isdigit() else k for k in key.split("."))
-        t = d
-        for h in head:
-            t = t[h]
-        if value is DROP:
-            del t[last]
-        else:
-            t[last] = value
+        set_dotted(d, key, value)
     return f
 
 

@@ -7,8 +7,6 @@ case differs from a valid file in exactly one place.
 
 from __future__ import annotations
 
-import copy
-import json
 import math
 import re
 import subprocess
@@ -17,58 +15,18 @@ import tomllib
 from pathlib import Path
 
 import pytest
+from tomlcases import DROP, dumps, mutate
 
 from suspension.config import DEFAULT_CONFIG, ProjectConfig, load_config, parse_config
 from suspension.errors import ConfigError, SuspensionError
-
-DROP = object()   # mutation value: delete the key
-
 
 # ---------------------------------------------------------------------------------------------------------
 # helpers
 
 
-def _toml_value(v) -> str:
-    if isinstance(v, bool):
-        return "true" if v else "false"
-    if isinstance(v, float):
-        return "nan" if math.isnan(v) else ("inf" if v == math.inf else "-inf" if v == -math.inf else repr(v))
-    if isinstance(v, int):
-        return str(v)
-    if isinstance(v, str):
-        return json.dumps(v)          # a TOML basic string for the plain strings used here
-    if isinstance(v, list):
-        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
-    raise TypeError(v)
-
-
-def dumps(data: dict) -> str:
-    """TOML for a document of scalars and one level of tables (what the project's configs are)."""
-    lines = [f"{k} = {_toml_value(v)}" for k, v in data.items() if not isinstance(v, dict)]
-    for name, table in data.items():
-        if isinstance(table, dict):
-            lines.append(f"\n[{name}]")
-            lines += [f"{k} = {_toml_value(v)}" for k, v in table.items()]
-    return "\n".join(lines) + "\n"
-
-
 @pytest.fixture(scope="module")
 def shipped() -> dict:
     return tomllib.loads(DEFAULT_CONFIG.read_text("utf-8"))
-
-
-def mutate(data: dict, dotted: str, value) -> dict:
-    """A deep copy of ``data`` with ``dotted`` (``"key"`` or ``"section.key"``) set to ``value`` (or dropped)."""
-    out = copy.deepcopy(data)
-    *head, last = dotted.split(".")
-    t = out
-    for h in head:
-        t = t[h]
-    if value is DROP:
-        del t[last]
-    else:
-        t[last] = value
-    return out
 
 
 def write(tmp_path: Path, data: dict | str, name: str = "bad.toml") -> Path:

@@ -37,14 +37,9 @@ def register(sub) -> None:
 
 
 def _gain(args: argparse.Namespace, cfg) -> Path:
-    from suspension.errors import ArtifactError
-    from synthesis.artifact import check_gain_matches, read_gain
+    from synthesis.artifact import checked_gain
 
-    gain = args.gain or (args.build_dir / f"{cfg.name}_{args.controller}" / "gain.json")
-    if not gain.exists():
-        raise ArtifactError(f"{gain} not found: run `suspension synth --controller {args.controller}` first")
-    check_gain_matches(read_gain(gain), gain, spec_hash=cfg.spec_hash(), config=args.config)
-    return gain
+    return checked_gain(cfg, args.config, args.controller, args.gain, args.build_dir)
 
 
 def run_faults(args: argparse.Namespace) -> int:

@@ -84,9 +84,8 @@ def run(args: argparse.Namespace) -> int:
     from hil.faults import parse_faults
     from hil.runner import UNCONTROLLED, Scenario, parse_delay, run_scenario
     from suspension.config import load_config
-    from suspension.errors import ArtifactError
     from suspension.paths import check_output_dir
-    from synthesis.artifact import check_gain_matches, read_gain
+    from synthesis.artifact import checked_gain
 
     cfg = load_config(args.config)
     faults = parse_faults(args.faults, seed=args.seed) if args.faults is not None else None
@@ -94,12 +93,9 @@ def run(args: argparse.Namespace) -> int:
     if args.controller == "none":
         controller, label = UNCONTROLLED, None
     else:
-        gain = args.gain or (args.build_dir / f"{cfg.name}_{args.controller}" / "gain.json")
-        if not gain.exists():
-            raise ArtifactError(f"{gain} not found: run `suspension synth --controller {args.controller}` first")
         # refused here, before anything is written: a corrupt, old-format or edited gain, or one made for
         # another configuration or DBC (the runner reads the file again to build the firmware)
-        check_gain_matches(read_gain(gain), gain, spec_hash=cfg.spec_hash(), config=args.config)
+        gain = checked_gain(cfg, args.config, args.controller, args.gain, args.build_dir)
         controller, label = gain, args.controller
     sc = Scenario(controller=controller, road=args.road, road_class=args.road_class, seed=args.seed,
                   speed=args.speed, mass=args.mass, delay=parse_delay(args.delay, seed=args.seed),
