@@ -15,6 +15,10 @@ Rows:
   first, each node reading up to the frame it waits for), stage by stage, each stage timed with
   ``time.perf_counter`` (~0.05 us per reading included): where the time goes.  Their sum is close
   to the runner's loop; ``signals_csv_us_per_step`` is the CSV writer on as many rows.
+* ``variants``: the same run with each plant (``python``, ``c``: :class:`hil.cplant.CPlantEmulator`) and
+  each firmware (``replica``, ``c``: the generated C loop through ctypes), interleaved run by run so
+  that they share the machine's load, best of ``--repeat`` each, and each one's speed-up over
+  python/replica in the same invocation (the compiled pieces are built into the cache first).
 * ``calibration_us``: ``sum(range(1000))`` on this interpreter, to compare runs made under
   different machine loads (the machine is shared: the timings are wall-clock).
 
@@ -92,6 +96,38 @@ def bench_run(gain: Path, duration: float, repeat: int) -> dict:
                               duration_s=duration, bus="virtual"),
                 repeat=repeat, best=best, median=med, runs=runs, target_us_per_step=TARGET_US,
                 meets_target=best["total_us_per_step"] <= TARGET_US)
+
+
+VARIANTS = (("python", "replica"), ("python", "c"), ("c", "replica"), ("c", "c"))
+
+
+def bench_variants(gain: Path, duration: float, repeat: int) -> dict:
+    """The run of :func:`bench_run` for every (plant, firmware) implementation, interleaved."""
+    sc = Scenario(controller=gain, road="random", road_class="B", seed=1, duration=duration, label="I")
+    runs: dict[str, list[dict]] = {f"{p}/{f}": [] for p, f in VARIANTS}
+    with tempfile.TemporaryDirectory(prefix="bench_hil_") as tmp:
+        warm = Scenario(controller=gain, road="random", road_class="B", seed=1, duration=0.05, label="I")
+        run_scenario(warm, runs_dir=tmp, name="warm", plant_impl="c", firmware_impl="c")   # builds, imports
+        for i in range(repeat):
+            for p, f in VARIANTS:
+                t0 = time.perf_counter()
+                res = run_scenario(sc, runs_dir=tmp, bus="virtual", name=f"{p}-{f}-{i}", plant_impl=p, firmware_impl=f)
+                total = time.perf_counter() - t0
+                t = res.metrics["timing"]
+                runs[f"{p}/{f}"].append(dict(loop_us_per_step=t["us_per_step"], total_us_per_step=1e6 * total / res.steps,
+                                             plant_node_us_per_step=t["plant_node_us_per_step"],
+                                             firmware_node_us_per_step=t["firmware_node_us_per_step"],
+                                             real_time_factor=t["real_time_factor"],
+                                             total_real_time_factor=duration / total))
+                log.info("  %s/%s run %d: %.1f us/step loop (%.2fx), %.1f us/step whole call", p, f, i + 1,
+                         t["us_per_step"], t["real_time_factor"], 1e6 * total / res.steps)
+    best = {k: min(v, key=lambda r: r["loop_us_per_step"]) for k, v in runs.items()}
+    ref = best["python/replica"]
+    return dict(duration_s=duration, repeat=repeat, best=best, runs=runs,
+                speedup_loop={k: ref["loop_us_per_step"] / b["loop_us_per_step"] for k, b in best.items()},
+                speedup_total={k: ref["total_us_per_step"] / b["total_us_per_step"] for k, b in best.items()},
+                meets_target={k: b["total_us_per_step"] <= TARGET_US for k, b in best.items()},
+                meets_target_loop={k: b["loop_us_per_step"] <= TARGET_US for k, b in best.items()})
 
 
 def bench_components(gain: Path, steps: int) -> dict:
@@ -198,6 +234,8 @@ def main(argv=None) -> int:
     log.info("lockstep HIL: %g s random road, Controller I, virtual bus, %d run(s)", duration, repeat)
     run = bench_run(a.gain, duration, repeat)
     comp = bench_components(a.gain, 2000 if a.quick else 10000)
+    log.info("variants (plant/firmware implementations), interleaved:")
+    variants = bench_variants(a.gain, duration, repeat)
     cal = min(cal0, calibration_us())
     b = run["best"]
     log.info("loop: %.1f us/step = %.2fx real time (plant node %.1f, firmware node %.1f us/step); whole call "
@@ -211,7 +249,11 @@ def main(argv=None) -> int:
     meta = dict(python=platform.python_version(), numpy=np.__version__, machine=platform.machine(),
                 cpus=os.cpu_count(), load_average=os.getloadavg(), calibration_us=cal,
                 gain=str(a.gain.relative_to(ROOT) if a.gain.is_relative_to(ROOT) else a.gain), quick=a.quick)
-    entry = dict(meta=meta, run=run, components=comp)
+    for k, v in variants["best"].items():
+        log.info("  %-15s loop %.1f us/step (%.2fx real time), whole call %.1f us/step (%.2fx); %.2fx python/replica",
+                 k, v["loop_us_per_step"], v["real_time_factor"], v["total_us_per_step"], v["total_real_time_factor"],
+                 variants["speedup_loop"][k])
+    entry = dict(meta=meta, run=run, components=comp, variants=variants)
     out = {}
     if a.out.is_file():
         try:

@@ -227,10 +227,30 @@ def l1_impulse(A: np.ndarray, B: np.ndarray, C: np.ndarray | None = None, rtol: 
     ------
     FixedPointError
         ``A`` is not Schur stable (the sum diverges) or does not converge within ``max_steps``.
+
+    Notes
+    -----
+    The result is memoised on the exact bytes of ``A``, ``B``, ``C`` and the settings (the same
+    design's filter is bounded once per process, not once per HIL run; a copy is returned).
     """
     A = np.asarray(A, float)
     B = np.asarray(B, float)
     C = np.eye(A.shape[0]) if C is None else np.asarray(C, float)
+    key = (A.shape, A.tobytes(), B.shape, B.tobytes(), C.shape, C.tobytes(), float(rtol), int(max_steps))
+    hit = _L1_MEMO.get(key)
+    if hit is None:
+        hit = _l1_impulse(A, B, C, rtol, max_steps)
+        if len(_L1_MEMO) >= 64:
+            _L1_MEMO.clear()
+        _L1_MEMO[key] = hit
+    return hit.copy()
+
+
+#: l1_impulse's memo: exact inputs -> result
+_L1_MEMO: dict[tuple, np.ndarray] = {}
+
+
+def _l1_impulse(A: np.ndarray, B: np.ndarray, C: np.ndarray, rtol: float, max_steps: int) -> np.ndarray:
     rho = float(np.max(np.abs(np.linalg.eigvals(A)))) if A.size else 0.0
     if not rho < 1.0:
         raise FixedPointError(f"filter spectral radius {rho:.9f} >= 1: the l1 norm is unbounded")
@@ -439,7 +459,7 @@ def design_fixed_point(K: np.ndarray, state_names: Sequence[str], *, Ts: float, 
     FixedPointError
         the DBC formats or the force limit cannot be represented.
     """
-    from can_bus.codec import GAIN_BOUND, lsb_force_sensitivity, load_database
+    from can_bus.codec import GAIN_BOUND, load_database, lsb_force_sensitivity
     from synthesis.discretize import preview_filter_zoh
     from vehicle.halfcar import pade_filter
 

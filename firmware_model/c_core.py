@@ -29,7 +29,7 @@ from can_bus.codec import CtrlMode
 from codegen.fixedpoint import FixedPointDesign
 from firmware_model.replica import ReplicaState
 
-__all__ = ["CCore", "state_struct", "render_and_build"]
+__all__ = ["CCore", "state_struct", "render_and_build", "cached_library"]
 
 log = logging.getLogger(__name__)
 
@@ -80,6 +80,37 @@ def render_and_build(design: FixedPointDesign, out_dir: str | Path,
     if lib is None:  # pragma: no cover - build_host(shared=True) always links one
         raise RuntimeError("build_host returned no shared library")
     return lib
+
+
+def cached_library(design: FixedPointDesign, rules: Any = None, extra_flags: Sequence[str] = ()) -> Path:
+    """:func:`render_and_build` into the per-user build cache (:mod:`codegen.cache`): the host library
+    of ``design``'s generated C, built once per distinct rendered source, flags and compiler.
+
+    Returns
+    -------
+    Path
+        ``libsuspension_ctrl.so`` inside the cache.
+    """
+    from codegen.build import HOST_CC, HOST_FLAGS
+    from codegen.cache import cached_build, compiler_version
+    from codegen.render import render_all
+
+    files = dict(render_all(design, rules=rules))
+    inputs = [x for name in sorted(files) for x in (name, files[name])]
+    inputs += ["flags", *HOST_FLAGS, *extra_flags, "cc", compiler_version(HOST_CC)]
+    names: list[str] = []
+
+    def build(d: Path) -> None:
+        lib = render_and_build(design, d, rules=rules, extra_flags=extra_flags)
+        names.append(str(lib.relative_to(d)))
+
+    folder = cached_build("fw", inputs, build)
+    if names:
+        return folder / names[0]
+    libs = sorted((folder / "host").glob("*.so"))
+    if len(libs) != 1:   # pragma: no cover - a cache folder someone edited
+        raise RuntimeError(f"build cache {folder}: expected one shared library in host/, found {len(libs)}")
+    return libs[0]
 
 
 class CCore:

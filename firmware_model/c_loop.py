@@ -35,7 +35,7 @@ from typing import Any
 
 import can
 
-from can_bus.codec import CodecMessage, CtrlMode
+from can_bus.codec import Codec, CodecMessage, CtrlMode
 from codegen.fixedpoint import FixedPointDesign
 from codegen.loop_rules import LoopRules
 from firmware_model.c_core import render_and_build, state_struct
@@ -106,11 +106,15 @@ class CFirmwareLoop:
         ``libsuspension_ctrl.so`` with the firmware loop.
     rules : LoopRules, optional
         the rules it was rendered with (informative; default the constants).
+    codec : Codec, optional
+        the DBC the library was rendered for (default :class:`~can_bus.codec.Codec`): the frame
+        identifiers a node serving this loop waits for (the C itself never uses it).
     """
 
     def __init__(self, design: FixedPointDesign, library: str | Path | ctypes.CDLL,
-                 rules: LoopRules | None = None) -> None:
+                 rules: LoopRules | None = None, codec: Codec | None = None) -> None:
         self.design = design
+        self.codec = codec if codec is not None else Codec()
         self.Ts = float(design.Ts)
         self.rules = rules if rules is not None else LoopRules()
         self.lib = library if isinstance(library, ctypes.CDLL) else ctypes.CDLL(str(library))
@@ -147,9 +151,9 @@ class CFirmwareLoop:
 
     @classmethod
     def build(cls, design: FixedPointDesign, out_dir: str | Path, rules: LoopRules | None = None,
-              **kwargs: Any) -> CFirmwareLoop:
+              codec: Codec | None = None, **kwargs: Any) -> CFirmwareLoop:
         """Render, compile (:func:`~firmware_model.c_core.render_and_build`, ``kwargs`` passed on) and load."""
-        return cls(design, render_and_build(design, out_dir, rules=rules, **kwargs), rules)
+        return cls(design, render_and_build(design, out_dir, rules=rules, **kwargs), rules, codec=codec)
 
     def _grow(self, n: int) -> None:
         cap = max(n, 2 * self._rx_cap)

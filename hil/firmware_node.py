@@ -45,8 +45,8 @@ import can
 
 from suspension.errors import BusError, BusTimeoutError, SuspensionError
 
-__all__ = ["LockstepServer", "FirmwareProcess", "serve_lockstep", "serve_realtime", "status_dict", "load_firmware", "main",
-           "READY_LINE", "WATCHDOG_FACTOR"]
+__all__ = ["LockstepServer", "FirmwareProcess", "serve_lockstep", "serve_realtime", "status_dict", "load_firmware", "make_firmware", "main",
+           "FIRMWARE_IMPLS", "READY_LINE", "WATCHDOG_FACTOR"]
 
 log = logging.getLogger(__name__)
 
@@ -54,6 +54,9 @@ log = logging.getLogger(__name__)
 READY_LINE = "READY"
 #: real time: tick without a sensor frame after this many periods of silence (then every period)
 WATCHDOG_FACTOR = 1.5
+#: which firmware a node runs: the Python replica, or the generated C loop (``suspension_fw.c``,
+#: compiled for the host and called through ctypes: :class:`firmware_model.c_loop.CFirmwareLoop`)
+FIRMWARE_IMPLS = ("replica", "c")
 
 
 def status_dict(fw: Any) -> dict[str, Any]:
@@ -65,15 +68,44 @@ def status_dict(fw: Any) -> dict[str, Any]:
     return st
 
 
-def load_firmware(gain: str | Path, Ts: float, preview_delay: float, umax: float) -> Any:
-    """A :class:`~firmware_model.loop.FirmwareLoop` for ``gain`` as exported (period ``Ts``, the preview
-    delay of the configuration's nominal speed, force limit ``umax``)."""
+def load_firmware(gain: str | Path, Ts: float, preview_delay: float, umax: float, impl: str = "replica",
+                  build_dir: str | Path | None = None) -> Any:
+    """The firmware for ``gain`` as exported (period ``Ts``, the preview delay of the configuration's
+    nominal speed, force limit ``umax``).
+
+    Parameters
+    ----------
+    impl : {"replica", "c"}
+        ``replica``: :class:`~firmware_model.loop.FirmwareLoop`; ``c``: the generated C loop, rendered
+        and compiled into ``build_dir`` (:class:`~firmware_model.c_loop.CFirmwareLoop`).
+    build_dir : path, optional
+        where the C is rendered and built (``impl="c"`` only); default: the per-user build cache
+        (:func:`firmware_model.c_core.cached_library`), so that it is compiled once per design.
+    """
     from codegen.fixedpoint import design_from_artifact
-    from firmware_model.loop import FirmwareLoop
     from synthesis.artifact import read_gain
 
     art = read_gain(Path(gain))
-    return FirmwareLoop(design_from_artifact(art, Ts, preview_delay, umax))
+    return make_firmware(design_from_artifact(art, Ts, preview_delay, umax), impl, build_dir)
+
+
+def make_firmware(design: Any, impl: str = "replica", build_dir: str | Path | None = None,
+                  codec: Any = None) -> Any:
+    """The firmware loop of a :class:`~codegen.fixedpoint.FixedPointDesign`: see :func:`load_firmware`."""
+    if impl == "replica":
+        from firmware_model.loop import FirmwareLoop
+
+        return FirmwareLoop(design) if codec is None else FirmwareLoop(design, codec=codec)
+    if impl == "c":
+        from firmware_model.c_core import cached_library
+        from firmware_model.c_loop import CFirmwareLoop
+
+        if build_dir is None:
+            return CFirmwareLoop(design, cached_library(design), codec=codec)
+        return CFirmwareLoop.build(design, build_dir, codec=codec)
+    from suspension.errors import ConfigError
+
+    raise ConfigError(f"firmware implementation {impl!r}: expected one of {', '.join(FIRMWARE_IMPLS)}")
 
 
 class LockstepServer:
@@ -209,17 +241,22 @@ class FirmwareProcess:
         what the firmware was exported for.
     workdir : path
         where the node writes its status (``firmware_status.json``) and its stderr.
+    lockstep_timeout_s : float
+        lockstep: the node's wait for a sensor frame.
+    impl : {"replica", "c"}
+        the firmware the node runs (:data:`FIRMWARE_IMPLS`).
     """
 
     def __init__(self, gain: str | Path, bus: str, mode: str, steps: int, Ts: float, preview_delay: float,
-                 umax: float, workdir: str | Path, lockstep_timeout_s: float = 2.0) -> None:
+                 umax: float, workdir: str | Path, lockstep_timeout_s: float = 2.0, impl: str = "replica") -> None:
         self.workdir = Path(workdir)
         self.status_path = self.workdir / "firmware_status.json"
         self.stderr_path = self.workdir / "firmware_stderr.txt"
         self.argv = [sys.executable, "-m", "hil.firmware_node", "--gain", str(Path(gain).resolve()), "--bus", bus,
                      "--mode", mode, "--steps", str(int(steps)), "--Ts", repr(float(Ts)),
                      "--preview-delay", repr(float(preview_delay)), "--umax", repr(float(umax)),
-                     "--timeout", repr(float(lockstep_timeout_s)), "--status", str(self.status_path)]
+                     "--timeout", repr(float(lockstep_timeout_s)), "--status", str(self.status_path),
+                     "--impl", impl]
         self.proc: subprocess.Popen[str] | None = None
         self._err: Any = None
 
@@ -320,6 +357,8 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--timeout", type=float, default=2.0, help="lockstep: wait for a sensor frame, s")
     p.add_argument("--idle", type=float, default=1.0, help="real time: stop after this long without frames, s")
     p.add_argument("--status", type=Path, required=True, help="where to write the final status (JSON)")
+    p.add_argument("--impl", choices=FIRMWARE_IMPLS, default="replica",
+                   help="the firmware: the Python replica or the generated C loop (built beside --status)")
     return p
 
 
@@ -342,7 +381,7 @@ def main(argv: list[str] | None = None) -> int:
     rc = 0
     fw = None
     try:
-        fw = load_firmware(args.gain, args.Ts, args.preview_delay, args.umax)
+        fw = load_firmware(args.gain, args.Ts, args.preview_delay, args.umax, args.impl)
         with open_bus(args.bus) as bus:
             print(READY_LINE, flush=True)
             if args.mode == "lockstep":

@@ -490,12 +490,10 @@ class PlantEmulator:
         from vehicle.road import Bump, RandomRoad
 
         if type(road) is RandomRoad:
-            v, x0, dx = road.speed, road.x_start, road.dx
-            vk = (v * road._slope).tolist()   # v * slope[k], as vehicle.road's velocity() computes it
+            v, x0, dx, vk_arr, lo, hi, tol = random_road_constants(road)
+            vk = vk_arr.tolist()
             kmax = len(vk) - 1
             nz = road.z.size
-            lo, hi = road.x_start, road.x_end
-            tol = 1e-9 * max(1.0, abs(lo), abs(hi))
             floor = math.floor
             # the knot times, as breakpoints() computes them (strictly increasing)
             knots = [(x0 + dx * kk) / v for kk in range(nz)]
@@ -514,8 +512,7 @@ class PlantEmulator:
             # times within which vel() neither raises nor clamps its index (margins >> rounding)
             self._grid = (v, x0, dx, vk, (lo + 1e-6) / v, (hi - 0.5 * dx) / v - 1e-6)
         elif type(road) is Bump:
-            ts, te, amp, T = road.start_time, road.end_time, 0.5 * road.height * (2.0 * math.pi / road.duration), \
-                road.duration
+            ts, te, amp, T = bump_constants(road)
             twopi = 2.0 * math.pi
             sin = math.sin
 
@@ -552,3 +549,32 @@ class PlantEmulator:
             _, j, u = self._pending.pop(0)
             if j > self._u_index:  # newest wins
                 self._u, self._u_index = u, j
+
+
+# ---------------------------------------------------------------------------------------------- road constants
+def random_road_constants(road) -> tuple[float, float, float, np.ndarray, float, float, float]:
+    """The scalars behind the emulator's evaluation of an ISO 8608 road (``vehicle.road.RandomRoad``).
+
+    Shared by :meth:`PlantEmulator._setup_fast_paths` and the compiled core (:mod:`hil.cplant`), so
+    both evaluate ``vel(t) = vk[clip(floor((t v - x0)/dx + 1e-7), 0, len(vk) - 1)]`` from the same
+    numbers.
+
+    Returns
+    -------
+    tuple
+        ``(v, x0, dx, vk, lo, hi, tol)``: speed (m/s), first knot and grid step (m), the velocity on
+        each grid interval ``v * slope[k]`` (m/s, as ``RandomRoad.velocity`` computes it), the
+        profile's first and last knot (m) and the tolerance of its range check (m).
+    """
+    v, x0, dx = road.speed, road.x_start, road.dx
+    vk = v * road._slope          # v * slope[k], as vehicle.road's velocity() computes it
+    lo, hi = road.x_start, road.x_end
+    tol = 1e-9 * max(1.0, abs(lo), abs(hi))
+    return v, x0, dx, vk, lo, hi, tol
+
+
+def bump_constants(road) -> tuple[float, float, float, float]:
+    """``(start, end, amplitude, duration)`` of a ``vehicle.road.Bump``: its velocity is
+    ``amplitude * sin(2 pi (t - start)/duration)`` on ``start <= t <= end`` (shared as
+    :func:`random_road_constants`)."""
+    return road.start_time, road.end_time, 0.5 * road.height * (2.0 * math.pi / road.duration), road.duration

@@ -41,7 +41,7 @@ from typing import Any
 import numpy as np
 
 from hil.outputs import METRICS_FILE, atomic_write_text, write_json
-from suspension.errors import ArtifactError, ConfigError
+from suspension.errors import ArtifactError, ConfigError, SuspensionError
 
 __all__ = [
     "CONTROLLERS",
@@ -128,8 +128,25 @@ def _md_table(head: Sequence[str], rows: Sequence[Sequence[str]], right: Sequenc
     return "\n".join([line(head), sep] + [line(r) for r in rows])
 
 
+def split_label(label: str) -> tuple[str, str]:
+    """A report label -> ``(controller, method)``: ``"I"`` -> ``("I", "paper")``, ``"I-hinf"`` -> ``("I", "hinf")``."""
+    c, _, m = label.partition("-")
+    return c, (m or "paper")
+
+
 def _name(label: str) -> str:
-    return "Uncontrolled" if label == UNC else (f"Controller {label}" if label in CONTROLLERS else label)
+    if label == UNC:
+        return "Uncontrolled"
+    c, m = split_label(label)
+    if c not in CONTROLLERS:
+        return label
+    return f"Controller {c}" if m == "paper" else f"Controller {c} ({m})"
+
+
+def _methods() -> dict[str, str]:
+    from synthesis.robust import METHODS
+
+    return METHODS
 
 
 def _check_duration(name: str, v: Any) -> float:
@@ -177,28 +194,79 @@ def _signal_extras(run_dir: Path, road: str, umax: float) -> dict[str, Any]:
 
 
 def _gain_paths(cfg, build_dir: Path, controllers: Sequence[str]) -> dict[str, Path]:
-    from synthesis.artifact import check_gain_matches, gain_path, read_gain
+    """``label -> gain.json`` for the labels asked for; each must exist and match ``cfg`` (one-line errors)."""
+    from synthesis.artifact import gain_path
 
-    bad = [c for c in controllers if c not in CONTROLLERS]
+    methods = _methods()
+    bad = [c for c in controllers if split_label(c)[0] not in CONTROLLERS or split_label(c)[1] not in methods]
     if bad:
-        raise ConfigError(f"controller {bad[0]!r}: expected some of {', '.join(CONTROLLERS)}")
+        raise ConfigError(f"controller {bad[0]!r}: expected some of {', '.join(CONTROLLERS)}, or <controller>-<method> "
+                          f"with a method of {', '.join(m for m in methods if m != 'paper')} (e.g. I-hinf)")
     if len(set(controllers)) != len(controllers):
         raise ConfigError(f"controllers {list(controllers)!r}: each at most once")
-    paths = {c: gain_path(Path(build_dir), cfg.name, c) for c in controllers}
+    paths = {c: gain_path(Path(build_dir), cfg.name, *split_label(c)) for c in controllers}
     missing = [c for c, p in paths.items() if not p.is_file()]
     if missing:
-        raise ConfigError(f"{paths[missing[0]]} not found: run `suspension synth --controller {' '.join(missing)}` "
-                          "first" + (f" (also missing: {', '.join(str(paths[c]) for c in missing[1:])})"
-                                     if len(missing) > 1 else ""))
+        plain = [c for c in missing if split_label(c)[1] == "paper"]
+        cmds = ([f"suspension synth --controller {' '.join(plain)}"] if plain else []) + \
+            [_synth_command(c) for c in missing if c not in plain]
+        raise ConfigError(f"{paths[missing[0]]} not found: run " + " and ".join(f"`{x}`" for x in cmds) + " first"
+                          + (f" (also missing: {', '.join(str(paths[c]) for c in missing[1:])})"
+                             if len(missing) > 1 else ""))
     for c, p in paths.items():
-        art = read_gain(p)
-        if art.spec_hash != cfg.spec_hash():
-            raise ArtifactError(f"{p}: spec_hash {art.spec_hash[:12]} does not match config {cfg.name!r} "
-                                f"({cfg.spec_hash()[:12]}): run `suspension synth --controller {c} --force`")
-        if art.controller != c:
-            raise ArtifactError(f"{p}: holds controller {art.controller!r}, expected {c!r}")
-        check_gain_matches(art, p, spec_hash=cfg.spec_hash(), config=cfg.name)   # and the DBC it was made for
+        _check_design(cfg, c, p)
     return paths
+
+
+def _synth_command(label: str, force: bool = False) -> str:
+    c, m = split_label(label)
+    return (f"suspension synth --controller {c}" + ("" if m == "paper" else f" --method {m}")
+            + (" --force" if force else ""))
+
+
+def _check_design(cfg, label: str, path: Path) -> None:
+    """Refuse ``path`` unless it holds ``label``'s design for ``cfg`` (spec hash, controller, method, DBC)."""
+    from synthesis.artifact import check_gain_matches, read_gain
+
+    c, m = split_label(label)
+    art = read_gain(path)
+    if art.spec_hash != cfg.spec_hash():
+        raise ArtifactError(f"{path}: spec_hash {art.spec_hash[:12]} does not match config {cfg.name!r} "
+                            f"({cfg.spec_hash()[:12]}): run `{_synth_command(label, force=True)}`")
+    if art.controller != c:
+        raise ArtifactError(f"{path}: holds controller {art.controller!r}, expected {c!r}")
+    if art.method != m:
+        raise ArtifactError(f"{path}: holds a design of method {art.method!r}, expected {m!r}")
+    check_gain_matches(art, path, spec_hash=cfg.spec_hash(), config=cfg.name)   # and the DBC it was made for
+
+
+def find_designs(cfg, build_dir: Path, controllers: Sequence[str] = CONTROLLERS) -> tuple[list[str], dict[str, str]]:
+    """The designs beyond the paper's found in ``build_dir`` for ``controllers``: ``(labels, skipped)``.
+
+    A label ``<C>-<method>`` is found when ``suspension synth --controller C --method <method>`` wrote its
+    ``gain.json``; one that does not match ``cfg`` (another spec, DBC or format, or corrupt) is skipped,
+    ``skipped`` giving the reason, so that a stale optional design never stops the report.
+    """
+    from synthesis.artifact import gain_path
+
+    labels: list[str] = []
+    skipped: dict[str, str] = {}
+    for c in controllers:
+        for m in _methods():
+            if m == "paper" or split_label(c)[1] != "paper":
+                continue
+            label = f"{c}-{m}"
+            p = gain_path(Path(build_dir), cfg.name, c, m)
+            if not p.is_file():
+                continue
+            try:
+                _check_design(cfg, label, p)
+            except SuspensionError as exc:
+                log.warning("report: leaving out %s: %s", label, exc)
+                skipped[label] = str(exc)
+                continue
+            labels.append(label)
+    return labels, skipped
 
 
 def _check_out_dir(out_dir: Path) -> None:
@@ -237,7 +305,7 @@ def _publish(staging: Path, out_dir: Path) -> None:
 # ---------------------------------------------------------------------------------------------- report
 def make_report(config: Any, *, build_dir: Path = Path("build"), runs_dir: Path = Path("runs"),
                 out_dir: Path | None = None, bus: str | None = "virtual", bump_duration: float = 3.0,
-                random_duration: float = 10.0, controllers: Sequence[str] = CONTROLLERS,
+                random_duration: float = 10.0, controllers: Sequence[str] | None = None,
                 on_progress: Progress | None = None, fault_duration: float | None = 2.0) -> Path:
     """Run the comparison with the seed paper and write ``<out_dir>/report.md``.
 
@@ -256,8 +324,12 @@ def make_report(config: Any, *, build_dir: Path = Path("build"), runs_dir: Path 
         ``virtual`` (default), ``virtual:<name>`` or ``socketcan:<ifname>`` (:func:`hil.runner.run_scenario`).
     bump_duration, random_duration : float
         simulated time of the bump and random-road runs, s.
-    controllers : sequence of str
-        which of I, II, III to compare (each needs its ``gain.json``).
+    controllers : sequence of str, optional
+        which designs to compare, each needing its ``gain.json``: I, II, III (the paper's method) and
+        ``<C>-<method>`` for the designs beyond the paper (``suspension synth --method``, e.g. ``I-hinf``).
+        Default: I, II, III and every ``<C>-<method>`` design found in ``build_dir`` that matches the
+        configuration (:func:`find_designs`; one that does not is left out, with its reason in
+        ``report.json``).
     on_progress : callable, optional
         ``on_progress(i, n, what)`` before each of the ``n`` steps (``i`` from 1).
     fault_duration : float or None
@@ -291,8 +363,12 @@ def make_report(config: Any, *, build_dir: Path = Path("build"), runs_dir: Path 
     cfg = config if isinstance(config, ProjectConfig) else load_config(config)
     bump_duration = _check_duration("bump duration", bump_duration)
     random_duration = _check_duration("random-road duration", random_duration)
-    controllers = tuple(controllers)
     build_dir, runs_dir = Path(build_dir), Path(runs_dir)
+    skipped: dict[str, str] = {}
+    if controllers is None:
+        found, skipped = find_designs(cfg, build_dir)
+        controllers = (*CONTROLLERS, *found)
+    controllers = tuple(controllers)
     out_dir = Path("reports") / cfg.name if out_dir is None else Path(out_dir)
     gains = _gain_paths(cfg, build_dir, controllers)
     _check_out_dir(out_dir)
@@ -301,7 +377,7 @@ def make_report(config: Any, *, build_dir: Path = Path("build"), runs_dir: Path 
     staging.mkdir()
     try:
         path = _build(cfg, staging, out_dir, gains, runs_dir, bus, bump_duration, random_duration, on_progress,
-                      fault_duration)
+                      fault_duration, skipped)
         _publish(staging, out_dir)
     except BaseException:
         shutil.rmtree(staging, ignore_errors=True)
@@ -311,7 +387,8 @@ def make_report(config: Any, *, build_dir: Path = Path("build"), runs_dir: Path 
 
 
 def _build(cfg, staging: Path, out_dir: Path, gains: dict[str, Path], runs_dir: Path, bus, bump_duration: float,
-           random_duration: float, on_progress: Progress | None, fault_duration: float | None = None) -> Path:
+           random_duration: float, on_progress: Progress | None, fault_duration: float | None = None,
+           skipped: dict[str, str] | None = None) -> Path:
     from hil import figures
     from hil.paper_gains import PAPER_GAMMA_I, evaluate_paper_gains, paper_gain_artifact
     from hil.runner import UNCONTROLLED, Scenario, parse_delay, run_scenario
@@ -339,8 +416,8 @@ def _build(cfg, staging: Path, out_dir: Path, gains: dict[str, Path], runs_dir: 
     t0 = time.perf_counter()
     recheck = {}
     for c, art in arts.items():
-        recheck[c] = certify(cfg.vehicle, cfg.design, art.K, art.gamma, controller=c, preview=art.preview,
-                             delay_free=(c == "III"))
+        recheck[c] = certify(cfg.vehicle, cfg.design, art.K, art.gamma, controller=art.controller,
+                             preview=art.preview, delay_free=(c == "III"))
     iii_delay = None
     if "III" in arts:
         iii_delay = certify(cfg.vehicle, cfg.design, arts["III"].K, arts["III"].gamma, controller="III",
@@ -400,8 +477,6 @@ def _build(cfg, staging: Path, out_dir: Path, gains: dict[str, Path], runs_dir: 
         progress(f"HIL {_name(lab)}, {road}, {_DELAY_SHORT[delay]}")
         ctrl = UNCONTROLLED if lab == UNC else gains[lab]
         runs[(lab, road, delay)] = one(lab, road, delay, ctrl, None if lab == UNC else lab)
-    from suspension.errors import SuspensionError
-
     for road, delay, ev in paper_runs:
         progress(f"HIL paper {ev.key}, {road}, {_DELAY_SHORT[delay]}")
         gp = paper_gain_dir / f"{cfg.name}_paper_{ev.key}" / "gain.json"
@@ -436,6 +511,8 @@ def _build(cfg, staging: Path, out_dir: Path, gains: dict[str, Path], runs_dir: 
     progress("report.md")
     data = _report_data(cfg, arts, gains, runs, recheck, iii_delay, paper, paper_hil, ss, bump_duration,
                         random_duration, bus, PAPER_GAMMA_I)
+    data["beyond_paper"] = _beyond_rows(cfg, arts, runs, data, PAPER_GAMMA_I)
+    data["skipped_designs"] = dict(skipped or {})
     if campaign is not None:
         data["faults"] = {"ok": campaign.ok, "controller": campaign.controller, "cases": {
             c.case.key: {"ok": c.ok, **{x.name: x.ok for x in c.checks}} for c in campaign.cases}}
@@ -483,9 +560,83 @@ def _requirements(r: _Run, ref: _Run | None, zmax: float, umax: float) -> dict[s
     return d
 
 
+#: issue 7's targets for a design beyond the paper: RMS reductions on the random road under tau(t), design time
+TARGET_REDUCTION_PCT = 50.0
+TARGET_DESIGN_S = 5.0
+
+
+def _beyond_rows(cfg, arts, runs, data, gamma_ref: float) -> list[dict[str, Any]]:
+    """One row per design beyond the paper's: its figures against issue 7's targets, all from this report's runs."""
+    zmax, umax = float(cfg.design.zmax), float(cfg.design.umax)
+    out = []
+    for lab, art in arts.items():
+        c, m = split_label(lab)
+        if m == "paper":
+            continue
+        rnd = _requirements(runs[(lab, "random", "sine")], runs.get((UNC, "random", "sine")), zmax, umax)
+        bump = _requirements(runs[(lab, "bump", "sine")], runs.get((UNC, "bump", "sine")), zmax, umax)
+        pz, pp = rnd.get("d2zc_change_pct"), rnd.get("d2phi_change_pct")
+        at_limit = bump.get("force_at_limit")
+        wall = (art.solver or {}).get("wall_time_s")
+        row = {"label": lab, "controller": c, "method": m, "gamma": art.gamma,
+               "gamma_below_paper": (art.gamma < gamma_ref) if c == "I" else None,
+               "certificate_passed": bool(art.certificate.get("passed")),
+               "certificate_worst": art.certificate.get("worst_norm"),
+               "random_d2zc_change_pct": pz, "random_d2phi_change_pct": pp,
+               "random_reductions_met": (pz is not None and pp is not None and pz <= -TARGET_REDUCTION_PCT
+                                         and pp <= -TARGET_REDUCTION_PCT),
+               "bump_requirements_met": bool(bump.get("accel_smaller") and bump.get("accel_converged")
+                                             and bump["constraints_met"]),
+               "bump_peak_force_N": bump.get("peak_force_N"), "bump_force_at_limit": at_limit,
+               "bump_force_within_limit": at_limit is not None and not any(at_limit),
+               "design_time_s": wall, "design_time_met": wall is not None and wall <= TARGET_DESIGN_S,
+               "solver": (art.solver or {}).get("solver")}
+        row["all_targets_met"] = bool(row["gamma_below_paper"] is not False and row["certificate_passed"]
+                                      and row["random_reductions_met"] and row["bump_requirements_met"]
+                                      and row["bump_force_within_limit"] and row["design_time_met"])
+        out.append(row)
+    return out
+
+
+def _beyond_markdown(data: dict[str, Any], gamma_ref: float) -> list[str]:
+    rows = data.get("beyond_paper") or []
+    skipped = data.get("skipped_designs") or {}
+    if not rows and not skipped:
+        return []
+    L = ["### Designs beyond the paper, against issue 7's targets", ""]
+    L.append(f"`suspension synth --method <m>` designs (README, *Designs beyond the paper*), judged by this report's "
+             f"own runs: certified γ below the paper's {gamma_ref} (Controller I); RMS z̈c and φ̈ each at least "
+             f"{TARGET_REDUCTION_PCT:g} % below Uncontrolled on the random road with τ(t); on the bump with τ(t) the "
+             "four design requirements, with the command never at the ±umax limit (no reliance on saturation); "
+             f"designed in at most {TARGET_DESIGN_S:g} s (the time recorded in its gain.json).")
+    L.append("")
+    if rows:
+        head = ["design", "certified γ", f"< {gamma_ref}", "certificate worst", "random τ(t): z̈c", "φ̈",
+                f"both ≤ −{TARGET_REDUCTION_PCT:g} %", "bump τ(t): requirements", "peak |u| [N]", "at limit",
+                "design time [s]", f"≤ {TARGET_DESIGN_S:g} s", "all targets"]
+        body = []
+        for r in rows:
+            pf = r["bump_peak_force_N"] or [math.nan, math.nan]
+            body.append([_name(r["label"]), _fmt(r["gamma"]), _yn(r["gamma_below_paper"]),
+                         f"{_fmt(r['certificate_worst'])} ({'passed' if r['certificate_passed'] else 'FAILED'})",
+                         _arrow(r["random_d2zc_change_pct"]).strip() or "–",
+                         _arrow(r["random_d2phi_change_pct"]).strip() or "–", _yn(r["random_reductions_met"]),
+                         _yn(r["bump_requirements_met"]), "/".join(f"{x:.0f}" for x in pf),
+                         "/".join(str(x) for x in (r["bump_force_at_limit"] or ["–", "–"])),
+                         _fmt(r["design_time_s"], 1) + (f" ({r['solver']})" if r["solver"] else ""),
+                         _yn(r["design_time_met"]), _yn(r["all_targets_met"])])
+        L.append(_md_table(head, body, right=(1, 3, 4, 5, 8, 10)))
+        L.append("")
+    for lab, why in skipped.items():
+        L.append(f"- {_name(lab)} left out (its gain.json is in the build folder but does not match): {why}")
+    if skipped:
+        L.append("")
+    return L
+
+
 def _cert_row(c: str, art, recheck) -> dict[str, Any]:
     cert = art.certificate
-    return {"controller": c, "label": art.label, "gamma": art.gamma, "preview": art.preview,
+    return {"controller": c, "method": art.method, "label": art.label, "gamma": art.gamma, "preview": art.preview,
             "tau_certified_s": list(art.tau_certified_s), "passed": cert.get("passed"),
             "worst_norm": cert.get("worst_norm"), "worst_tau_s": cert.get("worst_tau_s"),
             "worst_ms_kg": cert.get("worst_ms_kg"), "worst_omega_rad_s": cert.get("worst_omega_rad_s"),
@@ -692,7 +843,7 @@ def _markdown(cfg, data, labels, runs, paper, paper_hil, ss, fig3_label, out_dir
         grid = (f"τ = 0 × {c['n_masses']} masses" if tau_c[1] == 0 else
                 f"{c['n_taus']} τ in {tau_c[0] * 1e3:g}–{tau_c[1] * 1e3:g} ms × {c['n_masses']} masses")
         rows.append([_name(c["controller"]), _fmt(c["gamma"]), _fmt(data["paper"]["gamma_min_I"])
-                     if c["controller"] == "I" else "–", "passed" if c["passed"] else "**FAILED**",
+                     if split_label(c["controller"])[0] == "I" else "–", "passed" if c["passed"] else "**FAILED**",
                      _fmt(c["worst_norm"]), where, _fmt(c["uncontrolled_norm"]), grid,
                      f"{_fmt(c['recheck_worst_norm'])} ({'passed' if c['recheck_passed'] else 'FAILED'})",
                      f"{c['solver']} {c['status']}, {c['iterations']} it."])
@@ -711,6 +862,8 @@ def _markdown(cfg, data, labels, runs, paper, paper_hil, ss, fig3_label, out_dir
         + " with the published LMIs (README, Synthesis) — the paper's γ2 is not stated, so the generalised-H2 "
           "rows (`design.w_l2_bound`) are this project's choice.")
     add("")
+    for line in _beyond_markdown(data, data["paper"]["gamma_min_I"]):
+        add(line)
     # ---- paper gains
     add("## 5. The paper's printed gains K1–K3 in this model")
     add("")
@@ -888,6 +1041,15 @@ def _summary(data, runs, labels, paper) -> list[str]:
     g = arts_gamma(data, "I")
     if g is not None:
         out.append(f"Controller I certified γ = {_fmt(g)} here against the paper's γmin = {data['paper']['gamma_min_I']}.")
+    for r in data.get("beyond_paper") or []:
+        missed = [what for what, ok in (("γ below the paper's", r["gamma_below_paper"] is not False),
+                                        ("−50 % on both accelerations", r["random_reductions_met"]),
+                                        ("the bump requirements", r["bump_requirements_met"]),
+                                        ("force below the limit", r["bump_force_within_limit"]),
+                                        ("≤ 5 s design time", r["design_time_met"])) if not ok]
+        out.append(f"{_name(r['label'])}: certified γ = {_fmt(r['gamma'])}; random road τ(t): z̈c "
+                   f"{_arrow(r['random_d2zc_change_pct']).strip() or '–'}, φ̈ {_arrow(r['random_d2phi_change_pct']).strip() or '–'}; "
+                   + ("every issue-7 target met." if not missed else "misses " + ", ".join(missed) + "."))
     out.extend(_paper_findings(data, runs)[:1])
     return out
 

@@ -55,7 +55,7 @@ from can_bus.codec import Codec, CtrlMode, PlantSensors, PlantStatus
 from can_bus.e2e import E2EMonitor
 from can_bus.factory import open_bus, resolve_spec
 from hil.faults import FaultInjector, FaultPlan
-from hil.firmware_node import LockstepServer, status_dict
+from hil.firmware_node import FIRMWARE_IMPLS, LockstepServer, make_firmware, status_dict
 from hil.outputs import (
     CAN_LOG_FILE,
     METRICS_FILE,
@@ -70,7 +70,9 @@ from suspension.errors import BusTimeoutError, ConfigError
 from vehicle.metrics import ConstraintLimits, RideMetrics
 
 __all__ = [
+    "FIRMWARE_IMPLS",
     "FIRMWARE_PLACES",
+    "PLANT_IMPLS",
     "MODES",
     "PLANT_STATUS_PERIOD",
     "ROADS",
@@ -100,6 +102,8 @@ LOCKSTEP_TIMEOUT_S = 2.0
 MODES = ("lockstep", "realtime")
 #: where the firmware node may run
 FIRMWARE_PLACES = ("inprocess", "process")
+#: the plant emulators: Python (:class:`hil.plant.PlantEmulator`) or compiled (:class:`hil.cplant.CPlantEmulator`)
+PLANT_IMPLS = ("python", "c")
 #: real time: the plant stops collecting commands this long before the next sample, to integrate
 RT_GUARD_S = 2.5e-4
 #: real time: the wait for the next sample instant busy-polls its last this many seconds
@@ -489,7 +493,8 @@ def _build_world(scenario: Scenario, cfg: Any) -> tuple[Any, Any, Any, Constrain
 def run_scenario(scenario: Scenario, *, config: Any = None, bus: str | None = "virtual",
                  runs_dir: str | Path = "runs", name: str | None = None,
                  on_step: Callable[[int, int], None] | None = None, codec_factory: Callable[[], Codec] = Codec,
-                 mode: str = "lockstep", firmware: str | None = None, faults: FaultPlan | None = None) -> RunResult:
+                 mode: str = "lockstep", firmware: str | None = None, faults: FaultPlan | None = None,
+                 firmware_impl: str = "replica", plant_impl: str = "python") -> RunResult:
     """Run ``scenario`` and write ``runs/<id>/``.
 
     Parameters
@@ -521,6 +526,15 @@ def run_scenario(scenario: Scenario, *, config: Any = None, bus: str | None = "v
         faults injected into the frames the plant sends, and firmware restarts
         (:mod:`hil.faults`); lockstep with an in-process firmware only.  ``metrics.json`` records
         them under ``faults_injected``.
+    firmware_impl : {"replica", "c"}
+        the firmware the node runs: the Python replica (:class:`firmware_model.loop.FirmwareLoop`,
+        default) or the generated C loop (``suspension_fw.c`` rendered from the gain and compiled for
+        this host, called through ctypes: :class:`firmware_model.c_loop.CFirmwareLoop`).  Both take
+        and send the same frames; ``metrics.json`` records which ran (``timing.firmware_impl``).
+    plant_impl : {"python", "c"}
+        the plant emulator: :class:`hil.plant.PlantEmulator` (default) or its compiled twin
+        :class:`hil.cplant.CPlantEmulator` (the same integrator in C, states equal to ~1e-16 relative;
+        random and bump roads), recorded as ``timing.plant_impl``.
 
     Returns
     -------
@@ -545,6 +559,10 @@ def run_scenario(scenario: Scenario, *, config: Any = None, bus: str | None = "v
         firmware = "inprocess" if virtual else "process"
     if firmware not in FIRMWARE_PLACES:
         raise ConfigError(f"firmware placement {firmware!r}: expected one of {', '.join(FIRMWARE_PLACES)}")
+    if firmware_impl not in FIRMWARE_IMPLS:
+        raise ConfigError(f"firmware implementation {firmware_impl!r}: expected one of {', '.join(FIRMWARE_IMPLS)}")
+    if plant_impl not in PLANT_IMPLS:
+        raise ConfigError(f"plant implementation {plant_impl!r}: expected one of {', '.join(PLANT_IMPLS)}")
     if firmware == "process" and virtual:
         raise ConfigError(f"firmware = 'process' over {bus or 'virtual'!r}: the virtual bus is in-process; "
                           "separate processes need SocketCAN (--bus socketcan:vcan0)")
@@ -562,7 +580,12 @@ def run_scenario(scenario: Scenario, *, config: Any = None, bus: str | None = "v
     if faults is not None:
         injector = FaultInjector(faults, codec_factory(), Ts, n, config.can)   # validates the plan against the run
     vehicle, road, design, limits = _build_world(scenario, config)
-    plant = PlantEmulator(vehicle, road, scenario.delay, Ts, float(config.design.umax), ms=scenario.mass)
+    if plant_impl == "c":
+        from hil.cplant import CPlantEmulator
+
+        plant = CPlantEmulator(vehicle, road, scenario.delay, Ts, float(config.design.umax), ms=scenario.mass)
+    else:
+        plant = PlantEmulator(vehicle, road, scenario.delay, Ts, float(config.design.umax), ms=scenario.mass)
     default_name = f"{scenario.name}-{scenario.digest()}"
     if faults is not None:
         fh = hashlib.sha256(f"{scenario.digest()}|{faults.spec()}".encode()).hexdigest()[:8]
@@ -582,15 +605,14 @@ def run_scenario(scenario: Scenario, *, config: Any = None, bus: str | None = "v
             fw = proc = fw_bus = None
             try:
                 if scenario.controlled and firmware == "inprocess":
-                    from firmware_model.loop import FirmwareLoop
-
+                    fw = make_firmware(design, firmware_impl, codec=codec_factory())
                     fw_bus = open_bus(spec, **bus_kw)
-                    fw = FirmwareLoop(design, codec=codec_factory())
                 elif scenario.controlled:
                     from hil.firmware_node import FirmwareProcess
 
                     proc = FirmwareProcess(scenario.gain_path, spec, mode, n, Ts, config.vehicle.preview_delay,
-                                           float(config.design.umax), node_dir, lockstep_timeout_s=LOCKSTEP_TIMEOUT_S)
+                                           float(config.design.umax), node_dir, lockstep_timeout_s=LOCKSTEP_TIMEOUT_S,
+                                           impl=firmware_impl)
                     proc.start()
                 try:
                     if mode == "lockstep":
@@ -623,7 +645,9 @@ def run_scenario(scenario: Scenario, *, config: Any = None, bus: str | None = "v
             shutil.rmtree(run_dir, ignore_errors=True)
         raise
     wall = time.perf_counter() - wall0
-    timing = dict(mode=mode, firmware=(firmware if scenario.controlled else None), wall_time_s=wall,
+    timing = dict(mode=mode, firmware=(firmware if scenario.controlled else None),
+                  firmware_impl=(firmware_impl if scenario.controlled else None), plant_impl=plant_impl,
+                  wall_time_s=wall,
                   plant_node_s=state.t_plant, firmware_node_s=state.t_fw, **state.realtime_stats(Ts))
     steps = len(rows)
     metrics = _finish(scenario, rows, plant, road, limits, files, steps, n, state.interrupted, fw_status, pnode,

@@ -2,10 +2,31 @@
 
 from __future__ import annotations
 
+import os
+import shutil
+import tempfile
+
 import pytest
 
 from suspension.config import load_config
 from synthesis.pipeline import synthesize
+
+_CACHE: str | None = None
+
+
+def pytest_configure(config):
+    """A fresh build cache (codegen.cache) for the session, unless the caller chose one: no test sees
+    builds from outside it, and nothing lands in the user's ~/.cache."""
+    global _CACHE
+    if "SUSPENSION_CACHE" not in os.environ:
+        _CACHE = tempfile.mkdtemp(prefix="suspension-cache-")
+        os.environ["SUSPENSION_CACHE"] = _CACHE
+
+
+def pytest_unconfigure(config):
+    if _CACHE is not None:
+        shutil.rmtree(_CACHE, ignore_errors=True)
+        os.environ.pop("SUSPENSION_CACHE", None)
 
 
 @pytest.fixture(scope="session")

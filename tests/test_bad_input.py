@@ -219,6 +219,9 @@ ARGS = [
     # report, demo (checked before anything runs)
     (["report", "--bump-duration", "-1"], "bump duration = -1.0"),
     (["report", "--random-duration", "nan"], "random-road duration = nan"),
+    (["report", "--controllers", "IV"], "controller 'IV': expected some of I, II, III, or <controller>-<method>"),
+    (["report", "--controllers", "I-best"], "controller 'I-best'"),
+    (["report", "--controllers", "I", "I"], "each at most once"),
     (["demo", "--bus", "nonsense"], "'nonsense'"),
     (["demo", "--bump-duration", "-1"], "--bump-duration -1.0"),
     (["demo", "--random-duration", "inf"], "--random-duration inf"),
@@ -244,7 +247,7 @@ def test_bad_argument_values_exit_2_with_one_line(tmp_path, capsys, monkeypatch,
 ARGPARSE = [
     ["hil", "--duration", "abc"], ["hil", "--seed", "1e3"], ["hil", "--controller", "IV"], ["hil", "--road", "gravel"],
     ["hil", "--mode", "slow"], ["synth", "--controller", "IV"], ["synth", "--method", "best"],
-    ["synth", "--form", "x"], ["export"], ["certify"], ["report", "--controllers", "IV"],
+    ["synth", "--form", "x"], ["export"], ["certify"], ["hil", "--firmware-impl", "rust"],
     ["demo", "--bump-duration", "x"], ["bus", "load", "--rate", "fast"], ["nonsense"],
 ]
 

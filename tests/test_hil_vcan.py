@@ -61,3 +61,15 @@ def test_realtime_over_vcan0_records_timing(cfg, tmp_path):
     assert 0 <= tm["deadline_misses"] <= 500 and tm["cycle_jitter_us"]["p99"] >= tm["cycle_jitter_us"]["p50"]
     assert r.metrics["e2e"]["firmware"]["crc_errors"] == 0
     assert r.metrics["e2e"]["firmware"]["ticks"] >= 450      # frame-triggered (plus watchdog ticks)
+
+
+def test_c_firmware_process_over_vcan0_equals_the_in_process_replica(cfg, tmp_path):
+    """The node process running the generated C loop (``--firmware-impl c``) over vcan0 gives the run of the
+    Python replica in-process on the virtual bus, byte for byte."""
+    sc = Scenario(controller=GAIN_I, road="random", duration=0.3, delay=parse_delay("sine"), label="I")
+    a = run_scenario(sc, config=cfg, bus="virtual", runs_dir=tmp_path / "virtual")
+    b = run_scenario(sc, config=cfg, bus=f"socketcan:{IFACE}", runs_dir=tmp_path / "vcan", firmware_impl="c")
+    tm = b.metrics["timing"]
+    assert tm["firmware"] == "process" and tm["firmware_impl"] == "c" and not b.partial
+    assert a.files["signals"].read_bytes() == b.files["signals"].read_bytes()
+    assert b.metrics["e2e"] == a.metrics["e2e"] and b.metrics["e2e"]["firmware"]["ticks"] == 300

@@ -404,3 +404,90 @@ def test_report_has_the_fault_table(made):
     assert data["ok"] and data["duration_s"] == 1.6
     assert json.loads((path.parent / "report.json").read_text())["faults"]["ok"] is True
     assert any(what == "fault campaign" for _, _, what in calls)
+
+
+# ---------------------------------------------------------------------------------------------- designs beyond the paper
+GAIN_HINF = DATA / "gain_pang2019_I-hinf.json"
+
+
+def _method_dir(build: Path, cfg, label: str, src: Path) -> Path:
+    d = build / f"{cfg.name}_{label}"
+    d.mkdir(parents=True, exist_ok=True)
+    shutil.copy(src, d / "gain.json")
+    return d / "gain.json"
+
+
+def _reseal(p: Path, **changes) -> None:
+    from synthesis.artifact import canonical_checksum
+
+    d = json.loads(p.read_text())
+    d.update(changes)
+    del d["checksum"]
+    p.write_text(json.dumps({**d, "checksum": canonical_checksum(d)}))
+
+
+def test_designs_beyond_the_paper_are_found_and_stale_ones_left_out(cfg, tmp_path):
+    build = _build_dir(tmp_path / "build", cfg, ("I",))
+    assert rep.find_designs(cfg, build) == ([], {})
+    _method_dir(build, cfg, "I-hinf", GAIN_HINF)
+    stale = _method_dir(build, cfg, "I-comfort", GAIN_HINF)
+    _reseal(stale, method="comfort", spec_hash="1" * 64)
+    labels, skipped = rep.find_designs(cfg, build)
+    assert labels == ["I-hinf"]
+    assert list(skipped) == ["I-comfort"] and "spec_hash 111111111111" in skipped["I-comfort"]
+    assert "suspension synth --controller I --method comfort --force" in skipped["I-comfort"]
+    # a file in a method's folder must hold that method's design
+    wrong = _method_dir(build, cfg, "I-rcc", GAIN_HINF)
+    labels, skipped = rep.find_designs(cfg, build)
+    assert labels == ["I-hinf"] and "method 'hinf', expected 'rcc'" in skipped["I-rcc"]
+    wrong.unlink()
+    # asked for by name, a stale or missing design is refused in one line
+    with pytest.raises(ArtifactError, match="spec_hash 111111111111"):
+        make_report(cfg, build_dir=build, runs_dir=tmp_path / "runs", out_dir=tmp_path / "rep",
+                    controllers=("I", "I-comfort"), fault_duration=None)
+    with pytest.raises(ConfigError) as ei:
+        make_report(cfg, build_dir=build, runs_dir=tmp_path / "runs", out_dir=tmp_path / "rep",
+                    controllers=("II", "III", "II-rcc"), fault_duration=None)
+    msg = str(ei.value)
+    assert "\n" not in msg and "`suspension synth --controller II III` and `suspension synth --controller II --method rcc`" in msg
+    for bad in ("I-foo", "IV", "IV-hinf"):
+        with pytest.raises(ConfigError, match=f"controller {bad!r}: expected some of I, II, III, or "):
+            make_report(cfg, build_dir=build, runs_dir=tmp_path / "runs", out_dir=tmp_path / "rep",
+                        controllers=(bad,), fault_duration=None)
+    assert not (tmp_path / "runs").exists() and not (tmp_path / "rep").exists()
+
+
+def test_report_shows_a_design_beyond_the_paper_against_the_targets(cfg, tmp_path):
+    """The default report picks up build/pang2019_I-hinf: beside I in Tables 2-3, and in the targets table
+    with the numbers of its own runs and gain.json."""
+    build = _build_dir(tmp_path / "build", cfg, ("I",))
+    _method_dir(build, cfg, "I-hinf", GAIN_HINF)
+    _method_dir(build, cfg, "II", GAIN["II"])
+    _method_dir(build, cfg, "III", GAIN["II"])   # only so that the default I, II, III resolve: ...
+    _reseal(build / f"{cfg.name}_III" / "gain.json", controller="III")   # ... a stand-in, not compared below
+    path = make_report(cfg, build_dir=build, runs_dir=tmp_path / "runs", out_dir=tmp_path / "rep",
+                       bump_duration=1.5, random_duration=0.5, fault_duration=None)
+    text = path.read_text(encoding="utf-8")
+    m = _metrics(tmp_path / "runs")
+    assert ("I-hinf", "random", "sine") in m
+    t3 = _section(text, "**Table 3**", "## 2.")
+    assert _cells(t3, "Performance index")[-1] == "Controller I (hinf)"
+    ref = m[(UNCONTROLLED, "random", "sine")]["ride"]
+    mine = m[("I-hinf", "random", "sine")]["ride"]
+    assert _cells(t3, "RMS z̈c [")[-1] == _arrow(mine["rms_d2zc"], ref["rms_d2zc"])
+    assert _cells(t3, "RMS z̈c [m/s²], paper")[-1] == "–"
+    block = _section(text, "### Designs beyond the paper", "## 5.")
+    row = _cells(block, "Controller I (hinf)")
+    g = json.loads(GAIN_HINF.read_text())
+    assert row[1] == f"{g['gamma']:.4f}" and row[2] == "yes"            # 8.3920 < 8.5394
+    pz = 100 * (mine["rms_d2zc"] - ref["rms_d2zc"]) / ref["rms_d2zc"]
+    pp = 100 * (mine["rms_d2phi"] - ref["rms_d2phi"]) / ref["rms_d2phi"]
+    assert row[4] == (f"(↓{-pz:.2f} %)" if pz < 0 else f"(↑{pz:.2f} %)")
+    assert row[6] == ("yes" if pz <= -50 and pp <= -50 else "**NO**")
+    assert row[10] == f"{g['solver']['wall_time_s']:.1f} ({g['solver']['solver']})" and row[11] == "**NO**"
+    assert row[12] == "**NO**"
+    data = json.loads((path.parent / "report.json").read_text())
+    (b,) = data["beyond_paper"]
+    assert b["label"] == "I-hinf" and b["gamma_below_paper"] is True and b["all_targets_met"] is False
+    assert b["random_d2zc_change_pct"] == pytest.approx(pz)
+    assert "Controller I (hinf): certified γ = 8.3920" in text

@@ -36,6 +36,12 @@ def register(sub) -> None:
     p.add_argument("--firmware", choices=["inprocess", "process"],
                    help="where the firmware node runs (default: a separate process on SocketCAN, in-process on "
                         "the virtual bus)")
+    p.add_argument("--firmware-impl", default="replica", choices=["replica", "c"],
+                   help="the firmware the node runs: the Python replica, or the generated C loop (suspension_fw.c, "
+                        "compiled for this host and called through ctypes; needs gcc) (default: %(default)s)")
+    p.add_argument("--plant", dest="plant_impl", default="python", choices=["python", "c"],
+                   help="the plant emulator: Python, or the same integrator compiled (hil/csrc/plant_core.c, built "
+                        "once into the build cache; random and bump roads) (default: %(default)s)")
     p.add_argument("--faults", metavar="SPEC",
                    help="inject faults (lockstep, in-process firmware): comma-separated loss:<p>, crc:<p>, repeat:<p>, "
                         "burst:<t s>:<d s>, silence:<t s>:<d s>, oor:<t s>:<d s>, restart:<t s>, cmdloss:<p>, "
@@ -103,7 +109,8 @@ def run(args: argparse.Namespace) -> int:
     prog = _Progress()
     try:
         res = run_scenario(sc, config=cfg, bus=args.bus, runs_dir=args.runs_dir, name=args.name, on_step=prog,
-                           mode=args.mode, firmware=args.firmware, faults=faults)
+                           mode=args.mode, firmware=args.firmware, faults=faults, firmware_impl=args.firmware_impl,
+                           plant_impl=args.plant_impl)
     finally:
         prog.close()
     m, tm = res.metrics, res.metrics["timing"]

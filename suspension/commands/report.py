@@ -1,6 +1,7 @@
-"""``suspension report``: the comparison with the seed paper (HIL runs of Uncontrolled, I, II, III under the
-bump and the random road, tau = 0 and tau(t); Tables 2-3 with the paper's numbers; requirements;
-certificates; the paper's printed gains; Fig. 2-7-like figures) into reports/<config name>/."""
+"""``suspension report``: the comparison with the seed paper (HIL runs of Uncontrolled, I, II, III and the
+designs beyond the paper under the bump and the random road, tau = 0 and tau(t); Tables 2-3 with the
+paper's numbers; requirements; certificates; the paper's printed gains; Fig. 2-7-like figures) into
+reports/<config name>/."""
 
 from __future__ import annotations
 
@@ -28,8 +29,9 @@ def register(sub) -> None:
                    help="simulated time of the random-road runs, s (default: %(default)s)")
     p.add_argument("--fault-duration", type=float, default=2.0,
                    help="simulated time of each fault-campaign case, s (>= 1.6; 0: no campaign; default: %(default)s)")
-    p.add_argument("--controllers", nargs="+", default=["I", "II", "III"], choices=["I", "II", "III"],
-                   help="controllers to compare (default: I II III)")
+    p.add_argument("--controllers", nargs="+", metavar="C",
+                   help="designs to compare: I, II, III, and <C>-<method> for `synth --method` designs, e.g. I-hinf "
+                        "(default: I II III and every <C>-<method> design in --build-dir that matches the configuration)")
     p.set_defaults(func=run)
 
 
