@@ -12,7 +12,8 @@ Rows:
 * ``vcan_uml_lockstep``: inside user-mode Linux (``scripts/uml-run --fd``) with the plant in one
   process and the firmware in another over SocketCAN vcan0, lockstep, 5 s: real-time factor
   (target >= 1).  Also the same inside UML over the virtual bus (one process), to separate the
-  bus and process-switch cost from the rest.
+  bus and process-switch cost from the rest; and both again with the compiled plant and the C
+  firmware (``*_compiled``: ``plant_impl="c"``, ``firmware_impl="c"``).
 * ``vcan_uml_realtime``: the same inside UML in real-time mode: jitter and misses.
 * ``pingpong_floor_us_per_round_trip``: inside UML, two processes exchanging one 48-byte and one
   6-byte frame per round trip over vcan0 with python-can and nothing else -- the least one lockstep
@@ -52,9 +53,12 @@ from hil.runner import Scenario, parse_delay, run_scenario
 from suspension.config import load_config
 cfg = load_config()
 out = {{}}
-for key, bus, mode in {cases!r}:
+warm = Scenario(controller={gain!r}, road="random", duration=0.05, delay=parse_delay("sine"), label="I")
+run_scenario(warm, config=cfg, runs_dir=tempfile.mkdtemp(), plant_impl="c", firmware_impl="c")   # build the C
+for key, bus, mode, plant, fw in {cases!r}:
     sc = Scenario(controller={gain!r}, road="random", duration={dur!r}, delay=parse_delay("sine"), label="I")
-    r = run_scenario(sc, config=cfg, bus=bus, runs_dir=tempfile.mkdtemp(), mode=mode)
+    r = run_scenario(sc, config=cfg, bus=bus, runs_dir=tempfile.mkdtemp(), mode=mode, plant_impl=plant,
+                     firmware_impl=fw)
     out[key] = {{"timing": r.metrics["timing"], "rms_d2zc": r.metrics["ride"]["rms_d2zc"],
                 "e2e_firmware": r.metrics["e2e"]["firmware"]}}
 # the floor: the same exchange with no work at all -- a second process echoes a 6-byte frame for each
@@ -86,7 +90,7 @@ print("RESULT " + json.dumps(out))
 
 
 def _summary(tm: dict) -> dict:
-    keys = ("mode", "firmware", "us_per_step", "real_time_factor", "cycle_jitter_us", "deadline_misses", "overruns",
+    keys = ("mode", "firmware", "firmware_impl", "plant_impl", "us_per_step", "real_time_factor", "cycle_jitter_us", "deadline_misses", "overruns",
             "command_latency_us", "steps", "wall_time_s")
     return {k: tm[k] for k in keys if k in tm}
 
@@ -108,8 +112,11 @@ def bench_uml(gain: Path, duration: float) -> dict:
         uml.discover()
     except uml.UmlNotInstalled as exc:
         return {"skipped": str(exc)}
-    cases = [("vcan_uml_lockstep", "socketcan:vcan0", "lockstep"), ("virtual_uml_lockstep", "virtual", "lockstep"),
-             ("vcan_uml_realtime", "socketcan:vcan0", "realtime")]
+    py, c = ("python", "replica"), ("c", "c")
+    cases = [("vcan_uml_lockstep", "socketcan:vcan0", "lockstep", *py), ("virtual_uml_lockstep", "virtual", "lockstep", *py),
+             ("vcan_uml_lockstep_compiled", "socketcan:vcan0", "lockstep", *c),
+             ("virtual_uml_lockstep_compiled", "virtual", "lockstep", *c),
+             ("vcan_uml_realtime", "socketcan:vcan0", "realtime", *py)]
     code = _INNER.format(root=str(ROOT), cases=cases, gain=str(gain), dur=duration)
     t = time.perf_counter()
     proc = subprocess.run([sys.executable, str(ROOT / "scripts" / "uml-run"), "--fd", "--timeout", "600", "--",

@@ -176,6 +176,9 @@ class CampaignResult:
     duration_s: float
     road: str
     cases: tuple[CaseResult, ...]
+    #: how the cases ran: the lockstep engine and the firmware (``"nodes, replica"``, ``"nodes, c"``,
+    #: ``"compiled, c"``)
+    engine: str = "nodes, replica"
 
     @property
     def ok(self) -> bool:
@@ -183,7 +186,7 @@ class CampaignResult:
 
     def to_dict(self) -> dict[str, Any]:
         return {"format": "suspension-fault-campaign/1", "controller": self.controller, "duration_s": self.duration_s,
-                "road": self.road, "ok": self.ok, "cases": [c.to_dict() for c in self.cases]}
+                "road": self.road, "engine": self.engine, "ok": self.ok, "cases": [c.to_dict() for c in self.cases]}
 
 
 # ------------------------------------------------------------------------------------------ checks
@@ -207,7 +210,8 @@ def _oracle(fates: bytes, restarts: Sequence[int], n: int) -> tuple[list[dict[st
 def evaluate(res: RunResult, case: FaultCase, config: Any, design: Any) -> CaseResult:
     """The checks of one finished run (see the module docstring)."""
     m = res.metrics
-    sig = np.loadtxt(res.files["signals"], delimiter=",", skiprows=1, ndmin=2)
+    sig = res.signals if res.signals is not None else np.loadtxt(res.files["signals"], delimiter=",", skiprows=1,
+                                                                   ndmin=2)
     n = res.steps
     umax = float(config.design.umax)
     u = sig[:, [_COL["u_cmd_f"], _COL["u_cmd_r"]]]
@@ -362,8 +366,18 @@ def _behaviour(mode: np.ndarray, Ts: float, fw: dict[str, Any], fi: dict[str, An
 # ------------------------------------------------------------------------------------------ campaign
 def run_campaign(config: Any, gain: str | Path, *, label: str = "I", duration: float = 2.0, road_class: str = "B",
                  runs_dir: str | Path = "runs", seed: int = 1, cases: Sequence[FaultCase] = CASES,
-                 on_progress: Callable[[int, int, str], None] | None = None) -> CampaignResult:
+                 on_progress: Callable[[int, int, str], None] | None = None, engine: str = "nodes",
+                 firmware_impl: str | None = None) -> CampaignResult:
     """Run every case and check it.
+
+    Parameters
+    ----------
+    engine : {"nodes", "compiled"}
+        ``nodes`` (default): :func:`hil.runner.run_scenario`, the Python plant and the firmware node over
+        python-can's virtual bus; ``compiled``: :func:`hil.fastlock.run_compiled` (the same frames and
+        faults, the step loop in C, the C plant and the C firmware).
+    firmware_impl : {"replica", "c"}, optional
+        the firmware of the ``nodes`` engine (default the replica; the compiled engine runs the C).
 
     Raises
     ------
@@ -375,6 +389,13 @@ def run_campaign(config: Any, gain: str | Path, *, label: str = "I", duration: f
 
     if not (isinstance(duration, (int, float)) and math.isfinite(duration) and duration >= 1.6):
         raise ConfigError(f"campaign duration = {duration!r}: expected >= 1.6 s (the fault windows start at 0.5-1.5 s)")
+    from hil.fastlock import ENGINES, run_compiled
+
+    if engine not in ENGINES:
+        raise ConfigError(f"campaign engine {engine!r}: expected one of {', '.join(ENGINES)}")
+    impl = firmware_impl or ("c" if engine == "compiled" else "replica")
+    if engine == "compiled" and impl != "c":
+        raise ConfigError(f"campaign firmware {impl!r} with the compiled engine: it runs the C firmware only")
     design = design_from_artifact(read_gain(Path(gain)), float(config.controller.Ts), config.vehicle.preview_delay,
                                   float(config.design.umax))
     out = []
@@ -385,7 +406,10 @@ def run_campaign(config: Any, gain: str | Path, *, label: str = "I", duration: f
         sc = Scenario(controller=Path(gain), road="random", road_class=road_class, duration=duration, label=label,
                       delay=parse_delay(case.delay, seed=seed), seed=seed)
         try:
-            res = run_scenario(sc, config=config, runs_dir=runs_dir, faults=plan)
+            if engine == "compiled":
+                res = run_compiled(sc, config=config, runs_dir=runs_dir, faults=plan)
+            else:
+                res = run_scenario(sc, config=config, runs_dir=runs_dir, faults=plan, firmware_impl=impl)
         except ConfigError:       # the campaign's own set-up is wrong: not a finding about the firmware
             raise
         except Exception as exc:     # "no exception escapes": recorded as this case's failure
@@ -394,14 +418,17 @@ def run_campaign(config: Any, gain: str | Path, *, label: str = "I", duration: f
                                   "the run raised"))
             continue
         out.append(evaluate(res, case, config, design))
-    return CampaignResult(label, float(duration), f"random class {road_class}", tuple(out))
+    return CampaignResult(label, float(duration), f"random class {road_class}", tuple(out), f"{engine}, {impl}")
 
 
 def campaign_markdown(result: CampaignResult, run_ids: bool = True) -> str:
     """The fault table (markdown); ``run_ids`` names each case's run folder in the details."""
     sym = {True: "yes", False: "**NO**", None: "n/a"}
-    lines = [(f"Controller {result.controller}, ISO 8608 {result.road}, {result.duration_s:g} s per case, lockstep "
-             "over the virtual bus. A check is *n/a* where the fault does not call for it."), "",
+    how = {"nodes, replica": "lockstep over the virtual bus, the Python replica as the firmware",
+           "nodes, c": "lockstep over the virtual bus, the generated C loop as the firmware",
+           "compiled, c": "the compiled lockstep engine (the same frames; the C plant and the generated C firmware)"}
+    lines = [(f"Controller {result.controller}, ISO 8608 {result.road}, {result.duration_s:g} s per case, "
+              f"{how.get(result.engine, result.engine)}. A check is *n/a* where the fault does not call for it."), "",
              ("| case | fault | what the firmware did | |u| <= umax | fail-safe | recovery | counted | design "
              "requirements | RMS z̈c |"), "|---|---|---|---|---|---|---|---|---|"]
     for c in result.cases:
@@ -455,6 +482,11 @@ class SoakResult:
     speed_ratio_last_first: float
     case: CaseResult
     run_id: str
+    #: the lockstep engine: ``"compiled"`` (:func:`hil.fastlock.run_compiled`) or ``"nodes"``
+    #: (:func:`hil.runner.run_scenario`)
+    engine: str = "nodes"
+    #: wall time of the step loop alone (compiled engine; None for the nodes), s
+    loop_wall_s: float | None = None
 
     def to_dict(self) -> dict[str, Any]:
         d = asdict(self)
@@ -486,21 +518,36 @@ def soak_plan(duration: float, seed: int, period_s: float = 20.0) -> FaultPlan:
     return parse_faults(",".join(items), seed=seed)
 
 
+
+
 def run_soak(config: Any, gain: str | Path, *, duration: float = 600.0, seed: int = 1, label: str = "I",
              runs_dir: str | Path = "runs", sample_s: float = 10.0,
-             on_sample: Callable[[float, float, float], None] | None = None) -> SoakResult:
+             on_sample: Callable[[float, float, float], None] | None = None, engine: str = "compiled") -> SoakResult:
     """A long lockstep run with random faults; memory and speed sampled every ``sample_s`` of simulated time.
 
     The run's signal buffer is allocated (and touched) before the first step, so the resident set
     size should stay flat: :attr:`SoakResult.rss_growth_mb` is its growth from the first sample
     (after the warm-up) to the last.  The E2E counters are checked against the injected faults as
     in the campaign (:func:`evaluate`).
+
+    Parameters
+    ----------
+    engine : {"compiled", "nodes"}
+        ``compiled`` (default): :func:`hil.fastlock.run_compiled`, the step loop in C (the C plant
+        core and the generated C firmware, the same frames), run in chunks of ``sample_s`` between
+        the samples; ``nodes``: :func:`hil.runner.run_scenario` (the Python plant and replica
+        nodes over python-can's virtual bus), sampled from its per-step callback.
     """
     from codegen.fixedpoint import design_from_artifact
+    from hil.fastlock import ENGINES
     from synthesis.artifact import read_gain
 
+    if engine not in ENGINES:
+        raise ConfigError(f"soak engine {engine!r}: expected one of {', '.join(ENGINES)}")
     if not (isinstance(duration, (int, float)) and math.isfinite(duration) and duration >= 10.0):
         raise ConfigError(f"soak duration = {duration!r}: expected >= 10 s")
+    if not (isinstance(sample_s, (int, float)) and math.isfinite(sample_s) and sample_s > 0):
+        raise ConfigError(f"soak sample_s = {sample_s!r}: expected a time > 0 s")
     design = design_from_artifact(read_gain(Path(gain)), float(config.controller.Ts), config.vehicle.preview_delay,
                                   float(config.design.umax))
     Ts = float(config.controller.Ts)
@@ -510,22 +557,39 @@ def run_soak(config: Any, gain: str | Path, *, duration: float = 600.0, seed: in
     speed: list[tuple[float, float]] = []
     last = [time.perf_counter(), 0]
 
+    def sample(done: int) -> None:
+        now = time.perf_counter()
+        t = done * Ts
+        us = 1e6 * (now - last[0]) / max(1, done - last[1])
+        last[0], last[1] = now, done
+        r = _rss_mb()
+        rss.append((t, r))
+        speed.append((t, us))
+        if on_sample is not None:
+            on_sample(t, r, us)
+
     def on_step(k: int, n: int) -> None:
         if (k + 1) % every == 0:
-            now = time.perf_counter()
-            t = (k + 1) * Ts
-            us = 1e6 * (now - last[0]) / (k + 1 - last[1])
-            last[0], last[1] = now, k + 1
-            r = _rss_mb()
-            rss.append((t, r))
-            speed.append((t, us))
-            if on_sample is not None:
-                on_sample(t, r, us)
+            sample(k + 1)
+
+    def on_chunk(k: int, n: int) -> None:
+        if k == 0:       # the loop starts: the set-up (build, plan, world) is not a step's cost
+            last[0] = time.perf_counter()
+        elif k % every == 0 or k == n:
+            sample(k)
 
     sc = Scenario(controller=Path(gain), road="random", road_class="B", duration=float(duration), label=label,
                   seed=seed)
+    loop_wall = None
     t0 = time.perf_counter()
-    res = run_scenario(sc, config=config, runs_dir=runs_dir, faults=plan, on_step=on_step)
+    last[0] = t0
+    if engine == "compiled":
+        from hil.fastlock import run_compiled
+
+        res = run_compiled(sc, config=config, runs_dir=runs_dir, faults=plan, on_sample=on_chunk, sample_every=every)
+        loop_wall = res.metrics["timing"].get("loop_s")
+    else:
+        res = run_scenario(sc, config=config, runs_dir=runs_dir, faults=plan, on_step=on_step)
     wall = time.perf_counter() - t0
     case = evaluate(res, FaultCase("soak", f"{duration:g} s of random faults", plan.spec()), config, design)
     # growth after the warm-up sample (imports, caches, the first CAN-log blocks)
@@ -535,13 +599,16 @@ def run_soak(config: Any, gain: str | Path, *, duration: float = 600.0, seed: in
     ratio = speeds[-1] / speeds[0] if len(speeds) >= 2 and speeds[0] > 0 else 1.0
     return SoakResult(simulated_s=res.steps * Ts, wall_s=wall, real_time_factor=res.steps * Ts / wall if wall else 0.0,
                       rss_mb=rss, us_per_step=speed, rss_growth_mb=growth, speed_ratio_last_first=ratio, case=case,
-                      run_id=res.run_dir.name)
+                      run_id=res.run_dir.name, engine=engine, loop_wall_s=loop_wall)
 
 
 def soak_summary(s: SoakResult) -> str:
     """One paragraph for a terminal or a note."""
     us = [v for _, v in s.us_per_step]
-    return (f"soak: {s.simulated_s:g} s simulated in {s.wall_s:.1f} s ({s.real_time_factor:.1f}x real time); "
+    loop = (f", step loop {s.loop_wall_s:.1f} s ({s.simulated_s / s.loop_wall_s:.0f}x)"
+            if s.loop_wall_s else "")
+    return (f"soak ({s.engine} engine): {s.simulated_s:g} s simulated in {s.wall_s:.1f} s "
+            f"({s.real_time_factor:.1f}x real time{loop}); "
             f"RSS {s.rss_mb[0][1]:.1f} -> {s.rss_mb[-1][1]:.1f} MiB (growth after warm-up {s.rss_growth_mb:+.2f} MiB); "
             f"us/step per {len(us)} samples: min {min(us):.0f}, max {max(us):.0f}, last/first "
             f"{s.speed_ratio_last_first:.2f}; checks: " +

@@ -66,6 +66,7 @@ from suspension.errors import ConfigError
 
 __all__ = [
     "BABBLE_ID",
+    "CAUSES",
     "FATE_CRC",
     "FATE_MISSING",
     "FATE_OK",
@@ -74,11 +75,13 @@ __all__ = [
     "FAULT_KINDS",
     "OOR_RAW",
     "OOR_SIGNAL",
+    "FateTable",
     "FaultInjector",
     "FaultPlan",
     "expected_e2e",
     "pack_fates",
     "parse_faults",
+    "precompute_fates",
     "unpack_fates",
 ]
 
@@ -628,3 +631,248 @@ def expected_e2e(fates: bytes | bytearray, restarts: Sequence[int] = (), *, step
         out.append(c)
         start = end
     return out
+
+
+@dataclass(frozen=True)
+class FateTable:
+    """Every fault decision of a :class:`FaultPlan` over a run, precomputed (:func:`precompute_fates`).
+
+    What :class:`FaultInjector` decides step by step, for all ``n`` steps at once (the decisions
+    depend only on the plan, its random generators, the windows and the frame lengths, never on
+    frame contents).  The command side is left to the engine that runs the firmware: which frames a
+    tick sends is the firmware's business, so only the per-step ``cmdloss`` draw and the bus time a
+    babble step leaves are given here, and the engine applies :meth:`FaultInjector.filter_commands`'
+    rule with them.
+
+    Attributes
+    ----------
+    n : int
+    sensor_fate : numpy.ndarray of uint8
+        per step, ``FATE_*`` of the PlantSensors frame (equal to :attr:`FaultInjector.sensor_fate`).
+    crc_byte, crc_mask : numpy.ndarray of uint8
+        on ``FATE_CRC`` steps, the data byte flipped and the bit mask (0 elsewhere).
+    status_sent : numpy.ndarray of bool
+        on PlantStatus steps (``k % status_period == 0``), whether that frame reaches the bus.
+    babble_frames : numpy.ndarray of uint16
+        frames the babbling node sends at each step (0 outside babble windows).
+    cmd_budget : numpy.ndarray of float64
+        bus time left for the firmware's frames on babble steps, s (NaN elsewhere).
+    cmd_lost : numpy.ndarray of bool
+        the step's ``cmdloss`` draw hit (the ActuatorCmd is dropped).
+    restart : numpy.ndarray of bool
+        the firmware is reset before its tick of this step.
+    cause : numpy.ndarray of uint8
+        per step, which kind hit the sensor frame (:data:`CAUSES` index; 0 none).
+    status_lost, starved_status : numpy.ndarray of bool
+        the step's PlantStatus was lost in a burst / starved by a babble.
+    counts : dict
+        the sensor-side counts of :data:`FAULT_KINDS` (``cmd_lost``, ``starved_cmd`` and
+        ``starved_ctrl_status`` are 0 here: the engine counts them).
+    loss_runs, longest_loss_run : int
+        as :class:`FaultInjector`'s.
+    """
+
+    n: int
+    sensor_fate: np.ndarray
+    crc_byte: np.ndarray
+    crc_mask: np.ndarray
+    status_sent: np.ndarray
+    babble_frames: np.ndarray
+    cmd_budget: np.ndarray
+    cmd_lost: np.ndarray
+    restart: np.ndarray
+    cause: np.ndarray
+    status_lost: np.ndarray
+    starved_status: np.ndarray
+    counts: dict[str, int]
+    loss_runs: int
+    longest_loss_run: int
+
+    def counts_upto(self, steps: int) -> tuple[dict[str, int], int, int]:
+        """The sensor-side counts, loss runs and longest loss run of the first ``steps`` steps (what an
+        injector stopped after ``steps`` steps holds)."""
+        steps = max(0, min(int(steps), self.n))
+        if steps == self.n:
+            return dict(self.counts), self.loss_runs, self.longest_loss_run
+        counts = dict.fromkeys(FAULT_KINDS, 0)
+        cause = np.bincount(self.cause[:steps], minlength=len(CAUSES))
+        for i, kind in enumerate(CAUSES):
+            if kind:
+                counts[kind] = int(cause[i])
+        nb = self.babble_frames[:steps]
+        counts["babble_steps"] = int(np.count_nonzero(nb))
+        counts["babble_frames"] = int(nb.sum(dtype=np.int64))
+        counts["status_lost"] = int(self.status_lost[:steps].sum())
+        counts["starved_status"] = int(self.starved_status[:steps].sum())
+        counts["restarts"] = int(self.restart[:steps].sum())
+        runs, longest = _loss_runs(self.sensor_fate[:steps] == FATE_MISSING)
+        return counts, runs, longest
+
+    @property
+    def restart_steps(self) -> tuple[int, ...]:
+        """The steps before whose tick the firmware is reset."""
+        return tuple(np.flatnonzero(self.restart).tolist())
+
+
+#: :attr:`FateTable.cause` codes: the :data:`FAULT_KINDS` count each sensor-frame fault goes to
+CAUSES = ("", "lost", "burst_lost", "silenced", "starved_sensors", "crc_corrupted", "repeated", "out_of_range")
+
+
+def _loss_runs(missing: np.ndarray) -> tuple[int, int]:
+    edges = np.diff(np.concatenate([[0], missing.astype(np.int8), [0]]))
+    starts, ends = np.flatnonzero(edges == 1), np.flatnonzero(edges == -1)
+    return int(starts.size), int((ends - starts).max()) if starts.size else 0
+
+
+def _mask(windows: list[tuple[int, int]], n: int) -> np.ndarray:
+    m = np.zeros(n, dtype=bool)
+    for a, b in windows:
+        m[a:b] = True
+    return m
+
+
+def precompute_fates(plan: FaultPlan, Ts: float, n: int, can_config: Any = None, *, sensor_length: int = 48,
+                     status_length: int = 8, status_period: int = 10, chunk: int = 2048) -> FateTable:
+    """The decisions :class:`FaultInjector` takes over a run of ``n`` steps, computed with numpy.
+
+    The same random streams as the injector (``default_rng(plan.seed)``: ``random(3)`` per step, and
+    for a corrupted frame ``integers(sensor_length - 2)`` then ``integers(8)``; ``default_rng([seed, 1])``:
+    ``random()`` per step), drawn in blocks of ``chunk`` steps and re-drawn up to each corrupted
+    frame, so the streams stay aligned; the same windows, validation errors, babble budget arithmetic
+    and repeat rule (a repeat needs a frame sent since the last restart, else the frame goes out OK).
+
+    Parameters
+    ----------
+    plan : FaultPlan
+    Ts : float
+        step, s.
+    n : int
+        steps of the run.
+    can_config : CanConfig, optional
+        bus timing of the babble budget (as :class:`FaultInjector`'s).
+    sensor_length, status_length : int
+        PlantSensors / PlantStatus payload bytes (the DBC's).
+    status_period : int
+        PlantStatus is sent on the steps ``k % status_period == 0``.
+
+    Raises
+    ------
+    ConfigError
+        a window or restart that does not fit the run (the injector's messages).
+    """
+    from can_bus.busload import frame_time_s
+
+    Ts, n = float(Ts), int(n)
+    babble_steps = _window_steps("babble", tuple((t, d) for t, d, _ in plan.babble), Ts, n)
+    bursts = _mask(_window_steps("burst", plan.bursts, Ts, n), n)
+    silences = _mask(_window_steps("silence", plan.silences, Ts, n), n)
+    oor = _mask(_window_steps("oor", plan.out_of_range, Ts, n), n)
+    restart = np.zeros(n, dtype=bool)
+    for r in plan.restarts:
+        k = round(r / Ts)
+        if k >= n:
+            raise ConfigError(f"fault restart at {r:g} s: after the run's {n * Ts:g} s")
+        restart[k] = True
+    fd = bool(getattr(can_config, "fd", True))
+    br = float(getattr(can_config, "bitrate_bps", 500_000))
+    dbr = float(getattr(can_config, "data_bitrate_bps", 2_000_000))
+
+    def ft(length: int) -> float:
+        return frame_time_s(length, fd=fd, bitrate_bps=br, data_bitrate_bps=dbr)
+
+    counts = dict.fromkeys(FAULT_KINDS, 0)
+    has_status = (np.arange(n) % status_period) == 0
+    status_sent = has_status.copy()
+    babble_frames = np.zeros(n, dtype=np.uint16)
+    cmd_budget = np.full(n, np.nan)
+    starved = np.zeros(n, dtype=bool)            # the sensor frame did not fit a babble step
+    starved_status = np.zeros(n, dtype=bool)
+    t_sensor, t_status, tb = ft(sensor_length), ft(status_length), ft(BABBLE_LENGTH)
+    for (a, b), w in zip(babble_steps, plan.babble):   # FaultInjector.apply / _babble_step, step by step
+        load = w[2]
+        for k in range(a, b):
+            if babble_frames[k] or not math.isnan(cmd_budget[k]):
+                continue                 # overlapping windows: the first (sorted) one applies
+            nb = max(1, math.ceil(load * Ts / tb - 1e-9))
+            babble_frames[k] = nb
+            counts["babble_steps"] += 1
+            counts["babble_frames"] += nb
+            budget = (1.0 - load) * Ts
+            frames = [("sensor", t_sensor)] + ([("status", t_status)] if has_status[k] else [])
+            for what, need in frames:
+                if need <= budget:
+                    budget -= need
+                elif what == "sensor":
+                    counts["starved_sensors"] += 1
+                    starved[k] = True
+                else:
+                    counts["starved_status"] += 1
+                    starved_status[k] = True
+                    status_sent[k] = False
+            cmd_budget[k] = budget
+    # the windows, in the injector's order of precedence
+    in_burst = bursts & ~starved
+    counts["burst_lost"] = int(in_burst.sum())
+    counts["status_lost"] = int((in_burst & status_sent).sum())
+    status_sent &= ~in_burst
+    in_silence = silences & ~starved & ~bursts
+    counts["silenced"] = int(in_silence.sum())
+    in_oor = oor & ~starved & ~bursts & ~silences
+    counts["out_of_range"] = int(in_oor.sum())
+    free = ~(starved | bursts | silences | oor)        # the random kinds decide these steps
+    fate = np.zeros(n, dtype=np.uint8)
+    fate[starved | in_burst | in_silence] = FATE_MISSING
+    fate[in_oor] = FATE_OUT_OF_RANGE
+    crc_byte = np.zeros(n, dtype=np.uint8)
+    crc_mask = np.zeros(n, dtype=np.uint8)
+    r_all = np.empty((n, 3))
+    rng = np.random.default_rng(plan.seed)
+    k = 0
+    while k < n:
+        m = min(chunk, n - k)
+        state = rng.bit_generator.state
+        r = rng.random(3 * m).reshape(m, 3)
+        hit = free[k:k + m] & ~(r[:, 0] < plan.loss) & (r[:, 1] < plan.crc)
+        first = np.flatnonzero(hit)
+        if first.size == 0:
+            r_all[k:k + m] = r
+            k += m
+            continue
+        j = int(first[0])
+        rng.bit_generator.state = state                 # the same draws up to the corrupted frame
+        r_all[k:k + j + 1] = rng.random(3 * (j + 1)).reshape(j + 1, 3)
+        crc_byte[k + j] = 2 + int(rng.integers(sensor_length - 2))
+        crc_mask[k + j] = 1 << int(rng.integers(8))
+        k += j + 1
+    lost = free & (r_all[:, 0] < plan.loss)
+    crc = free & ~lost & (r_all[:, 1] < plan.crc)
+    rep = free & ~lost & ~crc & (r_all[:, 2] < plan.repeat)
+    fate[lost] = FATE_MISSING
+    fate[crc] = FATE_CRC
+    counts["lost"] = int(lost.sum())
+    counts["crc_corrupted"] = int(crc.sum())
+    # a repeat needs a previous frame: one sent (not corrupted) since the last restart (which clears
+    # it after its own step); a repeat candidate is sent either way, so it counts as such a frame
+    sent_clean = (fate != FATE_MISSING) & (fate != FATE_CRC)
+    idx = np.arange(n)
+    last_sent = np.maximum.accumulate(np.where(sent_clean, idx, -1))
+    before = np.concatenate([[-1], last_sent[:-1]])[:n]          # last clean frame before step k
+    rsteps = np.flatnonzero(restart)
+    last_restart = np.full(n, -1, dtype=np.int64)                 # the last restart r < k
+    if rsteps.size:
+        pos = np.searchsorted(rsteps, idx, side="left")
+        last_restart = np.where(pos > 0, rsteps[np.maximum(pos - 1, 0)], -1)
+    have_prev = (before >= 0) & (before > last_restart)
+    repeated = rep & have_prev
+    fate[repeated] = FATE_REPEATED
+    counts["repeated"] = int(repeated.sum())
+    counts["restarts"] = int(rsteps.size)
+    cause = np.zeros(n, dtype=np.uint8)
+    for i, mask in enumerate((lost, in_burst, in_silence, starved, crc, repeated, in_oor), start=1):
+        cause[mask] = i
+    runs, longest = _loss_runs(fate == FATE_MISSING)
+    cmd_lost = np.random.default_rng([plan.seed, 1]).random(n) < plan.cmd_loss
+    return FateTable(n=n, sensor_fate=fate, crc_byte=crc_byte, crc_mask=crc_mask, status_sent=status_sent,
+                     babble_frames=babble_frames, cmd_budget=cmd_budget, cmd_lost=cmd_lost, restart=restart,
+                     cause=cause, status_lost=in_burst & has_status & ~starved_status,
+                     starved_status=starved_status, counts=counts, loss_runs=runs, longest_loss_run=longest)

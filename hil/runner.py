@@ -71,6 +71,7 @@ from vehicle.metrics import ConstraintLimits, RideMetrics
 
 __all__ = [
     "FIRMWARE_IMPLS",
+    "INT_COLUMNS",
     "FIRMWARE_PLACES",
     "PLANT_IMPLS",
     "MODES",
@@ -84,6 +85,7 @@ __all__ = [
     "parse_delay",
     "pipeline_depth",
     "resolve_bus",
+    "write_outputs",
     "ride_metrics",
     "run_scenario",
 ]
@@ -118,7 +120,8 @@ SIGNAL_COLUMNS = (
     "d2zc", "d2phi", "defl_f", "defl_r", "tyre_defl_f", "tyre_defl_r", "tyre_load_f", "tyre_load_r",
     "sat_f", "sat_r", "mode",
 )
-_INT_COLUMNS = ("sat_f", "sat_r", "mode")
+#: the integer columns of signals.csv
+INT_COLUMNS = ("sat_f", "sat_r", "mode")
 
 
 def _finite_positive(name: str, v: Any, unit: str, hi: float = math.inf) -> None:
@@ -259,6 +262,9 @@ class RunResult:
     partial: bool
     metrics: dict[str, Any]
     files: dict[str, Path]
+    #: the signals as written to ``signals.csv`` (columns :data:`SIGNAL_COLUMNS`), kept so that a caller
+    #: need not read the file back
+    signals: np.ndarray | None = field(default=None, repr=False, compare=False)
 
     @property
     def ride(self) -> dict[str, Any] | None:
@@ -650,9 +656,13 @@ def run_scenario(scenario: Scenario, *, config: Any = None, bus: str | None = "v
                   wall_time_s=wall,
                   plant_node_s=state.t_plant, firmware_node_s=state.t_fw, **state.realtime_stats(Ts))
     steps = len(rows)
-    metrics = _finish(scenario, rows, plant, road, limits, files, steps, n, state.interrupted, fw_status, pnode,
-                      canlog, timing, spec, Ts, injector)
-    return RunResult(run_dir=run_dir, steps=steps, partial=state.interrupted, metrics=metrics, files=files)
+    write_csv = None
+    if plant_impl == "c":   # compiled code was chosen: its CSV writer too (the same bytes)
+        from hil.fastlock import write_signals_csv_c as write_csv
+    metrics, data = _finish(scenario, rows, plant, road, limits, files, steps, n, state.interrupted, fw_status, pnode,
+                            canlog, timing, spec, Ts, injector, write_csv)
+    return RunResult(run_dir=run_dir, steps=steps, partial=state.interrupted, metrics=metrics, files=files,
+                     signals=data)
 
 
 @dataclass
@@ -875,8 +885,44 @@ def ride_metrics(t: np.ndarray, X: np.ndarray, u_applied: np.ndarray, acc: np.nd
 
 
 def _finish(scenario, rows, plant, road, limits, files, steps, n, interrupted, fw_status, pnode, canlog, timing, spec,
-            Ts, injector=None):
-    arr = rows.array()
+            Ts, injector=None, write_csv=None) -> tuple[dict[str, Any], np.ndarray]:
+    e2e: dict[str, Any] = {"plant": {"actuator_bad_frames": pnode.bad_cmd, "foreign_frames": pnode.foreign,
+                                     **{f"actuator_{k}": v for k, v in asdict(pnode.monitor.counters).items()}}}
+    if fw_status is not None:
+        e2e["firmware"] = fw_status
+    if scenario.controlled:
+        e2e["ctrl_status_frame"] = pnode.ctrl_status
+    return write_outputs(scenario, rows.array(), plant, road, limits, files, n, interrupted, e2e, canlog.frames, timing,
+                         spec, Ts, injector.summary() if injector is not None else None, write_csv)
+
+
+def write_outputs(scenario: Scenario, rows: np.ndarray, plant: Any, road: Any, limits: ConstraintLimits,
+                  files: dict[str, Path], n: int, interrupted: bool, e2e: dict[str, Any], can_frames: int,
+                  timing: dict[str, Any], spec: str, Ts: float, faults_summary: dict[str, Any] | None = None,
+                  write_csv: Callable[[Path, np.ndarray], None] | None = None) -> tuple[dict[str, Any], np.ndarray]:
+    """``signals.csv`` and ``metrics.json`` of a finished (or interrupted) run; returns the metrics and the
+    signal array as written (:data:`SIGNAL_COLUMNS`).
+
+    Parameters
+    ----------
+    rows : ndarray
+        the recorded rows (one per step: t, the 8 states, front road velocity, commanded and applied
+        forces, tau, saturation flags, mode).
+    plant : PlantEmulator or CPlantEmulator
+        for the wheelbase delay and the body accelerations.
+    e2e : dict
+        the run's E2E counters (``metrics.json`` -> ``e2e``).
+    timing : dict
+        ``wall_time_s``, ``plant_node_s``, ``firmware_node_s`` and what else the driver recorded; the
+        per-step figures are added.
+    faults_summary : dict, optional
+        ``metrics.json`` -> ``faults_injected``.
+    write_csv : callable, optional
+        ``write_csv(path, data)``, byte for byte :func:`hil.outputs.write_signals_csv` (default: that);
+        the compiled engine passes its C formatter.
+    """
+    arr = rows
+    steps = len(arr)
     t = arr[:, 0]
     X = arr[:, 1:9]
     road_f = arr[:, 9]
@@ -887,15 +933,13 @@ def _finish(scenario, rows, plant, road, limits, files, steps, n, interrupted, f
     defl, tyre = X[:, 0:2], X[:, 4:6]
     kt = np.asarray(limits.kt)
     load = np.asarray(limits.static_tyre_loads) - kt * tyre
-    data = np.column_stack([t, X, road_f, road_r, ucmd, uapp, tau, acc, defl, tyre, load, sat, mode])
-    write_signals_csv(files["signals"], SIGNAL_COLUMNS, data, _INT_COLUMNS)
+    data = np.column_stack([t, X, road_f, road_r, ucmd, uapp, tau, acc, defl, tyre, load, sat, mode]) if steps \
+        else np.zeros((0, len(SIGNAL_COLUMNS)))
+    if write_csv is None:
+        write_signals_csv(files["signals"], SIGNAL_COLUMNS, data, INT_COLUMNS)
+    else:
+        write_csv(files["signals"], data)
     ride = ride_metrics(t, X, uapp, acc, limits) if steps >= 2 else None
-    e2e: dict[str, Any] = {"plant": {"actuator_bad_frames": pnode.bad_cmd, "foreign_frames": pnode.foreign,
-                                     **{f"actuator_{k}": v for k, v in asdict(pnode.monitor.counters).items()}}}
-    if fw_status is not None:
-        e2e["firmware"] = fw_status
-    if scenario.controlled:
-        e2e["ctrl_status_frame"] = pnode.ctrl_status
     wall = timing["wall_time_s"]
     sim = steps * Ts
     timing.update(steps=steps, simulated_s=sim, steps_per_s=steps / wall if wall > 0 else None,
@@ -906,9 +950,9 @@ def _finish(scenario, rows, plant, road, limits, files, steps, n, interrupted, f
                   firmware_node_us_per_step=1e6 * timing["firmware_node_s"] / steps if steps else None)
     metrics = {"format": "suspension-hil-metrics/1", "run_id": files["metrics"].parent.name,
                "partial": interrupted, "steps": steps, "steps_planned": n, "bus": spec.split(":")[0],
-               "scenario": scenario.to_dict(), "ride": ride, "e2e": e2e, "can_frames": canlog.frames,
+               "scenario": scenario.to_dict(), "ride": ride, "e2e": e2e, "can_frames": can_frames,
                "timing": timing}
-    if injector is not None:
-        metrics["faults_injected"] = injector.summary()
+    if faults_summary is not None:
+        metrics["faults_injected"] = faults_summary
     write_json(files["metrics"], metrics)
-    return metrics
+    return metrics, data

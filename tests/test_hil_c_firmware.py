@@ -120,3 +120,24 @@ def test_compiled_plant_run_equals_the_python_plant_run(cfg, tmp_path, road):
     assert c.metrics["e2e"] == py.metrics["e2e"] and c.metrics["can_frames"] == py.metrics["can_frames"]
     with pytest.raises(ConfigError, match=r"plant implementation 'fortran': expected one of python, c"):
         run_scenario(sc, config=cfg, runs_dir=tmp_path, plant_impl="fortran")
+
+
+def test_cli_compiled_engine(tmp_path, capsys):
+    from suspension.cli import main
+
+    rc = main(["hil", "--gain", str(GAIN), "--road", "random", "--duration", "0.5", "--engine", "compiled",
+               "--runs-dir", str(tmp_path), "--name", "fast", "--no-plots"])
+    assert rc == 0
+    m = json.loads((tmp_path / "fast" / "metrics.json").read_text())
+    assert m["timing"]["engine"] == "compiled" and m["steps"] == 500
+    assert m["timing"]["plant_impl"] == "c" and m["timing"]["firmware_impl"] == "c"
+    capsys.readouterr()
+    for extra, needle in ((["--mode", "realtime"], "mode 'realtime' is not supported"),
+                          (["--plant", "python"], "plant implementation 'python' is not supported"),
+                          (["--firmware-impl", "replica"], "'replica'"),
+                          (["--bus", "vcan0"], "compiled engine")):
+        rc = main(["hil", "--gain", str(GAIN), "--duration", "0.1", "--engine", "compiled",
+                   "--runs-dir", str(tmp_path / "refused"), *extra])
+        err = capsys.readouterr().err.strip().splitlines()
+        assert rc == 2 and len(err) == 1 and needle in err[0], (extra, err)
+    assert not (tmp_path / "refused").exists() or not any((tmp_path / "refused").iterdir())

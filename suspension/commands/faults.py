@@ -26,6 +26,11 @@ def register(sub) -> None:
                        description=__doc__)
     _common(p)
     p.add_argument("--duration", type=float, default=2.0, help="simulated time per case, s (>= 1.6; default: 2)")
+    p.add_argument("--engine", choices=["nodes", "compiled"], default="nodes",
+                   help="nodes: the plant and firmware nodes over python-can's virtual bus; compiled: the same runs "
+                        "with the step loop in C (the C plant and the C firmware) (default: %(default)s)")
+    p.add_argument("--firmware-impl", choices=["replica", "c"],
+                   help="the firmware of the nodes engine: the Python replica (default) or the generated C loop")
     p.add_argument("--out", type=Path, help="where faults.md / faults.json go (default: reports/<config name>)")
     p.set_defaults(func=run_faults)
     s = sub.add_parser("soak", help="long lockstep run with random faults: memory, speed and E2E counters checked",
@@ -33,6 +38,9 @@ def register(sub) -> None:
     _common(s)
     s.add_argument("--minutes", type=float, default=10.0, help="simulated time, minutes (default: %(default)s)")
     s.add_argument("--out", type=Path, help="soak.json path (default: reports/<config name>/soak.json)")
+    s.add_argument("--engine", choices=["compiled", "nodes"], default="compiled",
+                   help="lockstep engine: the step loop in C (hil.fastlock) or the Python nodes over python-can's "
+                        "virtual bus (default: %(default)s)")
     s.set_defaults(func=run_soak_cmd)
 
 
@@ -55,7 +63,7 @@ def run_faults(args: argparse.Namespace) -> int:
         print(f"faults: case {i}/{n} {key}", file=sys.stderr, flush=True)
 
     res = run_campaign(cfg, gain, label=args.controller, duration=args.duration, runs_dir=args.runs_dir,
-                       seed=args.seed, on_progress=progress)
+                       seed=args.seed, on_progress=progress, engine=args.engine, firmware_impl=args.firmware_impl)
     files = write_campaign(res, args.out or Path("reports") / cfg.name)
     for c in res.cases:
         bad = [x.name for x in c.checks if x.ok is False]
@@ -83,11 +91,11 @@ def run_soak_cmd(args: argparse.Namespace) -> int:
     gain = _gain(args, cfg)
 
     def sample(t: float, rss: float, us: float) -> None:
-        print(f"soak: {t:6.0f} s simulated, RSS {rss:.1f} MiB, {us:.0f} us/step", file=sys.stderr, flush=True)
+        print(f"soak: {t:6.0f} s simulated, RSS {rss:.1f} MiB, {us:.1f} us/step", file=sys.stderr, flush=True)
 
     s = run_soak(cfg, gain, duration=60.0 * args.minutes, seed=args.seed, label=args.controller,
-                 runs_dir=args.runs_dir, on_sample=sample)
+                 runs_dir=args.runs_dir, on_sample=sample, engine=args.engine)
     path = write_soak(s, args.out or Path("reports") / cfg.name / "soak.json")
     print(soak_summary(s))
-    print(f"  run runs/{s.run_id}/, soak record {path}")
+    print(f"  run {Path(args.runs_dir) / s.run_id}/, soak record {path}")
     return 0 if s.case.ok else 4

@@ -36,12 +36,17 @@ def register(sub) -> None:
     p.add_argument("--firmware", choices=["inprocess", "process"],
                    help="where the firmware node runs (default: a separate process on SocketCAN, in-process on "
                         "the virtual bus)")
-    p.add_argument("--firmware-impl", default="replica", choices=["replica", "c"],
+    p.add_argument("--firmware-impl", choices=["replica", "c"],
                    help="the firmware the node runs: the Python replica, or the generated C loop (suspension_fw.c, "
-                        "compiled for this host and called through ctypes; needs gcc) (default: %(default)s)")
-    p.add_argument("--plant", dest="plant_impl", default="python", choices=["python", "c"],
+                        "compiled for this host and called through ctypes; needs gcc) (default: replica; c with "
+                        "--engine compiled)")
+    p.add_argument("--plant", dest="plant_impl", choices=["python", "c"],
                    help="the plant emulator: Python, or the same integrator compiled (hil/csrc/plant_core.c, built "
-                        "once into the build cache; random and bump roads) (default: %(default)s)")
+                        "once into the build cache; random and bump roads) (default: python; c with --engine compiled)")
+    p.add_argument("--engine", default="nodes", choices=["nodes", "compiled"],
+                   help="nodes: the plant and firmware nodes exchanging python-can frames; compiled: the same "
+                        "lockstep run with its step loop in C (hil/fastlock.py: the compiled plant and the C firmware, "
+                        "the same frames byte for byte, lockstep over the virtual bus only) (default: %(default)s)")
     p.add_argument("--faults", metavar="SPEC",
                    help="inject faults (lockstep, in-process firmware): comma-separated loss:<p>, crc:<p>, repeat:<p>, "
                         "burst:<t s>:<d s>, silence:<t s>:<d s>, oor:<t s>:<d s>, restart:<t s>, cmdloss:<p>, "
@@ -108,9 +113,16 @@ def run(args: argparse.Namespace) -> int:
                   duration=args.duration, label=label)
     prog = _Progress()
     try:
-        res = run_scenario(sc, config=cfg, bus=args.bus, runs_dir=args.runs_dir, name=args.name, on_step=prog,
-                           mode=args.mode, firmware=args.firmware, faults=faults, firmware_impl=args.firmware_impl,
-                           plant_impl=args.plant_impl)
+        if args.engine == "compiled":
+            from hil.fastlock import run_compiled
+
+            res = run_compiled(sc, config=cfg, bus=args.bus, runs_dir=args.runs_dir, name=args.name,
+                               on_sample=prog, mode=args.mode, firmware=args.firmware, faults=faults,
+                               firmware_impl=args.firmware_impl or "c", plant_impl=args.plant_impl or "c")
+        else:
+            res = run_scenario(sc, config=cfg, bus=args.bus, runs_dir=args.runs_dir, name=args.name, on_step=prog,
+                               mode=args.mode, firmware=args.firmware, faults=faults,
+                               firmware_impl=args.firmware_impl or "replica", plant_impl=args.plant_impl or "python")
     finally:
         prog.close()
     m, tm = res.metrics, res.metrics["timing"]

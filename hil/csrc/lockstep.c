@@ -1,0 +1,983 @@
+/*
+ * lockstep.c -- the compiled lockstep HIL engine (loaded with ctypes by hil/fastlock.py).
+ *
+ * The step loop of hil.runner's lockstep mode (_lockstep, _PlantNode.emit/receive/_handle, the
+ * firmware node's step, hil.faults.FaultInjector's frame faults) for n steps, in C:
+ *
+ *   per step k (t = k Ts):
+ *     1. plant sample (plant_core_sample through a function pointer, on the CPlantEmulator's handle);
+ *     2. PlantStatus (every status_period-th step) and PlantSensors encoded as can_bus.codec does:
+ *        physical -> raw by round-half-even((v - offset) / scale), range-checked against the DBC
+ *        [minimum, maximum], packed little-endian, E2E profile 2 (alive counter, CRC-8H2F over
+ *        bytes 1 .. n-1 and DataIDList[counter]); every layout number comes from Python (the DBC);
+ *     3. the precomputed fault fates (hil.faults.precompute_fates): frame dropped, one bit flipped
+ *        (CRC error), the last clean sensor frame repeated, an out-of-range value re-protected with
+ *        the same counter, babbling frames (ID babble_id) before the plant's own, PlantStatus lost;
+ *     4. the firmware restart (status snapshot, then suspension_fw_reset) and suspension_fw_tick on
+ *        what the firmware's bus received this step (babble frames, PlantStatus, PlantSensors);
+ *     5. FaultInjector.filter_commands' rule on the tick's frames (cmdloss draw, babble bus budget);
+ *     6. the plant node's receive: babble frames counted foreign, CtrlStatus CRC-checked and kept,
+ *        ActuatorCmd checked by the plant's own E2E monitor (profile 2, no timeout), decoded, and
+ *        registered with plant_core_command at its arrival time (precomputed from the delay
+ *        schedule); a bad or lost command keeps the last setpoint;
+ *     7. plant_core_advance; the row of the signal buffer (t, x, road velocity, u_cmd, u_applied,
+ *        tau, saturation flags, mode);
+ *     8. optionally, the CAN log lines of hil.outputs.CanLog (the ASC CAN FD lines, layouts from
+ *        Python) into a caller-owned buffer; the very first frame is handed back to Python, which
+ *        writes it through python-can's ASCWriter (the file header and the start time).
+ *
+ * ls_run() runs up to a given step and returns early when the log buffer could not take another
+ * step; errors are negative return codes with the details in ls_result_t.  No allocation after
+ * ls_new(), nothing printed.  C99, libc only.
+ */
+
+#define _POSIX_C_SOURCE 199309L
+
+#include <math.h>
+#include <stdint.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+#include <time.h>
+
+#define LS_MAXSIG 16
+#define LS_MAXDATA 64
+#define LS_MAXBABBLE 256
+#define LS_NLAYOUT 5
+#define LS_NCOL 18
+#define LS_VERSION 1
+
+/* frame kinds (CAN log layouts, first-frame report) */
+#define LS_K_PSTATUS 0
+#define LS_K_SENSORS 1
+#define LS_K_BABBLE 2
+#define LS_K_CSTATUS 3
+#define LS_K_CMD 4
+
+/* hil.faults FATE_* */
+#define FATE_OK 0
+#define FATE_MISSING 1
+#define FATE_CRC 2
+#define FATE_REPEATED 3
+#define FATE_OUT_OF_RANGE 4
+
+/* errors */
+#define LS_ERR_PLANT (-1)    /* a plant_core function failed (err_rc) */
+#define LS_ERR_ENCODE (-2)   /* a value outside its signal's range (err_kind, err_sig, err_value) */
+#define LS_ERR_DECODE (-3)   /* an E2E-valid firmware frame with a raw value out of range (err_data) */
+#define LS_ERR_FRAME (-4)    /* the firmware sent a frame of another identifier, length or flags (err_data) */
+#define LS_ERR_ARGS (-5)     /* bad configuration */
+
+/* kinds of a decoded field (can_bus.codec _K_*) */
+#define LS_F_FLOAT 0
+#define LS_F_INT 1
+#define LS_F_BOOL 2
+#define LS_F_MODE 3
+
+typedef struct {
+    uint32_t id;
+    uint8_t flags;
+    uint8_t len;
+    uint8_t data[LS_MAXDATA];
+} ls_frame_t;   /* = suspension_fw_frame_t */
+
+typedef int (*ls_sample_fn)(void *);
+typedef int (*ls_command_fn)(void *, double, double, double, double);
+typedef int (*ls_advance_fn)(void *);
+typedef void (*ls_reset_fn)(void *);
+typedef uint8_t (*ls_tick_fn)(void *, const ls_frame_t *, uint32_t, ls_frame_t *);
+typedef void (*ls_status_fn)(const void *, void *);
+
+typedef struct {
+    int32_t start, length, is_signed, identity;  /* identity: scale 1 and offset 0 (integer values) */
+    int32_t kind, check;                         /* decode: LS_F_*, raw range check needed */
+    int64_t lo, hi;                              /* raw range of [minimum, maximum] */
+    int64_t div;                                 /* decode: raw / div + offset when > 0 */
+    double scale, offset, minimum, maximum;
+} ls_sig_t;
+
+typedef struct {
+    uint32_t id;
+    int32_t len, flags;
+    int32_t nsig;                                /* data fields, in the codec dataclass's order */
+    uint8_t data_ids[16];
+    ls_sig_t sig[LS_MAXSIG];
+} ls_msg_t;
+
+typedef struct {
+    int64_t n;
+    double Ts;
+    int32_t controlled, status_period, delay_random, max_delta_counter;
+    int32_t crc_poly, crc_init, crc_xor, faults;
+    /* plant */
+    void *plant;
+    const double *io;
+    ls_sample_fn sample;
+    ls_command_fn command;
+    ls_advance_fn advance;
+    const double *tau;        /* n: tau(k Ts) */
+    const double *arrival;    /* n: arrival of step j's command, or (delay_random) the m-th command's delay */
+    /* firmware */
+    void *fw;
+    ls_tick_fn tick;
+    ls_reset_fn reset;
+    ls_status_fn status;
+    uint32_t *restart_status; /* status_words per restart */
+    int32_t status_words, restart_cap;
+    /* frames */
+    ls_msg_t sensors, pstatus, cmd, cstatus;
+    uint32_t babble_id;
+    int32_t babble_len, babble_flags, oor_sig;
+    int64_t oor_raw;
+    /* faults (faults != 0) */
+    const uint8_t *sensor_fate, *crc_byte, *crc_mask, *status_sent, *cmd_lost, *restart;
+    const uint16_t *babble_n;
+    const double *cmd_budget;  /* NaN: no babble */
+    double ft_cmd, ft_cstatus;
+    /* outputs */
+    double *rows;              /* n x LS_NCOL */
+    uint8_t *cmd_fate;         /* n */
+    /* CAN log */
+    int32_t log_on, pad0;
+    char *log_buf;
+    int64_t log_cap, log_step_max;
+    const char *lay_pre[LS_NLAYOUT];
+    const char *lay_suf[LS_NLAYOUT];
+} ls_config_t;
+
+typedef struct {
+    int64_t k, log_len, frames_logged, restarts;
+    int64_t bad_cmd, foreign, cmd_lost, starved_cmd, starved_ctrl_status;
+    int64_t mon_received, mon_valid, mon_crc_errors, mon_counter_jumps, mon_lost_frames, mon_repeated;
+    int64_t have_ctrl_status, first_pending, first_kind, first_len, err_step;
+    int64_t err_kind, err_sig, err_rc, err_len;
+    double first_t, started, err_value, fw_s, total_s;
+    uint8_t first_data[LS_MAXDATA], ctrl_status[LS_MAXDATA], err_data[LS_MAXDATA];
+} ls_result_t;
+
+typedef struct {
+    ls_config_t c;
+    ls_result_t r;
+    uint8_t table[256];
+    uint8_t tx_sensors, tx_pstatus;   /* the plant codec's E2E sender counters */
+    uint8_t prev[LS_MAXDATA];        /* last clean sensor frame sent (repeats) */
+    int mon_last;                    /* the plant's ActuatorCmd monitor: last counter, -1 none */
+    double last_u0, last_u1;
+    int32_t last_mode;
+    int64_t n_cmd;                   /* commands registered (random delay draws used) */
+    int log_started;
+    double stamp_t;
+    char stamp[48];
+    int stamp_len;
+} ls_t;
+
+int ls_version(void) { return LS_VERSION; }
+int ls_sizes(int64_t *out)
+{
+    out[0] = (int64_t)sizeof(ls_config_t);
+    out[1] = (int64_t)sizeof(ls_result_t);
+    out[2] = (int64_t)sizeof(ls_msg_t);
+    out[3] = (int64_t)sizeof(ls_frame_t);
+    return 4;
+}
+
+/* ------------------------------------------------------------------------------------------ E2E */
+static uint8_t crc_p2(const ls_t *s, const uint8_t *data, int len, uint8_t data_id)
+{
+    uint8_t crc = (uint8_t)s->c.crc_init;
+    int i;
+    for (i = 1; i < len; i++) {
+        crc = s->table[crc ^ data[i]];
+    }
+    return (uint8_t)(s->table[crc ^ data_id] ^ (uint8_t)s->c.crc_xor);
+}
+
+static void protect(const ls_t *s, const ls_msg_t *m, uint8_t *data, uint8_t counter)
+{
+    data[1] = (uint8_t)((data[1] & 0xF0u) | (counter & 0x0Fu));
+    data[0] = crc_p2(s, data, m->len, m->data_ids[counter & 0x0Fu]);
+}
+
+/* ----------------------------------------------------------------------------------- bit layout */
+static uint64_t sig_mask(int32_t length)
+{
+    return length >= 64 ? ~(uint64_t)0 : (((uint64_t)1 << length) - 1u);
+}
+
+static void put_bits(uint8_t *data, int32_t start, int32_t length, int64_t raw)
+{
+    uint64_t v = (uint64_t)raw & sig_mask(length);
+    int32_t bit = start, rem = length;
+    while (rem > 0) {
+        int32_t off = bit & 7, take = 8 - off;
+        uint8_t keep;
+        if (take > rem) {
+            take = rem;
+        }
+        keep = (uint8_t)(((1u << take) - 1u) << off);
+        data[bit >> 3] = (uint8_t)((data[bit >> 3] & (uint8_t)~keep) | (uint8_t)(((uint32_t)v << off) & keep));
+        v >>= take;
+        bit += take;
+        rem -= take;
+    }
+}
+
+static int64_t get_bits(const uint8_t *data, int32_t start, int32_t length, int32_t is_signed)
+{
+    uint64_t v = 0;
+    int32_t bit = start, got = 0;
+    while (got < length) {
+        int32_t off = bit & 7, take = 8 - off;
+        if (take > length - got) {
+            take = length - got;
+        }
+        v |= (uint64_t)((data[bit >> 3] >> off) & ((1u << take) - 1u)) << got;
+        bit += take;
+        got += take;
+    }
+    if (is_signed && length < 64 && (v >> (length - 1)) & 1u) {
+        v |= ~sig_mask(length);
+    }
+    return (int64_t)v;
+}
+
+/* physical values -> payload (counter and CRC 0); LS_ERR_ENCODE on a value outside its range */
+static int encode(ls_t *s, int kind, const ls_msg_t *m, const double *vals, uint8_t *data)
+{
+    int i;
+    memset(data, 0, (size_t)m->len);
+    for (i = 0; i < m->nsig; i++) {
+        const ls_sig_t *g = &m->sig[i];
+        double v = vals[i];
+        int64_t raw;
+        if (!isfinite(v) || !(g->minimum <= v && v <= g->maximum)) {
+            s->r.err_kind = kind;
+            s->r.err_sig = i;
+            s->r.err_value = v;
+            return LS_ERR_ENCODE;
+        }
+        if (g->identity) {
+            if (v != trunc(v)) {
+                s->r.err_kind = kind;
+                s->r.err_sig = i;
+                s->r.err_value = v;
+                return LS_ERR_ENCODE;
+            }
+            raw = (int64_t)v;
+        } else {
+            raw = (int64_t)nearbyint((v - g->offset) / g->scale);   /* round half to even, as Python */
+        }
+        if (raw < g->lo || raw > g->hi) {
+            s->r.err_kind = kind;
+            s->r.err_sig = i;
+            s->r.err_value = v;
+            return LS_ERR_ENCODE;
+        }
+        put_bits(data, g->start, g->length, raw);
+    }
+    return 0;
+}
+
+/* the raw range checks of a decoded E2E-valid frame (codec check_plan); 0 when every value is in range */
+static int check_ranges(const ls_msg_t *m, const uint8_t *data)
+{
+    int i;
+    for (i = 0; i < m->nsig; i++) {
+        const ls_sig_t *g = &m->sig[i];
+        if (g->check) {
+            int64_t raw = get_bits(data, g->start, g->length, g->is_signed);
+            if (raw < g->lo || raw > g->hi) {
+                return -1;
+            }
+        }
+    }
+    return 0;
+}
+
+static double field_value(const ls_sig_t *g, const uint8_t *data)
+{
+    int64_t raw = get_bits(data, g->start, g->length, g->is_signed);
+    if (g->kind != LS_F_FLOAT || g->identity) {
+        return (double)raw;
+    }
+    if (g->div > 0) {
+        return (double)raw / (double)g->div + g->offset;
+    }
+    return (double)raw * g->scale + g->offset;
+}
+
+/* --------------------------------------------------------------------------------------- CAN log */
+static void log_frame(ls_t *s, int kind, const uint8_t *data, int len, double t)
+{
+    static const char hex[] = "0123456789ABCDEF";
+    char *p;
+    const char *q;
+    int i;
+    s->r.frames_logged++;
+    if (!s->c.log_on) {
+        return;
+    }
+    if (!s->log_started) {      /* the first frame goes through python-can's ASCWriter */
+        s->log_started = 1;
+        s->r.first_pending = 1;
+        s->r.first_kind = kind;
+        s->r.first_len = len;
+        s->r.first_t = t;
+        s->r.started = t;
+        memcpy(s->r.first_data, data, (size_t)len);
+        return;
+    }
+    if (t != s->stamp_t) {     /* the frames of one step share their time */
+        double rel = (t >= s->r.started) ? t - s->r.started : t;
+        s->stamp_len = snprintf(s->stamp, sizeof s->stamp, "% 9.6f ", rel);
+        s->stamp_t = t;
+    }
+    p = s->c.log_buf + s->r.log_len;
+    memcpy(p, s->stamp, (size_t)s->stamp_len);
+    p += s->stamp_len;
+    for (q = s->c.lay_pre[kind]; *q; q++) {
+        *p++ = *q;
+    }
+    for (i = 0; i < len; i++) {
+        if (i) {
+            *p++ = ' ';
+        }
+        *p++ = hex[data[i] >> 4];
+        *p++ = hex[data[i] & 15];
+    }
+    for (q = s->c.lay_suf[kind]; *q; q++) {
+        *p++ = *q;
+    }
+    *p++ = '\n';
+    s->r.log_len = (int64_t)(p - s->c.log_buf);
+}
+
+/* ------------------------------------------------------------------------------------------- API */
+void *ls_new(const ls_config_t *cfg)
+{
+    ls_t *s;
+    int b, i;
+    if (cfg == NULL || cfg->n < 0 || !(cfg->Ts > 0) || cfg->status_period < 1 || cfg->sample == NULL
+        || cfg->advance == NULL || cfg->command == NULL || cfg->io == NULL || cfg->tau == NULL || cfg->rows == NULL
+        || cfg->sensors.nsig != 10 || cfg->pstatus.nsig != 4 || cfg->cmd.nsig != 3
+        || cfg->sensors.len > LS_MAXDATA || cfg->pstatus.len > LS_MAXDATA || cfg->cmd.len > LS_MAXDATA
+        || cfg->cstatus.len > LS_MAXDATA || cfg->babble_len > LS_MAXDATA || cfg->sensors.len < 2
+        || cfg->pstatus.len < 2 || cfg->cmd.len < 2 || cfg->cstatus.len < 2) {
+        return NULL;
+    }
+    if (cfg->controlled && (cfg->fw == NULL || cfg->tick == NULL || cfg->reset == NULL || cfg->status == NULL
+                            || cfg->arrival == NULL)) {
+        return NULL;
+    }
+    if (cfg->faults && (cfg->sensor_fate == NULL || cfg->crc_byte == NULL || cfg->crc_mask == NULL
+                        || cfg->status_sent == NULL || cfg->cmd_lost == NULL || cfg->restart == NULL
+                        || cfg->babble_n == NULL || cfg->cmd_budget == NULL || cfg->cmd_fate == NULL
+                        || cfg->oor_sig < 0 || cfg->oor_sig >= cfg->sensors.nsig)) {
+        return NULL;
+    }
+    if (cfg->log_on && (cfg->log_buf == NULL || cfg->log_cap < 2 * cfg->log_step_max)) {
+        return NULL;
+    }
+    for (i = 0; cfg->log_on && i < LS_NLAYOUT; i++) {
+        if (cfg->lay_pre[i] == NULL || cfg->lay_suf[i] == NULL) {
+            return NULL;
+        }
+    }
+    s = (ls_t *)calloc(1, sizeof *s);
+    if (s == NULL) {
+        return NULL;
+    }
+    s->c = *cfg;
+    for (b = 0; b < 256; b++) {   /* CRC-8H2F, MSB first (can_bus.e2e._crc8_table) */
+        unsigned c = (unsigned)b;
+        int j;
+        for (j = 0; j < 8; j++) {
+            c = (c & 0x80u) ? (((c << 1) ^ (unsigned)cfg->crc_poly) & 0xFFu) : ((c << 1) & 0xFFu);
+        }
+        s->table[b] = (uint8_t)c;
+    }
+    s->mon_last = -1;
+    s->last_mode = cfg->controlled ? 0 : -1;
+    s->stamp_t = NAN;
+    return s;
+}
+
+void ls_free(void *h)
+{
+    free(h);
+}
+
+void ls_result(const void *h, ls_result_t *out)
+{
+    if (h != NULL && out != NULL) {
+        *out = ((const ls_t *)h)->r;
+    }
+}
+
+/* the Python side wrote out the log buffer (and the first frame) */
+void ls_log_taken(void *h)
+{
+    ls_t *s = (ls_t *)h;
+    s->r.log_len = 0;
+    s->r.first_pending = 0;
+}
+
+static double now_s(void)
+{
+    struct timespec ts;
+    clock_gettime(CLOCK_MONOTONIC, &ts);
+    return (double)ts.tv_sec + 1e-9 * (double)ts.tv_nsec;
+}
+
+/* the plant node's handling of one ActuatorCmd that reached it (E2E monitor, decode, command) */
+static int plant_command(ls_t *s, const ls_frame_t *f, int64_t k, double t)
+{
+    const ls_msg_t *m = &s->c.cmd;
+    int counter, delta, valid = 0;
+    uint8_t crc;
+    s->r.mon_received++;
+    if (f->len != m->len) {
+        s->r.mon_crc_errors++;
+    } else {
+        counter = f->data[1] & 0x0F;
+        crc = crc_p2(s, f->data, m->len, m->data_ids[counter]);
+        if (crc != f->data[0]) {
+            s->r.mon_crc_errors++;
+        } else if (s->mon_last < 0) {
+            valid = 1;
+            s->mon_last = counter;
+        } else {
+            delta = (counter - s->mon_last + 16) % 16;
+            if (delta == 0) {
+                s->r.mon_repeated++;
+            } else {
+                if (delta > 1) {
+                    s->r.mon_counter_jumps++;
+                    s->r.mon_lost_frames += delta - 1;
+                }
+                s->mon_last = counter;
+                valid = delta <= s->c.max_delta_counter;
+            }
+        }
+    }
+    if (!valid) {
+        s->r.bad_cmd++;          /* the actuator keeps its last setpoint */
+        return 0;
+    }
+    s->r.mon_valid++;
+    if (check_ranges(m, f->data) != 0) {
+        memcpy(s->r.err_data, f->data, (size_t)f->len);
+        s->r.err_len = f->len;
+        s->r.err_kind = LS_K_CMD;
+        return LS_ERR_DECODE;
+    }
+    {
+        double u0 = field_value(&m->sig[0], f->data);
+        double u1 = field_value(&m->sig[1], f->data);
+        int64_t mode = get_bits(f->data, m->sig[2].start, m->sig[2].length, m->sig[2].is_signed);
+        double jd = nearbyint(t / s->c.Ts);    /* round(t / Ts) */
+        int64_t j = (int64_t)jd;
+        double a;
+        int rc;
+        (void)k;
+        if (s->c.delay_random) {
+            if (s->n_cmd >= s->c.n) {
+                s->r.err_rc = -100;
+                return LS_ERR_PLANT;
+            }
+            a = jd * s->c.Ts + s->c.arrival[s->n_cmd];
+        } else {
+            if (j < 0 || j >= s->c.n) {
+                s->r.err_rc = -101;
+                return LS_ERR_PLANT;
+            }
+            a = s->c.arrival[j];
+        }
+        s->n_cmd++;
+        s->last_u0 = u0;
+        s->last_u1 = u1;
+        s->last_mode = (int32_t)mode;
+        rc = s->c.command(s->c.plant, a, jd, u0, u1);
+        if (rc < 0) {
+            s->r.err_rc = rc;
+            return LS_ERR_PLANT;
+        }
+    }
+    return 0;
+}
+
+static int frame_ok(const ls_frame_t *f, const ls_msg_t *m)
+{
+    return f->id == m->id && f->len == (uint8_t)m->len && f->flags == (uint8_t)m->flags;
+}
+
+/*
+ * Run steps until step k_end (exclusive) or the end of the run; returns the next step to run
+ * (k_end when done), or a negative LS_ERR_* (the step in err_step).  With the CAN log on, returns
+ * early when the buffer could not take another step: write it out, ls_log_taken(), call again.
+ */
+int64_t ls_run(void *h, int64_t k_end)
+{
+    ls_t *s = (ls_t *)h;
+    const ls_config_t *c;
+    int64_t k;
+    double t_start;
+    if (s == NULL) {
+        return LS_ERR_ARGS;
+    }
+    c = &s->c;
+    if (k_end > c->n) {
+        k_end = c->n;
+    }
+    t_start = now_s();
+    for (k = s->r.k; k < k_end; k++) {
+        const double t = (double)k * c->Ts;
+        const double *io = c->io;
+        double vals[LS_MAXSIG];
+        double *row;
+        ls_frame_t rx[LS_MAXBABBLE + 2];
+        ls_frame_t tx[2];
+        uint8_t st[LS_MAXDATA], se[LS_MAXDATA];
+        uint32_t nrx = 0;
+        int rc, i, has_status, status_ok, sensor_ok = 1, fate = FATE_OK, nb = 0, sat0, sat1;
+        double tau;
+        if (c->log_on && c->log_cap - s->r.log_len < c->log_step_max) {
+            break;
+        }
+        /* 1. sample */
+        rc = c->sample(c->plant);
+        if (rc < 0) {
+            s->r.err_rc = rc;
+            s->r.err_step = k;
+            s->r.k = k;
+            return LS_ERR_PLANT;
+        }
+        sat0 = rc & 1;
+        sat1 = (rc >> 1) & 1;
+        tau = c->tau[k];
+        /* 2. encode (the codec's E2E senders count every frame encoded) */
+        has_status = (k % c->status_period) == 0;
+        if (has_status) {
+            double d = nearbyint(tau * 1e6);
+            vals[0] = (double)k;
+            vals[1] = d < 65535.0 ? d : 65535.0;
+            vals[2] = (double)sat0;
+            vals[3] = (double)sat1;
+            rc = encode(s, LS_K_PSTATUS, &c->pstatus, vals, st);
+            if (rc < 0) {
+                s->r.err_step = k;
+                s->r.k = k;
+                return rc;
+            }
+            protect(s, &c->pstatus, st, s->tx_pstatus);
+            s->tx_pstatus = (uint8_t)((s->tx_pstatus + 1u) & 0x0Fu);
+        }
+        for (i = 0; i < 8; i++) {
+            vals[i] = io[i];
+        }
+        vals[8] = io[8];
+        vals[9] = (double)k;
+        rc = encode(s, LS_K_SENSORS, &c->sensors, vals, se);
+        if (rc < 0) {
+            s->r.err_step = k;
+            s->r.k = k;
+            return rc;
+        }
+        protect(s, &c->sensors, se, s->tx_sensors);
+        s->tx_sensors = (uint8_t)((s->tx_sensors + 1u) & 0x0Fu);
+        /* 3. faults */
+        status_ok = has_status;
+        if (c->faults) {
+            nb = c->babble_n[k];
+            if (has_status) {
+                status_ok = c->status_sent[k];
+            }
+            fate = c->sensor_fate[k];
+            switch (fate) {
+            case FATE_MISSING:
+                sensor_ok = 0;
+                break;
+            case FATE_CRC:
+                se[c->crc_byte[k]] ^= c->crc_mask[k];
+                break;
+            case FATE_REPEATED:
+                memcpy(se, s->prev, (size_t)c->sensors.len);
+                break;
+            case FATE_OUT_OF_RANGE: {
+                const ls_sig_t *g = &c->sensors.sig[c->oor_sig];
+                put_bits(se, g->start, g->length, c->oor_raw);
+                protect(s, &c->sensors, se, (uint8_t)(se[1] & 0x0Fu));   /* same counter, valid CRC */
+                break;
+            }
+            default:
+                break;
+            }
+            if (sensor_ok && fate != FATE_CRC) {
+                memcpy(s->prev, se, (size_t)c->sensors.len);
+            }
+        }
+        /* what the plant logs as sent, then what the firmware's bus holds: babble, status, sensors */
+        if (status_ok) {
+            log_frame(s, LS_K_PSTATUS, st, c->pstatus.len, t);
+        }
+        if (sensor_ok) {
+            log_frame(s, LS_K_SENSORS, se, c->sensors.len, t);
+        }
+        if (c->controlled) {
+            int ntx, j, kept_cmd = 0, kept_status = 0;
+            double budget = c->faults ? c->cmd_budget[k] : NAN;
+            int has_budget = !isnan(budget);
+            double a0;
+            for (i = 0; i < nb; i++) {
+                ls_frame_t *f = &rx[nrx++];
+                f->id = c->babble_id;
+                f->flags = (uint8_t)c->babble_flags;
+                f->len = (uint8_t)c->babble_len;
+                memset(f->data, 0, (size_t)c->babble_len);
+                f->data[0] = 0xBA;
+                f->data[1] = (uint8_t)(k & 0xFF);
+                f->data[2] = (uint8_t)(i & 0xFF);
+            }
+            if (status_ok) {
+                ls_frame_t *f = &rx[nrx++];
+                f->id = c->pstatus.id;
+                f->flags = (uint8_t)c->pstatus.flags;
+                f->len = (uint8_t)c->pstatus.len;
+                memcpy(f->data, st, (size_t)c->pstatus.len);
+            }
+            if (sensor_ok) {
+                ls_frame_t *f = &rx[nrx++];
+                f->id = c->sensors.id;
+                f->flags = (uint8_t)c->sensors.flags;
+                f->len = (uint8_t)c->sensors.len;
+                memcpy(f->data, se, (size_t)c->sensors.len);
+            }
+            /* 4. restart, tick */
+            a0 = now_s();
+            if (c->faults && c->restart[k]) {
+                if (s->r.restarts < c->restart_cap) {
+                    c->status(c->fw, c->restart_status + s->r.restarts * c->status_words);
+                }
+                c->reset(c->fw);
+                s->r.restarts++;
+            }
+            ntx = c->tick(c->fw, rx, nrx, tx);
+            s->r.fw_s += now_s() - a0;
+            if (ntx < 1 || ntx > 2 || !frame_ok(&tx[0], &c->cmd) || (ntx == 2 && !frame_ok(&tx[1], &c->cstatus))) {
+                const ls_frame_t *bad = (ntx >= 1 && !frame_ok(&tx[0], &c->cmd)) ? &tx[0] : &tx[ntx > 1 ? 1 : 0];
+                memcpy(s->r.err_data, bad->data, LS_MAXDATA);
+                s->r.err_len = bad->len;
+                s->r.err_kind = (int64_t)bad->id;
+                s->r.err_step = k;
+                s->r.k = k;
+                return LS_ERR_FRAME;
+            }
+            /* 5. FaultInjector.filter_commands */
+            for (j = 0; j < ntx; j++) {
+                int is_cmd = j == 0;
+                if (c->faults && is_cmd && c->cmd_lost[k]) {
+                    s->r.cmd_lost++;
+                    continue;
+                }
+                if (has_budget) {
+                    double need = is_cmd ? c->ft_cmd : c->ft_cstatus;
+                    if (need > budget) {
+                        if (is_cmd) {
+                            s->r.starved_cmd++;
+                        } else {
+                            s->r.starved_ctrl_status++;
+                        }
+                        continue;
+                    }
+                    budget -= need;
+                }
+                if (is_cmd) {
+                    kept_cmd = 1;
+                } else {
+                    kept_status = 1;
+                }
+            }
+            if (c->faults) {
+                c->cmd_fate[k] = kept_cmd ? FATE_OK : FATE_MISSING;
+            }
+            /* 6. the plant receives: babble frames, CtrlStatus, ActuatorCmd (the order they were sent) */
+            for (i = 0; i < nb; i++) {
+                s->r.foreign++;
+                log_frame(s, LS_K_BABBLE, rx[i].data, c->babble_len, t);
+            }
+            if (kept_status) {
+                const ls_frame_t *f = &tx[1];
+                log_frame(s, LS_K_CSTATUS, f->data, f->len, t);
+                if (crc_p2(s, f->data, f->len, c->cstatus.data_ids[f->data[1] & 0x0F]) == f->data[0]) {
+                    if (check_ranges(&c->cstatus, f->data) != 0) {
+                        memcpy(s->r.err_data, f->data, (size_t)f->len);
+                        s->r.err_len = f->len;
+                        s->r.err_kind = LS_K_CSTATUS;
+                        s->r.err_step = k;
+                        s->r.k = k;
+                        return LS_ERR_DECODE;
+                    }
+                    memcpy(s->r.ctrl_status, f->data, (size_t)f->len);
+                    s->r.have_ctrl_status = 1;
+                }
+            }
+            if (kept_cmd) {
+                log_frame(s, LS_K_CMD, tx[0].data, tx[0].len, t);
+                rc = plant_command(s, &tx[0], k, t);
+                if (rc < 0) {
+                    s->r.err_step = k;
+                    s->r.k = k;
+                    return rc;
+                }
+            }
+        }
+        /* 7. the row (before advancing: the sample of step k), then integrate */
+        row = c->rows + k * LS_NCOL;
+        row[0] = t;
+        for (i = 0; i < 8; i++) {
+            row[1 + i] = io[i];
+        }
+        row[9] = io[8];
+        row[10] = c->controlled ? s->last_u0 : 0.0;
+        row[11] = c->controlled ? s->last_u1 : 0.0;
+        row[12] = io[9];
+        row[13] = io[10];
+        row[14] = tau;
+        row[15] = (double)sat0;
+        row[16] = (double)sat1;
+        row[17] = (double)s->last_mode;
+        rc = c->advance(c->plant);
+        if (rc < 0) {
+            s->r.err_rc = rc;
+            s->r.err_step = k;
+            s->r.k = k;
+            return LS_ERR_PLANT;
+        }
+    }
+    s->r.k = k;
+    s->r.total_s += now_s() - t_start;
+    return k;
+}
+
+/* ---------------------------------------------------------------------------------- signals.csv */
+/*
+ * "%.17g" (Python's "%.17g" % v, glibc's printf: the correctly rounded 17 significant digits).
+ * Fast path, exact: |v| = m 2^e (m < 2^53), and for k = 16 - E in [0, 27] (1e-11 <= |v| < 1e17),
+ * |v| 10^k = m 5^k 2^(e + k) with m 5^k < 2^117 held in an unsigned 128-bit integer; D is its
+ * integer part rounded half to even on the remainder.  Elsewhere snprintf formats.
+ */
+static char *g17_slow(char *p, double v)
+{
+    return p + sprintf(p, "%.17g", v);
+}
+
+#if defined(__SIZEOF_INT128__)
+#define LS_FAST_G17 1
+__extension__ typedef unsigned __int128 ls_u128;
+static uint64_t p5[28];
+
+static void init_p5(void)
+{
+    int i;
+    p5[0] = 1u;
+    for (i = 1; i < 28; i++) {
+        p5[i] = p5[i - 1] * 5u;   /* 5^27 < 2^63 */
+    }
+}
+
+static char *g17_fast(char *p, double v)
+{
+    uint64_t bits, m, D = 0;
+    int be, e, E, tries, k, sh, i, last, n = 0;
+    char d[17];
+    memcpy(&bits, &v, sizeof bits);
+    be = (int)((bits >> 52) & 0x7FFu);
+    m = bits & 0xFFFFFFFFFFFFFULL;
+    if (be == 0) {
+        return g17_slow(p, v);        /* subnormal: far outside the fast range */
+    }
+    m |= (uint64_t)1 << 52;
+    e = be - 1075;                    /* |v| = m 2^e */
+    E = (int)floor((double)(e + 52) * 0.30102999566398119521);   /* E or E - 1: corrected below */
+    for (tries = 0; tries < 4; tries++) {
+        ls_u128 P, q, rem, half;
+        k = 16 - E;
+        if (k < 0 || k > 27) {
+            return g17_slow(p, v);
+        }
+        P = (ls_u128)m * p5[k];
+        sh = -(e + k);                /* |v| 10^k = P / 2^sh */
+        if (sh <= 0 || sh >= 127) {
+            return g17_slow(p, v);
+        }
+        q = P >> sh;
+        if (q < (ls_u128)10000000000000000ULL) {
+            E--;
+            continue;
+        }
+        if (q >= (ls_u128)100000000000000000ULL) {
+            E++;
+            continue;
+        }
+        rem = P & ((((ls_u128)1) << sh) - 1u);
+        half = ((ls_u128)1) << (sh - 1);
+        D = (uint64_t)q;
+        if (rem > half || (rem == half && (D & 1u))) {
+            D++;
+        }
+        break;
+    }
+    if (tries == 4) {
+        return g17_slow(p, v);
+    }
+    if (D >= 100000000000000000ULL) {
+        D = 10000000000000000ULL;
+        E++;
+    }
+    for (i = 16; i >= 0; i--) {
+        d[i] = (char)('0' + (int)(D % 10u));
+        D /= 10u;
+    }
+    for (last = 16; last > 0 && d[last] == '0'; last--) {
+    }
+    if (signbit(v)) {
+        p[n++] = '-';
+    }
+    if (E < -4 || E >= 17) {
+        int x = E < 0 ? -E : E;
+        p[n++] = d[0];
+        if (last > 0) {
+            p[n++] = '.';
+            for (i = 1; i <= last; i++) {
+                p[n++] = d[i];
+            }
+        }
+        p[n++] = 'e';
+        p[n++] = E < 0 ? '-' : '+';
+        if (x >= 100) {
+            p[n++] = (char)('0' + x / 100);
+        }
+        p[n++] = (char)('0' + (x / 10) % 10);
+        p[n++] = (char)('0' + x % 10);
+    } else if (E >= 0) {
+        for (i = 0; i <= E; i++) {
+            p[n++] = d[i];
+        }
+        if (last > E) {
+            p[n++] = '.';
+            for (i = E + 1; i <= last; i++) {
+                p[n++] = d[i];
+            }
+        }
+    } else {
+        p[n++] = '0';
+        p[n++] = '.';
+        for (i = 0; i < -E - 1; i++) {
+            p[n++] = '0';
+        }
+        for (i = 0; i <= last; i++) {
+            p[n++] = d[i];
+        }
+    }
+    return p + n;
+}
+#endif
+
+static char *put_g17(char *p, double v)
+{
+    if (isnan(v)) {
+        memcpy(p, "nan", 3);
+        return p + 3;
+    }
+    if (isinf(v)) {
+        if (v < 0) {
+            memcpy(p, "-inf", 4);
+            return p + 4;
+        }
+        memcpy(p, "inf", 3);
+        return p + 3;
+    }
+    if (v == 0.0) {
+        if (signbit(v)) {
+            memcpy(p, "-0", 2);
+            return p + 2;
+        }
+        *p = '0';
+        return p + 1;
+    }
+#ifdef LS_FAST_G17
+    return g17_fast(p, v);
+#else
+    return g17_slow(p, v);
+#endif
+}
+
+/* "%.17g" of each value (tests): out holds n strings of 32 bytes */
+void ls_format_g17(const double *v, int64_t n, char *out)
+{
+    int64_t i;
+#ifdef LS_FAST_G17
+    init_p5();
+#endif
+    for (i = 0; i < n; i++) {
+        char *e = put_g17(out + 32 * i, v[i]);
+        *e = '\0';
+    }
+}
+
+/*
+ * Append rows of data (nrows x ncols, row-major) to path as hil.outputs.write_signals_csv formats
+ * them: "%.17g" floats, "%d" (truncated) for the columns with is_int[j]; lines joined by "\n".
+ * Returns 0, or -1 when the file could not be written.
+ */
+int ls_write_csv(const char *path, const double *data, int64_t nrows, int32_t ncols, const uint8_t *is_int)
+{
+    FILE *f = fopen(path, "ab");
+    char *buf;
+    int64_t r;
+    size_t cap = (size_t)ncols * 32u + 16u, fill = 0, block = (size_t)1 << 20;
+    int err = 0;
+    if (f == NULL) {
+        return -1;
+    }
+#ifdef LS_FAST_G17
+    init_p5();
+#endif
+    buf = (char *)malloc(block + cap);
+    if (buf == NULL) {
+        fclose(f);
+        return -1;
+    }
+    for (r = 0; r < nrows; r++) {
+        const double *row = data + r * ncols;
+        char *p = buf + fill;
+        int32_t j;
+        for (j = 0; j < ncols; j++) {
+            if (j) {
+                *p++ = ',';
+            }
+            if (is_int[j] && isfinite(row[j])) {
+                p += sprintf(p, "%lld", (long long)row[j]);
+            } else {
+                p = put_g17(p, row[j]);
+            }
+        }
+        *p++ = '\n';
+        fill = (size_t)(p - buf);
+        if (fill >= block) {
+            if (fwrite(buf, 1, fill, f) != fill) {
+                err = 1;
+                break;
+            }
+            fill = 0;
+        }
+    }
+    if (!err && fill && fwrite(buf, 1, fill, f) != fill) {
+        err = 1;
+    }
+    free(buf);
+    if (fclose(f) != 0) {
+        err = 1;
+    }
+    return err ? -1 : 0;
+}

@@ -1,0 +1,709 @@
+"""The compiled lockstep engine: :func:`run_compiled`, :func:`hil.runner.run_scenario`'s lockstep run with the step loop in C.
+
+:func:`hil.runner.run_scenario` drives two Python nodes over python-can's in-process virtual bus;
+that costs about 40 us per 1 kHz step (the bus, the Python codec), so a soak reaches only a few
+times real time.  Here the same run -- the plant core of :class:`hil.cplant.CPlantEmulator`, the
+generated C firmware loop of :class:`firmware_model.c_loop.CFirmwareLoop`, the same CAN frames byte
+for byte, the same fault injection -- is stepped by ``hil/csrc/lockstep.c``:
+
+* the plant and the firmware are the objects :func:`~hil.runner.run_scenario` would make
+  (``plant_impl="c"``, ``firmware_impl="c"``); the loop calls their C functions through function
+  pointers, on their own handles;
+* every frame layout number (start bit, length, scale, offset, DBC range, raw range, data IDs, the
+  CRC polynomial) is taken from :mod:`can_bus.codec` / :mod:`can_bus.e2e` (the DBC) and handed to C;
+* the fault decisions are precomputed for all steps (:func:`hil.faults.precompute_fates`, the
+  :class:`~hil.faults.FaultInjector`'s random streams and rules), the command path's rule is
+  applied in C to what the firmware sends;
+* the delay schedule's arrival times and ``tau(t)`` are computed with numpy (checked against the
+  scalar :meth:`~hil.plant.DelaySchedule.arrival` on a sample of steps; the scalar loop is used
+  if they ever differ);
+* ``can.asc`` lines are formatted in C exactly as :class:`hil.outputs.CanLog` does (the file header
+  and the first frame go through python-can's ASCWriter), ``signals.csv`` is written in C with
+  :func:`hil.outputs.write_signals_csv`'s format, ``metrics.json`` as the runner's.
+
+What is not the runner's lockstep over the virtual bus with an in-process firmware is refused with
+a one-line :class:`~suspension.errors.ConfigError` (real time, SocketCAN, the firmware in a
+process, the Python replica or the Python plant, a road the C plant does not integrate).
+
+Examples
+--------
+>>> sc = Scenario(controller="build/pang2019_I/gain.json", road="random", duration=60.0)   # doctest: +SKIP
+>>> res = run_compiled(sc, runs_dir=tmp)                                                   # doctest: +SKIP
+>>> res.metrics["timing"]["engine"], res.steps                                             # doctest: +SKIP
+('compiled', 60000)
+"""
+
+from __future__ import annotations
+
+import ctypes
+import hashlib
+import logging
+import os
+import shutil
+import subprocess
+import time
+from collections.abc import Callable
+from dataclasses import asdict
+from pathlib import Path
+from typing import Any
+
+import can
+import numpy as np
+
+from can_bus.codec import Codec, CodecMessage
+from can_bus.e2e import COUNTER_MODULO, CRC8_INIT, CRC8_POLY, CRC8_XOR_OUT, E2ECounters
+from hil.faults import (
+    BABBLE_ID,
+    BABBLE_LENGTH,
+    FAULT_KINDS,
+    OOR_RAW,
+    OOR_SIGNAL,
+    FateTable,
+    FaultPlan,
+    pack_fates,
+    precompute_fates,
+)
+from hil.outputs import (
+    CAN_LOG_FILE,
+    METRICS_FILE,
+    SIGNALS_FILE,
+    CanLog,
+    make_run_dir,
+)
+from hil.plant import DelaySchedule
+from hil.runner import (
+    INT_COLUMNS,
+    MODES,
+    PLANT_STATUS_PERIOD,
+    SIGNAL_COLUMNS,
+    RunResult,
+    Scenario,
+    resolve_bus,
+    write_outputs,
+)
+from suspension.errors import (
+    ConfigError,
+    SignalRangeError,
+    SuspensionError,
+    ToolchainError,
+)
+
+__all__ = ["CFLAGS", "ENGINE", "ENGINES", "SOURCE", "build_library", "delay_arrays", "format_g17", "run_compiled",
+           "write_signals_csv_c"]
+
+log = logging.getLogger(__name__)
+
+#: the C source of the engine
+SOURCE: Path = Path(__file__).resolve().parent / "csrc" / "lockstep.c"
+#: gcc flags of the engine's shared library (part of its cache key)
+CFLAGS: tuple[str, ...] = ("-O2", "-shared", "-fPIC", "-std=c99", "-Wall", "-Wextra", "-Werror")
+#: ``metrics.json`` ``timing.engine``
+ENGINE = "compiled"
+#: the lockstep engines: the Python nodes over python-can (:func:`hil.runner.run_scenario`) or this one
+ENGINES = ("nodes", "compiled")
+#: default steps between two ``on_sample`` calls (10 s at 1 kHz)
+SAMPLE_EVERY = 10_000
+
+_NSIG, _NLAYOUT, _NCOL, _MAXDATA, _MAXBABBLE = 16, 5, 18, 64, 256
+_K_PSTATUS, _K_SENSORS, _K_BABBLE, _K_CSTATUS, _K_CMD = range(5)
+_ERR_PLANT, _ERR_ENCODE, _ERR_DECODE, _ERR_FRAME = -1, -2, -3, -4
+#: the codec dataclass fields the C fills, in order (PlantSensors: x[0..7], road velocity, step)
+_SENSOR_FIELDS = ("susp_defl_f", "susp_defl_r", "body_vel_f", "body_vel_r", "tyre_defl_f", "tyre_defl_r",
+                  "wheel_vel_f", "wheel_vel_r", "road_vel_f", "sample_step")
+_PSTATUS_FIELDS = ("step", "delay_us", "sat_front", "sat_rear")
+_CMD_FIELDS = ("uf", "ur", "mode")
+_STATUS_FIELDS = ("ticks", "mode", "crc_errors", "counter_jumps", "repeated_counters", "wrong_sequence",
+                  "lost_frames", "timeouts", "out_of_range", "bad_frames", "foreign_frames", "fail_safe_entries",
+                  "recoveries", "good_run", "last_fault")
+_FLAG_EXTENDED, _FLAG_FD, _FLAG_BRS = 0x01, 0x08, 0x10
+
+c_i32, c_i64, c_u8, c_u32, c_d, c_vp = (ctypes.c_int32, ctypes.c_int64, ctypes.c_uint8, ctypes.c_uint32,
+                                        ctypes.c_double, ctypes.c_void_p)
+
+
+class _Sig(ctypes.Structure):
+    _fields_ = [("start", c_i32), ("length", c_i32), ("is_signed", c_i32), ("identity", c_i32), ("kind", c_i32),
+                ("check", c_i32), ("lo", c_i64), ("hi", c_i64), ("div", c_i64), ("scale", c_d), ("offset", c_d),
+                ("minimum", c_d), ("maximum", c_d)]
+
+
+class _Msg(ctypes.Structure):
+    _fields_ = [("id", c_u32), ("len", c_i32), ("flags", c_i32), ("nsig", c_i32), ("data_ids", c_u8 * 16),
+                ("sig", _Sig * _NSIG)]
+
+
+class _Config(ctypes.Structure):
+    _fields_ = [("n", c_i64), ("Ts", c_d), ("controlled", c_i32), ("status_period", c_i32),
+                ("delay_random", c_i32), ("max_delta_counter", c_i32), ("crc_poly", c_i32), ("crc_init", c_i32),
+                ("crc_xor", c_i32), ("faults", c_i32),
+                ("plant", c_vp), ("io", c_vp), ("sample", c_vp), ("command", c_vp), ("advance", c_vp),
+                ("tau", c_vp), ("arrival", c_vp),
+                ("fw", c_vp), ("tick", c_vp), ("reset", c_vp), ("status", c_vp), ("restart_status", c_vp),
+                ("status_words", c_i32), ("restart_cap", c_i32),
+                ("sensors", _Msg), ("pstatus", _Msg), ("cmd", _Msg), ("cstatus", _Msg),
+                ("babble_id", c_u32), ("babble_len", c_i32), ("babble_flags", c_i32), ("oor_sig", c_i32),
+                ("oor_raw", c_i64),
+                ("sensor_fate", c_vp), ("crc_byte", c_vp), ("crc_mask", c_vp), ("status_sent", c_vp),
+                ("cmd_lost", c_vp), ("restart", c_vp), ("babble_n", c_vp), ("cmd_budget", c_vp),
+                ("ft_cmd", c_d), ("ft_cstatus", c_d),
+                ("rows", c_vp), ("cmd_fate", c_vp),
+                ("log_on", c_i32), ("pad0", c_i32), ("log_buf", c_vp), ("log_cap", c_i64), ("log_step_max", c_i64),
+                ("lay_pre", ctypes.c_char_p * _NLAYOUT), ("lay_suf", ctypes.c_char_p * _NLAYOUT)]
+
+
+class _Result(ctypes.Structure):
+    _fields_ = [(name, c_i64) for name in (
+        "k", "log_len", "frames_logged", "restarts", "bad_cmd", "foreign", "cmd_lost", "starved_cmd",
+        "starved_ctrl_status", "mon_received", "mon_valid", "mon_crc_errors", "mon_counter_jumps", "mon_lost_frames",
+        "mon_repeated", "have_ctrl_status", "first_pending", "first_kind", "first_len", "err_step", "err_kind",
+        "err_sig", "err_rc", "err_len")] + \
+        [(name, c_d) for name in ("first_t", "started", "err_value", "fw_s", "total_s")] + \
+        [(name, c_u8 * _MAXDATA) for name in ("first_data", "ctrl_status", "err_data")]
+
+
+_lib: ctypes.CDLL | None = None
+
+
+def build_library() -> Path:
+    """Compile ``hil/csrc/lockstep.c`` (once per source, flags and compiler: :func:`codegen.cache.cached_build`).
+
+    Returns
+    -------
+    Path
+        ``liblockstep.so`` in the per-user build cache.
+
+    Raises
+    ------
+    ToolchainError
+        no gcc, or gcc refused the source (its first error line).
+    """
+    from codegen.build import HOST_CC, find_tool
+    from codegen.cache import cached_build, compiler_version
+
+    text = SOURCE.read_text(encoding="utf-8")
+    inputs = ["lockstep.c", text, "flags", *CFLAGS, "cc", compiler_version(HOST_CC)]
+
+    def build(d: Path) -> None:
+        cc = find_tool(HOST_CC)
+        src = d / "lockstep.c"
+        src.write_text(text, encoding="utf-8")
+        proc = subprocess.run([cc, *CFLAGS, str(src), "-o", str(d / "liblockstep.so"), "-lm"], cwd=d,
+                              stdin=subprocess.DEVNULL, capture_output=True, text=True, check=False)
+        if proc.returncode != 0:
+            lines = [ln for ln in (proc.stderr or proc.stdout).splitlines() if ln.strip()]
+            first = next((ln for ln in lines if "error" in ln), lines[0] if lines else f"exit status {proc.returncode}")
+            raise ToolchainError(f"gcc failed on lockstep.c: {first.strip()}")
+
+    return cached_build("lockstep", inputs, build) / "liblockstep.so"
+
+
+def _load() -> ctypes.CDLL:
+    global _lib
+    if _lib is not None:
+        return _lib
+    lib = ctypes.CDLL(str(build_library()))
+    lib.ls_sizes.restype = ctypes.c_int
+    lib.ls_sizes.argtypes = [c_vp]
+    sizes = (c_i64 * 4)()
+    lib.ls_sizes(sizes)
+    want = (ctypes.sizeof(_Config), ctypes.sizeof(_Result), ctypes.sizeof(_Msg), 6 + _MAXDATA + 2)
+    if tuple(sizes) != want:   # pragma: no cover - the source and this module disagree
+        raise ToolchainError(f"lockstep.c structure sizes {tuple(sizes)}, expected {want}")
+    lib.ls_new.restype = c_vp
+    lib.ls_new.argtypes = [ctypes.POINTER(_Config)]
+    lib.ls_free.restype = None
+    lib.ls_free.argtypes = [c_vp]
+    lib.ls_run.restype = c_i64
+    lib.ls_run.argtypes = [c_vp, c_i64]
+    lib.ls_result.restype = None
+    lib.ls_result.argtypes = [c_vp, ctypes.POINTER(_Result)]
+    lib.ls_log_taken.restype = None
+    lib.ls_log_taken.argtypes = [c_vp]
+    lib.ls_format_g17.restype = None
+    lib.ls_format_g17.argtypes = [c_vp, c_i64, c_vp]
+    lib.ls_write_csv.restype = ctypes.c_int
+    lib.ls_write_csv.argtypes = [ctypes.c_char_p, c_vp, c_i64, c_i32, c_vp]
+    _lib = lib
+    return lib
+
+
+# ------------------------------------------------------------------------------------------ delay
+def delay_arrays(delay: DelaySchedule, Ts: float, n: int, check_every: int = 97) -> tuple[np.ndarray, np.ndarray, bool]:
+    """``tau(k Ts)`` for every step, and the arrival data of the commands.
+
+    Returns
+    -------
+    tau : ndarray (n,)
+        :meth:`DelaySchedule.tau` at ``k Ts``.
+    arrival : ndarray (n,)
+        deterministic kinds: the arrival of the command issued at step ``j``
+        (:meth:`DelaySchedule.arrival` of ``j Ts``); ``random``: the delay of the ``m``-th command
+        registered (the plant's generator, ``default_rng(delay.seed)``, one uniform draw per command).
+    random : bool
+        whether ``arrival`` holds per-command delays.
+
+    The vectorised values are compared with the scalar functions on every ``check_every``-th step;
+    on any difference (a numpy ``sin`` that is not the C library's) the scalar loop is used.
+    """
+    t = np.arange(n, dtype=float) * Ts
+    kind = delay.kind
+    if kind == "sine":
+        mean, amp, period = delay.mean, delay.amplitude, delay.period_s
+        tau = mean + amp * np.sin(t / period)
+        a = t + (mean + amp * np.sin(t / period))
+        for _ in range(4):
+            a = t + (mean + amp * np.sin(a / period))
+    elif kind == "random":
+        tau = np.full(n, 0.5 * (delay.lo + delay.hi))
+        a = np.random.default_rng(delay.seed).uniform(delay.lo, delay.hi, size=n)
+        return tau, a, True
+    else:
+        c = delay.tau(0.0)
+        tau = np.full(n, c)
+        a = t + c
+        for _ in range(4):
+            a = t + c
+    idx = range(0, n, max(1, check_every))
+    ok = all(delay.tau(k * Ts) == tau[k] and delay.arrival(k * Ts) == a[k] for k in idx)
+    if not ok:   # pragma: no cover - numpy's sin differs from math.sin on this machine
+        log.warning("numpy's delay schedule differs from the scalar one: computing it step by step")
+        tau = np.array([delay.tau(k * Ts) for k in range(n)])
+        a = np.array([delay.arrival(k * Ts) for k in range(n)])
+    return tau, a, False
+
+
+# ------------------------------------------------------------------------------------------ frames
+def _msg_struct(codec: Codec, name: str, fields: tuple[str, ...]) -> _Msg:
+    """The C layout of frame ``name``: the codec's signal specs of ``fields`` (dataclass order)."""
+    from can_bus.codec import _K_BOOL, _K_FLOAT, _K_INT, _K_MODE, _raw_limits, _spec
+
+    msg = codec.db.get_message_by_name(name)
+    sp = _spec(msg)
+    if not sp.simple:
+        raise ConfigError(f"DBC frame {name}: not plain little-endian integer signals (the compiled engine packs "
+                          "only those)")
+    got = tuple(f for f, _s, _k in sp.fields)
+    if got != fields:
+        raise ConfigError(f"DBC frame {name}: fields {got}, the compiled engine expects {fields}")
+    m = _Msg()
+    m.id, m.len = msg.frame_id, sp.length
+    _aid, ext, fd, brs = sp.msg_args
+    m.flags = (_FLAG_EXTENDED if ext else 0) | (_FLAG_FD if fd else 0) | (_FLAG_BRS if brs else 0)
+    m.nsig = len(sp.fields)
+    m.data_ids[:] = list(codec.profiles[name].data_ids)
+    kinds = {_K_FLOAT: 0, _K_INT: 1, _K_BOOL: 2, _K_MODE: 3}
+    for i, (_f, s, kind) in enumerate(sp.fields):
+        g = m.sig[i]
+        g.start, g.length, g.is_signed, g.identity = s.start, s.length, int(s.signed), int(s.identity)
+        g.kind, g.check = kinds[kind], int((s.lo, s.hi) != _raw_limits(s.sig))
+        g.lo, g.hi, g.div = s.lo, s.hi, (s.div or 0)
+        g.scale, g.offset, g.minimum, g.maximum = float(s.scale), float(s.offset), float(s.minimum), float(s.maximum)
+    return m
+
+
+def _status_struct(codec: Codec) -> _Msg:
+    """CtrlStatus: only its checked fields matter to the plant (CRC check and range check)."""
+    from can_bus.codec import _spec
+
+    sp = _spec(codec.db.get_message_by_name("CtrlStatus"))
+    return _msg_struct(codec, "CtrlStatus", tuple(f for f, _s, _k in sp.fields))
+
+
+def _message(kind: int, data: bytes, ids: dict[int, tuple[int, bool, bool, bool]], fd: bool) -> can.Message:
+    """The :class:`can.Message` the runner would log for a frame of ``kind``."""
+    if kind == _K_BABBLE:
+        return can.Message(arbitration_id=BABBLE_ID, is_extended_id=False, data=data, is_fd=fd, bitrate_switch=fd)
+    aid, ext, is_fd, brs = ids[kind]
+    return CodecMessage.frame(data, aid, ext, is_fd, brs)
+
+
+def _status_dict(words: Any) -> dict[str, Any]:
+    """A ``suspension_fw_status_t`` (15 words) as :func:`hil.firmware_node.status_dict` gives it."""
+    from can_bus.codec import CtrlMode
+    from firmware_model.c_loop import FAULT_CODES
+    from firmware_model.loop import LoopStatus
+
+    kw = {name: int(words[i]) for i, name in enumerate(_STATUS_FIELDS)}
+    kw["mode"] = CtrlMode(kw["mode"])
+    kw["last_fault"] = FAULT_CODES[kw["last_fault"]]
+    st = asdict(LoopStatus(**kw))
+    st["mode"] = CtrlMode(st["mode"]).name
+    return st
+
+
+def _fn(lib: ctypes.CDLL, name: str) -> int:
+    return ctypes.cast(getattr(lib, name), c_vp).value
+
+
+# ------------------------------------------------------------------------------------------ run
+def run_compiled(scenario: Scenario, *, config: Any = None, runs_dir: str | Path = "runs", name: str | None = None,
+                 faults: FaultPlan | None = None, on_sample: Callable[[int, int], None] | None = None,
+                 sample_every: int = SAMPLE_EVERY, can_log: bool = True, mode: str = "lockstep",
+                 bus: str | None = "virtual", firmware: str | None = None, firmware_impl: str = "c",
+                 plant_impl: str = "c") -> RunResult:
+    """Run ``scenario`` in lockstep with the compiled engine and write ``runs/<id>/`` as :func:`~hil.runner.run_scenario` does.
+
+    The results are :func:`~hil.runner.run_scenario`'s with ``firmware_impl="c"`` and
+    ``plant_impl="c"`` (the same plant and firmware code, the same frames): ``signals.csv``
+    byte for byte, ``metrics.json`` with the same values except ``timing`` (``engine:
+    "compiled"``), ``can.asc`` line for line.
+
+    Parameters
+    ----------
+    scenario : Scenario
+    config : ProjectConfig, optional
+        default :func:`suspension.config.load_config`.
+    runs_dir, name :
+        as :func:`~hil.runner.run_scenario`'s.
+    faults : FaultPlan, optional
+        as :func:`~hil.runner.run_scenario`'s (a controlled scenario only).
+    on_sample : callable, optional
+        ``on_sample(k, n)`` once before the first step (``k = 0``), after every ``sample_every``
+        steps and at the end (``k`` steps done); raising KeyboardInterrupt stops the run there (a
+        partial run, as Ctrl-C does).
+    sample_every : int
+        steps the C loop runs between two ``on_sample`` calls (>= 1).
+    can_log : bool
+        write ``can.asc`` (False: the file holds the ASC header only; ``can_frames`` still counts
+        every frame).
+    mode, bus, firmware, firmware_impl, plant_impl :
+        only what the engine is: ``"lockstep"``, the virtual bus, ``"inprocess"``, ``"c"``, ``"c"``;
+        anything else is refused.
+
+    Returns
+    -------
+    RunResult
+
+    Raises
+    ------
+    ConfigError
+        an unsupported setting, a bad scenario or fault plan (one line naming the value).
+    ArtifactError, ToolchainError, SignalRangeError
+        as :func:`~hil.runner.run_scenario` (a value a frame cannot carry raises the codec's error).
+    """
+    if config is None:
+        from suspension.config import load_config
+
+        config = load_config()
+    if mode != "lockstep":
+        raise ConfigError(f"compiled engine: mode {mode!r} is not supported (lockstep only; "
+                          f"{' and '.join(repr(m) for m in MODES if m != 'lockstep')} runs with run_scenario)")
+    spec, _bus_kw = resolve_bus(bus)
+    if not spec.startswith("virtual:"):
+        raise ConfigError(f"compiled engine: bus {bus!r} is not supported (the in-process virtual bus only)")
+    if firmware not in (None, "inprocess"):
+        raise ConfigError(f"compiled engine: firmware placement {firmware!r} is not supported (inprocess only)")
+    if firmware_impl != "c":
+        raise ConfigError(f"compiled engine: firmware implementation {firmware_impl!r} is not supported "
+                          "(the generated C loop, 'c', only)")
+    if plant_impl != "c":
+        raise ConfigError(f"compiled engine: plant implementation {plant_impl!r} is not supported "
+                          "(the compiled plant core, 'c', only)")
+    if isinstance(sample_every, bool) or not isinstance(sample_every, int) or sample_every < 1:
+        raise ConfigError(f"compiled engine: sample_every = {sample_every!r}: expected an integer >= 1")
+    if not isinstance(scenario, Scenario):
+        raise ConfigError(f"scenario = {scenario!r}: expected a hil.runner.Scenario")
+    if scenario.controlled and not scenario.gain_path.is_file():
+        raise ConfigError(f"gain file {str(scenario.gain_path)!r} not found")
+    if faults is not None:
+        if not isinstance(faults, FaultPlan):
+            raise ConfigError(f"faults = {faults!r}: expected a FaultPlan (hil.faults.parse_faults)")
+        if not scenario.controlled:
+            raise ConfigError("faults with controller 'uncontrolled': fault injection needs a firmware node")
+    from hil.cplant import CPlantEmulator
+    from hil.runner import _build_world
+
+    Ts = float(config.controller.Ts)
+    n = round(scenario.duration / Ts)
+    codec = Codec()
+    db = codec.db
+    fd = bool(getattr(config.can, "fd", True))
+    if not all(m.is_fd for m in db.messages):
+        raise ConfigError("compiled engine: the DBC has classic CAN frames (the engine logs CAN FD frames only)")
+    if faults is not None and faults.babble and not fd:
+        raise ConfigError("compiled engine: babble faults on a classic CAN bus (can.fd = false) are not supported")
+    table: FateTable | None = None
+    if faults is not None:
+        sensors_len = db.get_message_by_name("PlantSensors").length
+        status_len = db.get_message_by_name("PlantStatus").length
+        table = precompute_fates(faults, Ts, n, config.can, sensor_length=sensors_len, status_length=status_len,
+                                 status_period=PLANT_STATUS_PERIOD)
+    vehicle, road, design, limits = _build_world(scenario, config)
+    plant = CPlantEmulator(vehicle, road, scenario.delay, Ts, float(config.design.umax), ms=scenario.mass)
+    lib = _load()
+    fw = None
+    if scenario.controlled:
+        from hil.firmware_node import make_firmware
+
+        fw = make_firmware(design, "c", codec=Codec())
+    default_name = f"{scenario.name}-{scenario.digest()}"
+    if faults is not None:
+        fh = hashlib.sha256(f"{scenario.digest()}|{faults.spec()}".encode()).hexdigest()[:8]
+        default_name = f"{scenario.name}-faults-{fh}"
+    run_dir = make_run_dir(runs_dir, name or default_name, user_given=name is not None)
+    files = {"signals": run_dir / SIGNALS_FILE, "can_log": run_dir / CAN_LOG_FILE, "metrics": run_dir / METRICS_FILE}
+    progress = [0]     # steps run so far (as run_scenario: a run that failed before its first step leaves nothing)
+    try:
+        return _run(scenario, config, codec, plant, fw, road, limits, table, faults, files, n, Ts, lib, on_sample,
+                    sample_every, can_log, spec, fd, progress)
+    except Exception:
+        if not progress[0]:
+            shutil.rmtree(run_dir, ignore_errors=True)
+        raise
+
+
+def _run(scenario, config, codec, plant, fw, road, limits, table, faults, files, n, Ts, lib, on_sample, sample_every,
+         can_log, spec, fd, progress) -> RunResult:
+    db = codec.db
+    controlled = fw is not None
+    cfg = _Config()
+    keep: list[Any] = []      # what the C holds pointers into
+
+    def ptr(a: np.ndarray) -> int:
+        keep.append(a)
+        return a.ctypes.data
+
+    cfg.n, cfg.Ts, cfg.controlled, cfg.status_period = n, Ts, int(controlled), PLANT_STATUS_PERIOD
+    cfg.max_delta_counter = 3      # the plant's E2EMonitor default (hil.runner._PlantNode)
+    if COUNTER_MODULO != 16:       # pragma: no cover
+        raise ConfigError(f"E2E counter modulo {COUNTER_MODULO}: the compiled engine implements 16")
+    cfg.crc_poly, cfg.crc_init, cfg.crc_xor = CRC8_POLY, CRC8_INIT, CRC8_XOR_OUT
+    # plant: the CPlantEmulator's own handle and functions
+    plib = plant._lib
+    cfg.plant, cfg.io = plant._h.value, ctypes.addressof(plant._io)
+    cfg.sample, cfg.command, cfg.advance = (_fn(plib, f) for f in ("plant_core_sample", "plant_core_command",
+                                                                   "plant_core_advance"))
+    tau, arrival, random_delay = delay_arrays(plant.delay, Ts, n)
+    cfg.tau, cfg.arrival, cfg.delay_random = ptr(np.ascontiguousarray(tau)), ptr(np.ascontiguousarray(arrival)), \
+        int(random_delay)
+    # firmware: the CFirmwareLoop's state and functions
+    n_restarts = int(table.restart.sum()) if table is not None else 0
+    restart_status = np.zeros((max(1, n_restarts), len(_STATUS_FIELDS)), dtype=np.uint32)
+    if controlled:
+        flib = fw.lib
+        cfg.fw = ctypes.addressof(fw._state)
+        cfg.tick, cfg.reset, cfg.status = (_fn(flib, f) for f in ("suspension_fw_tick", "suspension_fw_reset",
+                                                                  "suspension_fw_status"))
+    cfg.restart_status, cfg.status_words, cfg.restart_cap = ptr(restart_status), len(_STATUS_FIELDS), n_restarts
+    cfg.sensors = _msg_struct(codec, "PlantSensors", _SENSOR_FIELDS)
+    cfg.pstatus = _msg_struct(codec, "PlantStatus", _PSTATUS_FIELDS)
+    cfg.cmd = _msg_struct(codec, "ActuatorCmd", _CMD_FIELDS)
+    cfg.cstatus = _status_struct(codec)
+    cfg.babble_id, cfg.babble_len = BABBLE_ID, BABBLE_LENGTH
+    cfg.babble_flags = (_FLAG_FD | _FLAG_BRS) if fd else 0
+    cfg.oor_sig = _SENSOR_FIELDS.index(next(f for f, s, _k in _sensor_fields(codec) if s.name == OOR_SIGNAL))
+    oor_spec = next(s for _f, s, _k in _sensor_fields(codec) if s.name == OOR_SIGNAL)
+    if not oor_spec.lo <= OOR_RAW <= oor_spec.hi:
+        raise SignalRangeError(f"PlantSensors.{OOR_SIGNAL} = raw {OOR_RAW}: outside the signal range "
+                               f"[{oor_spec.lo}, {oor_spec.hi}] raw")
+    cfg.oor_raw = OOR_RAW
+    cmd_fate = np.zeros(n, dtype=np.uint8)
+    cfg.cmd_fate = ptr(cmd_fate)
+    if table is not None:
+        from can_bus.busload import frame_time_s
+
+        if int(table.babble_frames.max(initial=0)) > _MAXBABBLE:
+            raise ConfigError(f"compiled engine: {int(table.babble_frames.max())} babbling frames in one step "
+                              f"(at most {_MAXBABBLE})")
+        cfg.faults = 1
+        cfg.sensor_fate, cfg.crc_byte, cfg.crc_mask = ptr(table.sensor_fate), ptr(table.crc_byte), ptr(table.crc_mask)
+        cfg.status_sent = ptr(table.status_sent.astype(np.uint8))
+        cfg.cmd_lost, cfg.restart = ptr(table.cmd_lost.astype(np.uint8)), ptr(table.restart.astype(np.uint8))
+        cfg.babble_n, cfg.cmd_budget = ptr(table.babble_frames), ptr(table.cmd_budget)
+        can_cfg = config.can
+        br = float(getattr(can_cfg, "bitrate_bps", 500_000))
+        dbr = float(getattr(can_cfg, "data_bitrate_bps", 2_000_000))
+        cfg.ft_cmd = frame_time_s(db.get_message_by_name("ActuatorCmd").length, fd=fd, bitrate_bps=br,
+                                  data_bitrate_bps=dbr)
+        cfg.ft_cstatus = frame_time_s(db.get_message_by_name("CtrlStatus").length, fd=fd, bitrate_bps=br,
+                                      data_bitrate_bps=dbr)
+    rows = np.full((max(0, n), _NCOL), np.nan)    # allocated and touched once: the soak's memory stays flat
+    cfg.rows = ptr(rows)
+    ids = {}
+    for kind, fname, ms in ((_K_PSTATUS, "PlantStatus", cfg.pstatus), (_K_SENSORS, "PlantSensors", cfg.sensors),
+                            (_K_CSTATUS, "CtrlStatus", cfg.cstatus), (_K_CMD, "ActuatorCmd", cfg.cmd)):
+        m = db.get_message_by_name(fname)
+        ids[kind] = (m.frame_id, bool(m.is_extended_frame), bool(ms.flags & _FLAG_FD), bool(ms.flags & _FLAG_BRS))
+    lengths = {_K_PSTATUS: cfg.pstatus.len, _K_SENSORS: cfg.sensors.len, _K_BABBLE: BABBLE_LENGTH,
+               _K_CSTATUS: cfg.cstatus.len, _K_CMD: cfg.cmd.len}
+    res = _Result()
+    wall0 = time.perf_counter()
+    interrupted = False
+    with CanLog(files["can_log"]) as canlog:
+        log_buf = None
+        if can_log:
+            pre, suf = [], []
+            for kind in range(_NLAYOUT):
+                msg = _message(kind, bytes(lengths[kind]), ids, fd)
+                msg.is_rx = kind in (_K_BABBLE, _K_CSTATUS, _K_CMD)
+                msg.channel = 1
+                a, b = canlog._fd_layout(msg)
+                pre.append(a.encode("ascii"))
+                suf.append(b.encode("ascii"))
+            step_max = (4 + int(table.babble_frames.max(initial=0) if table is not None else 0)) * \
+                (32 + max(map(len, pre)) + max(map(len, suf)) + 3 * _MAXDATA)
+            cap = max(8 << 20, 4 * step_max)
+            log_buf = ctypes.create_string_buffer(cap)
+            cfg.log_on, cfg.log_buf, cfg.log_cap, cfg.log_step_max = 1, ctypes.addressof(log_buf), cap, step_max
+            cfg.lay_pre[:] = pre
+            cfg.lay_suf[:] = suf
+        h = lib.ls_new(ctypes.byref(cfg))
+        if not h:
+            raise ConfigError("compiled engine: the C loop refused its set-up (frame layouts, buffers or handles)")
+        try:
+            def take_log() -> None:
+                lib.ls_result(h, ctypes.byref(res))
+                if res.first_pending:
+                    data = bytes(res.first_data[:res.first_len])
+                    msg = _message(int(res.first_kind), data, ids, fd)
+                    canlog.write(msg, float(res.first_t), tx=res.first_kind in (_K_PSTATUS, _K_SENSORS))
+                    canlog.flush()
+                    if canlog._started != res.started:   # pragma: no cover - python-can changed its start time
+                        raise SuspensionError(f"CAN log start time {canlog._started!r}, the engine's {res.started!r}")
+                if res.log_len:
+                    canlog.flush()
+                    f = canlog._writer.file           # ASCII lines: straight to the text file's byte buffer
+                    f.flush()
+                    f.buffer.write(memoryview(log_buf)[:res.log_len])
+                lib.ls_log_taken(h)
+
+            k = 0
+            try:
+                if on_sample is not None:
+                    on_sample(0, n)
+                while k < n:
+                    target = min(n, k + sample_every)
+                    while True:
+                        r = lib.ls_run(h, target)
+                        lib.ls_result(h, ctypes.byref(res))
+                        progress[0] = int(res.k)
+                        if r < 0:
+                            take_log()          # the frames up to the failing step, as the runner's log has them
+                            _raise(int(r), res, codec, plant, cfg)
+                        take_log()
+                        if r >= target:
+                            break
+                    k = target
+                    if on_sample is not None:
+                        on_sample(k, n)
+            except KeyboardInterrupt:
+                interrupted = True
+                log.warning("interrupted at step %d of %d: keeping the partial run", int(res.k), n)
+                take_log()
+            lib.ls_result(h, ctypes.byref(res))
+            canlog.frames = int(res.frames_logged)
+        finally:
+            lib.ls_free(h)
+    steps = int(res.k)
+    plant._k = steps           # the emulator's own step counter (the C advanced its core)
+    wall = time.perf_counter() - wall0
+    fw_status = None
+    if controlled:
+        from hil.firmware_node import status_dict
+
+        fw_status = status_dict(fw)
+    ctrl_status = None
+    if res.have_ctrl_status:
+        m = db.get_message_by_name("CtrlStatus")
+        ctrl_status = codec.decode_raw(_message(_K_CSTATUS, bytes(res.ctrl_status[:m.length]), ids, fd)).as_dict()
+    timing = dict(mode="lockstep", firmware=("inprocess" if controlled else None),
+                  firmware_impl=("c" if controlled else None), plant_impl="c", engine=ENGINE, wall_time_s=wall,
+                  plant_node_s=float(res.total_s - res.fw_s), firmware_node_s=float(res.fw_s),
+                  loop_s=float(res.total_s))
+    counters = E2ECounters(received=int(res.mon_received), valid=int(res.mon_valid),
+                           crc_errors=int(res.mon_crc_errors), counter_jumps=int(res.mon_counter_jumps),
+                           lost_frames=int(res.mon_lost_frames), repeated_counters=int(res.mon_repeated), timeouts=0)
+    e2e: dict[str, Any] = {"plant": {"actuator_bad_frames": int(res.bad_cmd), "foreign_frames": int(res.foreign),
+                                     **{f"actuator_{k}": v for k, v in asdict(counters).items()}}}
+    if fw_status is not None:
+        e2e["firmware"] = fw_status
+    if scenario.controlled:
+        e2e["ctrl_status_frame"] = ctrl_status
+    summary = None
+    if table is not None:
+        counts, runs, longest = table.counts_upto(steps)
+        counts.update(cmd_lost=int(res.cmd_lost), starved_cmd=int(res.starved_cmd),
+                      starved_ctrl_status=int(res.starved_ctrl_status))
+        counts = {k: counts[k] for k in FAULT_KINDS}
+        sf = table.sensor_fate.copy()
+        sf[steps:] = 0
+        summary = {"plan": faults.to_dict(), "counts": counts,
+                   "sensor_frames_missing": counts["lost"] + counts["burst_lost"] + counts["silenced"] +
+                   counts["starved_sensors"],
+                   "commands_missing": counts["cmd_lost"] + counts["starved_cmd"],
+                   "loss_runs": runs, "longest_loss_run": longest,
+                   "firmware_before_restart": [_status_dict(restart_status[i]) for i in range(int(res.restarts))],
+                   "sensor_fates": pack_fates(sf.tobytes()), "cmd_fates": pack_fates(cmd_fate.tobytes())}
+    metrics, data = write_outputs(scenario, rows[:steps], plant, road, limits, files, n, interrupted, e2e,
+                                  canlog.frames, timing, spec, Ts, summary,
+                                  write_csv=lambda path, d: _write_csv(lib, path, d))
+    return RunResult(run_dir=files["metrics"].parent, steps=steps, partial=interrupted, metrics=metrics, files=files,
+                     signals=data)
+
+
+def _sensor_fields(codec: Codec) -> tuple:
+    from can_bus.codec import _spec
+
+    return _spec(codec.db.get_message_by_name("PlantSensors")).fields
+
+
+def _raise(rc: int, res: _Result, codec: Codec, plant: Any, cfg: _Config) -> None:
+    """Turn an engine error into the exception the runner would have raised."""
+    from can_bus.codec import _spec
+
+    k = int(res.err_step)
+    if rc == _ERR_PLANT:
+        if res.err_rc <= -100:   # pragma: no cover - more commands than steps
+            raise SuspensionError(f"compiled engine: step {k}: command bookkeeping error {res.err_rc}")
+        plant._raise(int(res.err_rc))
+    if rc == _ERR_ENCODE:
+        name = "PlantStatus" if res.err_kind == _K_PSTATUS else "PlantSensors"
+        sp = _spec(codec.db.get_message_by_name(name))
+        _f, s, _k = sp.fields[int(res.err_sig)]
+        s.to_raw(name, float(res.err_value))   # raises the codec's SignalRangeError
+        raise SignalRangeError(f"{name}.{s.name} = {float(res.err_value)!r}: outside the signal range {s.rng}")
+    if rc == _ERR_DECODE:
+        name = "ActuatorCmd" if res.err_kind == _K_CMD else "CtrlStatus"
+        m = codec.db.get_message_by_name(name)
+        data = bytes(res.err_data[:int(res.err_len)])
+        msg = CodecMessage.frame(data, m.frame_id, bool(m.is_extended_frame), True, True)
+        codec.decode(msg)   # raises the codec's SignalRangeError
+        raise SignalRangeError(f"step {k}: {name} frame {data.hex()} carries a value outside its range")
+    if rc == _ERR_FRAME:
+        raise SuspensionError(f"compiled engine: step {k}: the firmware sent frame 0x{int(res.err_kind):X} of "
+                              f"{int(res.err_len)} bytes, expected ActuatorCmd (then CtrlStatus)")
+    raise SuspensionError(f"compiled engine: error {rc} at step {k}")   # pragma: no cover
+
+
+def format_g17(values: np.ndarray) -> list[str]:
+    """``"%.17g" % v`` of each value, by the engine's CSV formatter (for tests)."""
+    v = np.ascontiguousarray(values, dtype=float).reshape(-1)
+    out = ctypes.create_string_buffer(32 * max(1, v.size))
+    _load().ls_format_g17(v.ctypes.data, v.size, out)
+    raw = out.raw
+    return [raw[32 * i:32 * i + 32].split(b"\0", 1)[0].decode("ascii") for i in range(v.size)]
+
+
+def write_signals_csv_c(path: Path, data: np.ndarray) -> None:
+    """:func:`hil.outputs.write_signals_csv` of the :data:`~hil.runner.SIGNAL_COLUMNS` signals, byte for byte,
+    by the engine's C formatter (about 10x faster; the runner uses it with the compiled plant)."""
+    _write_csv(_load(), path, np.ascontiguousarray(data, dtype=float))
+
+
+def _write_csv(lib: ctypes.CDLL, path: Path, data: np.ndarray) -> None:
+    """Atomic ``signals.csv``, byte for byte :func:`hil.outputs.write_signals_csv`'s."""
+    if data.ndim != 2 or data.shape[1] != len(SIGNAL_COLUMNS):
+        raise ValueError(f"signals of shape {data.shape} for {len(SIGNAL_COLUMNS)} columns")
+    tmp = path.with_name(f".{path.name}.tmp")
+    with open(tmp, "w", encoding="utf-8", newline="\n") as f:
+        f.write(",".join(SIGNAL_COLUMNS) + "\n")
+    is_int = np.array([c in INT_COLUMNS for c in SIGNAL_COLUMNS], dtype=np.uint8)
+    if data.shape[0] and lib.ls_write_csv(os.fsencode(tmp), data.ctypes.data, data.shape[0], data.shape[1],
+                                          is_int.ctypes.data) != 0:
+        raise OSError(f"cannot write {tmp}")
+    fd = os.open(tmp, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+    os.replace(tmp, path)
