@@ -170,6 +170,12 @@ class CFirmwareLoop:
         self.lib.suspension_fw_reset(self._ref)
 
     @property
+    def state_address(self) -> int:
+        """Address of the loop's state (``suspension_fw_state_t``, caller-owned), for a driver in C that calls
+        ``suspension_fw_tick`` itself (:mod:`hil.fastlock`)."""
+        return ctypes.addressof(self._state)
+
+    @property
     def mode(self) -> CtrlMode:
         """``suspension_fw_mode``."""
         return CtrlMode(self.lib.suspension_fw_mode(self._ref))

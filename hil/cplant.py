@@ -343,6 +343,22 @@ class CPlantEmulator:
             raise ValueError(f"command of shape {arr.shape}: expected 2 forces")
         return float(arr[0]), float(arr[1])
 
+    # ------------------------------------------------------------------ for a driver in C (hil.fastlock)
+    @property
+    def core(self) -> tuple[ctypes.CDLL, int, int]:
+        """``(library, handle, address of the I/O block)`` of the C core, for a driver that steps the core
+        itself through the library's functions (:mod:`hil.fastlock`); it tells the wrapper afterwards with
+        :meth:`driven` and turns a core error code into this class's exception with :meth:`raise_for`."""
+        return self._lib, int(self._h.value), ctypes.addressof(self._io)
+
+    def driven(self, steps: int) -> None:
+        """A driver advanced the core to step ``steps``: bring the wrapper's step counter along."""
+        self._k = int(steps)
+
+    def raise_for(self, rc: int) -> None:
+        """Raise the exception of a (negative) core return code, as :meth:`advance` would."""
+        self._raise(rc)
+
     def _raise(self, rc: int) -> None:
         if rc == _ERR_ROAD:
             t = float(self._lib.plant_core_error_time(self._h))

@@ -411,7 +411,7 @@ def run_compiled(scenario: Scenario, *, config: Any = None, runs_dir: str | Path
         if not scenario.controlled:
             raise ConfigError("faults with controller 'uncontrolled': fault injection needs a firmware node")
     from hil.cplant import CPlantEmulator
-    from hil.runner import _build_world
+    from hil.runner import build_world
 
     Ts = float(config.controller.Ts)
     n = round(scenario.duration / Ts)
@@ -428,7 +428,7 @@ def run_compiled(scenario: Scenario, *, config: Any = None, runs_dir: str | Path
         status_len = db.get_message_by_name("PlantStatus").length
         table = precompute_fates(faults, Ts, n, config.can, sensor_length=sensors_len, status_length=status_len,
                                  status_period=PLANT_STATUS_PERIOD)
-    vehicle, road, design, limits = _build_world(scenario, config)
+    vehicle, road, design, limits = build_world(scenario, config)
     plant = CPlantEmulator(vehicle, road, scenario.delay, Ts, float(config.design.umax), ms=scenario.mass)
     lib = _load()
     fw = None
@@ -469,8 +469,7 @@ def _run(scenario, config, codec, plant, fw, road, limits, table, faults, files,
         raise ConfigError(f"E2E counter modulo {COUNTER_MODULO}: the compiled engine implements 16")
     cfg.crc_poly, cfg.crc_init, cfg.crc_xor = CRC8_POLY, CRC8_INIT, CRC8_XOR_OUT
     # plant: the CPlantEmulator's own handle and functions
-    plib = plant._lib
-    cfg.plant, cfg.io = plant._h.value, ctypes.addressof(plant._io)
+    plib, cfg.plant, cfg.io = plant.core
     cfg.sample, cfg.command, cfg.advance = (_fn(plib, f) for f in ("plant_core_sample", "plant_core_command",
                                                                    "plant_core_advance"))
     tau, arrival, random_delay = delay_arrays(plant.delay, Ts, n)
@@ -481,7 +480,7 @@ def _run(scenario, config, codec, plant, fw, road, limits, table, faults, files,
     restart_status = np.zeros((max(1, n_restarts), len(_STATUS_FIELDS)), dtype=np.uint32)
     if controlled:
         flib = fw.lib
-        cfg.fw = ctypes.addressof(fw._state)
+        cfg.fw = fw.state_address
         cfg.tick, cfg.reset, cfg.status = (_fn(flib, f) for f in ("suspension_fw_tick", "suspension_fw_reset",
                                                                   "suspension_fw_status"))
     cfg.restart_status, cfg.status_words, cfg.restart_cap = ptr(restart_status), len(_STATUS_FIELDS), n_restarts
@@ -537,7 +536,7 @@ def _run(scenario, config, codec, plant, fw, road, limits, table, faults, files,
                 msg = _message(kind, bytes(lengths[kind]), ids, fd)
                 msg.is_rx = kind in (_K_BABBLE, _K_CSTATUS, _K_CMD)
                 msg.channel = 1
-                a, b = canlog._fd_layout(msg)
+                a, b = canlog.fd_layout(msg)
                 pre.append(a.encode("ascii"))
                 suf.append(b.encode("ascii"))
             step_max = (4 + int(table.babble_frames.max(initial=0) if table is not None else 0)) * \
@@ -558,11 +557,11 @@ def _run(scenario, config, codec, plant, fw, road, limits, table, faults, files,
                     msg = _message(int(res.first_kind), data, ids, fd)
                     canlog.write(msg, float(res.first_t), tx=res.first_kind in (_K_PSTATUS, _K_SENSORS))
                     canlog.flush()
-                    if canlog._started != res.started:   # pragma: no cover - python-can changed its start time
-                        raise SuspensionError(f"CAN log start time {canlog._started!r}, the engine's {res.started!r}")
+                    if canlog.started != res.started:   # pragma: no cover - python-can changed its start time
+                        raise SuspensionError(f"CAN log start time {canlog.started!r}, the engine's {res.started!r}")
                 if res.log_len:
                     canlog.flush()
-                    f = canlog._writer.file           # ASCII lines: straight to the text file's byte buffer
+                    f = canlog.text_file           # ASCII lines: straight to the text file's byte buffer
                     f.flush()
                     f.buffer.write(memoryview(log_buf)[:res.log_len])
                 lib.ls_log_taken(h)
@@ -595,7 +594,7 @@ def _run(scenario, config, codec, plant, fw, road, limits, table, faults, files,
         finally:
             lib.ls_free(h)
     steps = int(res.k)
-    plant._k = steps           # the emulator's own step counter (the C advanced its core)
+    plant.driven(steps)        # the emulator's own step counter (the C advanced its core)
     wall = time.perf_counter() - wall0
     fw_status = None
     if controlled:
@@ -655,7 +654,7 @@ def _raise(rc: int, res: _Result, codec: Codec, plant: Any, cfg: _Config) -> Non
     if rc == _ERR_PLANT:
         if res.err_rc <= -100:   # pragma: no cover - more commands than steps
             raise SuspensionError(f"compiled engine: step {k}: command bookkeeping error {res.err_rc}")
-        plant._raise(int(res.err_rc))
+        plant.raise_for(int(res.err_rc))
     if rc == _ERR_ENCODE:
         name = "PlantStatus" if res.err_kind == _K_PSTATUS else "PlantSensors"
         sp = _spec(codec.db.get_message_by_name(name))

@@ -26,7 +26,7 @@ from typing import Any
 import numpy as np
 
 from hil.plant import PlantEmulator
-from hil.runner import Scenario, _build_world, ride_metrics
+from hil.runner import Scenario, build_world, ride_metrics
 from suspension.errors import ConfigError
 
 __all__ = ["OfflineResult", "simulate_float"]
@@ -69,7 +69,7 @@ def simulate_float(scenario: Scenario, config: Any = None) -> OfflineResult:
         raise ConfigError(f"gain file {str(scenario.gain_path)!r} not found")
     Ts = float(config.controller.Ts)
     n = int(round(scenario.duration / Ts))
-    vehicle, road, design, limits = _build_world(scenario, config)
+    vehicle, road, design, limits = build_world(scenario, config)
     plant = PlantEmulator(vehicle, road, scenario.delay, Ts, float(config.design.umax), ms=scenario.mass)
     ctrl = None
     if design is not None:

@@ -154,6 +154,21 @@ class CanLog:
         if self._asc and self._started is None:
             self._started = float(self._writer.started)
 
+    @property
+    def started(self) -> float | None:
+        """The ASCWriter's start time (ASC timestamps are relative to it), once the first frame is written."""
+        return self._started
+
+    @property
+    def text_file(self) -> Any:
+        """The open text file of the log (for a writer that formats its own lines; :meth:`flush` first)."""
+        return self._writer.file
+
+    def fd_layout(self, msg: can.Message) -> tuple[str, str]:
+        """The text before and after the data bytes of an ASC CAN FD line of ``msg``'s kind (as
+        ``ASCWriter.on_message_received`` writes it)."""
+        return self._fd_layout(msg)
+
     def _fd_layout(self, msg: can.Message) -> tuple[str, str]:
         """The text before and after the data bytes of an ASC CAN FD line (``ASCWriter.on_message_received``)."""
         w = self._writer

@@ -84,6 +84,7 @@ __all__ = [
     "Scenario",
     "parse_delay",
     "pipeline_depth",
+    "build_world",
     "resolve_bus",
     "write_outputs",
     "ride_metrics",
@@ -473,7 +474,10 @@ def resolve_bus(bus: str | None) -> tuple[str, dict[str, Any]]:
     return bus, {}
 
 
-def _build_world(scenario: Scenario, cfg: Any) -> tuple[Any, Any, Any, ConstraintLimits]:
+def build_world(scenario: Scenario, cfg: Any) -> tuple[Any, Any, Any, ConstraintLimits]:
+    """What a run of ``scenario`` under configuration ``cfg`` is made of: ``(vehicle, road, design, limits)``
+    -- the vehicle at the scenario's speed, its road, the firmware's fixed-point design as exported (None
+    uncontrolled) and the constraint limits at the scenario's mass."""
     from vehicle.road import Bump, RandomRoad
 
     vehicle = cfg.vehicle
@@ -585,7 +589,7 @@ def run_scenario(scenario: Scenario, *, config: Any = None, bus: str | None = "v
     injector = None
     if faults is not None:
         injector = FaultInjector(faults, codec_factory(), Ts, n, config.can)   # validates the plan against the run
-    vehicle, road, design, limits = _build_world(scenario, config)
+    vehicle, road, design, limits = build_world(scenario, config)
     if plant_impl == "c":
         from hil.cplant import CPlantEmulator
 
