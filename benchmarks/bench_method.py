@@ -1,9 +1,12 @@
 """Timing of the issue-7 designs (synthesis/robust.py) against the 5 s target.
 
-    python benchmarks/bench_method.py [--method rcc|comfort] [--repeat N] [--solver NAME]
+    python benchmarks/bench_method.py [--method rcc|hinf|comfort|ride] [--repeat N] [--solver NAME]
+    python benchmarks/bench_method.py --analysis build/pang2019_I-ride/gain.json   # certification step only
 
 Reports wall time (LMI assembly + cvxpy canonicalisation + solve + numpy re-check), gamma and the
-certificate's achieved worst-case norm; for ``comfort`` also the split rcc start / tuning / analysis LMI.
+certificate's achieved worst-case norm; for ``comfort`` / ``ride`` also the split rcc start / tuning /
+descent / analysis LMI.  ``--analysis`` times the fixed-K analysis SDP of a stored gain with the functional
+the gain's method certifies with (``ride``: vertex-dependent P).
 Results go to benchmarks/results/method.json (rcc) or benchmarks/results/method-comfort.json.
 Run on an otherwise idle machine: the numbers are wall-clock.
 """
@@ -31,7 +34,7 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--solver", default=None, help="default: CLARABEL (rcc), COPT else SUSPENSION_IPM (comfort)")
-    ap.add_argument("--method", default="rcc", choices=["rcc", "hinf", "comfort"])
+    ap.add_argument("--method", default="rcc", choices=["rcc", "hinf", "comfort", "ride"])
     ap.add_argument("--analysis", type=Path, default=None, metavar="GAIN_JSON",
                     help="time only the fixed-K analysis SDP (synthesis/analysis.py) of a stored gain")
     a = ap.parse_args()
@@ -45,7 +48,8 @@ def main() -> int:
         wall = time.perf_counter() - t0
         rows.append(dict(run=k, wall_s=wall, solve_s=d.solve.solve_time_s, gamma=d.gamma, status=d.solve.status,
                          solver=d.solve.solver,
-                         **{x: d.extra[x] for x in ("rcc_time_s", "tune_time_s", "analysis_time_s") if x in d.extra}))
+                         **{x: d.extra[x] for x in ("rcc_time_s", "tune_time_s", "descent_time_s", "search_time_s", "analysis_time_s")
+                            if x in d.extra}))
         print(f"run {k}: {wall:.2f} s wall ({d.solve.solve_time_s:.2f} s in the solver), gamma = {d.gamma:.5f}")
     c = certify(cfg.vehicle, cfg.design, d.K, d.gamma, controller=f"I-{a.method}", preview=True)
     out = dict(method=a.method, solver=d.solve.solver, machine=platform.platform(), python=platform.python_version(),
@@ -70,7 +74,8 @@ def _bench_analysis(cfg, a) -> int:
     rows = []
     for k in range(a.repeat):
         t0 = time.perf_counter()
-        r = certify_gain_lmi(cfg.vehicle, cfg.design, np.asarray(art.K), solver=solver, common=True)
+        vertex = tuple((art.design_extra or {}).get("analysis_vertex") or ())
+        r = certify_gain_lmi(cfg.vehicle, cfg.design, np.asarray(art.K), solver=solver, common=True, vertex=vertex)
         wall = time.perf_counter() - t0
         rows.append(dict(run=k, wall_s=wall, solve_s=r.solve_time_s, gamma=r.gamma, status=r.status,
                          verified=r.verified))

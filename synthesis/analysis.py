@@ -46,12 +46,19 @@ from synthesis.spec import DesignSpec
 from vehicle.halfcar import PreviewModel
 from vehicle.params import VehicleParams
 
-__all__ = ["AnalysisResult", "analysis_blocks", "certify_gain_lmi", "certified_descent", "gamma_step"]
+__all__ = ["AnalysisResult", "VERTEX_P", "analysis_blocks", "certify_gain_lmi", "certified_descent", "gamma_step",
+           "ride_step"]
 
 log = logging.getLogger(__name__)
 
 #: strictness margin of the LMIs (scaled coordinates)
 MARGIN = 1e-5
+
+#: multipliers made vertex-dependent in the ``ride`` design: a vertex-dependent ``P`` (common ``Q, R, S``)
+#: recovers the whole gain of a fully vertex-dependent functional (comfort gain: 9.948 common, 9.382 with
+#: ``P`` per vertex, 9.382 fully vertex-dependent by SDPA in 41 s) and stays within COPT's size-limited
+#: licence (the fully vertex-dependent LMI does not)
+VERTEX_P = ("P",)
 
 
 @dataclass(frozen=True)
@@ -134,17 +141,19 @@ def _setup(vehicle, spec, preview):
     return [lmi.scale_model(m, sc) for m in models], sc
 
 
-def _vars(n, nv, common):
+def _vars(n, nv, common, vertex=()):
+    """The functional's multipliers; ``common``: one for both vertices, except the names in ``vertex``
+    (e.g. ``("P",)``: a vertex-dependent ``P`` with common ``Q, R, S``)."""
     import cvxpy as cp
 
-    def per(shape, symmetric):
-        if common:
+    def per(name, shape, symmetric):
+        if common and name not in vertex:
             x = cp.Variable(shape, symmetric=symmetric)
             return [x] * nv
         return [cp.Variable(shape, symmetric=symmetric) for _ in range(nv)]
 
-    return dict(P=per((3 * n, 3 * n), True), Q1=per((n, n), True), Q2=per((n, n), True), R1=per((n, n), True),
-                R2=per((n, n), True), S=per((2 * n, 2 * n), False))
+    return dict(P=per("P", (3 * n, 3 * n), True), Q1=per("Q1", (n, n), True), Q2=per("Q2", (n, n), True),
+                R1=per("R1", (n, n), True), R2=per("R2", (n, n), True), S=per("S", (2 * n, 2 * n), False))
 
 
 def _cons(blocks, margin: float = MARGIN):
@@ -197,6 +206,16 @@ def gamma_step(vehicle: VehicleParams, spec: DesignSpec, Z: tuple[np.ndarray, np
     return sc.gain_from_scaled(np.asarray(K.value, float)), math.sqrt(float(g.value)), status
 
 
+def _fd_jacobian(terms, sc, kt: np.ndarray, f0: np.ndarray, fd_step: float) -> np.ndarray:
+    """Forward-difference Jacobian of ``terms(K)`` in the scaled gain ``kt`` (one column per entry)."""
+    G = np.zeros((len(f0), kt.size))
+    for j in range(kt.size):
+        d = np.zeros(kt.size)
+        d[j] = fd_step
+        G[:, j] = (np.asarray(terms(sc.gain_from_scaled(kt + d.reshape(kt.shape)))) - f0) / fd_step
+    return G
+
+
 def _merit(f: np.ndarray) -> float:
     return float(f[0] + 10.0 * np.sum(np.maximum(f[1:] - 1.0, 0.0)))
 
@@ -223,11 +242,7 @@ def certified_descent(vehicle: VehicleParams, spec: DesignSpec, K0: np.ndarray, 
     hist = []
     r = radius
     for it in range(steps):
-        G = np.zeros((len(f0), kt.size))
-        for j in range(kt.size):
-            d = np.zeros(kt.size)
-            d[j] = fd_step
-            G[:, j] = (np.asarray(terms(sc.gain_from_scaled(kt + d.reshape(kt.shape)))) - f0) / fd_step
+        G = _fd_jacobian(terms, sc, kt, f0, fd_step)
         K = cp.Variable(kt.shape)
         v = _vars(n, nv, True)
         v.update(Z1=Z[0], Z2=Z[1], g=gamma_cap**2)
@@ -259,15 +274,72 @@ def certified_descent(vehicle: VehicleParams, spec: DesignSpec, K0: np.ndarray, 
     return sc.gain_from_scaled(kt), hist
 
 
+def ride_step(vehicle: VehicleParams, spec: DesignSpec, K0: np.ndarray, Z: tuple[np.ndarray, np.ndarray], terms, *,
+              lam: float = 0.3, radius: float = 0.5, prox: float = 0.05, g_scale: float = 70.0,
+              bump_cap: float = 0.98, vertex: tuple = VERTEX_P, solver: str = "COPT", fd_step: float = 1e-4,
+              gradient: np.ndarray | None = None, f0: np.ndarray | None = None, n_obj: int = 1,
+              g_cap: float | None = None):
+    """One step of the ``ride`` design's descent: with the descriptor slacks ``Z1, Z2`` fixed the analysis LMI
+    is linear in ``K`` and every multiplier, so
+
+        min  g / g_scale + lam * (grad J . dK) / J(K0) + prox * ||dK||^2
+        s.t. analysis LMI (Z fixed, gamma^2 = g), linearised bump rows <= max(bump_cap, current),
+             ||dK||_F <= radius   (scaled coordinates)     [and gamma <= g_cap if given]
+
+    is one SDP: it lowers the certified gamma and the comfort objective ``J = terms(K)[0]`` together.
+    ``terms(K) = [J, bump ratios...]`` (:meth:`synthesis.tune.TuneProblem.comfort_terms`); with ``n_obj > 1``
+    the first ``n_obj`` terms are objectives and ``J`` is their maximum (epigraph variable; e.g.
+    :meth:`synthesis.tune.TuneProblem.ride_terms`: heave and pitch separately).  The Jacobian is
+    taken by finite differences unless ``gradient`` (and ``f0``) are given.  The returned point satisfies the
+    analysis LMI *with these slacks*, so its gamma is certified (re-checked by :func:`certify_gain_lmi`,
+    which also returns the slacks for the next step).  Returns ``(K, status)`` (``K`` None on failure).
+    """
+    import cvxpy as cp
+
+    ms, sc = _setup(vehicle, spec, True)
+    n, nv = ms[0].n, len(ms)
+    h1, h2 = spec.tau_min / sc.t0, spec.tau_max / sc.t0
+    kt = sc.gain_to_scaled(np.asarray(K0, float))
+    f0 = np.asarray(terms(np.asarray(K0, float)) if f0 is None else f0, float)
+    G = gradient
+    if G is None:
+        G = _fd_jacobian(terms, sc, kt, f0, fd_step)
+    K = cp.Variable(kt.shape)
+    g = cp.Variable(nonneg=True)
+    v = _vars(n, nv, True, vertex)
+    v.update(Z1=Z[0], Z2=Z[1], g=g)
+    dk = cp.vec(K - kt, order="C")
+    cons = _cons(analysis_blocks(ms, K, v, h1, h2, cp.bmat))
+    k = n_obj
+    cons += [f0[k:] + G[k:] @ dk <= np.maximum(bump_cap, f0[k:]), cp.norm(dk) <= radius]
+    if k == 1:
+        lin = (G[0] @ dk) / f0[0]
+    else:
+        t = cp.Variable()
+        J0 = float(np.max(f0[:k]))
+        cons += [f0[j] + G[j] @ dk <= J0 + J0 * t for j in range(k)]
+        lin = t
+    if g_cap is not None:                  # comfort only, the certified gamma kept below g_cap
+        cons.append(g <= g_cap**2)
+    obj = g / g_scale + lam * lin + prox * cp.sum_squares(dk)
+    prob = cp.Problem(cp.Minimize(obj), cons)
+    status = _run(prob, solver, None)
+    if status not in ("optimal", "optimal_inaccurate") or K.value is None:
+        return None, status
+    return sc.gain_from_scaled(np.asarray(K.value, float)), status
+
+
 def certify_gain_lmi(vehicle: VehicleParams, spec: DesignSpec, K: np.ndarray, *, preview: bool = True,
                      solver: str = "CLARABEL", options: dict | None = None,
-                     common: bool = False, retries: int = 2, fallback: str | None = None) -> AnalysisResult:
+                     common: bool = False, retries: int = 2, fallback: str | None = None,
+                     vertex: tuple = ()) -> AnalysisResult:
     """Smallest ``gamma`` the module's criterion certifies for the physical gain ``K`` (2 x n).
 
     Every LMI is recomputed in numpy at the returned point (``margins``, negative = holds); the result is
     only reported as verified when all hold.  When the solver's point fails the re-check (a first-order
     accurate solver can leave eigenvalues ~ +1e-6), the SDP is solved again with a 10x larger
-    strictness margin, up to ``retries`` times.  ``common``: one functional for both vertices.
+    strictness margin, up to ``retries`` times.  ``common``: one functional for both vertices, except the
+    multipliers named in ``vertex`` (``("P",)``: vertex-dependent ``P``, see :data:`VERTEX_P`).
     ``fallback``: a second solver used when ``solver`` ends with an error (COPT's barrier stops with
     ``solver_error`` on some tuned gains where SUSPENSION_IPM still solves, in ~1 min).
     """
@@ -280,7 +352,7 @@ def certify_gain_lmi(vehicle: VehicleParams, spec: DesignSpec, K: np.ndarray, *,
             log.info("analysis LMI: %s gave no verified point (%s); trying %s", solver, r.status, sv)
         margin = MARGIN
         for _ in range(retries + 1):
-            r = _certify_once(vehicle, spec, K, preview, sv, op, common, margin, t0)
+            r = _certify_once(vehicle, spec, K, preview, sv, op, common, margin, t0, vertex)
             if r.verified or r.status in ("infeasible", "solver_error"):
                 break
             log.info("analysis LMI: point fails the numpy re-check at margin %.0e; retrying", margin)
@@ -290,14 +362,14 @@ def certify_gain_lmi(vehicle: VehicleParams, spec: DesignSpec, K: np.ndarray, *,
     return r
 
 
-def _certify_once(vehicle, spec, K, preview, solver, options, common, margin, t0) -> AnalysisResult:
+def _certify_once(vehicle, spec, K, preview, solver, options, common, margin, t0, vertex=()) -> AnalysisResult:
     import cvxpy as cp
 
     ms, sc = _setup(vehicle, spec, preview)
     Kt = sc.gain_to_scaled(np.asarray(K, dtype=float))
     n, nv = ms[0].n, len(ms)
     h1, h2 = spec.tau_min / sc.t0, spec.tau_max / sc.t0
-    v = _vars(n, nv, common)
+    v = _vars(n, nv, common, vertex)
     v.update(Z1=cp.Variable((n, n)), Z2=cp.Variable((n, n)), g=cp.Variable(nonneg=True))
     prob = cp.Problem(cp.Minimize(v["g"]), _cons(analysis_blocks(ms, Kt, v, h1, h2, cp.bmat), margin))
     t1 = time.perf_counter()

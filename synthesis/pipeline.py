@@ -32,14 +32,19 @@ def certify_artifact(cfg, art: GainArtifact) -> CertificateResult:
                    preview=art.preview, delay_free=(art.controller == "III"))
 
 
+#: the methods whose guarantee is the fixed-K analysis LMI (synthesis/analysis.py), solved by its solver
+ANALYSIS_METHODS = ("comfort", "hinf", "ride")
+
+
 def _extra(d, method: str) -> dict:
     if method == "paper":
         return {}
     out = dict(d.extra)
-    if method in ("comfort", "hinf"):
+    if method in ANALYSIS_METHODS:
+        lyap = (" with a vertex-dependent P (the mass is uncertain but constant)" if method == "ride" else "")
         out["covers"] = {
-            "gamma": "LMI (synthesis/analysis.py, K fixed, Wirtinger + reciprocally convex): every time-varying "
-                     "tau(t) in [tau_min, tau_max] (no rate bound), every mass of the polytope",
+            "gamma": "LMI (synthesis/analysis.py, K fixed, Wirtinger + reciprocally convex" + lyap + "): every "
+                     "time-varying tau(t) in [tau_min, tau_max] (no rate bound), every mass of the polytope",
             "constraint_rows": "not an LMI: bump peaks (|u_i| <= bump_margin*umax, deflection, tyre load) checked "
                                "by FFT with exact delays at constant tau in {tau_min, tau_max} x 3 masses",
             "comfort": "stationary RMS on ISO 8608 class B at the spec speed, exact delays, constant-delay x mass "
@@ -63,8 +68,9 @@ def synthesize(cfg, controller: str, build_dir: Path = Path("build"), *, force: 
                method: str = "paper") -> tuple[GainArtifact, Path, bool]:
     """Design, certify and write the gain; returns ``(artifact, path, reused)``.
 
-    ``method``: ``"paper"`` (Theorem 2 / the BRL, default solver SUSPENSION_IPM) or ``"rcc"`` /
-    ``"comfort"`` (:mod:`synthesis.robust`, default solver CLARABEL), written to
+    ``method``: ``"paper"`` (Theorem 2 / the BRL, default solver SUSPENSION_IPM), ``"rcc"`` (default
+    solver CLARABEL) or one of :data:`ANALYSIS_METHODS` (:mod:`synthesis.robust`, the analysis LMI's
+    solver), written to
     ``build/<name>_<controller>-<method>/``.  An existing ``gain.json`` with the same spec hash,
     DBC fingerprint, controller, method, solver and formulation is reused unless ``force``; an unreadable,
     edited or old-format one is solved again (with a warning).  Nothing is written when the
@@ -75,7 +81,7 @@ def synthesize(cfg, controller: str, build_dir: Path = Path("build"), *, force: 
     if method not in METHODS:
         raise ConfigError(f"method = {method!r}: expected one of {', '.join(METHODS)}")
     if solver is None:
-        if method in ("comfort", "hinf"):
+        if method in ANALYSIS_METHODS:
             from synthesis.robust import _analysis_solver
 
             solver = _analysis_solver(None)

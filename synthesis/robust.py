@@ -16,6 +16,10 @@
   ``tau(t)`` in ``[tau_min, tau_max]`` and every mass: that LMI is the design's guarantee.
   (The earlier mixed H2/H-infinity LMI of this name ended ``optimal_inaccurate`` and failed its numpy
   re-check; its H2 functional is kept as :func:`synthesis.wirtinger.h2_lmis`.)
+* ``method="ride"`` (:func:`design_ride`): the ``comfort`` tuning, then a descent whose every step is one
+  SDP of the analysis LMI with the descriptor slacks fixed (:func:`synthesis.analysis.ride_step`), lowering
+  the certified gamma and the RMS objective together until ``gamma <= 8.45``; the analysis uses a
+  vertex-dependent ``P`` (:data:`synthesis.analysis.VERTEX_P`).  The guarantee is that LMI (K fixed).
 
 What each guarantee covers is stated in the artifact (``design_extra["covers"]``).
 """
@@ -37,7 +41,8 @@ from synthesis.spec import DesignSpec
 from vehicle.halfcar import AUG_STATE_NAMES, AUG_STATE_UNITS
 from vehicle.params import VehicleParams
 
-__all__ = ["METHODS", "BUMP_W_L2", "MethodOptions", "design_method", "design_comfort"]
+__all__ = ["METHODS", "BUMP_W_L2", "MethodOptions", "RideOptions", "design_method", "design_comfort",
+           "design_ride"]
 
 log = logging.getLogger(__name__)
 
@@ -49,10 +54,23 @@ METHODS = {
             "certified bump-row descent",
     "comfort": "RMS-tuned gain (exact delays, H-inf cap, bump rows) certified by the fixed-K Wirtinger/RCC "
                "analysis LMI",
+    "ride": "RMS-tuned gain, then a certified descent on gamma and comfort together (fixed-K Wirtinger/RCC "
+            "analysis LMI with a vertex-dependent P)",
 }
 
 #: ``||dzrf||_2`` of the paper's bump (eq. 63), m/s sqrt(s): the actuator rows are certified for it
 BUMP_W_L2 = 0.35124
+
+
+def _json_safe(x):
+    """``x`` with non-finite floats as None (gain.json is written with ``allow_nan=False``)."""
+    if isinstance(x, float) and not math.isfinite(x):
+        return None
+    if isinstance(x, dict):
+        return {k: _json_safe(y) for k, y in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_json_safe(y) for y in x]
+    return x
 
 
 @dataclass(frozen=True)
@@ -138,8 +156,11 @@ def design_method(p: VehicleParams, spec: DesignSpec, controller: str = "I", met
 
     if method in ("comfort", "hinf"):
         return design_comfort(p, spec, controller, solver=solver, opts=opts, direct=(method == "comfort"))
+    if method == "ride":
+        return design_ride(p, spec, controller, solver=solver, opts=opts)
     if method != "rcc":
-        raise ValueError(f"method = {method!r}: expected 'rcc', 'hinf' or 'comfort' (or 'paper' via synthesis.design)")
+        raise ValueError(f"method = {method!r}: expected 'rcc', 'hinf', 'comfort' or 'ride' "
+                         f"(or 'paper' via synthesis.design)")
     if controller not in CONTROLLERS or not CONTROLLERS[controller]["delay"]:
         raise ValueError(f"controller = {controller!r}: method {method!r} designs a delayed controller (I or II)")
     opts = opts or MethodOptions()
@@ -297,18 +318,10 @@ def design_comfort(p: VehicleParams, spec: DesignSpec, controller: str = "I", *,
                                  "Wirtinger/RCC analysis LMI)" if not direct else
                                  "comfort (rcc start, direct RMS tuning; fixed-K Wirtinger/RCC analysis LMI)",
                      n_variables=a.n_variables, n_lmis=len(a.margins), options={})
-    def _js(x):  # gain.json is written with allow_nan=False
-        if isinstance(x, float) and not math.isfinite(x):
-            return None
-        if isinstance(x, dict):
-            return {k: _js(y) for k, y in x.items()}
-        if isinstance(x, (list, tuple)):
-            return [_js(y) for y in x]
-        return x
 
-    trace = _js(trace)
+    trace = _json_safe(trace)
     extra = {
-        "gamma_rcc_start": _js(g_rcc), "rcc_time_s": t_rcc, "search_time_s": t_search,
+        "gamma_rcc_start": _json_safe(g_rcc), "rcc_time_s": t_rcc, "search_time_s": t_search,
         "analysis_time_s": a.wall_time_s, "analysis_lmi_size": a.lmi_size, "direct": direct,
         "gamma_target": gamma_target, "gamma_cap": gamma_cap, "trace": trace,
         "tune": {"hinf_cap": settings.hinf_cap,
@@ -327,3 +340,127 @@ def design_comfort(p: VehicleParams, spec: DesignSpec, controller: str = "I", *,
                       gamma=float(a.gamma), preview=True, delay_certified=(spec.tau_min, spec.tau_max),
                       masses=(spec.ms_min, spec.ms_max), w_l2_bound=None, solve=info, lmi_margins=a.margins,
                       method=method, extra=extra)
+
+
+@dataclass(frozen=True)
+class RideOptions:
+    """Settings of the ``ride`` design (:func:`design_ride`); the defaults are the delivered design."""
+
+    w_phi: float = 1.5                 # pitch weight of the RMS objective (tuning and descent)
+    hinf_cap: float = 8.45             # constant-delay H-inf cap of the tuning (tau in {5, 7.5, 10} ms)
+    sg_cap: float = 0.25               # small-gain cap of the tuning (synthesis/tune.py)
+    tune_iter: int = 600               # L-BFGS iterations of the tuning
+    gamma_target: float = 8.45         # descent until the certified gamma is below this
+    steps: int = 24                    # at most this many descent steps (each: one K-step SDP + one analysis)
+    lam: tuple = (0.3, 0.1)            # comfort weight of a step (synthesis.analysis.ride_step): lam[0] while
+    lam_switch: float = 8.6            # ... the certified gamma is above lam_switch, lam[1] below
+    radius: float = 0.5                # trust radius of a step (scaled coordinates)
+    vertex: tuple = ("P",)             # vertex-dependent multipliers of the analysis LMI
+
+
+def design_ride(p: VehicleParams, spec: DesignSpec, controller: str = "I", *, solver: str | None = None,
+                opts: MethodOptions | None = None, ride: RideOptions | None = None,
+                K0: np.ndarray | None = None) -> GainDesign:
+    """The ``ride`` design (synthesis/METHODS.md):
+
+    1. start: the ``rcc`` gain (or ``K0``);
+    2. direct RMS tuning (:func:`synthesis.tune.tune_gain`, the ``comfort`` method's settings: constant-delay
+       H-infinity cap, small-gain cap, bump rows);
+    3. analysis LMI (``K`` fixed, vertex-dependent ``P``: 9.38 instead of 9.95 for the tuned gain) for the
+       certified gamma and the descriptor slacks;
+    4. certified descent (:func:`synthesis.analysis.ride_step`): one SDP per step lowers gamma and the
+       comfort objective together, each iterate re-certified by 3., until ``gamma <= gamma_target``.
+
+    The reported gamma is the analysis LMI of the final gain, every LMI re-checked in numpy.
+
+    Raises
+    ------
+    SolverError
+        the analysis LMI fails for the tuned gain (or its numpy re-check fails).
+    """
+    from synthesis.analysis import certify_gain_lmi, ride_step
+    from synthesis.tune import TuneProblem, TuneSettings, tune_gain
+
+    if controller != "I":
+        raise ValueError(f"controller = {controller!r}: method 'ride' tunes the preview controller I")
+    ro = ride or RideOptions()
+    asolver = _analysis_solver(solver)
+    t_start = time.perf_counter()
+    t_rcc, g_rcc = 0.0, math.nan
+    if K0 is None:
+        d0 = design_method(p, spec, controller, "rcc", opts=opts)
+        K0, t_rcc, g_rcc = d0.K, d0.solve.wall_time_s, d0.gamma
+    settings = TuneSettings(w_phi=ro.w_phi, hinf_cap=ro.hinf_cap, sg_cap=ro.sg_cap, maxiter=ro.tune_iter)
+    t1 = time.perf_counter()
+    pb = TuneProblem(p, spec, settings)
+    tr = tune_gain(p, spec, K0, settings, problem=pb)
+    t_tune = time.perf_counter() - t1
+
+    def cert(K):
+        return certify_gain_lmi(p, spec, K, solver=asolver, common=True, vertex=tuple(ro.vertex))
+
+    t2 = time.perf_counter()
+    K = tr.K
+    a = cert(K)
+    if getattr(a, "Z", None) is None or not math.isfinite(a.gamma):
+        raise SolverError(f"Controller I/ride: the analysis LMI of the tuned gain ended with status {a.status!r} "
+                          f"({asolver})")
+    trace = [dict(stage="tune", J=tr.objective, evaluations=tr.n_eval, time_s=tr.time_s, gamma=a.gamma,
+                  verified=a.verified)]
+    r = ro.radius
+    for it in range(ro.steps):
+        if a.verified and a.gamma <= ro.gamma_target:
+            break
+        lam = ro.lam[0] if a.gamma > ro.lam_switch else ro.lam[1]
+        K1, st = ride_step(p, spec, K, a.Z, pb.comfort_terms, lam=lam, radius=r, vertex=tuple(ro.vertex),
+                           solver=asolver)
+        if K1 is None:
+            trace.append(dict(stage="descent", step=it, status=st, radius=r))
+            r *= 0.5
+            continue
+        a1 = cert(K1)
+        f1 = pb.comfort_terms(K1)
+        trace.append(dict(stage="descent", step=it, status=st, lam=lam, radius=r, gamma=a1.gamma, verified=a1.verified,
+                          J=float(f1[0]), bump=[float(x) for x in f1[1:]]))
+        if a1.verified and getattr(a1, "Z", None) is not None:
+            K, a = K1, a1
+        else:
+            r *= 0.5
+    t_desc = time.perf_counter() - t2
+    if not math.isfinite(a.gamma):
+        raise SolverError(f"Controller I/ride: the analysis LMI ({asolver}) ended with status {a.status!r}")
+    if not a.verified:
+        worst = max(a.margins, key=a.margins.get)
+        raise SolverError(f"Controller I/ride: analysis point violates {worst} "
+                          f"(eigenvalue {a.margins[worst]:.3g} >= 0) when recomputed in numpy")
+    _, info_t = pb.evaluate(K)
+    rz, rp = pb._ride_ratios(K)
+    wall = time.perf_counter() - t_start
+    info = SolveInfo(solver=a.solver or asolver, status=a.status, iterations=len(trace), setup_time_s=t_rcc,
+                     solve_time_s=t_tune + t_desc, wall_time_s=wall,
+                     formulation="ride (rcc start, direct RMS tuning, certified gamma/comfort descent; fixed-K "
+                                 "Wirtinger/RCC analysis LMI, vertex-dependent P)",
+                     n_variables=a.n_variables, n_lmis=len(a.margins), options={})
+
+
+    extra = _json_safe({
+        "gamma_rcc_start": g_rcc, "rcc_time_s": t_rcc, "tune_time_s": t_tune, "descent_time_s": t_desc,
+        "analysis_time_s": a.wall_time_s, "analysis_lmi_size": a.lmi_size, "analysis_vertex": list(ro.vertex),
+        "gamma_target": ro.gamma_target, "trace": trace,
+        "tune": {"hinf_cap": settings.hinf_cap, "sg_cap": settings.sg_cap, "taus_hinf_s": list(settings.taus_hinf),
+                 "taus_rms_s": list(settings.taus_rms), "bump_margin": settings.bump_margin,
+                 "w_phi": settings.w_phi, "maxiter": settings.maxiter},
+        "descent": {"lam": list(ro.lam), "lam_switch": ro.lam_switch, "radius": ro.radius, "steps": ro.steps},
+        "predicted_rms_ratio_worst": {"d2zc": info_t["rz"], "d2phi": info_t["rp"]},
+        "predicted_rms_ratio_mean": {"d2zc": float(rz.mean()), "d2phi": float(rp.mean())},
+        "hinf_grid_worst": info_t["hinf"],
+        "bump_predicted_worst": {"u_N": info_t["bump_u"], "defl_ratio": info_t["bump_defl"],
+                                 "tyre_ratio": info_t["bump_tyre"]},
+    })
+    log.info("Controller I/ride: certified gamma = %.5g (tune %.1f s, descent %.1f s)", a.gamma, t_tune, t_desc)
+    from vehicle.halfcar import AUG_STATE_NAMES, AUG_STATE_UNITS
+
+    return GainDesign(controller="I", K=K, state_names=AUG_STATE_NAMES, state_units=AUG_STATE_UNITS,
+                      gamma=float(a.gamma), preview=True, delay_certified=(spec.tau_min, spec.tau_max),
+                      masses=(spec.ms_min, spec.ms_max), w_l2_bound=None, solve=info, lmi_margins=a.margins,
+                      method="ride", extra=extra)

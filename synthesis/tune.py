@@ -211,6 +211,17 @@ class TuneProblem:
         return np.array([J, bp["u"] / (s.bump_margin * self.spec.umax), bp["defl"] / s.bump_margin,
                          bp["tyre"] / s.bump_margin])
 
+    def ride_terms(self, K: np.ndarray) -> np.ndarray:
+        """``[mean rz^2, mean rp^2, bump |u| / (margin umax), bump defl / margin, bump tyre / margin]``: the
+        heave and pitch objectives separately (the ``ride`` design minimises their maximum), ``rz, rp`` the
+        RMS ratios to the passive car over the ride grid (:meth:`_ride_ratios`)."""
+        self.n_eval += 1
+        s = self.s
+        rz, rp = self._ride_ratios(K)
+        bp = self.bump_peaks(K)
+        return np.array([float(np.mean(rz**2)), float(np.mean(rp**2)), bp["u"] / (s.bump_margin * self.spec.umax),
+                         bp["defl"] / s.bump_margin, bp["tyre"] / s.bump_margin])
+
     def evaluate(self, K: np.ndarray) -> tuple[float, dict]:
         self.n_eval += 1
         s = self.s

@@ -146,3 +146,94 @@ def test_hinf_method_certifies_below_the_paper(cfg, tmp_path):
     assert art.certificate["passed"]
     assert all(v < 0 for v in art.lmi_margins.values())
     assert art.design_extra["covers"]["gamma"].startswith("LMI")
+
+
+def test_vertex_dependent_p_never_certifies_worse_and_fits_copt(cfg):
+    """``vertex=("P",)`` only adds freedom: its gamma is at most the common functional's (and COPT's
+    size-limited licence still solves it)."""
+    import cvxpy as cp
+
+    if "COPT" not in cp.installed_solvers():
+        pytest.skip("COPT not installed (the 83 x 83 analysis SDPs take minutes with Clarabel)")
+    K0 = np.zeros((2, 10))
+    K0[:, 1] = [-1500.0, -800.0]
+    a = A.certify_gain_lmi(cfg.vehicle, cfg.design, K0, solver="COPT", common=True)
+    b = A.certify_gain_lmi(cfg.vehicle, cfg.design, K0, solver="COPT", common=True, vertex=A.VERTEX_P)
+    assert a.verified and b.verified
+    assert b.gamma <= a.gamma * (1 + 1e-3)
+    assert any("vertex 2" in k for k in b.margins)
+
+
+def test_ride_step_keeps_a_certified_point_and_lowers_the_merit(cfg):
+    """One ``ride_step`` (Z fixed): the returned gain is certified by the analysis LMI and lowers
+    ``g/g_scale + lam * J/J0`` against the start (the start is feasible for the step's SDP)."""
+    import cvxpy as cp
+
+    if "COPT" not in cp.installed_solvers():
+        pytest.skip("COPT not installed (the 83 x 83 analysis SDPs take minutes with Clarabel)")
+    from synthesis.tune import TuneProblem
+
+    K0 = np.zeros((2, 10))
+    K0[:, 1] = [-1500.0, -800.0]
+    pb = TuneProblem(cfg.vehicle, cfg.design)
+    a = A.certify_gain_lmi(cfg.vehicle, cfg.design, K0, solver="COPT", common=True, vertex=A.VERTEX_P)
+    assert a.verified
+    lam, gs = 0.3, 70.0
+    K1, status = A.ride_step(cfg.vehicle, cfg.design, K0, a.Z, pb.comfort_terms, lam=lam, g_scale=gs, radius=0.3)
+    assert status in ("optimal", "optimal_inaccurate") and K1 is not None
+    a1 = A.certify_gain_lmi(cfg.vehicle, cfg.design, K1, solver="COPT", common=True, vertex=A.VERTEX_P)
+    assert a1.verified
+    J0, J1 = pb.comfort_terms(K0)[0], pb.comfort_terms(K1)[0]
+    assert a1.gamma**2 / gs + lam * J1 / J0 < a.gamma**2 / gs + lam + 1e-3
+
+
+def test_ride_terms_split_the_comfort_objective(cfg):
+    from synthesis.tune import TuneProblem, TuneSettings
+
+    K = np.zeros((2, 10))
+    K[:, 1] = [-1500.0, -800.0]
+    pb = TuneProblem(cfg.vehicle, cfg.design, TuneSettings(w_phi=2.0))
+    r, c = pb.ride_terms(K), pb.comfort_terms(K)
+    assert r[0] + 2.0 * r[1] == pytest.approx(c[0], rel=1e-12)
+    assert np.allclose(r[2:], c[1:])
+
+
+def test_design_ride_wiring_short_run(cfg):
+    """``design_ride`` with a tiny budget (3 tuning iterations, 1 descent step, skyhook start): the gain it
+    returns is the one its analysis LMI certified (vertex-dependent P, every LMI re-checked) and the
+    artifact fields say so.  The delivered settings (RideOptions()) are measured in synthesis/METHODS.md."""
+    import cvxpy as cp
+
+    if "COPT" not in cp.installed_solvers():
+        pytest.skip("COPT not installed (the 83 x 83 analysis SDPs take minutes with Clarabel)")
+    from synthesis.robust import RideOptions, design_ride
+
+    K0 = np.zeros((2, 10))
+    K0[:, 1] = [-1500.0, -800.0]
+    d = design_ride(cfg.vehicle, cfg.design, K0=K0, ride=RideOptions(tune_iter=3, steps=1, gamma_target=1.0))
+    assert d.method == "ride" and d.K.shape == (2, 10)
+    assert all(v < 0 for v in d.lmi_margins.values())
+    assert any("vertex 2" in k for k in d.lmi_margins)
+    a = A.certify_gain_lmi(cfg.vehicle, cfg.design, d.K, solver="COPT", common=True, vertex=A.VERTEX_P)
+    assert a.verified and a.gamma == pytest.approx(d.gamma, rel=1e-2)
+    steps = [t for t in d.extra["trace"] if t["stage"] == "descent"]
+    assert len(steps) == 1 and d.extra["analysis_vertex"] == ["P"]
+    last = [t for t in d.extra["trace"] if t.get("verified")][-1]       # the accepted iterate is the delivered one
+    assert d.gamma == pytest.approx(last["gamma"], rel=1e-12)
+
+
+def test_gain_json_says_what_each_method_proves():
+    """design_extra.covers: the analysis-LMI methods (comfort, hinf, ride) check their bump rows by FFT and
+    must not claim them as LMI rows; rcc's rows are LMI rows; ride names its vertex-dependent P."""
+    from types import SimpleNamespace
+
+    from synthesis.pipeline import ANALYSIS_METHODS, _extra
+
+    d = SimpleNamespace(extra={"gamma_rcc_start": 9.37})
+    assert set(ANALYSIS_METHODS) == {"comfort", "hinf", "ride"}
+    for m in ANALYSIS_METHODS:
+        cov = _extra(d, m)["covers"]
+        assert cov["constraint_rows"].startswith("not an LMI") and "comfort" in cov
+        assert ("vertex-dependent P" in cov["gamma"]) == (m == "ride")
+    assert _extra(d, "rcc")["covers"]["constraint_rows"].startswith("LMI:")
+    assert _extra(d, "paper") == {} and _extra(d, "ride")["gamma_rcc_start"] == 9.37

@@ -78,7 +78,7 @@ def test_artifact_names_do_not_clobber_the_reproduction(tmp_path):
     assert artifact_name("pang2019", "I") == "pang2019_I"
     assert artifact_name("pang2019", "I", "rcc") == "pang2019_I-rcc"
     assert gain_path(tmp_path, "pang2019", "I", "comfort").parent.name == "pang2019_I-comfort"
-    assert set(METHODS) == {"paper", "rcc", "hinf", "comfort"}
+    assert set(METHODS) == {"paper", "rcc", "hinf", "comfort", "ride"}
     assert gain_path(tmp_path, "pang2019", "I", "hinf").parent.name == "pang2019_I-hinf"
 
 

@@ -16,11 +16,13 @@ def register(sub) -> None:
     p.add_argument("--controller", nargs="+", default=["I"], choices=["I", "II", "III"],
                    help="I: preview + delay, II: no preview + delay, III: preview without delay (default: I)")
     p.add_argument("--build-dir", type=Path, default=Path("build"), help="output root (default: %(default)s)")
-    p.add_argument("--method", default="paper", choices=["paper", "rcc", "hinf", "comfort"],
+    p.add_argument("--method", default="paper", choices=["paper", "rcc", "hinf", "comfort", "ride"],
                    help="paper: Theorem 2 as published (the reproduction, build/<name>_<C>/); rcc: H-infinity on the "
                         "descriptor/Jensen/reciprocally-convex criterion; hinf: lowest certified gamma (slack iteration on a "
                         "fixed-K Wirtinger/RCC analysis LMI, time-varying tau(t)); comfort: RMS-tuned gain certified by "
-                        "that analysis LMI (rcc: controllers I, II; hinf, comfort: I; both write build/<name>_<C>-<method>/) (default: %(default)s)")
+                        "that analysis LMI; ride: comfort tuning then a certified descent on gamma and comfort together (analysis "
+                        "LMI with a vertex-dependent P) (rcc: controllers I, II; hinf, comfort, ride: I; all write "
+                        "build/<name>_<C>-<method>/) (default: %(default)s)")
     p.add_argument("--solver", default=None,
                    help="cvxpy solver name (default: SUSPENSION_IPM for paper, CLARABEL for rcc, COPT "
                         "(else SUSPENSION_IPM) for the comfort analysis LMI)")
@@ -43,7 +45,7 @@ def run(args: argparse.Namespace) -> int:
             from suspension.errors import ConfigError
 
             raise ConfigError(f"--method {args.method} designs a delayed controller: use --controller I or II")
-        if args.method in ("hinf", "comfort") and c != "I":
+        if args.method in ("hinf", "comfort", "ride") and c != "I":
             from suspension.errors import ConfigError
 
             raise ConfigError(f"--method {args.method} tunes the preview controller: use --controller I")
