@@ -36,7 +36,6 @@ Examples
 from __future__ import annotations
 
 import ctypes
-import hashlib
 import logging
 import os
 import shutil
@@ -63,13 +62,7 @@ from hil.faults import (
     pack_fates,
     precompute_fates,
 )
-from hil.outputs import (
-    CAN_LOG_FILE,
-    METRICS_FILE,
-    SIGNALS_FILE,
-    CanLog,
-    make_run_dir,
-)
+from hil.outputs import CanLog
 from hil.plant import DelaySchedule
 from hil.runner import (
     INT_COLUMNS,
@@ -78,6 +71,7 @@ from hil.runner import (
     SIGNAL_COLUMNS,
     RunResult,
     Scenario,
+    open_run_dir,
     resolve_bus,
     write_outputs,
 )
@@ -436,12 +430,7 @@ def run_compiled(scenario: Scenario, *, config: Any = None, runs_dir: str | Path
         from hil.firmware_node import make_firmware
 
         fw = make_firmware(design, "c", codec=Codec())
-    default_name = f"{scenario.name}-{scenario.digest()}"
-    if faults is not None:
-        fh = hashlib.sha256(f"{scenario.digest()}|{faults.spec()}".encode()).hexdigest()[:8]
-        default_name = f"{scenario.name}-faults-{fh}"
-    run_dir = make_run_dir(runs_dir, name or default_name, user_given=name is not None)
-    files = {"signals": run_dir / SIGNALS_FILE, "can_log": run_dir / CAN_LOG_FILE, "metrics": run_dir / METRICS_FILE}
+    run_dir, files = open_run_dir(scenario, runs_dir, name, faults)
     progress = [0]     # steps run so far (as run_scenario: a run that failed before its first step leaves nothing)
     try:
         return _run(scenario, config, codec, plant, fw, road, limits, table, faults, files, n, Ts, lib, on_sample,

@@ -85,6 +85,7 @@ __all__ = [
     "parse_delay",
     "pipeline_depth",
     "build_world",
+    "open_run_dir",
     "resolve_bus",
     "write_outputs",
     "ride_metrics",
@@ -474,6 +475,22 @@ def resolve_bus(bus: str | None) -> tuple[str, dict[str, Any]]:
     return bus, {}
 
 
+def open_run_dir(scenario: Scenario, runs_dir: str | Path, name: str | None,
+                 faults: FaultPlan | None = None) -> tuple[Path, dict[str, Path]]:
+    """Make the run's folder and name its files: ``(run_dir, {"signals", "can_log", "metrics"})``.
+
+    The default id is ``<scenario name>-<scenario digest>`` (with faults ``<scenario name>-faults-<hash of
+    the scenario and the plan>``), suffixed if taken; a ``name`` given is refused if taken.
+    """
+    default_name = f"{scenario.name}-{scenario.digest()}"
+    if faults is not None:
+        fh = hashlib.sha256(f"{scenario.digest()}|{faults.spec()}".encode()).hexdigest()[:8]
+        default_name = f"{scenario.name}-faults-{fh}"
+    run_dir = make_run_dir(runs_dir, name or default_name, user_given=name is not None)
+    return run_dir, {"signals": run_dir / SIGNALS_FILE, "can_log": run_dir / CAN_LOG_FILE,
+                     "metrics": run_dir / METRICS_FILE}
+
+
 def build_world(scenario: Scenario, cfg: Any) -> tuple[Any, Any, Any, ConstraintLimits]:
     """What a run of ``scenario`` under configuration ``cfg`` is made of: ``(vehicle, road, design, limits)``
     -- the vehicle at the scenario's speed, its road, the firmware's fixed-point design as exported (None
@@ -596,12 +613,7 @@ def run_scenario(scenario: Scenario, *, config: Any = None, bus: str | None = "v
         plant = CPlantEmulator(vehicle, road, scenario.delay, Ts, float(config.design.umax), ms=scenario.mass)
     else:
         plant = PlantEmulator(vehicle, road, scenario.delay, Ts, float(config.design.umax), ms=scenario.mass)
-    default_name = f"{scenario.name}-{scenario.digest()}"
-    if faults is not None:
-        fh = hashlib.sha256(f"{scenario.digest()}|{faults.spec()}".encode()).hexdigest()[:8]
-        default_name = f"{scenario.name}-faults-{fh}"
-    run_dir = make_run_dir(runs_dir, name or default_name, user_given=name is not None)
-    files = {"signals": run_dir / SIGNALS_FILE, "can_log": run_dir / CAN_LOG_FILE, "metrics": run_dir / METRICS_FILE}
+    run_dir, files = open_run_dir(scenario, runs_dir, name, faults)
     rows = _Rows(n)
     state = _RunState()
     fw_status: dict[str, Any] | None = None

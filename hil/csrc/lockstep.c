@@ -278,6 +278,22 @@ static int encode(ls_t *s, int kind, const ls_msg_t *m, const double *vals, uint
     return 0;
 }
 
+/* encode, then E2E-protect with the sender's counter and advance it (the plant codec's encode); on an
+   encoding error the step is recorded and the error returned */
+static int encode_protected(ls_t *s, int kind, const ls_msg_t *m, const double *vals, uint8_t *data,
+                            uint8_t *counter, int64_t k)
+{
+    int rc = encode(s, kind, m, vals, data);
+    if (rc < 0) {
+        s->r.err_step = k;
+        s->r.k = k;
+        return rc;
+    }
+    protect(s, m, data, *counter);
+    *counter = (uint8_t)((*counter + 1u) & 0x0Fu);
+    return 0;
+}
+
 /* the raw range checks of a decoded E2E-valid frame (codec check_plan); 0 when every value is in range */
 static int check_ranges(const ls_msg_t *m, const uint8_t *data)
 {
@@ -563,28 +579,20 @@ int64_t ls_run(void *h, int64_t k_end)
             vals[1] = d < 65535.0 ? d : 65535.0;
             vals[2] = (double)sat0;
             vals[3] = (double)sat1;
-            rc = encode(s, LS_K_PSTATUS, &c->pstatus, vals, st);
+            rc = encode_protected(s, LS_K_PSTATUS, &c->pstatus, vals, st, &s->tx_pstatus, k);
             if (rc < 0) {
-                s->r.err_step = k;
-                s->r.k = k;
                 return rc;
             }
-            protect(s, &c->pstatus, st, s->tx_pstatus);
-            s->tx_pstatus = (uint8_t)((s->tx_pstatus + 1u) & 0x0Fu);
         }
         for (i = 0; i < 8; i++) {
             vals[i] = io[i];
         }
         vals[8] = io[8];
         vals[9] = (double)k;
-        rc = encode(s, LS_K_SENSORS, &c->sensors, vals, se);
+        rc = encode_protected(s, LS_K_SENSORS, &c->sensors, vals, se, &s->tx_sensors, k);
         if (rc < 0) {
-            s->r.err_step = k;
-            s->r.k = k;
             return rc;
         }
-        protect(s, &c->sensors, se, s->tx_sensors);
-        s->tx_sensors = (uint8_t)((s->tx_sensors + 1u) & 0x0Fu);
         /* 3. faults */
         status_ok = has_status;
         if (c->faults) {
