@@ -576,10 +576,11 @@ def _run(scenario, config, codec, plant, fw, road, limits, table, faults, files,
                         on_sample(k, n)
             except KeyboardInterrupt:
                 interrupted = True
-                log.warning("interrupted at step %d of %d: keeping the partial run", int(res.k), n)
                 take_log()
             lib.ls_result(h, ctypes.byref(res))
             canlog.frames = int(res.frames_logged)
+            if interrupted:
+                log.warning("interrupted at step %d of %d: keeping the partial run", int(res.k), n)
         finally:
             lib.ls_free(h)
     steps = int(res.k)
