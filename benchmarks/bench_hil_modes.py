@@ -15,9 +15,17 @@ Rows:
   bus and process-switch cost from the rest; and both again with the compiled plant and the C
   firmware (``*_compiled``: ``plant_impl="c"``, ``firmware_impl="c"``).
 * ``vcan_uml_realtime``: the same inside UML in real-time mode: jitter and misses.
+* ``vcan_uml_compiled_engine``: inside UML, the compiled engine split over vcan0
+  (:func:`hil.fastlock.run_compiled` with ``bus="socketcan:vcan0"``: the plant's C loop in this
+  process, the C firmware served by C in ``python -m hil.fastnode``), a 20 s run:
+  ``real_time_factor`` of the step loop, ``whole_real_time_factor`` of the whole call (the node
+  process's start, the outputs).  ``virtual_uml_compiled_engine``: the same in-process in UML.
 * ``pingpong_floor_us_per_round_trip``: inside UML, two processes exchanging one 48-byte and one
   6-byte frame per round trip over vcan0 with python-can and nothing else -- the least one lockstep
-  step between two processes can cost there.
+  step between two Python processes can cost there.  ``c_floor``: the same exchange between two C
+  processes on raw sockets (``round_trip_us``), and the cost of one trivial system call
+  (``syscall_us``, getppid) and of one ``clock_gettime`` (``clock_us``) inside UML -- what makes
+  Python slow there (every system call and clock read traps into the guest kernel).
 
 The UML rows are skipped (with the reason) where linux.uml is not installed.  Results go to
 ``benchmarks/results/hil_modes.json``.  The machine is shared: wall-clock figures vary run to run.
@@ -85,12 +93,87 @@ out["pingpong_floor_us"] = (time.perf_counter() - t) / n * 1e6
 bus.send(can.Message(arbitration_id=0x7FF, data=bytes(1), is_fd=True, is_extended_id=False))
 bus.shutdown()
 p.wait()
+from hil.fastlock import run_compiled
+for key, bus in (("vcan_uml_compiled_engine", "socketcan:vcan0"), ("virtual_uml_compiled_engine", "virtual")):
+    sc = Scenario(controller={gain!r}, road="random", duration={cdur!r}, delay=parse_delay("sine"), label="I")
+    t = time.perf_counter()
+    r = run_compiled(sc, config=cfg, bus=bus, runs_dir=tempfile.mkdtemp())
+    whole = time.perf_counter() - t
+    out[key] = {{"timing": dict(r.metrics["timing"], whole_wall_s=whole, whole_real_time_factor={cdur!r} / whole),
+                "rms_d2zc": r.metrics["ride"]["rms_d2zc"], "e2e_firmware": r.metrics["e2e"]["firmware"]}}
+proc = subprocess.run([{floor!r}, "3000"], capture_output=True, text=True, timeout=300)
+out["c_floor"] = dict(zip(proc.stdout.split()[::2], map(float, proc.stdout.split()[1::2])))
 print("RESULT " + json.dumps(out))
+"""
+
+#: the C round-trip floor (two processes, raw CAN sockets on vcan0), built on the host, run inside UML
+_FLOOR_C = r"""
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+#include <unistd.h>
+#include <time.h>
+#include <net/if.h>
+#include <sys/ioctl.h>
+#include <sys/socket.h>
+#include <sys/wait.h>
+#include <linux/can.h>
+#include <linux/can/raw.h>
+static int open_can(void) {
+    int s = socket(PF_CAN, SOCK_RAW, CAN_RAW), on = 1;
+    struct ifreq ifr;
+    struct sockaddr_can a;
+    memset(&ifr, 0, sizeof ifr);
+    memset(&a, 0, sizeof a);
+    strcpy(ifr.ifr_name, "vcan0");
+    if (s < 0 || ioctl(s, SIOCGIFINDEX, &ifr) < 0) { perror("vcan0"); exit(1); }
+    setsockopt(s, SOL_CAN_RAW, CAN_RAW_FD_FRAMES, &on, sizeof on);
+    a.can_family = AF_CAN;
+    a.can_ifindex = ifr.ifr_ifindex;
+    if (bind(s, (struct sockaddr *)&a, sizeof a) < 0) { perror("bind"); exit(1); }
+    return s;
+}
+static double now(void) { struct timespec t; clock_gettime(CLOCK_MONOTONIC, &t); return t.tv_sec + t.tv_nsec * 1e-9; }
+int main(int argc, char **argv) {
+    int n = argc > 1 ? atoi(argv[1]) : 2000, i, s = open_can();
+    struct canfd_frame f;
+    double t0 = now(), sc, ct, rt;
+    pid_t p;
+    for (i = 0; i < 2000; i++) getppid();
+    sc = (now() - t0) / 2000 * 1e6;
+    t0 = now();
+    for (i = 0; i < 2000; i++) now();
+    ct = (now() - t0) / 2000 * 1e6;
+    p = fork();
+    if (p == 0) {
+        int c = open_can();
+        for (i = 0; i < n + 1; i++) {
+            if (read(c, &f, sizeof f) < 0) _exit(1);
+            f.can_id = 0x100; f.len = 8;
+            if (write(c, &f, CANFD_MTU) < 0) _exit(1);
+        }
+        _exit(0);
+    }
+    memset(&f, 0, sizeof f);
+    usleep(200000);
+    f.can_id = 0x110; f.len = 48;
+    if (write(s, &f, CANFD_MTU) < 0 || read(s, &f, sizeof f) < 0) return 1;
+    t0 = now();
+    for (i = 0; i < n; i++) {
+        f.can_id = 0x110; f.len = 48;
+        if (write(s, &f, CANFD_MTU) < 0 || read(s, &f, sizeof f) < 0) return 1;
+    }
+    rt = (now() - t0) / n * 1e6;
+    waitpid(p, 0, 0);
+    printf("syscall_us %.3f clock_us %.3f round_trip_us %.3f\n", sc, ct, rt);
+    return 0;
+}
 """
 
 
 def _summary(tm: dict) -> dict:
-    keys = ("mode", "firmware", "firmware_impl", "plant_impl", "us_per_step", "real_time_factor", "cycle_jitter_us", "deadline_misses", "overruns",
+    keys = ("mode", "engine", "firmware", "firmware_impl", "plant_impl", "us_per_step", "real_time_factor",
+            "whole_real_time_factor", "whole_wall_s", "cycle_jitter_us", "deadline_misses", "overruns",
             "command_latency_us", "steps", "wall_time_s")
     return {k: tm[k] for k in keys if k in tm}
 
@@ -107,7 +190,7 @@ def bench_realtime(gain: Path, duration: float) -> dict:
     return out
 
 
-def bench_uml(gain: Path, duration: float) -> dict:
+def bench_uml(gain: Path, duration: float, compiled_duration: float = 20.0) -> dict:
     try:
         uml.discover()
     except uml.UmlNotInstalled as exc:
@@ -117,7 +200,11 @@ def bench_uml(gain: Path, duration: float) -> dict:
              ("vcan_uml_lockstep_compiled", "socketcan:vcan0", "lockstep", *c),
              ("virtual_uml_lockstep_compiled", "virtual", "lockstep", *c),
              ("vcan_uml_realtime", "socketcan:vcan0", "realtime", *py)]
-    code = _INNER.format(root=str(ROOT), cases=cases, gain=str(gain), dur=duration)
+    build = Path(tempfile.mkdtemp(prefix="bench-floor-"))
+    (build / "floor.c").write_text(_FLOOR_C, encoding="utf-8")
+    subprocess.run(["gcc", "-O2", "-o", str(build / "floor"), str(build / "floor.c")], check=True)
+    code = _INNER.format(root=str(ROOT), cases=cases, gain=str(gain), dur=duration, cdur=compiled_duration,
+                         floor=str(build / "floor"))
     t = time.perf_counter()
     proc = subprocess.run([sys.executable, str(ROOT / "scripts" / "uml-run"), "--fd", "--timeout", "600", "--",
                            "python", "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=900,
@@ -127,8 +214,10 @@ def bench_uml(gain: Path, duration: float) -> dict:
     line = next(ln for ln in proc.stdout.splitlines() if ln.startswith("RESULT "))
     res = json.loads(line[len("RESULT "):])
     floor = res.pop("pingpong_floor_us")
+    c_floor = res.pop("c_floor")
     out = {k: {**_summary(v["timing"]), "rms_d2zc": v["rms_d2zc"]} for k, v in res.items()}
     out["pingpong_floor_us_per_round_trip"] = floor
+    out["c_floor"] = c_floor
     out["uml_wall_s"] = time.perf_counter() - t
     return out
 
@@ -147,7 +236,7 @@ def main(argv: list[str] | None = None) -> int:
     res["realtime_virtual"] = bench_realtime(args.gain, rt_dur)
     print("realtime_virtual:", json.dumps(res["realtime_virtual"]))
     if not args.no_uml:
-        res["uml"] = bench_uml(args.gain, uml_dur)
+        res["uml"] = bench_uml(args.gain, uml_dur, 4.0 if args.quick else 20.0)
         print("uml:", json.dumps(res["uml"]))
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(res, indent=2, sort_keys=True) + "\n")

@@ -21,9 +21,17 @@ for byte, the same fault injection -- is stepped by ``hil/csrc/lockstep.c``:
   and the first frame go through python-can's ASCWriter), ``signals.csv`` is written in C with
   :func:`hil.outputs.write_signals_csv`'s format, ``metrics.json`` as the runner's.
 
-What is not the runner's lockstep over the virtual bus with an in-process firmware is refused with
-a one-line :class:`~suspension.errors.ConfigError` (real time, SocketCAN, the firmware in a
-process, the Python replica or the Python plant, a road the C plant does not integrate).
+Over SocketCAN (``bus="socketcan:vcan0"``) the run is split as the runner's is: the firmware runs in
+its own process (:mod:`hil.fastnode`: the same C firmware, served by C on its raw CAN socket) and
+the engine, in this process, writes the plant's frames to its own socket and blocks for the
+``ActuatorCmd`` of each step -- real frames through the kernel's CAN layer, nothing else shared, the
+same results byte for byte as in-process (a test runs both inside user-mode Linux).  No fault
+injection there (as :func:`~hil.runner.run_scenario`: faults need the in-process firmware).
+
+What is not the runner's lockstep with the C plant and the C firmware is refused with a one-line
+:class:`~suspension.errors.ConfigError` (real time, the firmware in a process over the virtual bus
+or in this process over SocketCAN, the Python replica or the Python plant, faults over SocketCAN, a
+road the C plant does not integrate).
 
 Examples
 --------
@@ -36,6 +44,7 @@ Examples
 from __future__ import annotations
 
 import ctypes
+import errno
 import logging
 import os
 import shutil
@@ -76,14 +85,16 @@ from hil.runner import (
     write_outputs,
 )
 from suspension.errors import (
+    BusError,
+    BusTimeoutError,
     ConfigError,
     SignalRangeError,
     SuspensionError,
     ToolchainError,
 )
 
-__all__ = ["CFLAGS", "ENGINE", "ENGINES", "SOURCE", "build_library", "delay_arrays", "format_g17", "run_compiled",
-           "write_signals_csv_c"]
+__all__ = ["CFLAGS", "ENGINE", "ENGINES", "LS_ERR_BUS", "SOURCE", "build_library", "delay_arrays", "format_g17",
+           "load_library", "run_compiled", "write_signals_csv_c"]
 
 log = logging.getLogger(__name__)
 
@@ -101,6 +112,8 @@ SAMPLE_EVERY = 10_000
 _NSIG, _NLAYOUT, _NCOL, _MAXDATA, _MAXBABBLE = 16, 5, 18, 64, 256
 _K_PSTATUS, _K_SENSORS, _K_BABBLE, _K_CSTATUS, _K_CMD = range(5)
 _ERR_PLANT, _ERR_ENCODE, _ERR_DECODE, _ERR_FRAME = -1, -2, -3, -4
+#: ``ls_run`` / ``ls_serve``: a SocketCAN read or write failed or timed out (``err_rc`` = -errno)
+LS_ERR_BUS = -6
 #: the codec dataclass fields the C fills, in order (PlantSensors: x[0..7], road velocity, step)
 _SENSOR_FIELDS = ("susp_defl_f", "susp_defl_r", "body_vel_f", "body_vel_r", "tyre_defl_f", "tyre_defl_r",
                   "wheel_vel_f", "wheel_vel_r", "road_vel_f", "sample_step")
@@ -142,7 +155,8 @@ class _Config(ctypes.Structure):
                 ("ft_cmd", c_d), ("ft_cstatus", c_d),
                 ("rows", c_vp), ("cmd_fate", c_vp),
                 ("log_on", c_i32), ("pad0", c_i32), ("log_buf", c_vp), ("log_cap", c_i64), ("log_step_max", c_i64),
-                ("lay_pre", ctypes.c_char_p * _NLAYOUT), ("lay_suf", ctypes.c_char_p * _NLAYOUT)]
+                ("lay_pre", ctypes.c_char_p * _NLAYOUT), ("lay_suf", ctypes.c_char_p * _NLAYOUT),
+                ("can_fd", c_i32), ("pad1", c_i32)]
 
 
 class _Result(ctypes.Structure):
@@ -191,6 +205,11 @@ def build_library() -> Path:
     return cached_build("lockstep", inputs, build) / "liblockstep.so"
 
 
+def load_library() -> ctypes.CDLL:
+    """The engine's shared library (built on first use, :func:`build_library`), its functions typed."""
+    return _load()
+
+
 def _load() -> ctypes.CDLL:
     global _lib
     if _lib is not None:
@@ -217,6 +236,19 @@ def _load() -> ctypes.CDLL:
     lib.ls_format_g17.argtypes = [c_vp, c_i64, c_vp]
     lib.ls_write_csv.restype = ctypes.c_int
     lib.ls_write_csv.argtypes = [ctypes.c_char_p, c_vp, c_i64, c_i32, c_vp]
+    lib.ls_can_prepare.restype = ctypes.c_int
+    lib.ls_can_prepare.argtypes = [ctypes.c_int, ctypes.c_int]
+    lib.ls_serve.restype = c_i64
+    lib.ls_serve.argtypes = [c_vp, c_vp, c_i64]
+    lib.ls_serve_sizes.restype = ctypes.c_int
+    lib.ls_serve_sizes.argtypes = [c_vp]
+    from hil.fastnode import _Serve, _ServeResult
+
+    ssizes = (c_i64 * 2)()
+    lib.ls_serve_sizes(ssizes)
+    if tuple(ssizes) != (ctypes.sizeof(_Serve), ctypes.sizeof(_ServeResult)):   # pragma: no cover
+        raise ToolchainError(f"lockstep.c serve structure sizes {tuple(ssizes)}, expected "
+                             f"{(ctypes.sizeof(_Serve), ctypes.sizeof(_ServeResult))}")
     _lib = lib
     return lib
 
@@ -361,8 +393,9 @@ def run_compiled(scenario: Scenario, *, config: Any = None, runs_dir: str | Path
         write ``can.asc`` (False: the file holds the ASC header only; ``can_frames`` still counts
         every frame).
     mode, bus, firmware, firmware_impl, plant_impl :
-        only what the engine is: ``"lockstep"``, the virtual bus, ``"inprocess"``, ``"c"``, ``"c"``;
-        anything else is refused.
+        only what the engine is: ``"lockstep"``; the virtual bus with the firmware ``"inprocess"``
+        or ``socketcan:<if>`` with the firmware in a ``"process"`` (the default for each bus);
+        ``"c"``, ``"c"``; anything else is refused.
 
     Returns
     -------
@@ -383,10 +416,13 @@ def run_compiled(scenario: Scenario, *, config: Any = None, runs_dir: str | Path
         raise ConfigError(f"compiled engine: mode {mode!r} is not supported (lockstep only; "
                           f"{' and '.join(repr(m) for m in MODES if m != 'lockstep')} runs with run_scenario)")
     spec, _bus_kw = resolve_bus(bus)
-    if not spec.startswith("virtual:"):
-        raise ConfigError(f"compiled engine: bus {bus!r} is not supported (the in-process virtual bus only)")
-    if firmware not in (None, "inprocess"):
-        raise ConfigError(f"compiled engine: firmware placement {firmware!r} is not supported (inprocess only)")
+    split = spec.startswith("socketcan:")
+    if not split and not spec.startswith("virtual:"):   # pragma: no cover - resolve_bus gives one of the two
+        raise ConfigError(f"compiled engine: bus {bus!r} is not supported (virtual or socketcan:<if>)")
+    place = "process" if split else "inprocess"
+    if firmware not in (None, place):
+        raise ConfigError(f"compiled engine: firmware placement {firmware!r} over {spec!r} is not supported "
+                          f"({place!r} only)")
     if firmware_impl != "c":
         raise ConfigError(f"compiled engine: firmware implementation {firmware_impl!r} is not supported "
                           "(the generated C loop, 'c', only)")
@@ -404,6 +440,9 @@ def run_compiled(scenario: Scenario, *, config: Any = None, runs_dir: str | Path
             raise ConfigError(f"faults = {faults!r}: expected a FaultPlan (hil.faults.parse_faults)")
         if not scenario.controlled:
             raise ConfigError("faults with controller 'uncontrolled': fault injection needs a firmware node")
+        if split:
+            raise ConfigError(f"faults over {spec!r}: fault injection is available in lockstep with an in-process "
+                              "firmware only (the virtual bus)")
     from hil.cplant import CPlantEmulator
     from hil.runner import build_world
 
@@ -426,25 +465,59 @@ def run_compiled(scenario: Scenario, *, config: Any = None, runs_dir: str | Path
     plant = CPlantEmulator(vehicle, road, scenario.delay, Ts, float(config.design.umax), ms=scenario.mass)
     lib = _load()
     fw = None
-    if scenario.controlled:
+    if scenario.controlled and not split:
         from hil.firmware_node import make_firmware
 
         fw = make_firmware(design, "c", codec=Codec())
+    elif scenario.controlled:
+        from firmware_model.c_core import cached_library
+
+        cached_library(design)      # built here, once: the node process finds it in the cache
     run_dir, files = open_run_dir(scenario, runs_dir, name, faults)
     progress = [0]     # steps run so far (as run_scenario: a run that failed before its first step leaves nothing)
     try:
-        return _run(scenario, config, codec, plant, fw, road, limits, table, faults, files, n, Ts, lib, on_sample,
-                    sample_every, can_log, spec, fd, progress)
+        if not split:
+            return _run(scenario, config, codec, plant, fw, road, limits, table, faults, files, n, Ts, lib, on_sample,
+                        sample_every, can_log, spec, fd, progress, None)
+        return _run_split(scenario, config, codec, plant, road, limits, files, n, Ts, lib, on_sample, sample_every,
+                          can_log, spec, fd, progress)
     except Exception:
         if not progress[0]:
             shutil.rmtree(run_dir, ignore_errors=True)
         raise
 
 
+def _run_split(scenario, config, codec, plant, road, limits, files, n, Ts, lib, on_sample, sample_every, can_log,
+               spec, fd, progress) -> RunResult:
+    """:func:`_run` with the firmware in its own process (:mod:`hil.fastnode`) over SocketCAN ``spec``."""
+    import tempfile
+
+    from can_bus.factory import open_bus
+    from hil.fastnode import CompiledFirmwareProcess, socket_fd
+    from hil.runner import LOCKSTEP_TIMEOUT_S
+
+    with tempfile.TemporaryDirectory(prefix="hil-node-") as node_dir:
+        proc = None
+        if scenario.controlled:
+            proc = CompiledFirmwareProcess(scenario.gain_path, spec, n, Ts, config.vehicle.preview_delay,
+                                           float(config.design.umax), node_dir, lockstep_timeout_s=LOCKSTEP_TIMEOUT_S)
+            proc.start()
+        try:
+            with open_bus(spec) as bus:
+                split = {"fd": socket_fd(bus, LOCKSTEP_TIMEOUT_S), "proc": proc, "timeout_s": LOCKSTEP_TIMEOUT_S}
+                res = _run(scenario, config, codec, plant, None, road, limits, None, None, files, n, Ts, lib,
+                           on_sample, sample_every, can_log, spec, fd, progress, split)
+                proc = None     # _run collected the node's status
+                return res
+        finally:
+            if proc is not None:
+                proc.kill()
+
+
 def _run(scenario, config, codec, plant, fw, road, limits, table, faults, files, n, Ts, lib, on_sample, sample_every,
-         can_log, spec, fd, progress) -> RunResult:
+         can_log, spec, fd, progress, split) -> RunResult:
     db = codec.db
-    controlled = fw is not None
+    controlled = fw is not None or (split is not None and split["proc"] is not None)
     cfg = _Config()
     keep: list[Any] = []      # what the C holds pointers into
 
@@ -467,7 +540,8 @@ def _run(scenario, config, codec, plant, fw, road, limits, table, faults, files,
     # firmware: the CFirmwareLoop's state and functions
     n_restarts = int(table.restart.sum()) if table is not None else 0
     restart_status = np.zeros((max(1, n_restarts), len(_STATUS_FIELDS)), dtype=np.uint32)
-    if controlled:
+    cfg.can_fd = -1 if split is None else split["fd"]
+    if fw is not None:
         flib = fw.lib
         cfg.fw = fw.state_address
         cfg.tick, cfg.reset, cfg.status = (_fn(flib, f) for f in ("suspension_fw_tick", "suspension_fw_reset",
@@ -567,7 +641,7 @@ def _run(scenario, config, codec, plant, fw, road, limits, table, faults, files,
                         progress[0] = int(res.k)
                         if r < 0:
                             take_log()          # the frames up to the failing step, as the runner's log has them
-                            _raise(int(r), res, codec, plant, cfg)
+                            _raise(int(r), res, codec, plant, cfg, split)
                         take_log()
                         if r >= target:
                             break
@@ -587,16 +661,23 @@ def _run(scenario, config, codec, plant, fw, road, limits, table, faults, files,
     plant.driven(steps)        # the emulator's own step counter (the C advanced its core)
     wall = time.perf_counter() - wall0
     fw_status = None
-    if controlled:
+    if fw is not None:
         from hil.firmware_node import status_dict
 
         fw_status = status_dict(fw)
+    elif controlled:
+        proc = split["proc"]
+        out = proc.stop() if interrupted else proc.finish()
+        fw_status = out["status"] if out else None
     ctrl_status = None
     if res.have_ctrl_status:
         m = db.get_message_by_name("CtrlStatus")
         ctrl_status = codec.decode_raw(_message(_K_CSTATUS, bytes(res.ctrl_status[:m.length]), ids, fd)).as_dict()
-    timing = dict(mode="lockstep", firmware=("inprocess" if controlled else None),
+    place = "inprocess" if split is None else "process"
+    timing = dict(mode="lockstep", firmware=(place if controlled else None),
                   firmware_impl=("c" if controlled else None), plant_impl="c", engine=ENGINE, wall_time_s=wall,
+                  # split: the firmware's time is inside the plant's wait for each ActuatorCmd (as the runner's
+                  # with a firmware process, which does not time the other process either)
                   plant_node_s=float(res.total_s - res.fw_s), firmware_node_s=float(res.fw_s),
                   loop_s=float(res.total_s))
     counters = E2ECounters(received=int(res.mon_received), valid=int(res.mon_valid),
@@ -636,11 +717,17 @@ def _sensor_fields(codec: Codec) -> tuple:
     return _spec(codec.db.get_message_by_name("PlantSensors")).fields
 
 
-def _raise(rc: int, res: _Result, codec: Codec, plant: Any, cfg: _Config) -> None:
+def _raise(rc: int, res: _Result, codec: Codec, plant: Any, cfg: _Config, split: dict | None = None) -> None:
     """Turn an engine error into the exception the runner would have raised."""
     from can_bus.codec import _spec
 
     k = int(res.err_step)
+    if rc == LS_ERR_BUS:
+        err = -int(res.err_rc)
+        if err in (errno.EAGAIN, errno.EWOULDBLOCK):
+            wait = split["timeout_s"] if split is not None else float("nan")
+            raise BusTimeoutError(f"step {k}: no ActuatorCmd from the firmware within {wait:g} s")
+        raise BusError(f"step {k}: SocketCAN: {os.strerror(err)}")
     if rc == _ERR_PLANT:
         if res.err_rc <= -100:   # pragma: no cover - more commands than steps
             raise SuspensionError(f"compiled engine: step {k}: command bookkeeping error {res.err_rc}")

@@ -229,7 +229,8 @@ def test_compiled_soak_30s(cfg, tmp_path):
 
 @pytest.mark.parametrize("kw, match", [
     (dict(mode="realtime"), "mode 'realtime'"),
-    (dict(bus="socketcan:vcan0"), "bus 'socketcan:vcan0'"),
+    (dict(bus="socketcan:vcan0", firmware="inprocess"), "firmware placement 'inprocess' over 'socketcan:vcan0'"),
+    (dict(bus="socketcan:vcan0", faults=parse_faults("loss:0.1")), "faults over 'socketcan:vcan0'"),
     (dict(firmware="process"), "firmware placement 'process'"),
     (dict(firmware_impl="replica"), "firmware implementation 'replica'"),
     (dict(plant_impl="python"), "plant implementation 'python'"),

@@ -73,3 +73,74 @@ def test_c_firmware_process_over_vcan0_equals_the_in_process_replica(cfg, tmp_pa
     assert tm["firmware"] == "process" and tm["firmware_impl"] == "c" and not b.partial
     assert a.files["signals"].read_bytes() == b.files["signals"].read_bytes()
     assert b.metrics["e2e"] == a.metrics["e2e"] and b.metrics["e2e"]["firmware"]["ticks"] == 300
+
+
+def _log_lines(res):
+    return [ln for ln in res.files["can_log"].read_text().splitlines() if not ln.startswith("date")]
+
+
+@pytest.mark.parametrize("delay", ["sine", "random:5:10"])
+def test_compiled_engine_over_vcan0_with_its_firmware_process_equals_the_in_process_runs(cfg, tmp_path, delay):
+    """The compiled engine split over vcan0 (the plant's C loop here, the C firmware served by C in
+    ``python -m hil.fastnode``) gives the compiled in-process run and the nodes' vcan0 run byte for byte."""
+    from hil.fastlock import run_compiled
+
+    sc = Scenario(controller=GAIN_I, road="random", duration=0.5, delay=parse_delay(delay, seed=3), label="I")
+    a = run_compiled(sc, config=cfg, runs_dir=tmp_path / "inprocess")
+    b = run_compiled(sc, config=cfg, bus=f"socketcan:{IFACE}", runs_dir=tmp_path / "split")
+    c = run_scenario(sc, config=cfg, bus=f"socketcan:{IFACE}", runs_dir=tmp_path / "nodes", plant_impl="c",
+                     firmware_impl="c")
+    tb = b.metrics["timing"]
+    assert tb["engine"] == "compiled" and tb["firmware"] == "process" and b.metrics["bus"] == "socketcan"
+    assert a.steps == b.steps == 500 and not b.partial
+    assert a.files["signals"].read_bytes() == b.files["signals"].read_bytes() == c.files["signals"].read_bytes()
+    assert _log_lines(a) == _log_lines(b) == _log_lines(c)
+    assert b.metrics["e2e"] == a.metrics["e2e"] == c.metrics["e2e"]
+    fw = b.metrics["e2e"]["firmware"]
+    assert fw["mode"] == "ACTIVE" and fw["ticks"] == 500 and fw["crc_errors"] == 0 and fw["timeouts"] == 0
+    assert b.metrics["can_frames"] == 2 * 500 + 2 * 50
+
+
+def test_compiled_engine_over_vcan0_uncontrolled_still_puts_its_frames_on_the_bus(cfg, tmp_path):
+    """No firmware: the plant's frames go out on vcan0 (a listener sees them) and the run is the in-process one."""
+    import can
+
+    from hil.fastlock import run_compiled
+
+    sc = Scenario(controller="uncontrolled", road="bump", duration=0.2)
+    with can.Bus(interface="socketcan", channel=IFACE, fd=True) as listener:
+        b = run_compiled(sc, config=cfg, bus=f"socketcan:{IFACE}", runs_dir=tmp_path / "split")
+        seen = 0
+        while listener.recv(timeout=0.2) is not None:
+            seen += 1
+    a = run_compiled(sc, config=cfg, runs_dir=tmp_path / "inprocess")
+    assert seen == b.metrics["can_frames"] == 200 + 20
+    assert a.files["signals"].read_bytes() == b.files["signals"].read_bytes() and _log_lines(a) == _log_lines(b)
+
+
+def test_compiled_firmware_node_without_a_plant_times_out_with_one_line(tmp_path):
+    """``python -m hil.fastnode`` with nobody sending: exit 1, one error line, its status still written."""
+    import subprocess
+    import sys
+
+    status = tmp_path / "fw.json"
+    proc = subprocess.run([sys.executable, "-m", "hil.fastnode", "--gain", str(GAIN_I), "--bus", f"socketcan:{IFACE}",
+                           "--steps", "5", "--Ts", "0.001", "--preview-delay", "0.2304", "--umax", "1500",
+                           "--timeout", "0.3", "--status", str(status)], capture_output=True, text=True, timeout=120,
+                          stdin=subprocess.DEVNULL)
+    assert proc.returncode == 1, proc.stderr
+    assert proc.stderr.count("\n") == 1 and "fastnode: error: step 0:" in proc.stderr and "Traceback" not in proc.stderr
+    out = json.loads(status.read_text())
+    assert out["exit"] == 1 and out["status"]["ticks"] == 0
+
+
+def test_cli_hil_compiled_over_vcan0(tmp_path, capsys):
+    """``suspension hil --engine compiled --bus vcan0``: the split run from the command line."""
+    from suspension.cli import main
+
+    rc = main(["hil", "--gain", str(GAIN_I), "--road", "random", "--duration", "0.3", "--bus", IFACE,
+               "--engine", "compiled", "--runs-dir", str(tmp_path), "--no-plots"])
+    out = capsys.readouterr().out
+    assert rc == 0, out
+    m = json.loads(next(tmp_path.glob("*/metrics.json")).read_text())
+    assert m["timing"]["engine"] == "compiled" and m["timing"]["firmware"] == "process" and m["steps"] == 300

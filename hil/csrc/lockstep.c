@@ -28,17 +28,30 @@
  *
  * ls_run() runs up to a given step and returns early when the log buffer could not take another
  * step; errors are negative return codes with the details in ls_result_t.  No allocation after
- * ls_new(), nothing printed.  C99, libc only.
+ * ls_new(), nothing printed.  C99, libc and the Linux SocketCAN headers only.
+ *
+ * Split over SocketCAN (can_fd >= 0): step 4 is not a call but the bus.  The plant writes what the
+ * firmware's bus holds (PlantStatus, PlantSensors) to its raw CAN socket and blocks until the
+ * ActuatorCmd of the step arrives (CtrlStatus, sent before it, is taken on the way); ls_serve() is
+ * the other end, in the firmware's own process: it collects frames up to the PlantSensors of a
+ * step, calls suspension_fw_tick on them and writes the tick's frames, CtrlStatus first.  The two
+ * processes share nothing but the frames.  No fault injection there (hil.runner's rule too).
  */
 
-#define _POSIX_C_SOURCE 199309L
+#define _POSIX_C_SOURCE 200112L
 
+#include <errno.h>
+#include <fcntl.h>
 #include <math.h>
 #include <stdint.h>
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
 #include <time.h>
+#include <sys/socket.h>
+#include <sys/time.h>
+#include <unistd.h>
+#include <linux/can.h>
 
 #define LS_MAXSIG 16
 #define LS_MAXDATA 64
@@ -67,6 +80,7 @@
 #define LS_ERR_DECODE (-3)   /* an E2E-valid firmware frame with a raw value out of range (err_data) */
 #define LS_ERR_FRAME (-4)    /* the firmware sent a frame of another identifier, length or flags (err_data) */
 #define LS_ERR_ARGS (-5)     /* bad configuration */
+#define LS_ERR_BUS (-6)      /* SocketCAN: a read or write failed or timed out (err_rc = -errno) */
 
 /* kinds of a decoded field (can_bus.codec _K_*) */
 #define LS_F_FLOAT 0
@@ -143,6 +157,8 @@ typedef struct {
     int64_t log_cap, log_step_max;
     const char *lay_pre[LS_NLAYOUT];
     const char *lay_suf[LS_NLAYOUT];
+    /* split over SocketCAN: the plant's raw CAN socket, -1 for the in-process firmware */
+    int32_t can_fd, pad1;
 } ls_config_t;
 
 typedef struct {
@@ -381,14 +397,18 @@ void *ls_new(const ls_config_t *cfg)
         || cfg->pstatus.len < 2 || cfg->cmd.len < 2 || cfg->cstatus.len < 2) {
         return NULL;
     }
-    if (cfg->controlled && (cfg->fw == NULL || cfg->tick == NULL || cfg->reset == NULL || cfg->status == NULL
-                            || cfg->arrival == NULL)) {
+    if (cfg->controlled && (cfg->arrival == NULL
+                            || (cfg->can_fd < 0 && (cfg->fw == NULL || cfg->tick == NULL || cfg->reset == NULL
+                                                    || cfg->status == NULL)))) {
         return NULL;
     }
     if (cfg->faults && (cfg->sensor_fate == NULL || cfg->crc_byte == NULL || cfg->crc_mask == NULL
                         || cfg->status_sent == NULL || cfg->cmd_lost == NULL || cfg->restart == NULL
                         || cfg->babble_n == NULL || cfg->cmd_budget == NULL || cfg->cmd_fate == NULL
                         || cfg->oor_sig < 0 || cfg->oor_sig >= cfg->sensors.nsig)) {
+        return NULL;
+    }
+    if (cfg->can_fd >= 0 && cfg->faults) {
         return NULL;
     }
     if (cfg->log_on && (cfg->log_buf == NULL || cfg->log_cap < 2 * cfg->log_step_max)) {
@@ -436,6 +456,179 @@ void ls_log_taken(void *h)
     ls_t *s = (ls_t *)h;
     s->r.log_len = 0;
     s->r.first_pending = 0;
+}
+
+/* ------------------------------------------------------------------------------------ SocketCAN */
+#define LS_FLAG_EXTENDED 0x01u
+#define LS_FLAG_REMOTE 0x02u
+#define LS_FLAG_ERROR 0x04u
+#define LS_FLAG_FD 0x08u
+#define LS_FLAG_BRS 0x10u
+
+/* a raw CAN socket for the engine: blocking, reads time out after timeout_ms; 0 or -errno */
+int ls_can_prepare(int fd, int timeout_ms)
+{
+    struct timeval tv;
+    int fl = fcntl(fd, F_GETFL);
+    if (fl < 0 || fcntl(fd, F_SETFL, fl & ~O_NONBLOCK) < 0) {
+        return -errno;
+    }
+    tv.tv_sec = timeout_ms / 1000;
+    tv.tv_usec = (timeout_ms % 1000) * 1000;
+    if (setsockopt(fd, SOL_SOCKET, SO_RCVTIMEO, &tv, sizeof tv) < 0) {
+        return -errno;
+    }
+    return 0;
+}
+
+/* one frame onto the bus (CAN FD when its flags say so); 0 or -errno */
+static int can_write(int fd, const ls_frame_t *f)
+{
+    struct canfd_frame cf;
+    size_t n = (f->flags & LS_FLAG_FD) ? CANFD_MTU : CAN_MTU;
+    memset(&cf, 0, sizeof cf);
+    cf.can_id = (f->flags & LS_FLAG_EXTENDED) ? ((f->id & CAN_EFF_MASK) | CAN_EFF_FLAG) : (f->id & CAN_SFF_MASK);
+    cf.len = f->len;
+    if ((f->flags & LS_FLAG_FD) && (f->flags & LS_FLAG_BRS)) {
+        cf.flags = CANFD_BRS;
+    }
+    memcpy(cf.data, f->data, f->len);
+    for (;;) {
+        ssize_t w = write(fd, &cf, n);
+        if (w == (ssize_t)n) {
+            return 0;
+        }
+        if (w < 0 && errno == EINTR) {
+            continue;
+        }
+        return w < 0 ? -errno : -EIO;
+    }
+}
+
+/* the next frame from the bus; 0 or -errno (-EAGAIN / -EWOULDBLOCK: nothing within the timeout) */
+static int can_read(int fd, ls_frame_t *f)
+{
+    struct canfd_frame cf;
+    for (;;) {
+        ssize_t r = read(fd, &cf, sizeof cf);
+        if (r < 0 && errno == EINTR) {
+            continue;
+        }
+        if (r < 0) {
+            return -errno;
+        }
+        if (r != CAN_MTU && r != CANFD_MTU) {
+            return -EIO;
+        }
+        f->id = cf.can_id & ((cf.can_id & CAN_EFF_FLAG) ? CAN_EFF_MASK : CAN_SFF_MASK);
+        f->flags = (uint8_t)(((cf.can_id & CAN_EFF_FLAG) ? LS_FLAG_EXTENDED : 0u)
+                             | ((cf.can_id & CAN_RTR_FLAG) ? LS_FLAG_REMOTE : 0u)
+                             | ((cf.can_id & CAN_ERR_FLAG) ? LS_FLAG_ERROR : 0u)
+                             | (r == CANFD_MTU ? LS_FLAG_FD : 0u)
+                             | ((r == CANFD_MTU && (cf.flags & CANFD_BRS)) ? LS_FLAG_BRS : 0u));
+        f->len = cf.len > LS_MAXDATA ? LS_MAXDATA : cf.len;
+        memset(f->data, 0, LS_MAXDATA);
+        memcpy(f->data, cf.data, f->len);
+        return 0;
+    }
+}
+
+/* the firmware's end of the split: serve steps until r->served == k_end (see the file comment) */
+typedef struct {
+    int32_t fd, pad;
+    uint32_t sensors_id, sensors_flags;
+    void *fw;
+    ls_tick_fn tick;
+} ls_serve_t;
+
+typedef struct {
+    int64_t served, frames_in, frames_out, dropped, err_rc;
+} ls_serve_result_t;
+
+int ls_serve_sizes(int64_t *out)
+{
+    out[0] = (int64_t)sizeof(ls_serve_t);
+    out[1] = (int64_t)sizeof(ls_serve_result_t);
+    return 2;
+}
+
+/* returns r->served, or LS_ERR_BUS (err_rc = -errno: -EAGAIN when no frame came within the timeout) */
+int64_t ls_serve(const ls_serve_t *c, ls_serve_result_t *r, int64_t k_end)
+{
+    ls_frame_t rx[LS_MAXBABBLE + 2], tx[2];
+    if (c == NULL || r == NULL || c->fw == NULL || c->tick == NULL) {
+        return LS_ERR_ARGS;
+    }
+    while (r->served < k_end) {
+        uint32_t nrx = 0;
+        int rc, ntx, i;
+        for (;;) {   /* everything up to the PlantSensors frame, which the plant sends last in a step */
+            ls_frame_t *f = &rx[nrx];
+            rc = can_read(c->fd, f);
+            if (rc < 0) {
+                r->err_rc = rc;
+                return LS_ERR_BUS;
+            }
+            r->frames_in++;
+            if (f->id == c->sensors_id && (f->flags & LS_FLAG_EXTENDED) == (c->sensors_flags & LS_FLAG_EXTENDED)) {
+                nrx++;
+                break;
+            }
+            if (nrx < LS_MAXBABBLE + 1) {   /* the last slot is the sensor frame's */
+                nrx++;
+            } else {
+                r->dropped++;
+            }
+        }
+        ntx = c->tick(c->fw, rx, nrx, tx);
+        for (i = ntx - 1; i >= 0; i--) {   /* CtrlStatus first, ActuatorCmd last (the plant waits for it) */
+            rc = can_write(c->fd, &tx[i]);
+            if (rc < 0) {
+                r->err_rc = rc;
+                return LS_ERR_BUS;
+            }
+            r->frames_out++;
+        }
+        r->served++;
+    }
+    return r->served;
+}
+
+/* the plant's end: the firmware's bus gets rx[0 .. nrx); the tick's frames come back in tx */
+static int split_exchange(ls_t *s, const ls_frame_t *rx, uint32_t nrx, ls_frame_t *tx)
+{
+    const ls_config_t *c = &s->c;
+    uint32_t i;
+    int rc, have_status = 0;
+    for (i = 0; i < nrx; i++) {
+        rc = can_write(c->can_fd, &rx[i]);
+        if (rc < 0) {
+            s->r.err_rc = rc;
+            return LS_ERR_BUS;
+        }
+    }
+    if (!c->controlled) {
+        return 0;
+    }
+    for (;;) {
+        ls_frame_t f;
+        rc = can_read(c->can_fd, &f);
+        if (rc < 0) {
+            s->r.err_rc = rc;
+            return LS_ERR_BUS;
+        }
+        if (f.id == c->cmd.id && (f.flags & LS_FLAG_EXTENDED) == ((uint32_t)c->cmd.flags & LS_FLAG_EXTENDED)) {
+            tx[0] = f;
+            return have_status ? 2 : 1;
+        }
+        if (f.id == c->cstatus.id && !have_status
+            && (f.flags & LS_FLAG_EXTENDED) == ((uint32_t)c->cstatus.flags & LS_FLAG_EXTENDED)) {
+            tx[1] = f;
+            have_status = 1;
+            continue;
+        }
+        s->r.foreign++;   /* anything else on the bus (another node's frames) */
+    }
 }
 
 static double now_s(void)
@@ -631,6 +824,26 @@ int64_t ls_run(void *h, int64_t k_end)
         if (sensor_ok) {
             log_frame(s, LS_K_SENSORS, se, c->sensors.len, t);
         }
+        if (!c->controlled && c->can_fd >= 0) {   /* an uncontrolled run still puts its frames on the bus */
+            ls_frame_t f[2];
+            uint32_t m = 0;
+            if (status_ok) {
+                f[m].id = c->pstatus.id;
+                f[m].flags = (uint8_t)c->pstatus.flags;
+                f[m].len = (uint8_t)c->pstatus.len;
+                memcpy(f[m++].data, st, (size_t)c->pstatus.len);
+            }
+            f[m].id = c->sensors.id;
+            f[m].flags = (uint8_t)c->sensors.flags;
+            f[m].len = (uint8_t)c->sensors.len;
+            memcpy(f[m++].data, se, (size_t)c->sensors.len);
+            rc = split_exchange(s, f, m, NULL);
+            if (rc < 0) {
+                s->r.err_step = k;
+                s->r.k = k;
+                return rc;
+            }
+        }
         if (c->controlled) {
             int ntx, j, kept_cmd = 0, kept_status = 0;
             double budget = c->faults ? c->cmd_budget[k] : NAN;
@@ -660,17 +873,26 @@ int64_t ls_run(void *h, int64_t k_end)
                 f->len = (uint8_t)c->sensors.len;
                 memcpy(f->data, se, (size_t)c->sensors.len);
             }
-            /* 4. restart, tick */
-            a0 = now_s();
-            if (c->faults && c->restart[k]) {
-                if (s->r.restarts < c->restart_cap) {
-                    c->status(c->fw, c->restart_status + s->r.restarts * c->status_words);
+            /* 4. restart, tick (or, split, the firmware's process over the bus) */
+            if (c->can_fd >= 0) {
+                ntx = split_exchange(s, rx, nrx, tx);
+                if (ntx < 0) {
+                    s->r.err_step = k;
+                    s->r.k = k;
+                    return ntx;
                 }
-                c->reset(c->fw);
-                s->r.restarts++;
+            } else {
+                a0 = now_s();
+                if (c->faults && c->restart[k]) {
+                    if (s->r.restarts < c->restart_cap) {
+                        c->status(c->fw, c->restart_status + s->r.restarts * c->status_words);
+                    }
+                    c->reset(c->fw);
+                    s->r.restarts++;
+                }
+                ntx = c->tick(c->fw, rx, nrx, tx);
+                s->r.fw_s += now_s() - a0;
             }
-            ntx = c->tick(c->fw, rx, nrx, tx);
-            s->r.fw_s += now_s() - a0;
             if (ntx < 1 || ntx > 2 || !frame_ok(&tx[0], &c->cmd) || (ntx == 2 && !frame_ok(&tx[1], &c->cstatus))) {
                 const ls_frame_t *bad = (ntx >= 1 && !frame_ok(&tx[0], &c->cmd)) ? &tx[0] : &tx[ntx > 1 ? 1 : 0];
                 memcpy(s->r.err_data, bad->data, LS_MAXDATA);

@@ -46,7 +46,8 @@ def register(sub) -> None:
     p.add_argument("--engine", default="nodes", choices=["nodes", "compiled"],
                    help="nodes: the plant and firmware nodes exchanging python-can frames; compiled: the same "
                         "lockstep run with its step loop in C (hil/fastlock.py: the compiled plant and the C firmware, "
-                        "the same frames byte for byte, lockstep over the virtual bus only) (default: %(default)s)")
+                        "the same frames byte for byte, lockstep; over SocketCAN the C firmware runs in its own "
+                        "process, served by C: python -m hil.fastnode) (default: %(default)s)")
     p.add_argument("--faults", metavar="SPEC",
                    help="inject faults (lockstep, in-process firmware): comma-separated loss:<p>, crc:<p>, repeat:<p>, "
                         "burst:<t s>:<d s>, silence:<t s>:<d s>, oor:<t s>:<d s>, restart:<t s>, cmdloss:<p>, "

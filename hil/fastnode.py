@@ -1,0 +1,212 @@
+"""The compiled firmware node: the generated C firmware loop served over SocketCAN by C, in its own process.
+
+``python -m hil.firmware_node --impl c`` already runs the generated C loop, but its frames go
+through python-can and the Python codec at every step; inside user-mode Linux, where every system
+call and every clock read traps into the guest kernel, that costs about 2 ms a step.  This node is
+the same firmware (:class:`firmware_model.c_loop.CFirmwareLoop`, the design's generated
+``suspension_fw.c``) with the step loop in C (``ls_serve`` in ``hil/csrc/lockstep.c``): it reads
+raw frames from its SocketCAN socket up to the ``PlantSensors`` frame of a step, calls
+``suspension_fw_tick`` on them and writes the tick's frames (``CtrlStatus`` first, ``ActuatorCmd``
+last), two system calls a frame and no clock reads.  python-can opens the bus (its SocketCAN
+interface: CAN FD, no own messages) and hands over the socket.
+
+It is the firmware end of :func:`hil.fastlock.run_compiled` over ``socketcan:<if>``, whose plant
+end is the compiled engine writing and reading the same socket kind; the two processes exchange
+nothing but CAN frames.  The process protocol is :mod:`hil.firmware_node`'s (``READY`` on stdout,
+``--steps`` sensor frames, the final :class:`~firmware_model.loop.LoopStatus` as JSON in
+``--status``, exit 0 / 130 on SIGTERM / 1 on a bus timeout / 2 on bad input).
+
+Examples
+--------
+::
+
+    python -m hil.fastnode --gain build/pang2019_I/gain.json --bus socketcan:vcan0 --steps 3000 \\
+        --Ts 0.001 --preview-delay 0.2304 --umax 1500 --status /tmp/fw.json
+"""
+
+from __future__ import annotations
+
+import argparse
+import ctypes
+import logging
+import signal
+import sys
+import threading
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+from hil.firmware_node import READY_LINE, FirmwareProcess, load_firmware, status_dict
+from suspension.errors import BusError, BusTimeoutError, ConfigError, SuspensionError
+
+__all__ = ["CHUNK", "CompiledFirmwareProcess", "main", "serve_compiled", "socket_fd"]
+
+log = logging.getLogger(__name__)
+
+#: steps served per call into C (the stop flag is looked at between two calls)
+CHUNK = 1000
+
+_EAGAIN = {11, 35}   # EAGAIN / EWOULDBLOCK (Linux 11): a receive timeout
+
+
+class _Serve(ctypes.Structure):
+    _fields_ = [("fd", ctypes.c_int32), ("pad", ctypes.c_int32), ("sensors_id", ctypes.c_uint32),
+                ("sensors_flags", ctypes.c_uint32), ("fw", ctypes.c_void_p), ("tick", ctypes.c_void_p)]
+
+
+class _ServeResult(ctypes.Structure):
+    _fields_ = [(name, ctypes.c_int64) for name in ("served", "frames_in", "frames_out", "dropped", "err_rc")]
+
+
+def socket_fd(bus: Any, timeout_s: float) -> int:
+    """The raw CAN socket of a python-can SocketCAN bus, made blocking with a receive timeout for the C loop.
+
+    Raises
+    ------
+    ConfigError
+        the bus is not a SocketCAN bus (the virtual bus has no socket).
+    BusError
+        the socket could not be set up (the OS error).
+    """
+    from hil.fastlock import load_library
+
+    sock = getattr(bus, "socket", None)
+    if sock is None or not hasattr(sock, "fileno"):
+        raise ConfigError(f"bus {getattr(bus, 'channel_info', bus)!r}: not a SocketCAN bus (the compiled nodes "
+                          "exchange frames over a raw CAN socket)")
+    fd = int(sock.fileno())
+    ms = max(1, round(1000 * float(timeout_s)))
+    rc = load_library().ls_can_prepare(fd, ms)
+    if rc < 0:
+        import os
+
+        raise BusError(f"SocketCAN socket {fd}: cannot set the receive timeout: {os.strerror(-rc)}")
+    return fd
+
+
+def serve_compiled(fw: Any, bus: Any, steps: int, *, timeout_s: float = 2.0,
+                   should_stop: Callable[[], bool] = lambda: False) -> tuple[int, dict[str, int]]:
+    """Serve ``steps`` lockstep steps of the C firmware ``fw`` on SocketCAN ``bus``, the loop in C.
+
+    Parameters
+    ----------
+    fw : CFirmwareLoop
+    bus : can.interfaces.socketcan.SocketcanBus
+    steps : int
+    timeout_s : float
+        wait for the next frame before :class:`~suspension.errors.BusTimeoutError`.
+    should_stop : callable
+        looked at every :data:`CHUNK` steps.
+
+    Returns
+    -------
+    (int, dict)
+        the steps served and the node's frame counts (``frames_in``, ``frames_out``, ``dropped``:
+        frames beyond the receive buffer of one step, not given to the firmware).
+
+    Raises
+    ------
+    BusTimeoutError
+        no frame within ``timeout_s``.
+    BusError
+        a read or write on the socket failed.
+    """
+    import os
+
+    from hil.fastlock import LS_ERR_BUS, load_library
+
+    lib = load_library()
+    m = fw.codec.db.get_message_by_name("PlantSensors")
+    cfg = _Serve(fd=socket_fd(bus, timeout_s), sensors_id=m.frame_id, sensors_flags=int(bool(m.is_extended_frame)),
+                 fw=fw.state_address, tick=ctypes.cast(fw.lib.suspension_fw_tick, ctypes.c_void_p).value)
+    res = _ServeResult()
+    done = 0
+    while done < steps and not should_stop():
+        r = lib.ls_serve(ctypes.byref(cfg), ctypes.byref(res), min(steps, done + CHUNK))
+        done = int(res.served)
+        if r == LS_ERR_BUS:
+            err = -int(res.err_rc)
+            if err in _EAGAIN:
+                raise BusTimeoutError(f"step {done}: the firmware got no PlantSensors within {timeout_s:g} s")
+            raise BusError(f"step {done}: SocketCAN: {os.strerror(err)}")
+        if r < 0:   # pragma: no cover - the handle and function were checked above
+            raise SuspensionError(f"compiled firmware node: error {r}")
+    counts = {"frames_in": int(res.frames_in), "frames_out": int(res.frames_out), "dropped": int(res.dropped)}
+    return done, counts
+
+
+class CompiledFirmwareProcess(FirmwareProcess):
+    """:class:`~hil.firmware_node.FirmwareProcess` for this node (``python -m hil.fastnode``, lockstep, the C loop)."""
+
+    def __init__(self, gain: str | Path, bus: str, steps: int, Ts: float, preview_delay: float, umax: float,
+                 workdir: str | Path, lockstep_timeout_s: float = 2.0) -> None:
+        super().__init__(gain, bus, "lockstep", steps, Ts, preview_delay, umax, workdir, lockstep_timeout_s, "c")
+        self.argv = [sys.executable, "-m", "hil.fastnode", "--gain", str(Path(gain).resolve()), "--bus", bus,
+                     "--steps", str(int(steps)), "--Ts", repr(float(Ts)), "--preview-delay", repr(float(preview_delay)),
+                     "--umax", repr(float(umax)), "--timeout", repr(float(lockstep_timeout_s)),
+                     "--status", str(self.status_path)]
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="python -m hil.fastnode", description=__doc__.splitlines()[0])
+    p.add_argument("--gain", type=Path, required=True, help="gain.json of the controller")
+    p.add_argument("--Ts", type=float, required=True, help="sample period, s")
+    p.add_argument("--preview-delay", type=float, required=True, help="wheelbase preview delay exported, s")
+    p.add_argument("--umax", type=float, required=True, help="force limit, N")
+    p.add_argument("--bus", required=True, help="socketcan:<if>")
+    p.add_argument("--steps", type=int, required=True, help="sensor frames to serve")
+    p.add_argument("--timeout", type=float, default=2.0, help="wait for the next frame, s")
+    p.add_argument("--status", type=Path, required=True, help="where to write the final status (JSON)")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of the node process (exit 0 done, 130 stopped by a signal, 1 bus timeout, 2 bad input)."""
+    args = _parser().parse_args(argv)
+    logging.basicConfig(level=logging.WARNING, format="fastnode: %(levelname)s: %(message)s")
+    if args.steps < 0:
+        print(f"fastnode: error: --steps {args.steps}: expected >= 0", file=sys.stderr)
+        return 2
+    if not args.timeout > 0:
+        print(f"fastnode: error: --timeout {args.timeout}: expected > 0 s", file=sys.stderr)
+        return 2
+    stop = threading.Event()
+
+    def _on_signal(signum, frame):   # noqa: ARG001 - signal handler signature
+        stop.set()
+
+    signal.signal(signal.SIGTERM, _on_signal)
+    signal.signal(signal.SIGINT, _on_signal)
+    from can_bus.factory import open_bus
+    from hil.outputs import write_json
+
+    rc = 0
+    fw = None
+    out: dict[str, Any] = {}
+    try:
+        if not args.bus.startswith("socketcan:"):
+            raise ConfigError(f"--bus {args.bus!r}: expected socketcan:<if> (the node serves a raw CAN socket)")
+        fw = load_firmware(args.gain, args.Ts, args.preview_delay, args.umax, "c")
+        with open_bus(args.bus) as bus:
+            socket_fd(bus, args.timeout)
+            print(READY_LINE, flush=True)
+            served, out = serve_compiled(fw, bus, args.steps, timeout_s=args.timeout, should_stop=stop.is_set)
+        if stop.is_set():
+            rc = 130
+        log.info("served %d of %d steps", served, args.steps)
+    except BusTimeoutError as exc:
+        if stop.is_set():     # stopped while waiting for a plant that has stopped sending
+            rc = 130
+        else:
+            print(f"fastnode: error: {exc}", file=sys.stderr)
+            rc = 1
+    except SuspensionError as exc:
+        print(f"fastnode: error: {exc}", file=sys.stderr)
+        rc = 2
+    if fw is not None:
+        write_json(args.status, {"status": status_dict(fw), "exit": rc, "frames": out})
+    return rc
+
+
+if __name__ == "__main__":   # pragma: no cover - exercised through the engine's subprocess
+    sys.exit(main())
