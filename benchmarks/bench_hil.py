@@ -8,13 +8,16 @@ Rows:
   (seed 1), Controller I, the default sine delay, over a private python-can virtual bus, into a
   temporary runs folder; best and median of ``--repeat`` runs.  ``loop_us_per_step`` is the
   runner's own figure (``metrics.json`` timing: both nodes, every encode/decode/E2E check, the bus
-  and the CAN log, up to its close), with its plant/firmware node split; ``total_us_per_step`` is
-  the whole call (the set-up: road, design, buses, and the end: ``signals.csv``, metrics) per step.
+  and the CAN log, up to its close; the emulator and the in-process firmware are built before it),
+  with its plant/firmware node split; ``total_us_per_step`` is the whole call (the set-up: road,
+  design, plant, firmware, buses, and the end: ``signals.csv``, metrics) per step.
   The target is ``<= 50 us`` per step (20x real time at Ts = 1 ms).
 * ``components``: the same lockstep sequence driven here (the runner's frame order: status frames
   first, each node reading up to the frame it waits for), stage by stage, each stage timed with
-  ``time.perf_counter`` (~0.05 us per reading included): where the time goes.  Their sum is close
-  to the runner's loop; ``signals_csv_us_per_step`` is the CSV writer on as many rows.
+  ``time.perf_counter`` (~0.05 us per reading included): where the time goes, with the runner's
+  calls (the plant's ``sample_row``, the codec's ``encode_values`` for the sensor frame and
+  ``decode_values`` for the command).  Their sum is close to the runner's loop;
+  ``signals_csv_us_per_step`` is the CSV writer on as many rows.
 * ``variants``: the same run with each plant (``python``, ``c``: :class:`hil.cplant.CPlantEmulator`) and
   each firmware (``replica``, ``c``: the generated C loop through ctypes), interleaved run by run so
   that they share the machine's load, best of ``--repeat`` each, and each one's speed-up over
@@ -149,13 +152,13 @@ def bench_components(gain: Path, steps: int) -> dict:
         for k in range(steps):
             t = k * Ts
             c0 = clock()
-            s = plant.sample()
+            x, vel, f0, f1, tau, sat_f, sat_r = plant.sample_row()   # the runner's: the sample as plain values
             c1 = clock()
             msgs = []   # the runner's order: PlantStatus (every 10th step), then PlantSensors
             if k % 10 == 0:
-                msgs.append(pc.encode(PlantStatus(step=k, delay_us=min(65535, round(s.tau * 1e6)),
-                                                  sat_front=s.saturated[0], sat_rear=s.saturated[1])))
-            msgs.append(pc.encode(PlantSensors.from_states(s.x, s.road_vel_front, k)))
+                msgs.append(pc.encode(PlantStatus(step=k, delay_us=min(65535, round(tau * 1e6)),
+                                                  sat_front=sat_f, sat_rear=sat_r)))
+            msgs.append(pc.encode_values("PlantSensors", PlantSensors.values_from_states(x, vel, k)))
             c2 = clock()
             for m in msgs:
                 m.timestamp = t
@@ -187,8 +190,8 @@ def bench_components(gain: Path, steps: int) -> dict:
             u = (0.0, 0.0)
             for m in got:
                 if m.arbitration_id == 0x100:
-                    dec = pc.decode(m, monitor, now=t)
-                    u = (float(dec.value.uf), float(dec.value.ur))
+                    uf, ur, _mode = pc.decode_values(m, monitor, now=t)   # the runner's lean decode
+                    u = (float(uf), float(ur))
                 else:
                     pc.decode(m)
             c10 = clock()
@@ -196,9 +199,7 @@ def bench_components(gain: Path, steps: int) -> dict:
             c11 = clock()
             plant.advance()
             c12 = clock()
-            fa = s.force_applied
-            rows.append((t, *s.x.tolist(), s.road_vel_front, u[0], u[1], float(fa[0]), float(fa[1]), s.tau,
-                         int(s.saturated[0]), int(s.saturated[1]), 1))
+            rows.append((t, *x, vel, u[0], u[1], f0, f1, tau, int(sat_f), int(sat_r), 1))
             c13 = clock()
             for key, a, b in zip(STAGES, (c0, c1, c2, c3, c4, c5, c6, c7, c8, c9, c10, c11, c12),
                                  (c1, c2, c3, c4, c5, c6, c7, c8, c9, c10, c11, c12, c13)):

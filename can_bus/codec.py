@@ -28,7 +28,7 @@ import math
 import operator
 import struct
 import types
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, ClassVar, Generic, TypeVar
@@ -37,7 +37,17 @@ import can
 import cantools
 import numpy as np
 
-from can_bus.e2e import PROFILES, E2EMonitor, E2EProfile, E2EResult, E2ESender, E2EStatus, crc8, read_counter, read_crc
+from can_bus.e2e import (
+    PROFILES,
+    E2EMonitor,
+    E2EProfile,
+    E2EResult,
+    E2ESender,
+    E2EStatus,
+    crc8,
+    read_counter,
+    read_crc,
+)
 from suspension.errors import ArtifactError, BusError, SignalRangeError
 
 __all__ = [
@@ -146,11 +156,23 @@ class PlantSensors:
     @classmethod
     def from_states(cls, x: Sequence[float], road_vel_f: float, sample_step: int) -> PlantSensors:
         """Build from a state vector in model order, the front road velocity and the plant step."""
+        return cls(*cls.values_from_states(x, road_vel_f, sample_step))
+
+    @staticmethod
+    def values_from_states(x: Sequence[float], road_vel_f: float, sample_step: int) -> tuple[Any, ...]:
+        """The field values (in field order) of :meth:`from_states`, without the dataclass: what
+        :meth:`Codec.encode_values` takes for a sensor frame that is only encoded.
+
+        Raises
+        ------
+        ValueError
+            ``x`` does not have 8 entries.
+        """
         if len(x) != 8:
             raise ValueError(f"state vector of length {len(x)}: expected 8")
-        if isinstance(x, np.ndarray) and x.ndim == 1:
+        if type(x) is not list and isinstance(x, np.ndarray) and x.ndim == 1:
             x = x.tolist()   # Python scalars with the same values: float() of them is cheaper than of numpy's
-        return cls(*map(float, x), float(road_vel_f), int(sample_step))
+        return (*map(float, x), float(road_vel_f), int(sample_step))
 
 
 @dataclass(frozen=True)
@@ -473,9 +495,9 @@ class _MsgSpec:
     """Per-message precomputation: signals, raw ranges, field mapping and bit layout."""
 
     __slots__ = ("msg", "name", "frame_id", "length", "all", "data", "data_names", "n_data", "fields", "cls",
-                 "simple", "msg_kwargs", "msg_args", "names", "enc_plan", "enc_values", "raw_plan", "dec_plan",
-                 "check_plan", "unpack_plan", "unpack_struct", "unpack_order", "unpack_table", "unpack_bits_at",
-                 "pack_struct", "pack_order")
+                 "simple", "msg_kwargs", "msg_args", "names", "enc_plan", "enc_fast", "enc_values", "raw_plan",
+                 "dec_plan", "check_plan", "unpack_plan", "unpack_struct", "unpack_order", "unpack_table",
+                 "unpack_bits_at", "pack_struct", "pack_order", "pack_fields", "unpack_fields")
 
     def __init__(self, msg: Any) -> None:
         self.msg = msg
@@ -511,6 +533,9 @@ class _MsgSpec:
         names_ = [fname for fname, _s, _kind in self.fields]
         getter = operator.attrgetter(*names_) if names_ else None
         self.enc_values = getter if len(names_) > 1 else (lambda v: (getter(v),) if getter else ())
+        #: pack_values: (spec, scaled?, min, max, offset, scale, lo, hi) per field (the short paths of pack_value)
+        self.enc_fast = tuple((s, not s.identity, s.minimum, s.maximum, s.offset, s.scale, s.lo, s.hi)
+                              for _fname, s, _kind in self.fields)
         #: encode_raw: (signal, lo, hi, mask, start) of the data signals
         self.raw_plan = tuple((s.name, s.lo, s.hi, s.mask, s.start) for s in self.data)
         #: decode: (index in the signals, spec, kind, range check?, lo, hi, identity, divisor, offset, scale)
@@ -519,6 +544,8 @@ class _MsgSpec:
                                s.div, s.offset, s.scale) for _fname, s, kind in self.fields)
         self.check_plan = tuple(e for e in self.dec_plan if e[3])
         self._plan_unpack()
+        self.pack_fields = self._compile_pack() if self.simple else None
+        self.unpack_fields = self._compile_fields() if self.cls is not None else self._field_values_loop
 
     def _plan_unpack(self) -> None:
         """Struct layouts for the hot paths (payloads of plain little-endian integer signals).
@@ -589,6 +616,49 @@ class _MsgSpec:
             self.pack_struct = struct.Struct(fmt + "x" * (self.length - pos))
             self.pack_order = operator.itemgetter(*by_start)
 
+    def _compile_pack(self) -> Callable[[Sequence[Any]], bytes]:
+        """:meth:`pack_values` of a simple frame written out for its fields (no loop, no per-field tuple):
+        the same short paths, formulas, fall-backs to :meth:`_SigSpec.to_raw` and payload.
+
+        The constants are bound as default arguments (fast locals); an offset of exactly 0 is not
+        subtracted (``v - 0 == v`` for every finite float, -0.0 included).
+        """
+        n = len(self.enc_fast)
+        env: dict[str, Any] = {"_frame": self.name, "_round": round, "_float": float, "_int": int, "_bool": bool}
+        body = [f"    if len(values) != {n}:", "        return _slow(values)"]
+        if n:
+            body.append("    " + "".join(f"v{i}, " for i in range(n)) + "= values")
+        for i, (s, scaled, mn, mx, off, sc, lo, hi) in enumerate(self.enc_fast):
+            env.update({f"_s{i}": s.to_raw, f"_mn{i}": mn, f"_mx{i}": mx, f"_off{i}": off, f"_sc{i}": sc,
+                        f"_lo{i}": lo, f"_hi{i}": hi})
+            v = f"v{i}"
+            if scaled:
+                num = v if (type(off) in (int, float) and off == 0) else f"({v} - _off{i})"
+                body += [f"    if type({v}) is _float and _mn{i} <= {v} <= _mx{i}:",
+                         f"        r{i} = _round({num} / _sc{i})",
+                         f"        if not _lo{i} <= r{i} <= _hi{i}:",
+                         f"            r{i} = _s{i}(_frame, {v})",
+                         "    else:",
+                         f"        r{i} = _s{i}(_frame, {v})"]
+            else:
+                body += [f"    if (type({v}) is _int or type({v}) is _bool) and _mn{i} <= {v} <= _mx{i}:",
+                         f"        r{i} = _int({v})",
+                         "    else:",
+                         f"        r{i} = _s{i}(_frame, {v})"]
+        if self.pack_struct is not None:
+            order = self.pack_order(list(range(n)))
+            env["_pack"] = self.pack_struct.pack
+            body.append("    return _pack(" + ", ".join(f"r{j}" for j in order) + ")")
+        else:
+            terms = [f"((r{i} & {e[9]}) << {e[10]})" for i, e in enumerate(self.enc_plan)] or ["0"]
+            body.append(f"    return ({' | '.join(terms)}).to_bytes({self.length}, 'little')")
+        env["_slow"] = lambda values: self.pack_value(self.cls(*values))
+        args = "".join(f", {k}={k}" for k in env)
+        src = f"def pack_fields(values{args}):\n" + "\n".join(body) + "\n"
+        ns: dict[str, Any] = {}
+        exec(compile(src, f"<pack_fields {self.name}>", "exec"), env, ns)   # noqa: S102 - our own source
+        return ns["pack_fields"]
+
     def pack(self, full: Mapping[str, int]) -> bytes:
         """Raw integers of every signal -> payload (as ``msg.encode(scaling=False, padding=False, strict=False)``)."""
         if not self.simple:
@@ -600,31 +670,42 @@ class _MsgSpec:
 
     def pack_value(self, value: Any) -> bytes:
         """Physical frame -> payload with Crc and Counter 0 (the checks, messages and raw integers of
-        :meth:`raw_from_value`, then :meth:`pack`).
-
-        Plain floats of scaled signals and plain ints/bools of unscaled ones take a short path with the
-        same formula as :meth:`_SigSpec.to_raw`; anything else (numpy scalars, enums, out-of-range or
-        non-finite values) goes through :meth:`_SigSpec.to_raw` itself.
-        """
+        :meth:`raw_from_value`, then :meth:`pack`): :meth:`pack_values` of its field values."""
         if not self.simple:
             full: dict[str, int] = {"Crc": 0, "Counter": 0}
             full.update(self.raw_from_value(value))
             return self.pack(full)
-        frame = value.FRAME
+        return self.pack_values(self.enc_values(value))
+
+    def pack_values(self, values: Sequence[Any]) -> bytes:
+        """The field values of a frame (in :attr:`fields` order) -> payload with Crc and Counter 0:
+        :meth:`pack_value` of ``cls(*values)``, without the dataclass.
+
+        Plain floats of scaled signals and plain ints/bools of unscaled ones take a short path with the
+        same formula as :meth:`_SigSpec.to_raw`; anything else (numpy scalars, enums, out-of-range or
+        non-finite values) goes through :meth:`_SigSpec.to_raw` itself (same errors and messages).
+        """
+        if not self.simple:
+            return self.pack_value(self.cls(*values))
+        return self.pack_fields(values)
+
+    def _pack_values_loop(self, values: Sequence[Any]) -> bytes:
+        """:meth:`pack_values` of a simple frame as a loop over the fields (the reference of :meth:`_compile_pack`)."""
+        frame = self.name
         raws = []
         append = raws.append
-        for v, (s, fast_float, fast_int, mn, mx, off, sc, lo, hi, _mask, _start) in zip(self.enc_values(value),
-                                                                                     self.enc_plan):
+        for v, (s, scaled, mn, mx, off, sc, lo, hi) in zip(values, self.enc_fast):
             t = type(v)
-            if t is float and fast_float and mn <= v <= mx:
-                r = round((v - off) / sc)
-                if not lo <= r <= hi:  # pragma: no cover - a value in [minimum, maximum] rounds into range
-                    r = s.to_raw(frame, v)
-            elif fast_int and (t is int or t is bool) and mn <= v <= mx:
-                r = int(v)
-            else:
-                r = s.to_raw(frame, v)
-            append(r)
+            if scaled:
+                if t is float and mn <= v <= mx:
+                    r = round((v - off) / sc)
+                    if lo <= r <= hi:   # a value in [minimum, maximum] rounds into range
+                        append(r)
+                        continue
+            elif (t is int or t is bool) and mn <= v <= mx:
+                append(int(v))
+                continue
+            append(s.to_raw(frame, v))
         if self.pack_struct is not None:   # in-range raw integers fit their struct fields
             return self.pack_struct.pack(*self.pack_order(raws))
         n = 0
@@ -665,6 +746,46 @@ class _MsgSpec:
 
     def value_from_values(self, vals: Sequence[int]) -> Any:
         """:meth:`value_from_raw` of the raw integers ``vals`` in :attr:`names` order (same checks and result)."""
+        return self.cls(*self.field_values(vals))
+
+    def field_values(self, vals: Sequence[int]) -> list[Any]:
+        """The field values (in :attr:`fields` order) of :meth:`value_from_values`, without the dataclass."""
+        return self.unpack_fields(vals)
+
+    def _compile_fields(self) -> Callable[[Sequence[int]], list[Any]]:
+        """:meth:`field_values` written out for the frame's fields (no loop, no per-field tuple): the same
+        range checks, error, formulas and values as :meth:`_field_values_loop`."""
+        env: dict[str, Any] = {"_float": float, "_bool": bool, "_modes": _MODES, "_n_modes": len(_MODES),
+                               "_mode": CtrlMode, "_error": self._range_error}
+        body = []
+        for j, (i, s, kind, chk, lo, hi, ident, div, off, sc) in enumerate(self.dec_plan):
+            env.update({f"_s{j}": s, f"_lo{j}": lo, f"_hi{j}": hi, f"_div{j}": div, f"_off{j}": off, f"_sc{j}": sc})
+            body.append(f"    r{j} = vals[{int(i)}]")
+            if chk:
+                body += [f"    if not _lo{j} <= r{j} <= _hi{j}:", f"        raise _error(_s{j}, r{j})"]
+            if kind == _K_FLOAT:   # float(s.to_physical(r))
+                expr = (f"r{j}" if ident else f"r{j} / _div{j} + _off{j}" if div is not None
+                        else f"r{j} * _sc{j} + _off{j}")
+                body.append(f"    a{j} = _float({expr})")
+            elif kind == _K_INT:
+                body.append(f"    a{j} = r{j}")
+            elif kind == _K_MODE:
+                body.append(f"    a{j} = _modes[r{j}] if 0 <= r{j} < _n_modes else _mode(r{j})")
+            else:
+                body.append(f"    a{j} = _bool(r{j})")
+        body.append("    return [" + ", ".join(f"a{j}" for j in range(len(self.dec_plan))) + "]")
+        args = "".join(f", {k}={k}" for k in env)
+        src = f"def unpack_fields(vals{args}):\n" + "\n".join(body) + "\n"
+        ns: dict[str, Any] = {}
+        exec(compile(src, f"<unpack_fields {self.name}>", "exec"), env, ns)   # noqa: S102 - our own source
+        return ns["unpack_fields"]
+
+    def _range_error(self, s: _SigSpec, r: int) -> SignalRangeError:
+        return SignalRangeError(f"{self.name}.{s.name} = {_fmt(s.to_physical(r))}{s.unit} (raw {r}): outside "
+                                f"the signal range {s.rng}")
+
+    def _field_values_loop(self, vals: Sequence[int]) -> list[Any]:
+        """:meth:`field_values` as a loop over the fields (the reference of :meth:`_compile_fields`)."""
         args = []
         append = args.append
         for i, s, kind, chk, lo, hi, ident, div, off, sc in self.dec_plan:
@@ -680,7 +801,7 @@ class _MsgSpec:
                 append(_MODES[r] if 0 <= r < len(_MODES) else CtrlMode(r))
             else:
                 append(bool(r))
-        return self.cls(*args)
+        return args
 
     def value_from_raw(self, raw: Mapping[str, int]) -> Any:
         """Same checks, messages and result as :func:`from_raw`."""
@@ -883,6 +1004,22 @@ class Codec:
         # pack_value yields in-range ints for exactly the data signals: encode_raw's checks cannot fail
         return self._message(sp, sp.pack_value(value), counter)
 
+    def encode_values(self, name: str, values: Sequence[Any], counter: int | None = None) -> can.Message:
+        """:meth:`encode` of ``FRAME_TYPES[name](*values)`` without building the dataclass: the same
+        message, counter, checks and errors, for a frame that is only encoded (the plant's sensor frame
+        every step: ``encode_values("PlantSensors", PlantSensors.values_from_states(x, v, k))``).
+
+        Raises
+        ------
+        SignalRangeError
+            naming the signal, the value and the range (never clamped, never wrapped).
+        """
+        sp = self._specs.get(name)
+        if sp is None or sp.cls is None or not sp.simple or len(values) != len(sp.fields):
+            self.db.get_message_by_name(name)   # raises for an unknown frame
+            return self.encode(FRAME_TYPES[name](*values), counter)
+        return self._message(sp, sp.pack_values(values), counter)
+
     def _lookup(self, message: can.Message) -> Any:
         if message.is_error_frame or message.is_remote_frame:
             raise BusError(f"frame 0x{message.arbitration_id:X}: error/remote frame, not decodable")
@@ -954,6 +1091,26 @@ class Codec:
         value = sp.value_from_values(vals) if (res.valid and vals is not None) else None
         return Decoded(m.name, m.frame_id, t, res, raw, value)
 
+    def decode_values(self, message: can.Message, monitor: E2EMonitor | None = None,
+                      now: float | None = None) -> list[Any] | None:
+        """:meth:`decode` for a receiver that wants the physical values alone: ``decode(...).value`` as
+        the list of its fields' values (dataclass field order), None for a frame the E2E check refused
+        (or of the wrong length), without the :class:`Decoded`, :class:`RawFrame` and frame objects.
+
+        The same checks, monitor update, logging and errors as :meth:`decode`.
+        """
+        # _decode_parts, with the monitor's verdict instead of its E2EResult
+        m, sp, name, data, t = self._frame_parts(message, now)
+        if monitor is not None and monitor.profile is self.profiles[name]:
+            status = monitor.verdict(data, t)[0]
+        else:
+            status = self._check_e2e(m, data, t, monitor, name).status
+        vals = sp.unpack_values(data) if len(data) == sp.length else None
+        if not status.valid:
+            log.debug("%s: E2E %s", name, status.value)
+            return None
+        return None if vals is None else sp.unpack_fields(vals)
+
     def decode_ints(self, message: can.Message, monitor: E2EMonitor | None = None,
                     now: float | None = None) -> tuple[E2EResult, tuple[int, ...] | None]:
         """:meth:`decode` without the physical values: the E2E verdict and the raw integers.
@@ -973,14 +1130,18 @@ class Codec:
             sp.check_values(vals)
         return res, vals
 
-    def _decode_parts(self, message: can.Message, monitor: E2EMonitor | None,
-                      now: float | None) -> tuple[Any, _MsgSpec, float, E2EResult, tuple[int, ...] | None]:
+    def _frame_parts(self, message: can.Message, now: float | None) -> tuple[Any, _MsgSpec, str, bytes, float]:
+        """The DBC message, spec and name of a received frame, its payload and reception time (BusError
+        for an error/remote frame or an identifier not in the DBC)."""
         hit = None if (message.is_error_frame or message.is_remote_frame) else self._rx.get(message.arbitration_id)
         if hit is None or bool(message.is_extended_id) != hit[3]:
             self._lookup(message)   # raises the BusError
         m, sp, name, _ext = hit
-        data = bytes(message.data)
-        t = float(message.timestamp if now is None else now)
+        return m, sp, name, bytes(message.data), float(message.timestamp if now is None else now)
+
+    def _decode_parts(self, message: can.Message, monitor: E2EMonitor | None,
+                      now: float | None) -> tuple[Any, _MsgSpec, float, E2EResult, tuple[int, ...] | None]:
+        m, sp, name, data, t = self._frame_parts(message, now)
         if monitor is not None and monitor.profile is self.profiles[name]:
             res = monitor.check(data, t)                   # _check_e2e, the usual case
         else:

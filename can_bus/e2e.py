@@ -275,8 +275,13 @@ class E2EResult:
                  timed_out: bool = False) -> None:
         # written out (the generated signature): the generated __init__ of a frozen dataclass sets
         # every field through object.__setattr__, 3-4x slower, and every received frame makes one
-        self.__dict__.update(status=status, counter=counter, lost=lost, crc_received=crc_received,
-                             crc_expected=crc_expected, timed_out=timed_out)
+        d = self.__dict__   # item stores: cheaper than update() with keywords
+        d["status"] = status
+        d["counter"] = counter
+        d["lost"] = lost
+        d["crc_received"] = crc_received
+        d["crc_expected"] = crc_expected
+        d["timed_out"] = timed_out
 
     @property
     def valid(self) -> bool:
@@ -378,38 +383,46 @@ class E2EMonitor:
         now : float
             reception time in seconds (e.g. ``can.Message.timestamp``).
         """
-        self._counts["received"] += 1
+        return E2EResult(*self.verdict(payload, now))
+
+    def verdict(self, payload: bytes, now: float) -> tuple[E2EStatus, int, int, int, int, bool]:
+        """:meth:`check` without the result object (the same counters updated, the same logging):
+        ``(status, counter, lost, crc_received, crc_expected, timed_out)``, the fields of its
+        :class:`E2EResult`, for a receiver that only looks at the status."""
+        counts = self._counts
+        counts["received"] += 1
         p = self.profile
         if len(payload) != p.length:
-            self._counts["crc_errors"] += 1
-            return E2EResult(E2EStatus.WRONG_CRC, -1, 0, -1, -1, self.poll(now))
+            counts["crc_errors"] += 1
+            return E2EStatus.WRONG_CRC, -1, 0, -1, -1, self.poll(now)
         received = payload[CRC_BYTE]                      # read_crc
         counter = payload[COUNTER_BYTE] & 0x0F            # read_counter
         expected = _profile2_crc(bytes(payload[1:]), p.data_ids[counter])   # crc8(payload, p)
         if received != expected:
-            self._counts["crc_errors"] += 1
-            log.debug("%s: CRC 0x%02X, expected 0x%02X", self.profile.name, received, expected)
-            return E2EResult(E2EStatus.WRONG_CRC, counter, 0, received, expected, self.poll(now))
-        if self._last_counter is None:
+            counts["crc_errors"] += 1
+            log.debug("%s: CRC 0x%02X, expected 0x%02X", p.name, received, expected)
+            return E2EStatus.WRONG_CRC, counter, 0, received, expected, self.poll(now)
+        last = self._last_counter
+        if last is None:
             status, lost = _INITIAL, 0
         else:
-            delta = (counter - self._last_counter) % COUNTER_MODULO
+            delta = (counter - last) % COUNTER_MODULO
             if delta == 0:
-                self._counts["repeated_counters"] += 1
-                return E2EResult(E2EStatus.REPEATED, counter, 0, received, expected, self.poll(now))
+                counts["repeated_counters"] += 1
+                return E2EStatus.REPEATED, counter, 0, received, expected, self.poll(now)
             lost = delta - 1
             if delta == 1:
                 status = _OK
             else:
-                self._counts["counter_jumps"] += 1
-                self._counts["lost_frames"] += lost
+                counts["counter_jumps"] += 1
+                counts["lost_frames"] += lost
                 status = E2EStatus.OK_SOME_LOST if delta <= self.max_delta_counter else E2EStatus.WRONG_SEQUENCE
         timed_out = self.poll(now)
         self._last_counter = counter
         if status is _WRONG_SEQUENCE:
             # refused, but resynchronised on it: the next frame in sequence is OK again
-            return E2EResult(status, counter, lost, received, expected, timed_out)
-        self._counts["valid"] += 1
+            return status, counter, lost, received, expected, timed_out
+        counts["valid"] += 1
         self._last_valid_time = now
         self._timeout_counted = False
-        return E2EResult(status, counter, lost, received, expected, timed_out)
+        return status, counter, lost, received, expected, timed_out

@@ -85,14 +85,10 @@ class CStatus(ctypes.Structure):
 #: one CFrame as bytes: id, flags, len, 64 data bytes (zero-padded), 2 bytes of tail padding
 _PACK = struct.Struct("<IBB64s2x")
 _DATA_OFFSET = CFrame.data.offset
+_SIZE = _PACK.size
+_frame = CodecMessage.frame
 if _PACK.size != ctypes.sizeof(CFrame) or _DATA_OFFSET != 6:  # pragma: no cover - an exotic ABI
     raise ImportError(f"suspension_fw_frame_t layout: {ctypes.sizeof(CFrame)} bytes, data at {_DATA_OFFSET}")
-
-
-def _flags(msg: can.Message) -> int:
-    return ((FLAG_EXTENDED if msg.is_extended_id else 0) | (FLAG_REMOTE if msg.is_remote_frame else 0)
-            | (FLAG_ERROR if msg.is_error_frame else 0) | (FLAG_FD if msg.is_fd else 0)
-            | (FLAG_BRS if msg.bitrate_switch else 0))
 
 
 class CFirmwareLoop:
@@ -140,8 +136,14 @@ class CFirmwareLoop:
         lib.suspension_fw_e2e_crc.restype = ctypes.c_uint8
         lib.suspension_fw_e2e_crc.argtypes = [ctypes.c_char_p, ctypes.c_uint8, ctypes.c_uint8]
         self._tick_fn = lib.suspension_fw_tick
+        # the per-tick call: a function object of its own (``lib[name]`` makes a new one) without argtypes,
+        # called with prepared pointers (no per-call argument conversion; the count is a small int)
+        self._tick_raw = lib["suspension_fw_tick"]
+        self._tick_raw.restype = ctypes.c_uint8
+        self._p_state = ctypes.c_void_p(ctypes.addressof(self._state))
         self._tx = (CFrame * 2)()
         self._tx_addr = ctypes.addressof(self._tx)
+        self._p_tx = ctypes.c_void_p(self._tx_addr)
         self._rx_cap = 0
         self._rx: Any = None
         self._grow(16)
@@ -159,6 +161,7 @@ class CFirmwareLoop:
         cap = max(n, 2 * self._rx_cap)
         self._rx = (CFrame * cap)()
         self._rx_cap = cap
+        self._p_rx = ctypes.c_void_p(ctypes.addressof(self._rx))
 
     # -- state ---------------------------------------------------------------------------------
     def power_on(self) -> None:
@@ -217,22 +220,32 @@ class CFirmwareLoop:
             ``ActuatorCmd``, followed on every ``status_period_ticks``-th tick by ``CtrlStatus``,
             stamped ``now``.
         """
-        pack = _PACK.pack
-        buf = b"".join([pack(m.arbitration_id, _flags(m), min(len(m.data), 255), bytes(m.data[:MAX_DATA]))
-                        for m in frames])
-        n = len(buf) // _PACK.size
+        if type(frames) is not list:
+            frames = list(frames)
+        n = len(frames)
         if n > self._rx_cap:
             self._grow(n)
-        if n:
-            ctypes.memmove(self._rx, buf, len(buf))
-        k = self._tick_fn(self._ref, self._rx, n, self._tx_addr)
+        rx = self._rx
+        pack_into = _PACK.pack_into
+        pos = 0
+        for m in frames:   # straight into the receive array: no joined buffer, no memmove
+            data = m.data
+            if type(data) is not bytearray and type(data) is not bytes:
+                data = bytes(data)
+            flags = ((FLAG_EXTENDED if m.is_extended_id else 0) | (FLAG_REMOTE if m.is_remote_frame else 0)
+                     | (FLAG_ERROR if m.is_error_frame else 0) | (FLAG_FD if m.is_fd else 0)
+                     | (FLAG_BRS if m.bitrate_switch else 0))   # the SUSPENSION_FW_FLAG_* bits
+            # the 64s field takes the first MAX_DATA bytes, zero-padded; the length keeps up to 255
+            pack_into(rx, pos, m.arbitration_id, flags, min(len(data), 255), data)
+            pos += _SIZE
+        k = self._tick_raw(self._p_state, self._p_rx, n, self._p_tx)
         out = []
+        tx = self._tx
         for i in range(k):
-            f = self._tx[i]
-            flags = f.flags
-            data = ctypes.string_at(self._tx_addr + i * _PACK.size + _DATA_OFFSET, f.len)
-            m = CodecMessage.frame(data, int(f.id), bool(flags & FLAG_EXTENDED), bool(flags & FLAG_FD),
-                                   bool(flags & FLAG_BRS))
+            fid, flags, length, data = _PACK.unpack_from(tx, i * _SIZE)
+            data = data[:length] if length <= MAX_DATA else ctypes.string_at(self._tx_addr + i * _SIZE + _DATA_OFFSET,
+                                                                            length)
+            m = _frame(data, fid, bool(flags & FLAG_EXTENDED), bool(flags & FLAG_FD), bool(flags & FLAG_BRS))
             m.timestamp = now
             out.append(m)
         return out

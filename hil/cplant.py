@@ -284,6 +284,16 @@ class CPlantEmulator:
         return PlantSample(k, t, self._xv.copy(), self._io[_NX], self._fv.copy(), self.delay.tau(t),
                            (bool(rc & 1), bool(rc & 2)))
 
+    def sample_row(self) -> tuple[list[float], float, float, float, float, bool, bool]:
+        """:meth:`sample` as plain Python values, without the arrays and the sample object:
+        ``(x as a list, road_vel_front, force_applied[0], force_applied[1], tau, saturated[0], saturated[1])``."""
+        rc = self._sample_fn(self._h)
+        if rc < 0:
+            self._raise(rc)
+        io = self._io
+        return (io[0:_NX], io[_NX], io[_NX + 1], io[_NX + 2], self.delay.tau(self._k * self.Ts), bool(rc & 1),
+                bool(rc & 2))
+
     def command(self, j: int, u) -> float:
         """Register the command computed from sample ``j``; returns its arrival time."""
         a = self.delay.arrival(j * self.Ts, self._rng)

@@ -29,14 +29,13 @@ from __future__ import annotations
 import argparse
 import ctypes
 import logging
-import signal
 import sys
 import threading
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from hil.firmware_node import READY_LINE, FirmwareProcess, load_firmware, status_dict
+from hil.firmware_node import READY_LINE, FirmwareProcess, load_firmware, run_node
 from suspension.errors import BusError, BusTimeoutError, ConfigError, SuspensionError
 
 __all__ = ["CHUNK", "CompiledFirmwareProcess", "main", "serve_compiled", "socket_fd"]
@@ -170,42 +169,21 @@ def main(argv: list[str] | None = None) -> int:
     if not args.timeout > 0:
         print(f"fastnode: error: --timeout {args.timeout}: expected > 0 s", file=sys.stderr)
         return 2
-    stop = threading.Event()
 
-    def _on_signal(signum, frame):   # noqa: ARG001 - signal handler signature
-        stop.set()
+    def serve(stop: threading.Event, held: dict[str, Any]) -> int:
+        from can_bus.factory import open_bus
 
-    signal.signal(signal.SIGTERM, _on_signal)
-    signal.signal(signal.SIGINT, _on_signal)
-    from can_bus.factory import open_bus
-    from hil.outputs import write_json
-
-    rc = 0
-    fw = None
-    out: dict[str, Any] = {}
-    try:
         if not args.bus.startswith("socketcan:"):
             raise ConfigError(f"--bus {args.bus!r}: expected socketcan:<if> (the node serves a raw CAN socket)")
-        fw = load_firmware(args.gain, args.Ts, args.preview_delay, args.umax, "c")
+        fw = held["fw"] = load_firmware(args.gain, args.Ts, args.preview_delay, args.umax, "c")
         with open_bus(args.bus) as bus:
             socket_fd(bus, args.timeout)
             print(READY_LINE, flush=True)
-            served, out = serve_compiled(fw, bus, args.steps, timeout_s=args.timeout, should_stop=stop.is_set)
-        if stop.is_set():
-            rc = 130
-        log.info("served %d of %d steps", served, args.steps)
-    except BusTimeoutError as exc:
-        if stop.is_set():     # stopped while waiting for a plant that has stopped sending
-            rc = 130
-        else:
-            print(f"fastnode: error: {exc}", file=sys.stderr)
-            rc = 1
-    except SuspensionError as exc:
-        print(f"fastnode: error: {exc}", file=sys.stderr)
-        rc = 2
-    if fw is not None:
-        write_json(args.status, {"status": status_dict(fw), "exit": rc, "frames": out})
-    return rc
+            served, frames = serve_compiled(fw, bus, args.steps, timeout_s=args.timeout, should_stop=stop.is_set)
+        held["extra"] = {"frames": frames}
+        return served
+
+    return run_node("fastnode", args.status, serve)
 
 
 if __name__ == "__main__":   # pragma: no cover - exercised through the engine's subprocess

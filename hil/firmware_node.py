@@ -46,7 +46,7 @@ import can
 from suspension.errors import BusError, BusTimeoutError, SuspensionError
 
 __all__ = ["LockstepServer", "FirmwareProcess", "serve_lockstep", "serve_realtime", "status_dict", "load_firmware", "make_firmware", "main",
-           "FIRMWARE_IMPLS", "READY_LINE", "WATCHDOG_FACTOR"]
+           "run_node", "FIRMWARE_IMPLS", "READY_LINE", "WATCHDOG_FACTOR"]
 
 log = logging.getLogger(__name__)
 
@@ -362,13 +362,28 @@ def _parser() -> argparse.ArgumentParser:
     return p
 
 
-def main(argv: list[str] | None = None) -> int:
-    """Entry point of the node process (exit 0 done, 130 stopped by a signal, 1 bus timeout, 2 bad input)."""
-    args = _parser().parse_args(argv)
-    logging.basicConfig(level=logging.WARNING, format="firmware_node: %(levelname)s: %(message)s")
-    if args.steps < 0:
-        print(f"firmware_node: error: --steps {args.steps}: expected >= 0", file=sys.stderr)
-        return 2
+def run_node(prog: str, status: Path, serve: Callable[[threading.Event, dict[str, Any]], int]) -> int:
+    """The frame of a node process: stop on SIGTERM / SIGINT, errors to exit statuses, the status file.
+
+    Parameters
+    ----------
+    prog : str
+        the node's name in its error lines (``<prog>: error: ...``, one line on stderr).
+    status : path
+        where the final status goes (JSON: ``status``, the firmware's :func:`status_dict`; ``exit``;
+        and what ``serve`` put under ``held["extra"]``), written once the firmware was loaded.
+    serve : callable
+        ``serve(stop, held)``: loads the firmware into ``held["fw"]``, opens the bus, prints
+        :data:`READY_LINE`, serves until done or ``stop`` is set; returns the steps served.
+
+    Returns
+    -------
+    int
+        0 done, 130 stopped by a signal (also when the wait for a frame timed out after it),
+        1 bus timeout, 2 bad input or another project error.
+    """
+    from hil.outputs import write_json
+
     stop = threading.Event()
 
     def _on_signal(signum, frame):   # noqa: ARG001 - signal handler signature
@@ -376,30 +391,46 @@ def main(argv: list[str] | None = None) -> int:
 
     signal.signal(signal.SIGTERM, _on_signal)
     signal.signal(signal.SIGINT, _on_signal)
-    from can_bus.factory import open_bus
-    from hil.outputs import write_json
+    held: dict[str, Any] = {}
     rc = 0
-    fw = None
     try:
-        fw = load_firmware(args.gain, args.Ts, args.preview_delay, args.umax, args.impl)
+        served = serve(stop, held)
+        if stop.is_set():
+            rc = 130
+        log.info("served %d steps", served)
+    except BusTimeoutError as exc:
+        if stop.is_set():     # stopped while waiting for a plant that had stopped sending
+            rc = 130
+        else:
+            print(f"{prog}: error: {exc}", file=sys.stderr)
+            rc = 1
+    except SuspensionError as exc:
+        print(f"{prog}: error: {exc}", file=sys.stderr)
+        rc = 2
+    if held.get("fw") is not None:
+        write_json(status, {"status": status_dict(held["fw"]), "exit": rc, **held.get("extra", {})})
+    return rc
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of the node process (exit 0 done, 130 stopped by a signal, 1 bus timeout, 2 bad input)."""
+    args = _parser().parse_args(argv)
+    logging.basicConfig(level=logging.WARNING, format="firmware_node: %(levelname)s: %(message)s")
+    if args.steps < 0:
+        print(f"firmware_node: error: --steps {args.steps}: expected >= 0", file=sys.stderr)
+        return 2
+
+    def serve(stop: threading.Event, held: dict[str, Any]) -> int:
+        from can_bus.factory import open_bus
+
+        fw = held["fw"] = load_firmware(args.gain, args.Ts, args.preview_delay, args.umax, args.impl)
         with open_bus(args.bus) as bus:
             print(READY_LINE, flush=True)
             if args.mode == "lockstep":
-                served = serve_lockstep(fw, bus, args.steps, fw.Ts, timeout_s=args.timeout, should_stop=stop.is_set)
-            else:
-                served = serve_realtime(fw, bus, steps=args.steps, idle_s=args.idle, should_stop=stop.is_set)
-        if stop.is_set():
-            rc = 130
-        log.info("served %d of %d steps", served, args.steps)
-    except BusTimeoutError as exc:
-        print(f"firmware_node: error: {exc}", file=sys.stderr)
-        rc = 1
-    except SuspensionError as exc:
-        print(f"firmware_node: error: {exc}", file=sys.stderr)
-        rc = 2
-    if fw is not None:
-        write_json(args.status, {"status": status_dict(fw), "exit": rc})
-    return rc
+                return serve_lockstep(fw, bus, args.steps, fw.Ts, timeout_s=args.timeout, should_stop=stop.is_set)
+            return serve_realtime(fw, bus, steps=args.steps, idle_s=args.idle, should_stop=stop.is_set)
+
+    return run_node("firmware_node", args.status, serve)
 
 
 if __name__ == "__main__":   # pragma: no cover - exercised through the runner's subprocess

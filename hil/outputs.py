@@ -136,17 +136,19 @@ class CanLog:
         self.frames += 1
         started = self._started
         if started is not None and msg.is_fd and not (msg.is_error_frame or msg.is_remote_frame):
+            data = msg.data
             key = (msg.arbitration_id, msg.is_extended_id, tx, msg.bitrate_switch, msg.error_state_indicator,
-                   msg.dlc, len(msg.data))
+                   msg.dlc, len(data))
             layout = self._layout.get(key)
             if layout is None:
                 layout = self._layout[key] = self._fd_layout(msg)
             stamp = self._stamp
             if stamp[0] != t:   # the frames of one step share their time
                 rel = t - started if t >= started else t   # ASCWriter.log_event: relative to the first frame
-                stamp = self._stamp = (t, f"{rel: 9.6f} ")
-            self._lines.append(f"{stamp[1]}{layout[0]}{msg.data.hex(' ').upper()}{layout[1]}\n")
-            if len(self._lines) >= self._buffer_lines:
+                stamp = self._stamp = (t, "% 9.6f " % rel)   # = f"{rel: 9.6f} ", a little cheaper
+            lines = self._lines
+            lines.append(f"{stamp[1]}{layout[0]}{data.hex(' ').upper()}{layout[1]}\n")
+            if len(lines) >= self._buffer_lines:
                 self.flush()
             return
         self.flush()

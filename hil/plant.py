@@ -123,8 +123,14 @@ class PlantSample:
                  saturated: tuple[bool, bool]) -> None:
         # written out (the generated signature): a frozen dataclass's generated __init__ sets every
         # field through object.__setattr__, 3-4x slower, and one sample is made per step
-        self.__dict__.update(k=k, t=t, x=x, road_vel_front=road_vel_front, force_applied=force_applied, tau=tau,
-                             saturated=saturated)
+        d = self.__dict__   # item stores: cheaper still than update() with keywords
+        d["k"] = k
+        d["t"] = t
+        d["x"] = x
+        d["road_vel_front"] = road_vel_front
+        d["force_applied"] = force_applied
+        d["tau"] = tau
+        d["saturated"] = saturated
 
 
 @dataclass
@@ -196,6 +202,19 @@ class PlantEmulator:
         f1 = -umax if u1 < -umax else (umax if u1 > umax else float(u1))
         return PlantSample(self.k, t, self.x.copy(), self._vel(t), np.array((f0, f1)), self.delay.tau(t),
                            (bool(abs(u0) > umax), bool(abs(u1) > umax)))
+
+    def sample_row(self) -> tuple[list[float], float, float, float, float, bool, bool]:
+        """:meth:`sample` as plain Python values, without the arrays and the sample object:
+        ``(x as a list, road_vel_front, force_applied[0], force_applied[1], tau, saturated[0], saturated[1])``."""
+        t = self.k * self.Ts
+        if self._pending and self._pending[0][0] <= t + 1e-12:
+            self._apply_arrivals(t)
+        umax = self.umax
+        u0, u1 = self._u
+        f0 = -umax if u0 < -umax else (umax if u0 > umax else float(u0))   # as sample(), then float() of the
+        f1 = -umax if u1 < -umax else (umax if u1 > umax else float(u1))   # float64 array element
+        return (self.x.tolist(), self._vel(t), float(f0), float(f1), self.delay.tau(t), bool(abs(u0) > umax),
+                bool(abs(u1) > umax))
 
     def command(self, j: int, u) -> float:
         """Register the command computed from sample ``j``; returns its arrival time."""

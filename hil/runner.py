@@ -40,6 +40,7 @@ import math
 import os
 import re
 import shutil
+import struct
 import tempfile
 import time
 import uuid
@@ -297,6 +298,18 @@ class _PlantNode:
         self.last_mode = -1 if not controlled else int(CtrlMode.INIT)
         self.last_arrival: float | None = None   # arrival time of the last command registered
         self._deferred: collections.deque[tuple[float, list[can.Message]]] = collections.deque()
+        # the codec's lean paths (the same frames, values, counters and errors, without the frame
+        # dataclasses), unless the codec overrides encode()/decode() (then those are called)
+        cls = type(codec)
+        self._lean_encode = cls.encode is Codec.encode and cls.encode_values is Codec.encode_values
+        self._lean_decode = (cls.decode is Codec.decode and cls.decode_values is Codec.decode_values
+                             and cls.decode_ints is Codec.decode_ints)
+        #: the states of the last sample emitted, as a list
+        self.last_x: list[float] = []
+        #: with ``defer_command``, a valid ActuatorCmd is not registered by :meth:`receive` but left here as
+        #: ``(j, u)`` for the driver, who registers it with the step's integration (``plant.command_advance``)
+        self.defer_command = False
+        self.deferred: tuple[int, tuple[float, float]] | None = None
 
     def emit(self, k: int, t: float, defer_log: bool = False):
         """Send the frames of step ``k`` stamped ``t``: ``PlantStatus`` (every 10th step) first, then
@@ -305,13 +318,20 @@ class _PlantNode:
         keeps the order of steps).  With a fault injector, what is sent and logged is what it lets
         through (:attr:`sensor_sent` tells whether the sensor frame is among it)."""
         s = self.plant.sample()
+        codec = self.codec
         msgs = []
         if k % PLANT_STATUS_PERIOD == 0:
-            msgs.append(self.codec.encode(PlantStatus(step=k, delay_us=min(65535, round(s.tau * 1e6)),
-                                                      sat_front=s.saturated[0], sat_rear=s.saturated[1])))
-        msgs.append(self.codec.encode(PlantSensors.from_states(s.x, s.road_vel_front, k)))
-        for m in msgs:
-            m.timestamp = t
+            status = codec.encode(PlantStatus(step=k, delay_us=min(65535, round(s.tau * 1e6)),
+                                              sat_front=s.saturated[0], sat_rear=s.saturated[1]))
+            status.timestamp = t
+            msgs.append(status)
+        self.last_x = x = s.x.tolist()   # the states as Python floats, for the sensor frame and the signal row
+        if self._lean_encode:   # = encode(PlantSensors.from_states(...)), without the dataclass
+            sensors = codec.encode_values("PlantSensors", PlantSensors.values_from_states(x, s.road_vel_front, k))
+        else:
+            sensors = codec.encode(PlantSensors.from_states(x, s.road_vel_front, k))
+        sensors.timestamp = t
+        msgs.append(sensors)
         if self.injector is not None:
             msgs, self.sensor_sent = self.injector.apply(k, msgs)
             if self.babbler is not None:
@@ -327,6 +347,40 @@ class _PlantNode:
                 for m in msgs:
                     self.canlog.write(m, t, tx=True)
         return s
+
+    def emit_row(self, k: int, t: float) -> tuple[list[float], float, float, float, float, bool, bool]:
+        """:meth:`emit` without a fault injector and with the log written at once, from the plant's
+        ``sample_row()`` (the sample as plain values; see :meth:`hil.plant.PlantEmulator.sample_row`):
+        the same frames, sent and logged in the same order; returns the row."""
+        row = self.plant.sample_row()
+        x, vel, _f0, _f1, tau, sat_f, sat_r = row
+        self.last_x = x
+        codec = self.codec
+        bus = self.bus
+        canlog = self.canlog
+        lean = self._lean_encode
+        if k % PLANT_STATUS_PERIOD == 0:
+            delay_us = min(65535, round(tau * 1e6))
+            if lean:   # PlantStatus's fields: step, delay_us, sat_front, sat_rear
+                status = codec.encode_values("PlantStatus", (k, delay_us, sat_f, sat_r))
+            else:
+                status = codec.encode(PlantStatus(step=k, delay_us=delay_us, sat_front=sat_f, sat_rear=sat_r))
+            status.timestamp = t
+        else:
+            status = None
+        if lean:
+            sensors = codec.encode_values("PlantSensors", PlantSensors.values_from_states(x, vel, k))
+        else:
+            sensors = codec.encode(PlantSensors.from_states(x, vel, k))
+        sensors.timestamp = t
+        if status is not None:
+            bus.send(status)
+        bus.send(sensors)
+        if canlog is not None:
+            if status is not None:
+                canlog.write(status, t, tx=True)
+            canlog.write(sensors, t, tx=True)
+        return row
 
     def _babble(self, frames: list[can.Message]) -> None:
         """Send a babbling node's frames (fault injection) from its own bus endpoint; they reach the
@@ -359,16 +413,14 @@ class _PlantNode:
         """Wait for the ActuatorCmd of step ``k``, handling what comes before it (the firmware sends a
         tick's CtrlStatus first), and register it with the plant."""
         bus = self.bus
-        got = None
-        while got is None:
+        id_cmd = self.id_cmd
+        while True:
             msg = bus.recv(timeout=LOCKSTEP_TIMEOUT_S)
             if msg is None:
                 raise BusTimeoutError(f"step {k}: no ActuatorCmd from the firmware within {LOCKSTEP_TIMEOUT_S} s")
-            if msg.arbitration_id == self.id_cmd:
-                got = self._handle(msg, t)
-            else:
-                self._handle(msg, t)
-        return got
+            if msg.arbitration_id == id_cmd:
+                return self._command(msg, t)
+            self._handle(msg, t)
 
     def _handle(self, msg: can.Message, t: float, issue: float | None = None) -> tuple[float, float] | None:
         """Process one received frame at virtual time ``t``.  A valid ActuatorCmd is registered with the
@@ -379,22 +431,44 @@ class _PlantNode:
             if self.canlog is not None:
                 self.canlog.write(msg, t, tx=False)
             return None
+        if aid == self.id_cmd:
+            return self._command(msg, t, issue)
         if self.canlog is not None:
             self.canlog.write(msg, t, tx=False)
-        if aid == self.id_status:
-            dec = self.codec.decode(msg)
-            if dec.valid and dec.raw is not None:
-                self.ctrl_status = dec.raw.as_dict()
+        codec = self.codec
+        if self._lean_decode:   # = decode(msg).raw.as_dict() of a valid frame, without the objects
+            res, ints = codec.decode_ints(msg)
+            if res.valid and ints is not None:
+                self.ctrl_status = dict(zip(codec.signal_names("CtrlStatus"), ints))
             return None
-        dec = self.codec.decode(msg, self.monitor, now=t)
-        if dec.valid and dec.value is not None:
-            u = (float(dec.value.uf), float(dec.value.ur))
-            self.last_cmd, self.last_mode = u, int(dec.value.mode)
-            Ts = self.plant.Ts
-            self.last_arrival = self.plant.command(round(t / Ts) if issue is None else issue / Ts, u)
+        dec = codec.decode(msg)
+        if dec.valid and dec.raw is not None:
+            self.ctrl_status = dec.raw.as_dict()
+        return None
+
+    def _command(self, msg: can.Message, t: float, issue: float | None = None) -> tuple[float, float]:
+        """:meth:`_handle` of an ActuatorCmd: log it, check and decode it, register a valid one with the
+        plant; returns the setpoint now acting (the last valid one)."""
+        if self.canlog is not None:
+            self.canlog.write(msg, t, tx=False)
+        if self._lean_decode:
+            vals = self.codec.decode_values(msg, self.monitor, now=t)   # ActuatorCmd's fields: uf, ur, mode
         else:
+            dec = self.codec.decode(msg, self.monitor, now=t)
+            v = dec.value if dec.valid else None
+            vals = None if v is None else (v.uf, v.ur, v.mode)
+        if vals is None:
             self.bad_cmd += 1   # the actuator keeps its last setpoint
-        return self.last_cmd
+            return self.last_cmd
+        uf, ur, mode = vals
+        u = (float(uf), float(ur))
+        self.last_cmd, self.last_mode = u, int(mode)
+        plant = self.plant
+        if self.defer_command and issue is None:
+            self.deferred = (round(t / plant.Ts), u)
+        else:
+            self.last_arrival = plant.command(round(t / plant.Ts) if issue is None else issue / plant.Ts, u)
+        return u
 
 
     def poll(self, until: float, clock: Callable[[], float], start: float, *, until_command: bool = False,
@@ -617,17 +691,25 @@ def run_scenario(scenario: Scenario, *, config: Any = None, bus: str | None = "v
     rows = _Rows(n)
     state = _RunState()
     fw_status: dict[str, Any] | None = None
+    fw = None
+    try:
+        pcodec = injector.codec if injector is not None else codec_factory()
+        if scenario.controlled and firmware == "inprocess":
+            # set-up, as the plant's above, before the timed run: the C firmware is rendered and loaded from
+            # the build cache (tens of ms), the replica built
+            fw = make_firmware(design, firmware_impl, codec=codec_factory())
+    except Exception:
+        shutil.rmtree(run_dir, ignore_errors=True)   # leave no empty run folder behind
+        raise
     wall0 = time.perf_counter()
 
     try:
         with CanLog(files["can_log"]) as canlog, open_bus(spec, **bus_kw) as bus_p, \
                 tempfile.TemporaryDirectory(prefix="hil-node-") as node_dir:
-            pcodec = injector.codec if injector is not None else codec_factory()
             pnode = _PlantNode(plant, bus_p, pcodec, canlog, scenario.controlled, injector)
-            fw = proc = fw_bus = None
+            proc = fw_bus = None
             try:
-                if scenario.controlled and firmware == "inprocess":
-                    fw = make_firmware(design, firmware_impl, codec=codec_factory())
+                if fw is not None:
                     fw_bus = open_bus(spec, **bus_kw)
                 elif scenario.controlled:
                     from hil.firmware_node import FirmwareProcess
@@ -717,10 +799,18 @@ class _Rows:
     def __init__(self, n: int) -> None:
         self.buf = np.full((max(0, n), self.COLUMNS), np.nan)
         self.n = 0
+        self._cap = max(0, n)
+        # a row is written straight into the buffer's bytes: the same float64 values as ``buf[i] = row``
+        self._view = self.buf.reshape(-1).view(np.uint8)
+        self._pack_into = struct.Struct(f"={self.COLUMNS}d").pack_into
+        self._row_bytes = 8 * self.COLUMNS
 
     def append(self, row: tuple) -> None:
-        self.buf[self.n] = row
-        self.n += 1
+        n = self.n
+        if n >= self._cap:
+            raise IndexError(f"row {n} of a buffer of {self._cap} rows")
+        self._pack_into(self._view, n * self._row_bytes, *row)
+        self.n = n + 1
 
     def __len__(self) -> int:
         return self.n
@@ -748,6 +838,9 @@ def _lockstep(pnode: _PlantNode, fnode: _FirmwareNode | None, plant: PlantEmulat
     pc = time.perf_counter
     controlled = fnode is not None
     injector = pnode.injector
+    if controlled and injector is None:
+        _lockstep_plain(pnode, fnode, plant, n, Ts, rows, on_step, state)
+        return
     for k in range(n):
         t = k * Ts
         a = pc()
@@ -774,6 +867,50 @@ def _lockstep(pnode: _PlantNode, fnode: _FirmwareNode | None, plant: PlantEmulat
         _record(rows, t, s, u, pnode.last_mode)
         if on_step is not None:
             on_step(k, n)
+
+
+def _lockstep_plain(pnode: _PlantNode, fnode: _FirmwareNode, plant: PlantEmulator, n: int, Ts: float,
+                    rows: _Rows, on_step: Callable[[int, int], None] | None, state: _RunState) -> None:
+    """:func:`_lockstep` of a controlled run without fault injection: the same calls in the same order,
+    with the methods looked up once."""
+    pc = time.perf_counter
+    step, receive, advance, append = fnode.step, pnode.receive, plant.advance, rows.append
+    if hasattr(plant, "sample_row"):   # the sample as plain values (no arrays, no sample object)
+        emit = pnode.emit_row
+    else:
+        def emit(k: int, t: float) -> tuple:
+            s = pnode.emit(k, t)
+            fa = s.force_applied
+            return pnode.last_x, s.road_vel_front, float(fa[0]), float(fa[1]), s.tau, s.saturated[0], s.saturated[1]
+    # a plant that registers a command and integrates in one call (the compiled one) gets the step's command so
+    command_advance = getattr(plant, "command_advance", None)
+    pnode.defer_command = command_advance is not None
+    t_plant = t_fw = 0.0
+    try:
+        for k in range(n):
+            t = k * Ts
+            a = pc()
+            x, vel, f0, f1, tau, sat_f, sat_r = emit(k, t)
+            b = pc()
+            step(k, t)
+            c = pc()
+            u = receive(k, t)
+            cmd = pnode.deferred
+            if cmd is None:
+                advance()
+            else:   # = plant.command(j, u); plant.advance()
+                pnode.deferred = None
+                pnode.last_arrival = command_advance(*cmd)
+            d = pc()
+            t_plant += (b - a) + (d - c)
+            t_fw += c - b
+            append((t, *x, vel, u[0], u[1], f0, f1, tau, int(sat_f), int(sat_r), pnode.last_mode))   # _record
+            if on_step is not None:
+                on_step(k, n)
+    finally:   # also when interrupted: the partial run keeps its timing
+        pnode.defer_command = False
+        state.t_plant += t_plant
+        state.t_fw += t_fw
 
 
 def pipeline_depth(delay: DelaySchedule, Ts: float) -> int:

@@ -135,7 +135,8 @@ def test_cli_compiled_engine(tmp_path, capsys):
     for extra, needle in ((["--mode", "realtime"], "mode 'realtime' is not supported"),
                           (["--plant", "python"], "plant implementation 'python' is not supported"),
                           (["--firmware-impl", "replica"], "'replica'"),
-                          (["--bus", "vcan0"], "compiled engine")):
+                          (["--bus", "vcan0", "--faults", "loss:0.1"], "faults over 'socketcan:vcan0'"),
+                          (["--bus", "vcan0", "--firmware", "inprocess"], "firmware placement 'inprocess'")):
         rc = main(["hil", "--gain", str(GAIN), "--duration", "0.1", "--engine", "compiled",
                    "--runs-dir", str(tmp_path / "refused"), *extra])
         err = capsys.readouterr().err.strip().splitlines()

@@ -18,9 +18,29 @@ import numpy as np
 import pytest
 from cantools.autosar.end_to_end import compute_profile2_crc
 
-from can_bus.codec import (ActuatorCmd, Codec, CodecMessage, CtrlMode, CtrlStatus, Decoded, PlantSensors,
-                           PlantStatus, RawFrame, to_raw)
-from can_bus.e2e import CRC8_CHECK, CRC8_TABLE, PROFILES, E2ECounters, E2EResult, E2ESender, crc8, crc8h2f
+from can_bus.codec import (
+    ActuatorCmd,
+    Codec,
+    CodecMessage,
+    CtrlMode,
+    CtrlStatus,
+    Decoded,
+    PlantSensors,
+    PlantStatus,
+    RawFrame,
+    to_raw,
+)
+from can_bus.e2e import (
+    CRC8_CHECK,
+    CRC8_TABLE,
+    PROFILES,
+    E2ECounters,
+    E2EMonitor,
+    E2EResult,
+    E2ESender,
+    crc8,
+    crc8h2f,
+)
 from codegen.fixedpoint import design_from_artifact
 from firmware_model.loop import FirmwareLoop, TickReport
 from hil.outputs import CanLog
@@ -117,6 +137,99 @@ def test_out_of_range_values_still_raise_the_same_errors():
         codec.encode(PlantSensors(*([0.0] * 9), 1.5))
     with pytest.raises(SignalRangeError, match="ActuatorCmd.ForceF = 'x': expected a number"):
         codec.encode(ActuatorCmd("x", 0.0, CtrlMode.INIT))   # type: ignore[arg-type]
+
+
+def _frame_values(rng, k):
+    """Field values of each frame: in range, at the edges, of other types (numpy scalars, enums, bools)."""
+    x = rng.normal(0, 1, 8) * np.array([0.02, 0.02, 0.5, 0.5, 0.005, 0.005, 1.0, 1.0])
+    yield "PlantSensors", (*x.tolist(), float(rng.normal(0, 0.6)), k)
+    yield "PlantSensors", (*x, np.float32(0.25), np.int64(k))                                  # numpy scalars
+    yield "PlantSensors", (2.147483647, -2.147483648, 21.47483647, -21.47483648, -0.0, 0.0, 0, True, 1e-9,
+                           4294967295)
+    yield "ActuatorCmd", (float(rng.uniform(-3000, 3000)), float(rng.uniform(-3000, 3000)),
+                          CtrlMode(int(rng.integers(0, 3))))
+    yield "ActuatorCmd", (np.float64(12.34), 7, 1)
+    yield "CtrlStatus", (CtrlMode.ACTIVE, *(int(v) for v in rng.integers(0, 65536, 5)))
+    yield "PlantStatus", (int(rng.integers(0, 2**32)), int(rng.integers(0, 65536)), bool(k % 2), np.bool_(k % 3 == 0))
+
+
+def test_compiled_pack_equals_the_loop_and_the_reference():
+    """_MsgSpec.pack_fields (written out per frame) == the loop over the fields == to_raw + pack, and
+    encode_values(name, values) == encode(cls(*values)), message, counter and all."""
+    rng = np.random.default_rng(SEED + 11)
+    a, b = Codec(), Codec()
+    for k in range(200):
+        for name, values in _frame_values(rng, k):
+            sp = a._specs[name]
+            cls = sp.cls
+            ref = sp.pack({"Crc": 0, "Counter": 0, **to_raw(cls(*values), a.db)})
+            assert sp.pack_fields(values) == sp._pack_values_loop(values) == sp.pack_value(cls(*values)) == ref
+            got, want = a.encode_values(name, values), b.encode(cls(*values))
+            assert _fields_of(got) == _fields_of(want) and type(got) is type(want)
+            ints = sp.unpack_values(bytes(got.data))
+            assert sp.unpack_fields(ints) == sp._field_values_loop(ints) == list(dataclasses.astuple(
+                sp.value_from_raw(dict(zip(sp.names, ints)))))
+    vals = PlantSensors.values_from_states(np.arange(8) * 1e-3, 0.5, 3)
+    assert PlantSensors(*vals) == PlantSensors.from_states(np.arange(8) * 1e-3, 0.5, 3)
+    assert vals == PlantSensors.values_from_states(list(np.arange(8) * 1e-3), 0.5, 3)
+    with pytest.raises(ValueError, match="length 7"):
+        PlantSensors.values_from_states([0.0] * 7, 0.0, 0)
+
+
+@pytest.mark.parametrize("values, match", [
+    ((3.0, *([0.0] * 8), 0), r"PlantSensors.SuspDeflF = 3 m: outside the signal range"),
+    ((0.0, 0.0, math.nan, *([0.0] * 6), 0), "PlantSensors.BodyVelF = nan"),
+    ((0.0, 0.0, 0.0, math.inf, *([0.0] * 5), 0), "PlantSensors.BodyVelR = inf"),
+    ((*([0.0] * 9), 1.5), "PlantSensors.SampleStep = 1.5: expected an integer"),
+    ((*([0.0] * 9), -1), "PlantSensors.SampleStep = -1: outside the signal range"),
+    ((*([0.0] * 8), "x", 0), "PlantSensors.RoadVelF = 'x': expected a number"),
+])
+def test_encode_values_raises_what_encode_raises(values, match):
+    codec = Codec()
+    for enc in (lambda: codec.encode(PlantSensors(*values)), lambda: codec.encode_values("PlantSensors", values)):
+        with pytest.raises(SignalRangeError, match=match):
+            enc()
+    assert codec.sender("PlantSensors").next_counter == 0   # nothing was sent
+    with pytest.raises(KeyError):
+        codec.encode_values("NoSuchFrame", ())
+
+
+def test_decode_values_is_decode_value_and_verdict_is_check():
+    """Codec.decode_values == the fields of decode().value (None when refused), with the same monitor
+    counters; E2EMonitor.verdict == the fields of check()."""
+    tx, ra, rb = Codec(), Codec(), Codec()
+    ma = E2EMonitor(ra.profiles["ActuatorCmd"], timeout_s=0.005)
+    mb = E2EMonitor(rb.profiles["ActuatorCmd"], timeout_s=0.005)
+    rng = np.random.default_rng(SEED + 12)
+    for k in range(400):
+        m = tx.encode(ActuatorCmd(float(rng.uniform(-3000, 3000)), -1.5, CtrlMode(k % 3)),
+                      counter=int(rng.integers(0, 16)) if k % 7 == 0 else None)
+        if k % 11 == 0:
+            m.data[3] ^= 0x10                       # CRC error
+        if k % 13 == 0:
+            m.data = m.data[:5]                     # wrong length
+        t = k * 1e-3 + (0.01 if k % 17 == 0 else 0.0)   # late: a timeout
+        want = rb.decode(copy.deepcopy(m), mb, now=t)
+        got = ra.decode_values(copy.deepcopy(m), ma, now=t)
+        assert got == (None if want.value is None else [want.value.uf, want.value.ur, want.value.mode])
+        assert ma.counters == mb.counters
+    sender = E2ESender(PROFILES["PlantSensors"])
+    ma, mb = (E2EMonitor(PROFILES["PlantSensors"], timeout_s=0.002, max_delta_counter=2) for _ in range(2))
+    for k in range(300):
+        frame = bytearray(sender.protect(bytes(rng.integers(0, 256, 48, dtype=np.uint8)),
+                                         counter=int(rng.integers(0, 16)) if k % 5 == 0 else None))
+        if k % 9 == 0:
+            frame[7] ^= 1
+        res = mb.check(bytes(frame), k * 1e-3)
+        assert ma.verdict(bytes(frame), k * 1e-3) == (res.status, res.counter, res.lost, res.crc_received,
+                                                        res.crc_expected, res.timed_out)
+    assert ma.counters == mb.counters
+    bad = tx.encode_raw("ActuatorCmd", {"ForceF": 0, "ForceR": 0, "Mode": 0})
+    bad.data[1] |= 0x30   # Mode 3, CRC refreshed below: a valid frame with an undefined mode
+    bad.data[0] = crc8(bytes(bad.data), PROFILES["ActuatorCmd"])
+    for dec in (ra.decode, ra.decode_values):
+        with pytest.raises(SignalRangeError, match=r"ActuatorCmd.Mode = 3 \(raw 3\): outside the signal range"):
+            dec(copy.deepcopy(bad))
 
 
 def test_decode_ints_is_decode_without_physical_values():
@@ -261,6 +374,29 @@ def test_loop_calls_an_overridden_decode(cfg):
 
 
 # ---------------------------------------------------------------------------------------------- plant
+@pytest.mark.parametrize("impl", ["python", "c"])
+def test_sample_row_is_sample(cfg, impl):
+    """plant.sample_row() == the values of plant.sample() that the runner uses, step by step (saturating
+    commands included), for both emulators."""
+    v = cfg.vehicle
+    road = RandomRoad.generate("B", speed=v.speed, duration=1.0, seed=3)
+    if impl == "c":
+        from hil.cplant import CPlantEmulator as P
+    else:
+        P = PlantEmulator
+    a, b = (P(v, road, DelaySchedule(), 1e-3, 1500.0) for _ in range(2))
+    rng = np.random.default_rng(SEED + 13)
+    for k in range(300):
+        s, row = a.sample(), b.sample_row()
+        fa = s.force_applied
+        assert row == (s.x.tolist(), s.road_vel_front, float(fa[0]), float(fa[1]), s.tau, *s.saturated)
+        assert type(row[0]) is list and all(type(e) is float for e in (*row[0], *row[1:5]))
+        u = (float(rng.normal(0, 1200)), float(rng.normal(0, 1200)))
+        for p in (a, b):
+            p.command(k, u)
+            p.advance()
+
+
 class _NumpyIntervalPlant:
     """The integrator the plant had before: every interval between events through numpy's complex
     exponentials of all eight modes, sub-interval by sub-interval (the reference here)."""
@@ -384,3 +520,32 @@ def test_commands_keep_the_arrival_order_of_a_stable_sort(cfg):
         plant.command(0, [1.0, 2.0, 3.0])
     car = half_car(cfg.vehicle)
     assert plant.A.shape == car.A.shape
+
+
+# ---------------------------------------------------------------------------------------------- runner
+@pytest.mark.parametrize("plant_impl", ["python", "c"])
+def test_runner_lean_paths_equal_the_typed_calls(tmp_path, plant_impl):
+    """The plant node's lean encode/decode (no frame dataclasses) and the plain lockstep loop write the
+    same files as a run whose codec overrides encode() and decode() (which the node then calls)."""
+    from hil.runner import Scenario, run_scenario
+
+    calls = {"encode": 0, "decode": 0}
+
+    class Spy(Codec):
+        def encode(self, value, counter=None):
+            calls["encode"] += 1
+            return super().encode(value, counter)
+
+        def decode(self, message, monitor=None, now=None):
+            calls["decode"] += 1
+            return super().decode(message, monitor, now)
+
+    sc = Scenario(controller=DATA / "gain_pang2019_I.json", road="random", duration=0.3, label="I")
+    runs = [run_scenario(sc, runs_dir=tmp_path, name=f"r{i}", plant_impl=plant_impl, firmware_impl="c",
+                         codec_factory=f) for i, f in enumerate((Codec, Spy))]
+    assert calls["encode"] >= 300 and calls["decode"] >= 300
+    a, b = (r.run_dir for r in runs)
+    assert (a / "signals.csv").read_bytes() == (b / "signals.csv").read_bytes()
+    asc = [[ln for ln in (d / "can.asc").read_text().splitlines() if not ln.startswith("date")] for d in (a, b)]
+    assert asc[0] == asc[1] and len(asc[0]) > 600
+    assert runs[0].metrics["e2e"] == runs[1].metrics["e2e"]
