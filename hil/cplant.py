@@ -239,7 +239,7 @@ class CPlantEmulator:
             kind, par, vk = _ROAD_BUMP, np.array(bump_constants(road), dtype=float), np.zeros(1)
         self._io = io = (ctypes.c_double * _IO)()
         view = np.frombuffer(io, dtype=float)
-        self._xv, self._fv = view[:_NX], view[_NX + 1:_NX + 3]
+        self._xv = view[:_NX]
         h = lib.plant_core_new(nm, modal.ctypes.data, out.ctypes.data, z0.ctypes.data, scal.ctypes.data,
                                len(ref._smooth), win.ctypes.data if win.size else None, kind, par.ctypes.data,
                                vk.size, vk.ctypes.data, ctypes.addressof(io))
@@ -275,14 +275,9 @@ class CPlantEmulator:
         return self._xv.copy()
 
     def sample(self) -> PlantSample:
-        """The sensor sample at the current instant ``k Ts``."""
-        rc = self._sample_fn(self._h)
-        if rc < 0:
-            self._raise(rc)
-        k = self._k
-        t = k * self.Ts
-        return PlantSample(k, t, self._xv.copy(), self._io[_NX], self._fv.copy(), self.delay.tau(t),
-                           (bool(rc & 1), bool(rc & 2)))
+        """The sensor sample at the current instant ``k Ts`` (:meth:`sample_row` as a :class:`PlantSample`)."""
+        x, vel, f0, f1, tau, sat_f, sat_r = self.sample_row()
+        return PlantSample(self._k, self._k * self.Ts, np.array(x), vel, np.array((f0, f1)), tau, (sat_f, sat_r))
 
     def sample_row(self) -> tuple[list[float], float, float, float, float, bool, bool]:
         """:meth:`sample` as plain Python values, without the arrays and the sample object:

@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import argparse
 import ctypes
+import errno
 import logging
 import sys
 import threading
@@ -35,7 +36,13 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from hil.firmware_node import READY_LINE, FirmwareProcess, load_firmware, run_node
+from hil.firmware_node import (
+    READY_LINE,
+    FirmwareProcess,
+    load_firmware,
+    node_parser,
+    run_node,
+)
 from suspension.errors import BusError, BusTimeoutError, ConfigError, SuspensionError
 
 __all__ = ["CHUNK", "CompiledFirmwareProcess", "main", "serve_compiled", "socket_fd"]
@@ -45,7 +52,6 @@ log = logging.getLogger(__name__)
 #: steps served per call into C (the stop flag is looked at between two calls)
 CHUNK = 1000
 
-_EAGAIN = {11, 35}   # EAGAIN / EWOULDBLOCK (Linux 11): a receive timeout
 
 
 class _Serve(ctypes.Structure):
@@ -125,7 +131,7 @@ def serve_compiled(fw: Any, bus: Any, steps: int, *, timeout_s: float = 2.0,
         done = int(res.served)
         if r == LS_ERR_BUS:
             err = -int(res.err_rc)
-            if err in _EAGAIN:
+            if err in (errno.EAGAIN, errno.EWOULDBLOCK):   # the socket's receive timeout
                 raise BusTimeoutError(f"step {done}: the firmware got no PlantSensors within {timeout_s:g} s")
             raise BusError(f"step {done}: SocketCAN: {os.strerror(err)}")
         if r < 0:   # pragma: no cover - the handle and function were checked above
@@ -147,16 +153,8 @@ class CompiledFirmwareProcess(FirmwareProcess):
 
 
 def _parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="python -m hil.fastnode", description=__doc__.splitlines()[0])
-    p.add_argument("--gain", type=Path, required=True, help="gain.json of the controller")
-    p.add_argument("--Ts", type=float, required=True, help="sample period, s")
-    p.add_argument("--preview-delay", type=float, required=True, help="wheelbase preview delay exported, s")
-    p.add_argument("--umax", type=float, required=True, help="force limit, N")
-    p.add_argument("--bus", required=True, help="socketcan:<if>")
-    p.add_argument("--steps", type=int, required=True, help="sensor frames to serve")
-    p.add_argument("--timeout", type=float, default=2.0, help="wait for the next frame, s")
-    p.add_argument("--status", type=Path, required=True, help="where to write the final status (JSON)")
-    return p
+    return node_parser("python -m hil.fastnode", __doc__.splitlines()[0], "socketcan:<if>",
+                       "wait for the next frame, s")
 
 
 def main(argv: list[str] | None = None) -> int:

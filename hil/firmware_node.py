@@ -46,7 +46,7 @@ import can
 from suspension.errors import BusError, BusTimeoutError, SuspensionError
 
 __all__ = ["LockstepServer", "FirmwareProcess", "serve_lockstep", "serve_realtime", "status_dict", "load_firmware", "make_firmware", "main",
-           "run_node", "FIRMWARE_IMPLS", "READY_LINE", "WATCHDOG_FACTOR"]
+           "node_parser", "run_node", "FIRMWARE_IMPLS", "READY_LINE", "WATCHDOG_FACTOR"]
 
 log = logging.getLogger(__name__)
 
@@ -345,18 +345,25 @@ class FirmwareProcess:
 
 
 # ------------------------------------------------------------------------------------------- main
-def _parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="python -m hil.firmware_node", description=__doc__.splitlines()[0])
+def node_parser(prog: str, description: str, bus_help: str, timeout_help: str) -> argparse.ArgumentParser:
+    """The arguments every node process takes (:class:`FirmwareProcess`'s command line)."""
+    p = argparse.ArgumentParser(prog=prog, description=description)
     p.add_argument("--gain", type=Path, required=True, help="gain.json of the controller")
     p.add_argument("--Ts", type=float, required=True, help="sample period, s")
     p.add_argument("--preview-delay", type=float, required=True, help="wheelbase preview delay exported, s")
     p.add_argument("--umax", type=float, required=True, help="force limit, N")
-    p.add_argument("--bus", required=True, help="socketcan:<if> or virtual:<name>")
-    p.add_argument("--mode", choices=["lockstep", "realtime"], default="lockstep")
+    p.add_argument("--bus", required=True, help=bus_help)
     p.add_argument("--steps", type=int, required=True, help="sensor frames to serve")
-    p.add_argument("--timeout", type=float, default=2.0, help="lockstep: wait for a sensor frame, s")
-    p.add_argument("--idle", type=float, default=1.0, help="real time: stop after this long without frames, s")
+    p.add_argument("--timeout", type=float, default=2.0, help=timeout_help)
     p.add_argument("--status", type=Path, required=True, help="where to write the final status (JSON)")
+    return p
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = node_parser("python -m hil.firmware_node", __doc__.splitlines()[0], "socketcan:<if> or virtual:<name>",
+                    "lockstep: wait for a sensor frame, s")
+    p.add_argument("--mode", choices=["lockstep", "realtime"], default="lockstep")
+    p.add_argument("--idle", type=float, default=1.0, help="real time: stop after this long without frames, s")
     p.add_argument("--impl", choices=FIRMWARE_IMPLS, default="replica",
                    help="the firmware: the Python replica or the generated C loop (built beside --status)")
     return p

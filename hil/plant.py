@@ -192,16 +192,9 @@ class PlantEmulator:
         return self.k * self.Ts
 
     def sample(self) -> PlantSample:
-        """The sensor sample at the current instant ``k Ts``."""
-        t = self.k * self.Ts
-        if self._pending and self._pending[0][0] <= t + 1e-12:
-            self._apply_arrivals(t)
-        umax = self.umax
-        u0, u1 = self._u
-        f0 = -umax if u0 < -umax else (umax if u0 > umax else float(u0))   # np.clip, per element
-        f1 = -umax if u1 < -umax else (umax if u1 > umax else float(u1))
-        return PlantSample(self.k, t, self.x.copy(), self._vel(t), np.array((f0, f1)), self.delay.tau(t),
-                           (bool(abs(u0) > umax), bool(abs(u1) > umax)))
+        """The sensor sample at the current instant ``k Ts`` (:meth:`sample_row` as a :class:`PlantSample`)."""
+        x, vel, f0, f1, tau, sat_f, sat_r = self.sample_row()
+        return PlantSample(self.k, self.k * self.Ts, np.array(x), vel, np.array((f0, f1)), tau, (sat_f, sat_r))
 
     def sample_row(self) -> tuple[list[float], float, float, float, float, bool, bool]:
         """:meth:`sample` as plain Python values, without the arrays and the sample object:
@@ -211,8 +204,8 @@ class PlantEmulator:
             self._apply_arrivals(t)
         umax = self.umax
         u0, u1 = self._u
-        f0 = -umax if u0 < -umax else (umax if u0 > umax else float(u0))   # as sample(), then float() of the
-        f1 = -umax if u1 < -umax else (umax if u1 > umax else float(u1))   # float64 array element
+        f0 = -umax if u0 < -umax else (umax if u0 > umax else float(u0))   # np.clip, per element
+        f1 = -umax if u1 < -umax else (umax if u1 > umax else float(u1))
         return (self.x.tolist(), self._vel(t), float(f0), float(f1), self.delay.tau(t), bool(abs(u0) > umax),
                 bool(abs(u1) > umax))
 

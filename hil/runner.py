@@ -318,20 +318,8 @@ class _PlantNode:
         keeps the order of steps).  With a fault injector, what is sent and logged is what it lets
         through (:attr:`sensor_sent` tells whether the sensor frame is among it)."""
         s = self.plant.sample()
-        codec = self.codec
-        msgs = []
-        if k % PLANT_STATUS_PERIOD == 0:
-            status = codec.encode(PlantStatus(step=k, delay_us=min(65535, round(s.tau * 1e6)),
-                                              sat_front=s.saturated[0], sat_rear=s.saturated[1]))
-            status.timestamp = t
-            msgs.append(status)
         self.last_x = x = s.x.tolist()   # the states as Python floats, for the sensor frame and the signal row
-        if self._lean_encode:   # = encode(PlantSensors.from_states(...)), without the dataclass
-            sensors = codec.encode_values("PlantSensors", PlantSensors.values_from_states(x, s.road_vel_front, k))
-        else:
-            sensors = codec.encode(PlantSensors.from_states(x, s.road_vel_front, k))
-        sensors.timestamp = t
-        msgs.append(sensors)
+        msgs = self._frames(k, t, x, s.road_vel_front, s.tau, s.saturated[0], s.saturated[1])
         if self.injector is not None:
             msgs, self.sensor_sent = self.injector.apply(k, msgs)
             if self.babbler is not None:
@@ -355,10 +343,22 @@ class _PlantNode:
         row = self.plant.sample_row()
         x, vel, _f0, _f1, tau, sat_f, sat_r = row
         self.last_x = x
-        codec = self.codec
+        msgs = self._frames(k, t, x, vel, tau, sat_f, sat_r)
         bus = self.bus
+        for m in msgs:
+            bus.send(m)
         canlog = self.canlog
-        lean = self._lean_encode
+        if canlog is not None:
+            for m in msgs:
+                canlog.write(m, t, tx=True)
+        return row
+
+    def _frames(self, k: int, t: float, x: list[float], vel: float, tau: float, sat_f: bool,
+                sat_r: bool) -> list[can.Message]:
+        """The frames of step ``k`` stamped ``t``: ``PlantStatus`` (every 10th step), then ``PlantSensors``."""
+        codec = self.codec
+        lean = self._lean_encode   # = encode(<frame dataclass>(...)), without the dataclass
+        msgs = []
         if k % PLANT_STATUS_PERIOD == 0:
             delay_us = min(65535, round(tau * 1e6))
             if lean:   # PlantStatus's fields: step, delay_us, sat_front, sat_rear
@@ -366,21 +366,14 @@ class _PlantNode:
             else:
                 status = codec.encode(PlantStatus(step=k, delay_us=delay_us, sat_front=sat_f, sat_rear=sat_r))
             status.timestamp = t
-        else:
-            status = None
+            msgs.append(status)
         if lean:
             sensors = codec.encode_values("PlantSensors", PlantSensors.values_from_states(x, vel, k))
         else:
             sensors = codec.encode(PlantSensors.from_states(x, vel, k))
         sensors.timestamp = t
-        if status is not None:
-            bus.send(status)
-        bus.send(sensors)
-        if canlog is not None:
-            if status is not None:
-                canlog.write(status, t, tx=True)
-            canlog.write(sensors, t, tx=True)
-        return row
+        msgs.append(sensors)
+        return msgs
 
     def _babble(self, frames: list[can.Message]) -> None:
         """Send a babbling node's frames (fault injection) from its own bus endpoint; they reach the
