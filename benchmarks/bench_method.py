@@ -1,6 +1,7 @@
-"""Timing of the issue-7 designs (synthesis/robust.py) against the 5 s target.
+"""Timing of the designs beyond the paper (synthesis/robust.py; the shipped ride design end to end, HIL included:
+benchmarks/bench_ride.py).
 
-    python benchmarks/bench_method.py [--method rcc|hinf|comfort|ride] [--repeat N] [--solver NAME]
+    python benchmarks/bench_method.py [--method rcc|ride] [--repeat N] [--solver NAME]
     python benchmarks/bench_method.py --analysis build/pang2019_I-ride/gain.json   # certification step only
 
 Reports wall time (LMI assembly + cvxpy canonicalisation + solve + numpy re-check), gamma and the
@@ -33,10 +34,10 @@ RESULTS = ROOT / "benchmarks" / "results" / "method.json"
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--repeat", type=int, default=3)
-    ap.add_argument("--solver", default=None, help="default: CLARABEL (rcc), COPT else SUSPENSION_IPM (comfort)")
-    ap.add_argument("--method", default="rcc", choices=["rcc", "hinf", "comfort", "ride"])
+    ap.add_argument("--solver", default=None, help="default: CLARABEL")
+    ap.add_argument("--method", default="rcc", choices=["rcc", "ride"])
     ap.add_argument("--analysis", type=Path, default=None, metavar="GAIN_JSON",
-                    help="time only the fixed-K analysis SDP (synthesis/analysis.py) of a stored gain")
+                    help="time only the fixed-K channel LMI (synthesis/channel.py) of a stored gain")
     a = ap.parse_args()
     cfg = load_config()
     rows = []
@@ -63,30 +64,24 @@ def main() -> int:
 
 
 def _bench_analysis(cfg, a) -> int:
-    import numpy as np
-
-    from synthesis.analysis import certify_gain_lmi
+    """Time the certification step alone: the channel LMI (synthesis/channel.py) of a stored gain."""
     from synthesis.artifact import read_gain
-    from synthesis.robust import _analysis_solver
+    from synthesis.channel import certify_channel
 
     art = read_gain(a.analysis)
-    solver = _analysis_solver(a.solver)
     rows = []
     for k in range(a.repeat):
         t0 = time.perf_counter()
-        vertex = tuple((art.design_extra or {}).get("analysis_vertex") or ())
-        r = certify_gain_lmi(cfg.vehicle, cfg.design, np.asarray(art.K), solver=solver, common=True, vertex=vertex)
-        wall = time.perf_counter() - t0
-        rows.append(dict(run=k, wall_s=wall, solve_s=r.solve_time_s, gamma=r.gamma, status=r.status,
-                         verified=r.verified))
-        print(f"run {k}: {wall:.2f} s wall ({r.solve_time_s:.2f} s in {solver}), gamma = {r.gamma:.5f}, "
-              f"verified {r.verified}")
-    out = dict(what="fixed-K analysis LMI (certification step)", gain=str(a.analysis), method=art.method,
-               solver=solver, machine=platform.platform(), python=platform.python_version(), runs=rows,
-               best_wall_s=min(r["wall_s"] for r in rows), lmi_size=r.lmi_size, n_variables=r.n_variables)
+        r = certify_channel(cfg.vehicle, cfg.design, art.K, solver=a.solver or "CLARABEL")
+        rows.append(dict(run=k, wall_s=time.perf_counter() - t0, solve_s=r.solve_time_s, gamma=r.gamma,
+                         verified=r.verified, status=r.status))
+        print(f"run {k}: {rows[-1]['wall_s']:.2f} s wall, gamma = {r.gamma:.5f} ({r.status})")
+    out = dict(what="fixed-K channel LMI (certification step)", gain=str(a.analysis), method=art.method,
+               solver=a.solver or "CLARABEL", lmi_size=r.lmi_size, n_variables=r.n_variables, runs=rows,
+               machine=platform.platform())
     res = RESULTS.with_name(f"method-{art.method}-analysis.json")
     res.write_text(json.dumps(out, indent=2) + "\n")
-    print(f"best {out['best_wall_s']:.2f} s -> {res.relative_to(ROOT)}")
+    print(f"wrote {res}")
     return 0
 
 

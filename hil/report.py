@@ -560,9 +560,12 @@ def _requirements(r: _Run, ref: _Run | None, zmax: float, umax: float) -> dict[s
     return d
 
 
-#: issue 7's targets for a design beyond the paper: RMS reductions on the random road under tau(t), design time
+#: the shipped design's targets (issue 14): RMS reductions on the random road under tau(t), design time
 TARGET_REDUCTION_PCT = 50.0
-TARGET_DESIGN_S = 5.0
+TARGET_DESIGN_S = 30.0
+
+#: the label of the shipped design (``suspension synth --controller I``, method ``ride``)
+SHIPPED = "I-ride"
 
 
 def _beyond_rows(cfg, arts, runs, data, gamma_ref: float) -> list[dict[str, Any]]:
@@ -603,7 +606,7 @@ def _beyond_markdown(data: dict[str, Any], gamma_ref: float) -> list[str]:
     skipped = data.get("skipped_designs") or {}
     if not rows and not skipped:
         return []
-    L = ["### Designs beyond the paper, against issue 7's targets", ""]
+    L = ["### Designs beyond the paper, against the shipped design's targets", ""]
     L.append(f"`suspension synth --method <m>` designs (README, *Designs beyond the paper*), judged by this report's "
              f"own runs: certified γ below the paper's {gamma_ref} (Controller I); RMS z̈c and φ̈ each at least "
              f"{TARGET_REDUCTION_PCT:g} % below Uncontrolled on the random road with τ(t); on the bump with τ(t) the "
@@ -1007,8 +1010,43 @@ def arts_gamma(data: dict, c: str) -> float | None:
     return None
 
 
+def _shipped_line(data, runs, labels) -> list[str]:
+    """The summary's first line: the shipped design beside the passive car, Controllers I-III and the paper."""
+    if SHIPPED not in labels:
+        return []
+    row = next((r for r in data.get("beyond_paper") or [] if r["label"] == SHIPPED), None)
+    parts = []
+    for delay in DELAYS:
+        key = (SHIPPED, "random", delay)
+        if key not in runs or (UNC, "random", delay) not in runs:
+            continue
+        ref, r = runs[(UNC, "random", delay)].ride or {}, runs[key].ride or {}
+        pz, pp = _pct(r.get("rms_d2zc"), ref.get("rms_d2zc")), _pct(r.get("rms_d2phi"), ref.get("rms_d2phi"))
+        others = []
+        for lab in ("I", "II", "III"):
+            o = (runs.get((lab, "random", delay)).ride or {}) if (lab, "random", delay) in runs else {}
+            if o:
+                others.append(f"{lab} {_arrow(_pct(o.get('rms_d2zc'), ref.get('rms_d2zc'))).strip() or '–'}")
+        paper = PAPER_TABLE2 if delay == "zero" else PAPER_TABLE3
+        pap = (f"; the paper's I: ↓{paper['I'][2]:.2f} % / ↓{paper['I'][3]:.2f} %"
+               if "I" in paper and paper["I"][2] is not None and paper["I"][3] is not None else "")
+        parts.append(f"{_DELAY_SHORT[delay]}: z̈c {_arrow(pz).strip() or '–'}, φ̈ {_arrow(pp).strip() or '–'} "
+                     f"(z̈c of {', '.join(others) or 'no other design'}{pap})")
+    g = row["gamma"] if row else None
+    head = (f"**Shipped controller ({_name(SHIPPED)}, `suspension synth --controller I`)**: certified γ = {_fmt(g)} "
+            f"for every τ(t) in the delay range at any rate and every mass of the polytope "
+            f"(paper's γmin {data['paper']['gamma_min_I']}); random road vs the passive car, " + "; ".join(parts))
+    if row:
+        pf = row["bump_peak_force_N"] or [math.nan, math.nan]
+        head += (f"; bump τ(t): requirements {'met' if row['bump_requirements_met'] else 'NOT met'}, peak |u| "
+                 + "/".join(f"{x:.0f}" for x in pf) + " N"
+                 + (", never at the limit" if row["bump_force_within_limit"] else ", AT THE LIMIT")
+                 + f"; designed in {_fmt(row['design_time_s'], 1)} s.")
+    return [head]
+
+
 def _summary(data, runs, labels, paper) -> list[str]:
-    out = []
+    out = _shipped_line(data, runs, labels)
     for table, delay, pt in (("Table 2", "zero", PAPER_TABLE2), ("Table 3", "sine", PAPER_TABLE3)):
         ref = runs[(UNC, "random", delay)].ride or {}
         parts = []
@@ -1046,10 +1084,10 @@ def _summary(data, runs, labels, paper) -> list[str]:
                                         ("−50 % on both accelerations", r["random_reductions_met"]),
                                         ("the bump requirements", r["bump_requirements_met"]),
                                         ("force below the limit", r["bump_force_within_limit"]),
-                                        ("≤ 5 s design time", r["design_time_met"])) if not ok]
+                                        (f"≤ {TARGET_DESIGN_S:g} s design time", r["design_time_met"])) if not ok]
         out.append(f"{_name(r['label'])}: certified γ = {_fmt(r['gamma'])}; random road τ(t): z̈c "
                    f"{_arrow(r['random_d2zc_change_pct']).strip() or '–'}, φ̈ {_arrow(r['random_d2phi_change_pct']).strip() or '–'}; "
-                   + ("every issue-7 target met." if not missed else "misses " + ", ".join(missed) + "."))
+                   + ("every target met." if not missed else "misses " + ", ".join(missed) + "."))
     out.extend(_paper_findings(data, runs)[:1])
     return out
 

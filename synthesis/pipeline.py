@@ -11,7 +11,7 @@ from synthesis.artifact import GainArtifact, artifact_name, gain_path, package_v
 from synthesis.certificate import CertificateResult, certify
 from synthesis.design import CONTROLLERS, design
 
-__all__ = ["gain_path", "synthesize", "certificate_summary", "certify_artifact"]
+__all__ = ["gain_path", "synthesize", "certificate_summary", "certify_artifact", "DEFAULT_METHOD", "DEFAULT_SOLVER"]
 
 log = logging.getLogger(__name__)
 
@@ -32,61 +32,65 @@ def certify_artifact(cfg, art: GainArtifact) -> CertificateResult:
                    preview=art.preview, delay_free=(art.controller == "III"))
 
 
-#: the methods whose guarantee is the fixed-K analysis LMI (synthesis/analysis.py), solved by its solver
-ANALYSIS_METHODS = ("comfort", "hinf", "ride")
-
-
 def _extra(d, method: str) -> dict:
+    """``design_extra`` of the artifact: the method's record and ``covers``, what is proven by an LMI and what is
+    only checked, for every method."""
+    from synthesis.ride import ride_covers
+
+    cert = "frequency sweep, exact e^{-j w tau}, constant delays x masses (necessary condition only)"
     if method == "paper":
-        return {}
+        return {"covers": {
+            "gamma": "LMI (Theorem 2, synthesis/lmi.py): every time-varying tau(t) in [tau_min, tau_max] (no rate "
+                     "bound), every mass of the polytope (Controller III: tau = 0 only)",
+            "constraint_rows": "LMI: |deflection|/zmax, tyre-load ratio, |u_i|/umax <= 1 for ||w||_2 <= "
+                               "design.w_l2_bound (generalised H2, row by row)",
+            "comfort": "not designed for: measured in HIL",
+            "certificate": cert,
+        }}
     out = dict(d.extra)
-    if method in ANALYSIS_METHODS:
-        lyap = (" with a vertex-dependent P (the mass is uncertain but constant)" if method == "ride" else "")
-        out["covers"] = {
-            "gamma": "LMI (synthesis/analysis.py, K fixed, Wirtinger + reciprocally convex" + lyap + "): every "
-                     "time-varying tau(t) in [tau_min, tau_max] (no rate bound), every mass of the polytope",
-            "constraint_rows": "not an LMI: bump peaks (|u_i| <= bump_margin*umax, deflection, tyre load) checked "
-                               "by FFT with exact delays at constant tau in {tau_min, tau_max} x 3 masses",
-            "comfort": "stationary RMS on ISO 8608 class B at the spec speed, exact delays, constant-delay x mass "
-                       "grid (synthesis/tune.py); a prediction, measured in HIL",
-            "certificate": "frequency sweep, exact e^{-j w tau}, constant delays x masses (necessary condition only)",
-        }
+    if method == "ride":
+        out["covers"] = ride_covers()
         return out
     out["covers"] = {
         "gamma": "LMI: every time-varying tau(t) in [tau_min, tau_max] (no rate bound), every mass of the polytope",
         "constraint_rows": "LMI: |deflection|/zmax, tyre-load ratio <= 1 for ||w||_2 <= design.w_l2_bound; "
                            "|u_i| <= umax for ||w||_2 <= u_w_l2_bound",
-        "certificate": "frequency sweep, exact e^{-j w tau}, constant delays x masses (necessary condition only)",
+        "comfort": "not designed for: measured in HIL",
+        "certificate": cert,
         "h2_bound": "guaranteed-cost bound of the H2 functional (see synthesis/wirtinger.py caveat); "
                     "constant delays checked by synthesis.comfort.h2_norm",
     }
     return out
 
 
+#: the default design method of each controller: the shipped ``ride`` for the preview controller I, the
+#: paper's Theorem 2 for II and III (``ride`` designs Controller I only)
+DEFAULT_METHOD = {"I": "ride", "II": "paper", "III": "paper"}
+
+#: the default solver of each method (all open source)
+DEFAULT_SOLVER = {"paper": "SUSPENSION_IPM", "rcc": "CLARABEL", "ride": "CLARABEL"}
+
+
 def synthesize(cfg, controller: str, build_dir: Path = Path("build"), *, force: bool = False,
                solver: str | None = None, form: str = "reduced", verbose: bool = False,
-               method: str = "paper") -> tuple[GainArtifact, Path, bool]:
+               method: str | None = None) -> tuple[GainArtifact, Path, bool]:
     """Design, certify and write the gain; returns ``(artifact, path, reused)``.
 
-    ``method``: ``"paper"`` (Theorem 2 / the BRL, default solver SUSPENSION_IPM), ``"rcc"`` (default
-    solver CLARABEL) or one of :data:`ANALYSIS_METHODS` (:mod:`synthesis.robust`, the analysis LMI's
-    solver), written to
-    ``build/<name>_<controller>-<method>/``.  An existing ``gain.json`` with the same spec hash,
+    ``method``: ``"paper"`` (Theorem 2 / the BRL, default solver SUSPENSION_IPM, written to
+    ``build/<name>_<controller>/``), ``"rcc"`` or ``"ride"`` (default solver CLARABEL, written to
+    ``build/<name>_<controller>-<method>/``); default :data:`DEFAULT_METHOD` of the controller.  An existing ``gain.json`` with the same spec hash,
     DBC fingerprint, controller, method, solver and formulation is reused unless ``force``; an unreadable,
     edited or old-format one is solved again (with a warning).  Nothing is written when the
     design is infeasible or its certificate fails.
     """
     from synthesis.robust import METHODS, design_method
 
+    if method is None:
+        method = DEFAULT_METHOD.get(controller, "paper")
     if method not in METHODS:
         raise ConfigError(f"method = {method!r}: expected one of {', '.join(METHODS)}")
     if solver is None:
-        if method in ANALYSIS_METHODS:
-            from synthesis.robust import _analysis_solver
-
-            solver = _analysis_solver(None)
-        else:
-            solver = "SUSPENSION_IPM" if method == "paper" else "CLARABEL"
+        solver = DEFAULT_SOLVER[method]
     from can_bus.fingerprint import dbc_record
 
     path = gain_path(build_dir, cfg.name, controller, method)

@@ -40,7 +40,7 @@ def built(tmp_path_factory, cfg):
     root = tmp_path_factory.mktemp("build")
     out = {}
     for c in ("III", "II", "I"):
-        art, path, reused = synthesize(cfg, c, root)
+        art, path, reused = synthesize(cfg, c, root, method="paper")
         assert not reused
         out[c] = (art, path)
     return root, out

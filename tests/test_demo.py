@@ -23,15 +23,21 @@ def test_demo_end_to_end(built, tmp_path, capsys):
     for c in ("I", "II", "III"):
         assert f"Controller {c}: certified gamma" in out and "reused" in out
         assert (build / f"pang2019_{c}" / "c" / "suspension_ctrl.h").is_file()
+    # the shipped design is designed within the run (not in the session's build), exported and built
+    assert "Controller I-ride: certified gamma" in out and "designed in" in out
+    assert (build / "pang2019_I-ride" / "c" / "suspension_ctrl.h").is_file()
     import re
 
     runs = [Path(m) for m in re.findall(r"real time; (\S+)/ \(signals.csv", out)]
-    assert [r.name.split("-")[1] for r in runs] == ["bump", "random"]
+    assert len(runs) == 3 and all("I-ride" in r.name for r in runs)
+    assert ["bump" in r.name for r in runs] == [True, False, False]
     for r in runs:
         assert all((r / f).is_file() for f in ("signals.csv", "can.asc", "metrics.json", "response.png", "report.md"))
     report = tmp_path / "reports" / "pang2019" / "report.md"
     text = report.read_text(encoding="utf-8")
     assert "Table 2" in text and "Table 3" in text and "0.3872" in text and "8.5394" in text
+    summary = text.split("## Summary", 1)[1].split("## 1.", 1)[0]
+    assert summary.lstrip().startswith("- **Shipped controller (Controller I (ride)")
     assert (report.parent / "fig2_sigma_controllers.png").is_file() and (report.parent / "fig3_sigma_mass.png").is_file()
     assert f"report {report}" in out and "demo complete" in out
 

@@ -407,7 +407,7 @@ def test_report_has_the_fault_table(made):
 
 
 # ---------------------------------------------------------------------------------------------- designs beyond the paper
-GAIN_HINF = DATA / "gain_pang2019_I-hinf.json"
+GAIN_RIDE = DATA / "gain_pang2019_I-ride.json"
 
 
 def _method_dir(build: Path, cfg, label: str, src: Path) -> Path:
@@ -429,22 +429,22 @@ def _reseal(p: Path, **changes) -> None:
 def test_designs_beyond_the_paper_are_found_and_stale_ones_left_out(cfg, tmp_path):
     build = _build_dir(tmp_path / "build", cfg, ("I",))
     assert rep.find_designs(cfg, build) == ([], {})
-    _method_dir(build, cfg, "I-hinf", GAIN_HINF)
-    stale = _method_dir(build, cfg, "I-comfort", GAIN_HINF)
-    _reseal(stale, method="comfort", spec_hash="1" * 64)
+    _method_dir(build, cfg, "I-ride", GAIN_RIDE)
+    stale = _method_dir(build, cfg, "I-rcc", GAIN_RIDE)
+    _reseal(stale, method="rcc", spec_hash="1" * 64)
     labels, skipped = rep.find_designs(cfg, build)
-    assert labels == ["I-hinf"]
-    assert list(skipped) == ["I-comfort"] and "spec_hash 111111111111" in skipped["I-comfort"]
-    assert "suspension synth --controller I --method comfort --force" in skipped["I-comfort"]
+    assert labels == ["I-ride"]
+    assert list(skipped) == ["I-rcc"] and "spec_hash 111111111111" in skipped["I-rcc"]
+    assert "suspension synth --controller I --method rcc --force" in skipped["I-rcc"]
     # a file in a method's folder must hold that method's design
-    wrong = _method_dir(build, cfg, "I-rcc", GAIN_HINF)
+    _reseal(stale, method="ride", spec_hash=json.loads(GAIN_RIDE.read_text())["spec_hash"])
     labels, skipped = rep.find_designs(cfg, build)
-    assert labels == ["I-hinf"] and "method 'hinf', expected 'rcc'" in skipped["I-rcc"]
-    wrong.unlink()
+    assert labels == ["I-ride"] and "method 'ride', expected 'rcc'" in skipped["I-rcc"]
+    _reseal(stale, method="rcc", spec_hash="1" * 64)
     # asked for by name, a stale or missing design is refused in one line
     with pytest.raises(ArtifactError, match="spec_hash 111111111111"):
         make_report(cfg, build_dir=build, runs_dir=tmp_path / "runs", out_dir=tmp_path / "rep",
-                    controllers=("I", "I-comfort"), fault_duration=None)
+                    controllers=("I", "I-rcc"), fault_duration=None)
     with pytest.raises(ConfigError) as ei:
         make_report(cfg, build_dir=build, runs_dir=tmp_path / "runs", out_dir=tmp_path / "rep",
                     controllers=("II", "III", "II-rcc"), fault_duration=None)
@@ -458,10 +458,10 @@ def test_designs_beyond_the_paper_are_found_and_stale_ones_left_out(cfg, tmp_pat
 
 
 def test_report_shows_a_design_beyond_the_paper_against_the_targets(cfg, tmp_path):
-    """The default report picks up build/pang2019_I-hinf: beside I in Tables 2-3, and in the targets table
-    with the numbers of its own runs and gain.json."""
+    """The default report picks up build/pang2019_I-ride (the shipped design): beside I in Tables 2-3, in the
+    targets table with the numbers of its own runs and gain.json, and first in the summary."""
     build = _build_dir(tmp_path / "build", cfg, ("I",))
-    _method_dir(build, cfg, "I-hinf", GAIN_HINF)
+    _method_dir(build, cfg, "I-ride", GAIN_RIDE)
     _method_dir(build, cfg, "II", GAIN["II"])
     _method_dir(build, cfg, "III", GAIN["II"])   # only so that the default I, II, III resolve: ...
     _reseal(build / f"{cfg.name}_III" / "gain.json", controller="III")   # ... a stand-in, not compared below
@@ -469,25 +469,29 @@ def test_report_shows_a_design_beyond_the_paper_against_the_targets(cfg, tmp_pat
                        bump_duration=1.5, random_duration=0.5, fault_duration=None)
     text = path.read_text(encoding="utf-8")
     m = _metrics(tmp_path / "runs")
-    assert ("I-hinf", "random", "sine") in m
+    assert ("I-ride", "random", "sine") in m
     t3 = _section(text, "**Table 3**", "## 2.")
-    assert _cells(t3, "Performance index")[-1] == "Controller I (hinf)"
+    assert _cells(t3, "Performance index")[-1] == "Controller I (ride)"
     ref = m[(UNCONTROLLED, "random", "sine")]["ride"]
-    mine = m[("I-hinf", "random", "sine")]["ride"]
+    mine = m[("I-ride", "random", "sine")]["ride"]
     assert _cells(t3, "RMS z̈c [")[-1] == _arrow(mine["rms_d2zc"], ref["rms_d2zc"])
     assert _cells(t3, "RMS z̈c [m/s²], paper")[-1] == "–"
     block = _section(text, "### Designs beyond the paper", "## 5.")
-    row = _cells(block, "Controller I (hinf)")
-    g = json.loads(GAIN_HINF.read_text())
-    assert row[1] == f"{g['gamma']:.4f}" and row[2] == "yes"            # 8.3920 < 8.5394
+    row = _cells(block, "Controller I (ride)")
+    g = json.loads(GAIN_RIDE.read_text())
+    assert row[1] == f"{g['gamma']:.4f}" and row[2] == "yes"            # 8.4602 < 8.5394
     pz = 100 * (mine["rms_d2zc"] - ref["rms_d2zc"]) / ref["rms_d2zc"]
     pp = 100 * (mine["rms_d2phi"] - ref["rms_d2phi"]) / ref["rms_d2phi"]
     assert row[4] == (f"(↓{-pz:.2f} %)" if pz < 0 else f"(↑{pz:.2f} %)")
     assert row[6] == ("yes" if pz <= -50 and pp <= -50 else "**NO**")
-    assert row[10] == f"{g['solver']['wall_time_s']:.1f} ({g['solver']['solver']})" and row[11] == "**NO**"
-    assert row[12] == "**NO**"
+    fast = g["solver"]["wall_time_s"] <= 30.0
+    assert row[10] == f"{g['solver']['wall_time_s']:.1f} ({g['solver']['solver']})"
+    assert row[11] == ("yes" if fast else "**NO**")
     data = json.loads((path.parent / "report.json").read_text())
     (b,) = data["beyond_paper"]
-    assert b["label"] == "I-hinf" and b["gamma_below_paper"] is True and b["all_targets_met"] is False
+    assert b["label"] == "I-ride" and b["gamma_below_paper"] is True
+    assert row[12] == ("yes" if b["all_targets_met"] else "**NO**")
+    summary = _section(text, "## Summary", "## 1.") if "## Summary" in text else text
+    assert "**Shipped controller (Controller I (ride)" in summary
     assert b["random_d2zc_change_pct"] == pytest.approx(pz)
-    assert "Controller I (hinf): certified γ = 8.3920" in text
+    assert f"Controller I (ride): certified γ = {g['gamma']:.4f}" in text

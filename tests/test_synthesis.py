@@ -107,7 +107,7 @@ def test_gain_json_contents_and_reuse(built, cfg):
     for key in ("numpy", "cvxpy", "clarabel", "python"):
         assert key in d["versions"]
     mtime = path.stat().st_mtime_ns
-    art2, path2, reused = synthesize(cfg, "I", root)
+    art2, path2, reused = synthesize(cfg, "I", root, method="paper")
     assert reused and path2 == path and path.stat().st_mtime_ns == mtime
     np.testing.assert_array_equal(art2.K, art.K)
 

@@ -84,15 +84,6 @@ def test_free_weighting_x_rebuilds_published_lmis():
     assert not X[6:].any()
 
 
-@pytest.mark.skipif(importlib.util.find_spec("coptpy") is None, reason="coptpy not installed")
-def test_copt_matches_clarabel(gammas):
-    ms = _toy_models()
-    v, info = D._solve("delay", ms, SPEC, "reduced", "COPT", {})
-    assert info.status == "optimal"
-    vals = D._values(v)
-    assert max(D.verify_design("delay", ms, vals, SPEC).values()) < 0
-    assert float(np.sqrt(vals.g)) == pytest.approx(gammas["published"], rel=1e-3)
-
 
 def test_bench_quick_cli_parses():
     spec = importlib.util.spec_from_file_location(

@@ -1,5 +1,5 @@
 """The rcc (descriptor / Jensen / reciprocally convex) criterion, the method wiring and the comfort checks
-(the fixed-K analysis LMI and the tuning: tests/test_synthesis_analysis.py)."""
+(the channel analysis LMI and the ride design: tests/test_synthesis_channel.py)."""
 
 from __future__ import annotations
 
@@ -77,9 +77,8 @@ def test_predicted_ride_uncontrolled_matches_hil_scale(cfg):
 def test_artifact_names_do_not_clobber_the_reproduction(tmp_path):
     assert artifact_name("pang2019", "I") == "pang2019_I"
     assert artifact_name("pang2019", "I", "rcc") == "pang2019_I-rcc"
-    assert gain_path(tmp_path, "pang2019", "I", "comfort").parent.name == "pang2019_I-comfort"
-    assert set(METHODS) == {"paper", "rcc", "hinf", "comfort", "ride"}
-    assert gain_path(tmp_path, "pang2019", "I", "hinf").parent.name == "pang2019_I-hinf"
+    assert gain_path(tmp_path, "pang2019", "I", "ride").parent.name == "pang2019_I-ride"
+    assert set(METHODS) == {"paper", "rcc", "ride"}
 
 
 def test_method_round_trips_and_is_required(tmp_path):

@@ -1,11 +1,12 @@
 """``suspension demo``: the main job end to end on the embedded default.
 
-1. synthesise Controllers I, II, III (or reuse ``build/<name>_<C>/gain.json`` when the spec is
-   unchanged) and certify them;
+1. synthesise the shipped controller (``I-ride``: ride comfort with a certified H-infinity bound for the
+   time-varying delay, ~30 s) and the paper's Controllers I, II, III (or reuse each ``gain.json`` when the
+   spec is unchanged) and certify them;
 2. export each to fixed-point C and build it (gcc; arm-none-eabi-gcc for Cortex-M4 when installed);
-3. HIL: Controller I on the bump and on an ISO 8608 class-B road over CAN (``vcan0`` when it is up,
-   otherwise the in-process virtual bus), with plots and a run report;
-4. the comparison report with the paper (``suspension report``);
+3. HIL: the shipped controller on the bump and on an ISO 8608 class-B road over CAN (``vcan0`` when it is
+   up, otherwise the in-process virtual bus), with tau = 0 and tau(t), with plots and a run report;
+4. the comparison report with the paper (``suspension report``), led by the shipped controller;
 
 printing where everything went.
 """
@@ -22,7 +23,9 @@ from suspension.config import DEFAULT_CONFIG
 
 __all__ = ["register", "run"]
 
-DEMO_CONTROLLERS = ("I", "II", "III")
+#: (label, controller, method): the shipped design first, then the paper's three
+DEMO_DESIGNS = (("I-ride", "I", "ride"), ("I", "I", "paper"), ("II", "II", "paper"), ("III", "III", "paper"))
+SHIPPED = "I-ride"
 
 
 def register(sub) -> None:
@@ -80,12 +83,13 @@ def run(args: argparse.Namespace) -> int:
 
     t0 = _step("1/4 synthesis (reused when the spec is unchanged)")
     gains = {}
-    for c in DEMO_CONTROLLERS:
-        art, path, reused = synthesize(cfg, c, args.build_dir)
-        gains[c] = path
+    for label, c, method in DEMO_DESIGNS:
+        art, path, reused = synthesize(cfg, c, args.build_dir, method=method)
+        gains[label] = path
         cert = art.certificate
-        print(f"Controller {c}: certified gamma {art.gamma:.4f}, achieved worst {cert['worst_norm']:.4f} "
-              f"(uncontrolled {cert['uncontrolled_norm']:.4f}); {'reused' if reused else 'wrote'} {path}")
+        took = f", designed in {art.solver['wall_time_s']:.1f} s" if not reused else ""
+        print(f"Controller {label}: certified gamma {art.gamma:.4f}, achieved worst {cert['worst_norm']:.4f} "
+              f"(uncontrolled {cert['uncontrolled_norm']:.4f}{took}); {'reused' if reused else 'wrote'} {path}")
     print(f"({time.perf_counter() - t0:.1f} s)")
 
     t0 = _step("2/4 export to fixed-point C and build")
@@ -94,7 +98,7 @@ def run(args: argparse.Namespace) -> int:
     arm = not args.no_arm and shutil.which(ARM_CC) is not None
     if not args.no_arm and not arm:
         print(f"{ARM_CC} not found: skipping the Cortex-M4 build (install gcc-arm-none-eabi, or .ci/install-cross)")
-    for c in DEMO_CONTROLLERS:
+    for c, _, _ in DEMO_DESIGNS:
         try:
             c_dir, files, d, rep, host, arm_build = export(gains[c], args.config, arm=arm)
         except ToolchainError as exc:
@@ -104,9 +108,11 @@ def run(args: argparse.Namespace) -> int:
         print(f"Controller {c}: {len(files)} files in {c_dir}/, host library {host.shared_library}{fig}")
     print(f"({time.perf_counter() - t0:.1f} s)")
 
-    t0 = _step(f"3/4 HIL over CAN ({bus_name}): Controller I, bump and ISO 8608 class-B road, tau(t)")
-    for road, dur in (("bump", args.bump_duration), ("random", args.random_duration)):
-        sc = Scenario(controller=gains["I"], road=road, duration=dur, delay=parse_delay("sine"), label="I")
+    t0 = _step(f"3/4 HIL over CAN ({bus_name}): the shipped controller {SHIPPED}, bump and ISO 8608 class-B road, "
+               "tau = 0 and tau(t)")
+    for road, dur, delay in (("bump", args.bump_duration, "sine"), ("random", args.random_duration, "zero"),
+                             ("random", args.random_duration, "sine")):
+        sc = Scenario(controller=gains[SHIPPED], road=road, duration=dur, delay=parse_delay(delay), label=SHIPPED)
         res = run_scenario(sc, config=cfg, bus=bus_name, runs_dir=args.runs_dir)
         if res.partial:
             print(f"interrupted: partial run kept in {res.run_dir}/")

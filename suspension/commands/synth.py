@@ -16,16 +16,13 @@ def register(sub) -> None:
     p.add_argument("--controller", nargs="+", default=["I"], choices=["I", "II", "III"],
                    help="I: preview + delay, II: no preview + delay, III: preview without delay (default: I)")
     p.add_argument("--build-dir", type=Path, default=Path("build"), help="output root (default: %(default)s)")
-    p.add_argument("--method", default="paper", choices=["paper", "rcc", "hinf", "comfort", "ride"],
-                   help="paper: Theorem 2 as published (the reproduction, build/<name>_<C>/); rcc: H-infinity on the "
-                        "descriptor/Jensen/reciprocally-convex criterion; hinf: lowest certified gamma (slack iteration on a "
-                        "fixed-K Wirtinger/RCC analysis LMI, time-varying tau(t)); comfort: RMS-tuned gain certified by "
-                        "that analysis LMI; ride: comfort tuning then a certified descent on gamma and comfort together (analysis "
-                        "LMI with a vertex-dependent P) (rcc: controllers I, II; hinf, comfort, ride: I; all write "
-                        "build/<name>_<C>-<method>/) (default: %(default)s)")
+    p.add_argument("--method", default=None, choices=["paper", "rcc", "ride"],
+                   help="ride: the shipped design, a ride-comfort gain certified for the time-varying delay (channel "
+                        "Krasovskii LMI), build/<name>_I-ride/; paper: Theorem 2 as published (the reproduction, "
+                        "build/<name>_<C>/); rcc: H-infinity on the descriptor/Jensen/reciprocally-convex criterion, "
+                        "build/<name>_<C>-rcc/ (default: ride for Controller I, paper for II and III)")
     p.add_argument("--solver", default=None,
-                   help="cvxpy solver name (default: SUSPENSION_IPM for paper, CLARABEL for rcc, COPT "
-                        "(else SUSPENSION_IPM) for the comfort analysis LMI)")
+                   help="cvxpy solver name (default: SUSPENSION_IPM for paper, CLARABEL for rcc and ride)")
     p.add_argument("--form", default="reduced", choices=["reduced", "published"],
                    help="LMI formulation: exact reduced form (default) or eq. 21-22 verbatim")
     p.add_argument("--force", action="store_true", help="solve again even if gain.json matches the spec")
@@ -35,26 +32,26 @@ def register(sub) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from suspension.paths import check_output_dir
-    from synthesis.pipeline import synthesize
+    from synthesis.pipeline import DEFAULT_METHOD, synthesize
 
     cfg = load_config(args.config)
     check_output_dir(args.build_dir, "--build-dir")
     rows = []
+    from suspension.errors import ConfigError
+
     for c in args.controller:
-        if args.method != "paper" and c == "III":
-            from suspension.errors import ConfigError
-
+        if args.method not in (None, "paper") and c == "III":
             raise ConfigError(f"--method {args.method} designs a delayed controller: use --controller I or II")
-        if args.method in ("hinf", "comfort", "ride") and c != "I":
-            from suspension.errors import ConfigError
-
+        if args.method == "ride" and c != "I":
             raise ConfigError(f"--method {args.method} tunes the preview controller: use --controller I")
-        with Ticker(f"synth: Controller {c} ({args.method}, {args.solver or 'default solver'})"):
+    for c in args.controller:
+        method = args.method or DEFAULT_METHOD[c]
+        with Ticker(f"synth: Controller {c} ({method}, {args.solver or 'default solver'})"):
             art, path, reused = synthesize(cfg, c, args.build_dir, force=args.force, solver=args.solver,
-                                           form=args.form, verbose=args.verbose_solver, method=args.method)
+                                           form=args.form, verbose=args.verbose_solver, method=method)
         s, cert = art.solver, art.certificate
         what = "reused" if reused else "wrote"
-        tag = c if args.method == "paper" else f"{c}-{args.method}"
+        tag = c if method == "paper" else f"{c}-{method}"
         print(f"Controller {tag}: gamma = {art.gamma:.4f} ({s['status']}, {s['iterations']} iterations, "
               f"{s['wall_time_s']:.1f} s{' when it was solved' if reused else ''}); {what} {path}")
         rows.append((tag, art.gamma, cert["worst_norm"], cert["uncontrolled_norm"], cert["all_stable"], cert["passed"]))

@@ -1,0 +1,106 @@
+"""The shipped design (``suspension synth --controller I``, method ``ride``): design time from a cold start and
+its HIL figures over the delay range.
+
+    python benchmarks/bench_ride.py [--repeat 3] [--hil-only GAIN_JSON] [--duration 20]
+
+1. **Design time**: ``--repeat`` runs of ``suspension synth --controller I --force`` each in a fresh Python
+   process (cold start: imports, the delay-free floor, tuning, certified descent, the independent
+   certificate), into a temporary build folder; wall time of the whole command.
+2. **HIL**: the last gain, lockstep, firmware replica over python-can's virtual bus, Python plant, ISO 8608
+   class B at the configuration's speed (45 km/h), 20 s, seed 1, for tau = 0, constant 5 / 7.5 / 10 ms and the
+   paper's tau(t); RMS d2zc and d2phi, plain and ISO 2631 Wk / We weighted, against the uncontrolled car in the
+   same scenario; and the paper's bump with tau(t) (peak force, requirements (2)-(4)).
+
+Results: benchmarks/results/ride.json.  Wall-clock numbers: run on an otherwise idle machine.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+RESULTS = ROOT / "benchmarks" / "results" / "ride.json"
+DELAYS = ("zero", "constant:5", "constant:7.5", "constant:10", "sine")
+
+
+def _design(repeat: int, build: Path) -> list[dict]:
+    rows = []
+    for k in range(repeat):
+        t0 = time.perf_counter()
+        subprocess.run([sys.executable, "-m", "suspension.cli", "synth", "--controller", "I", "--force",
+                        "--build-dir", str(build)], check=True, capture_output=True, text=True, cwd=ROOT)
+        wall = time.perf_counter() - t0
+        g = json.loads((build / "pang2019_I-ride" / "gain.json").read_text())
+        rows.append(dict(run=k, command_wall_s=wall, design_wall_s=g["solver"]["wall_time_s"], gamma=g["gamma"],
+                         certificate_worst=g["certificate"]["worst_norm"], passed=g["certificate"]["passed"],
+                         tune_s=g["design_extra"]["tune_time_s"], descent_s=g["design_extra"]["descent_time_s"]))
+        print(f"design run {k}: {wall:.1f} s command ({g['solver']['wall_time_s']:.1f} s design), "
+              f"gamma {g['gamma']:.4f}, certificate worst {g['certificate']['worst_norm']:.4f}", flush=True)
+    return rows
+
+
+def _hil(gain: Path, duration: float, runs: Path) -> dict:
+    from hil.runner import UNCONTROLLED, Scenario, parse_delay, run_scenario
+    from suspension.config import load_config
+
+    cfg = load_config()
+    keys = ("rms_d2zc", "rms_d2phi", "wk_rms_d2zc", "we_rms_d2phi")
+    out = {}
+    for delay in DELAYS:
+        res = {}
+        for who, ctrl in (("uncontrolled", UNCONTROLLED), ("ride", str(gain))):
+            sc = Scenario(controller=ctrl, road="random", duration=duration, delay=parse_delay(delay), label=who)
+            res[who] = run_scenario(sc, config=cfg, bus="virtual", runs_dir=runs).metrics["ride"]
+        row = {k: res["ride"][k] for k in keys}
+        row.update({f"uncontrolled_{k}": res["uncontrolled"][k] for k in keys})
+        row.update({f"{k}_change_pct": 100 * (res["ride"][k] - res["uncontrolled"][k]) / res["uncontrolled"][k]
+                    for k in keys})
+        out[delay] = row
+        print(f"random, delay {delay}: d2zc {row['rms_d2zc_change_pct']:+.1f} %, d2phi {row['rms_d2phi_change_pct']:+.1f} % "
+              f"(Wk {row['wk_rms_d2zc_change_pct']:+.1f} %, We {row['we_rms_d2phi_change_pct']:+.1f} %)", flush=True)
+    sc = Scenario(controller=str(gain), road="bump", duration=3.0, delay=parse_delay("sine"), label="ride")
+    m = run_scenario(sc, config=cfg, bus="virtual", runs_dir=runs).metrics["ride"]
+    bump = {k: m.get(k) for k in ("peak_force", "peak_deflection_ratio", "peak_tyre_load_ratio", "force_violations",
+                                  "deflection_violations", "tyre_load_violations")}
+    umax = float(cfg.design.umax)
+    bump["no_sample_at_limit"] = all(abs(x) < umax for x in m["peak_force"])
+    print(f"bump tau(t): peak |u| {m['peak_force']} N, deflection ratio {m['peak_deflection_ratio']}, "
+          f"tyre ratio {m['peak_tyre_load_ratio']}", flush=True)
+    return dict(random=out, bump=bump)
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--duration", type=float, default=20.0)
+    ap.add_argument("--hil-only", type=Path, default=None, metavar="GAIN_JSON")
+    a = ap.parse_args()
+    with tempfile.TemporaryDirectory(prefix="bench-ride-") as tmp:
+        tmp = Path(tmp)
+        if a.hil_only is None:
+            rows = _design(a.repeat, tmp / "build")
+            gain = tmp / "build" / "pang2019_I-ride" / "gain.json"
+        else:
+            rows, gain = [], a.hil_only
+        hil = _hil(gain, a.duration, tmp / "runs")
+        K = json.loads(gain.read_text())
+    out = dict(machine=platform.platform(), python=platform.python_version(), cores=2, design_runs=rows,
+               best_command_wall_s=min((r["command_wall_s"] for r in rows), default=None),
+               gamma=K["gamma"], certificate_worst=K["certificate"]["worst_norm"], hil_duration_s=a.duration, hil=hil)
+    RESULTS.parent.mkdir(parents=True, exist_ok=True)
+    RESULTS.write_text(json.dumps(out, indent=2) + "\n")
+    print(f"wrote {RESULTS}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
