@@ -30,7 +30,7 @@ from __future__ import annotations
 import logging
 import math
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 
 import numpy as np
 
@@ -64,11 +64,13 @@ class RideOptions:
     gamma_target: float | None = None  # certified gamma to reach; None: target_factor * floor
     target_factor: float = 1.2         # ... times the delay-free robust floor of the vehicle
     lam: float = 0.05                  # comfort weight of a descent step (relative to gamma^2)
-    prox: float = 0.05                 # proximal weight of a descent step
+    prox: float = 0.01                 # proximal weight of a descent step
     steps: int = 24                    # at most this many descent steps (each one certified SDP)
     refresh: int = 2                   # re-solve the analysis with all multipliers free every this many steps
-    radius: float = 0.5                # trust radius of a step (scaled gain coordinates)
+    radius: float = 1.0                # trust radius of a step (scaled gain coordinates)
     bump_cap: float = 0.98             # linearised bump rows stay below this (or their current value)
+    cap_relax: tuple = (1.0, 1.25, 1.6, 2.2)   # H-inf cap factors tried in turn (see design_ride)
+    bump_keep: float = 1.05            # a descent step is kept with bump rows up to this (0.89 of the limits)
 
 
 def _to_scaled_grad(sc: lmi.Scaling, G: np.ndarray, shape) -> np.ndarray:
@@ -89,8 +91,12 @@ def delay_free_floor(p: VehicleParams, spec: DesignSpec) -> float:
 
     from synthesis.design import design
 
-    d = design(p, replace(spec, w_l2_bound="none"), "III")
-    return float(d.gamma)
+    sp = replace(spec, w_l2_bound="none")
+    try:
+        return float(design(p, sp, "III").gamma)
+    except SolverError as exc:                 # the own IPM's point can miss the numpy re-check: Clarabel then
+        log.info("delay-free floor: %s; trying Clarabel", exc)
+        return float(design(p, sp, "III", solver="CLARABEL").gamma)
 
 
 def _sumsq(x):
@@ -124,10 +130,12 @@ def design_ride(p: VehicleParams, spec: DesignSpec, controller: str = "I", *, op
 
     Raises
     ------
-    SolverError
-        the certification SDP fails for the tuned gain, or its point fails the numpy re-check.
     InfeasibleSpecError
-        no gain of the descent reaches a certified gamma (the LMI is infeasible for every tried gain).
+        the certified gain does not lower both RMS accelerations below the passive car's (predicted), e.g.
+        because the bump rows cannot be met with this force limit; the message names the limiting row.
+    SolverError
+        the channel LMI certifies none of the tuned gain scaled by 1, 1/2, ..., 1/64 (the passive car is always
+        certifiable, so this means the solver failed), or the final point fails the numpy re-check.
     """
     from synthesis.tune import TuneProblem, TuneSettings, tune_gain
 
@@ -142,25 +150,54 @@ def design_ride(p: VehicleParams, spec: DesignSpec, controller: str = "I", *, op
     floor = delay_free_floor(p, spec)
     target = o.gamma_target if o.gamma_target is not None else o.target_factor * floor
     t_floor = time.perf_counter() - t_floor
+    tc = 0.5 * (spec.tau_min + spec.tau_max)
     settings = TuneSettings(w_phi=o.w_phi, hinf_cap=o.hinf_cap if o.hinf_cap is not None
                             else round(o.hinf_cap_factor * floor, 2),
-                            sg_cap=o.sg_cap, maxiter=o.tune_iter)
+                            sg_cap=o.sg_cap, maxiter=o.tune_iter,
+                            # the design's delay range; RMS at the mean and the largest delay plus the ECU's
+                            # sample-and-hold (1 ms at 1 kHz: half a period on average, one at the mean)
+                            taus_hinf=(spec.tau_min, tc, spec.tau_max), taus_rms=(tc + 1e-3, spec.tau_max + 5e-4))
     t1 = time.perf_counter()
-    pb = TuneProblem(p, spec, settings)
     K_start = np.zeros((2, n)) if K0 is None else np.asarray(K0, float)
-    tr = tune_gain(p, spec, K_start, settings, problem=pb)
+    relaxed = []
+    for relax in o.cap_relax:
+        # the H-infinity cap is relaxed (continuation) until the tuned gain rides better than the passive car
+        # with its bump rows met: on a vehicle whose passive gain is far above the cap the penalty otherwise
+        # trades comfort for the cap (the paper's car needs no relaxation)
+        settings = replace(settings, hinf_cap=round(settings.hinf_cap * relax, 2)) if relax != 1.0 else settings
+        pb = TuneProblem(p, spec, settings)
+        tr = tune_gain(p, spec, K_start, settings, problem=pb)
+        rz0, rp0 = pb.ride_ratios(tr.K)
+        ft = pb.comfort_terms(tr.K)
+        relaxed.append(dict(hinf_cap=settings.hinf_cap, rz=float(rz0.mean()), rp=float(rp0.mean()),
+                            bump=[float(x) for x in ft[1:]]))
+        if rz0.mean() < 1.0 and rp0.mean() < 1.0 and bool(np.all(ft[1:] <= 1.0 + 1e-3)):
+            break
+        log.info("ride: tuned gain with H-inf cap %.2f rides no better than passive (rz %.3f, rp %.3f): relaxing",
+                 settings.hinf_cap, rz0.mean(), rp0.mean())
     t_tune = time.perf_counter() - t1
 
     t2 = time.perf_counter()
     K = tr.K
     a = certify_channel(p, spec, K, solver=solver)
-    if not math.isfinite(a.gamma):
-        raise SolverError(f"Controller I/ride: the channel LMI of the tuned gain ended with status {a.status!r} "
-                          f"({solver})")
+    trace = [dict(stage="tune", evaluations=tr.n_eval, time_s=tr.time_s, gamma=a.gamma, verified=a.verified)]
+    # a tuned gain the LMI cannot certify (not robustly stable for the time-varying delay, or a point that fails
+    # the numpy re-check) is pulled back towards the passive car, which the LMI always certifies (the open loop is
+    # stable): the first certified gain of K * 2^-j is the descent's start
+    scale = 1.0
+    while not (a.verified and math.isfinite(a.gamma)) and scale > 1 / 64:
+        scale *= 0.5
+        K = scale * tr.K
+        a = certify_channel(p, spec, K, solver=solver)
+        trace.append(dict(stage="pull-back", scale=scale, gamma=a.gamma, verified=a.verified, status=a.status))
+    if not (a.verified and math.isfinite(a.gamma)):
+        raise SolverError(f"Controller I/ride: the channel LMI certifies no gain between the tuned one and 1/64 of it "
+                          f"(last status {a.status!r}, {solver}) for tau(t) in [{spec.tau_min_ms:g}, "
+                          f"{spec.tau_max_ms:g}] ms")
     f, G = pb.comfort_terms_grad(K)
-    trace = [dict(stage="tune", J=float(f[0]), evaluations=tr.n_eval, time_s=tr.time_s, gamma=a.gamma,
-                  verified=a.verified, bump=[float(x) for x in f[1:]])]
+    trace[-1].update(J=float(f[0]), bump=[float(x) for x in f[1:]])
     J0 = float(f[0])
+    J_passive = 1.0 + o.w_phi            # comfort objective of the passive car (both ratios 1)
     radius = o.radius
     for it in range(o.steps):
         if a.gamma <= target or not a.verified:
@@ -190,29 +227,50 @@ def design_ride(p: VehicleParams, spec: DesignSpec, controller: str = "I", *, op
             if a2.verified and a2.gamma <= a1.gamma:
                 a1 = a2
         f1, G1 = pb.comfort_terms_grad(K1)
+        # a step is kept only if the ride stays better than the passive car's and no bump row grows past
+        # bump_keep (the linearised rows of the step can be exceeded by the true ones)
+        keep = f1[0] < J_passive and bool(np.all(f1[1:] <= np.maximum(o.bump_keep, f[1:])))
         trace.append(dict(stage="descent", step=it, status=a1.status, gamma=a1.gamma, verified=a1.verified,
-                          J=float(f1[0]), bump=[float(x) for x in f1[1:]]))
-        log.info("ride step %d: certified gamma %.4f, J %.4f", it, a1.gamma, f1[0])
+                          J=float(f1[0]), bump=[float(x) for x in f1[1:]], kept=keep, radius=radius))
+        log.info("ride step %d: certified gamma %.4f, J %.4f%s", it, a1.gamma, f1[0], "" if keep else " (not kept)")
+        if not keep:
+            radius *= 0.5
+            if radius < 1e-3:
+                break
+            continue
         K, a, f, G = K1, a1, f1, G1
-    if a.values is not None and a.duals is None:
-        a = certify_channel(p, spec, K, solver=solver)            # the reported certificate: all multipliers free
+    if a.duals is None:            # the last point came from a k-step: solve the analysis with all multipliers free
+        a2 = certify_channel(p, spec, K, solver=solver)
+        if a2.verified and a2.gamma <= a.gamma:
+            a = a2
     t_desc = time.perf_counter() - t2
     if not a.verified:
         worst = max(a.margins, key=a.margins.get) if a.margins else "the channel LMI"
         raise SolverError(f"Controller I/ride: the certification point violates {worst} when recomputed in numpy")
-    if not math.isfinite(a.gamma):
-        raise InfeasibleSpecError("Controller I/ride: no certified gain")
+    if a.gamma > target:
+        log.warning("Controller I/ride: certified gamma %.4f is above the target %.4f after %d steps", a.gamma,
+                    target, o.steps)
     _, info_t = pb.evaluate(K)
     rz, rp = pb.ride_ratios(K)
+    if rz.mean() >= 1.0 or rp.mean() >= 1.0:
+        worst = max((("bump |u|", info_t["bump_u"] / (settings.bump_margin * spec.umax)),
+                     ("bump deflection", info_t["bump_defl"] / settings.bump_margin),
+                     ("bump tyre load", info_t["bump_tyre"] / settings.bump_margin)), key=lambda x: x[1])
+        raise InfeasibleSpecError(
+            f"Controller I/ride: no certified gain rides better than the passive car here (predicted RMS ratios "
+            f"d2zc {rz.mean():.3f}, d2phi {rp.mean():.3f}); limiting: {worst[0]} at {worst[1]:.2f} of its allowed "
+            f"{settings.bump_margin:g} x limit (umax = {spec.umax:g} N, zmax = {spec.zmax:g} m)")
     wall = time.perf_counter() - t_start
     info = SolveInfo(solver=solver, status=a.status, iterations=len(trace), setup_time_s=t_floor,
                      solve_time_s=t_tune + t_desc, wall_time_s=wall,
-                     formulation="ride (tuning with exact gradients from the passive car, certified SQP descent; "
+                     formulation="ride (tuning with exact gradients from the passive car, certified k-step descent; "
                                  "fixed-K channel Krasovskii LMI, direct form)",
                      n_variables=a.n_variables, n_lmis=len(a.margins), options=asdict(o))
     extra = {
-        "floor_gamma_delay_free": floor, "gamma_target": target, "tune_time_s": t_tune, "descent_time_s": t_desc,
+        "floor_gamma_delay_free": floor, "gamma_target": target, "gamma_target_met": bool(a.gamma <= target),
+        "tune_time_s": t_tune, "descent_time_s": t_desc,
         "analysis_time_s": a.wall_time_s, "analysis_lmi_size": a.lmi_size, "trace": trace,
+        "tune_caps_tried": relaxed,
         "tune": {"hinf_cap": settings.hinf_cap, "sg_cap": settings.sg_cap, "taus_hinf_s": list(settings.taus_hinf),
                  "taus_rms_s": list(settings.taus_rms), "bump_margin": settings.bump_margin,
                  "w_phi": settings.w_phi, "maxiter": settings.maxiter},

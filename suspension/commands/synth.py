@@ -1,4 +1,8 @@
-"""``suspension synth``: solve Theorem 2 (or the BRL) and write ``build/<name>/gain.json``."""
+"""``suspension synth``: design and certify the gain(s) and write ``build/<name>/gain.json``.
+
+Controller I by default gets the shipped ``ride`` design (ride comfort with an H-infinity bound certified for
+the time-varying delay, build/<name>_I-ride/); ``--method paper`` solves Theorem 2 of the paper as published
+(build/<name>_<C>/, the default for II and III)."""
 
 from __future__ import annotations
 
