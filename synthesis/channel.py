@@ -88,8 +88,8 @@ class ChannelResult:
         return bool(self.margins) and all(v < 0 for v in self.margins.values())
 
 
-def _selectors(n: int, m: int, nw: int):
-    sizes = (n, n, m, m, m, m, m, m, nw)
+def _selectors(*sizes: int):
+    """``(N, [E_1, ...])``: the selector matrices (N x size) of the consecutive blocks of ``xi``."""
     N = sum(sizes)
     out, k = [], 0
     for s in sizes:
@@ -107,7 +107,7 @@ def channel_blocks(models: list[PreviewModel], Kt, v: dict, h1: float, h2: float
     meets ``P`` and ``Q1``), so it is an array here."""
     n, nw, nz = models[0].n, models[0].Bg1.shape[1], models[0].C1.shape[0]
     m = models[0].Bg2.shape[1]
-    _, (X, DX, V1, VT, V2, N1, N2, N3, W) = _selectors(n, m, nw)
+    _, (X, DX, V1, VT, V2, N1, N2, N3, W) = _selectors(n, n, m, m, m, m, m, m, nw)
     Kt = np.asarray(Kt, float)
     V0, DV = X @ Kt.T, DX @ Kt.T                       # v(t), dv/dt as linear maps of xi
     h12 = h2 - h1
@@ -151,15 +151,7 @@ def direct_blocks(models: list[PreviewModel], Kt, v: dict, h1: float, h2: float,
     in the vertex data (``P``, ``R1``, ``R2`` common; ``Q1``, ``Q2``, ``S`` may differ per vertex)."""
     n, nw, nz = models[0].n, models[0].Bg1.shape[1], models[0].C1.shape[0]
     m = models[0].Bg2.shape[1]
-    sizes = (n, m, m, m, m, m, m, nw)
-    N = sum(sizes)
-    sel, k = [], 0
-    for sz in sizes:
-        e = np.zeros((N, sz))
-        e[k:k + sz] = np.eye(sz)
-        sel.append(e)
-        k += sz
-    X, V1, VT, V2, N1, N2, N3, W = sel
+    _, (X, V1, VT, V2, N1, N2, N3, W) = _selectors(n, m, m, m, m, m, m, nw)
     Kt = np.asarray(Kt, float)
     V0 = X @ Kt.T
     h12 = h2 - h1
@@ -197,6 +189,26 @@ def direct_blocks(models: list[PreviewModel], Kt, v: dict, h1: float, h2: float,
 
 def _np_block(rows):
     return np.block([[np.asarray(b, dtype=float) for b in r] for r in rows])
+
+
+def _cvx_constraints(blocks, margin: float) -> list:
+    """``sym(M) <= -margin I`` (sign < 0) or ``>= margin I`` for each block."""
+    cons = []
+    for b in blocks:
+        Mx = (b.matrix + b.matrix.T) / 2
+        eye = np.eye(Mx.shape[0])
+        cons.append(Mx << -margin * eye if b.sign < 0 else Mx >> margin * eye)
+    return cons
+
+
+def _numpy_margins(blocks) -> dict[str, float]:
+    """Each block recomputed in numpy: its largest (sign < 0) or minus its smallest eigenvalue (negative = holds)."""
+    out = {}
+    for b in blocks:
+        M = np.asarray(b.matrix, float)
+        e = np.linalg.eigvalsh((M + M.T) / 2)
+        out[b.name] = float(e.max()) if b.sign < 0 else float(-e.min())
+    return out
 
 
 def _setup(vehicle: VehicleParams, spec: DesignSpec, tau_max: float | None = None):
@@ -261,11 +273,7 @@ def _certify_once(vehicle, spec, K, tau_range, solver, margin, vertex, form, t0)
         v.update(Z1=cp.Variable((n, n)), Z2=cp.Variable((n, n)))
     assemble = direct_blocks if direct else channel_blocks
     blocks = assemble(ms, Kt, v, h1, h2, cp.bmat)
-    cons = []
-    for b in blocks:
-        Mx = (b.matrix + b.matrix.T) / 2
-        eye = np.eye(Mx.shape[0])
-        cons.append(Mx << -margin * eye if b.sign < 0 else Mx >> margin * eye)
+    cons = _cvx_constraints(blocks, margin)
     prob = cp.Problem(cp.Minimize(v["g"]), cons)
     t1 = time.perf_counter()
     try:
@@ -282,11 +290,7 @@ def _certify_once(vehicle, spec, K, tau_range, solver, margin, vertex, form, t0)
         return ChannelResult(math.inf, status, t_solve, time.perf_counter() - t0, nvar, size, rng, solver, form)
     val = {k: ([np.asarray(x.value, float) for x in v[k]] if isinstance(v[k], list) else
                (float(v[k].value) if k == "g" else np.asarray(v[k].value, float))) for k in v}
-    margins = {}
-    for b in assemble(ms, Kt, val, h1, h2, _np_block):
-        M = np.asarray(b.matrix, float)
-        e = np.linalg.eigvalsh((M + M.T) / 2)
-        margins[b.name] = float(e.max()) if b.sign < 0 else float(-e.min())
+    margins = _numpy_margins(assemble(ms, Kt, val, h1, h2, _np_block))
     duals = tuple(np.asarray(c.dual_value, float) for c, b in zip(cons, blocks) if b.name.startswith("channel-hinf"))
     gamma = math.sqrt(val["g"])
     log.info("channel LMI: gamma = %.5g over [%.4g, %.4g] ms (%s, %.2f s solve)", gamma, lo * 1e3, hi * 1e3,
@@ -303,15 +307,7 @@ def _kstep_blocks(models, Kv, K0t: np.ndarray, fixed: dict, free: dict, h1: floa
     them satisfies :func:`direct_blocks` with the same multipliers: its gamma is certified."""
     n, nw, nz = models[0].n, models[0].Bg1.shape[1], models[0].C1.shape[0]
     m = models[0].Bg2.shape[1]
-    sizes = (n, m, m, m, m, m, m, nw)
-    N = sum(sizes)
-    sel, k = [], 0
-    for sz in sizes:
-        e = np.zeros((N, sz))
-        e[k:k + sz] = np.eye(sz)
-        sel.append(e)
-        k += sz
-    X, V1, VT, V2, N1, N2, N3, W = sel
+    _, (X, V1, VT, V2, N1, N2, N3, W) = _selectors(n, m, m, m, m, m, m, nw)
     V0 = X @ Kv.T
     V00 = X @ K0t.T
     h12 = h2 - h1
@@ -379,11 +375,7 @@ def k_step(vehicle: VehicleParams, spec: DesignSpec, K0: np.ndarray, r: ChannelR
     Kv = cp.Variable(K0t.shape)
     free = dict(Q2=[cp.Variable((m, m), symmetric=True) for _ in range(nv)],
                 S=[cp.Variable((2 * m, 2 * m)) for _ in range(nv)], g=cp.Variable(nonneg=True))
-    cons = []
-    for b in _kstep_blocks(ms, Kv, K0t, r.values, free, h1, h2, cp.bmat):
-        Mx = (b.matrix + b.matrix.T) / 2
-        eye = np.eye(Mx.shape[0])
-        cons.append(Mx << -margin * eye if b.sign < 0 else Mx >> margin * eye)
+    cons = _cvx_constraints(_kstep_blocks(ms, Kv, K0t, r.values, free, h1, h2, cp.bmat), margin)
     dk = cp.vec(Kv - K0t, order="C")
     cons.append(cp.norm(dk) <= radius)
     obj = g_weight * free["g"]
@@ -405,11 +397,7 @@ def k_step(vehicle: VehicleParams, spec: DesignSpec, K0: np.ndarray, r: ChannelR
     val = dict(r.values)
     val.update(Q2=[np.asarray(x.value, float) for x in free["Q2"]], S=[np.asarray(x.value, float) for x in free["S"]],
                g=float(free["g"].value))
-    margins = {}
-    for b in direct_blocks(ms, K1t, val, h1, h2, _np_block):
-        M = np.asarray(b.matrix, float)
-        e = np.linalg.eigvalsh((M + M.T) / 2)
-        margins[b.name] = float(e.max()) if b.sign < 0 else float(-e.min())
+    margins = _numpy_margins(direct_blocks(ms, K1t, val, h1, h2, _np_block))
     res = ChannelResult(math.sqrt(val["g"]), status, t_solve, t_solve, nvar, r.lmi_size, r.tau_range_s, solver,
                         "direct", margins, values=val)
     return sc.gain_from_scaled(K1t), res
