@@ -42,13 +42,9 @@ from synthesis.polytope import vertex_models
 from synthesis.spec import DesignSpec
 from vehicle.params import VehicleParams
 
-__all__ = ["RideOptions", "design_ride", "ride_covers"]
+__all__ = ["RideOptions", "design_ride", "delay_free_floor", "ride_covers"]
 
 log = logging.getLogger(__name__)
-
-#: the paper's certified gamma for Controller I (the bar the shipped design must beat on the paper's car)
-PAPER_GAMMA = 8.5394
-
 
 @dataclass(frozen=True)
 class RideOptions:
@@ -87,8 +83,6 @@ def delay_free_floor(p: VehicleParams, spec: DesignSpec) -> float:
     """The robust delay-free H-infinity optimum of the preview state feedback (bounded-real lemma,
     :func:`synthesis.design.design` for Controller III without the generalised-H2 rows): no delayed design
     can certify less."""
-    from dataclasses import replace
-
     from synthesis.design import design
 
     sp = replace(spec, w_l2_bound="none")

@@ -165,3 +165,54 @@ def test_gain_json_says_what_each_method_proves():
     assert _extra(d, "rcc")["covers"]["constraint_rows"].startswith("LMI:")
     assert _extra(d, "paper")["covers"]["constraint_rows"].startswith("LMI:")
     assert _extra(d, "rcc")["gamma_rcc"] == 9.37
+
+
+def _simulated_tv_gain(model: PreviewModel, K: np.ndarray, omega: float, periods, duty: float = 0.5,
+                       dt: float = 5e-5, t_end: float = 3.0, h1: float = 0.005, h2: float = 0.01) -> np.ndarray:
+    """``||z1||_2 / ||w||_2`` over [1 s, t_end] of the loop ``dx = Ag x + Bg1 w + Bg2 K x(t - tau(t))`` under
+    ``w = sin(omega t)``, with ``tau(t)`` switching between ``h1`` and ``h2`` periodically (one run per period;
+    period 0: constant ``h2``).  Explicit Euler at ``dt`` with an exact sample buffer (delays are multiples of
+    ``dt``): an independent time-domain lower estimate of the time-varying-delay gain."""
+    S = len(periods)
+    n = model.n
+    d1, d2 = int(round(h1 / dt)), int(round(h2 / dt))
+    steps = int(round(t_end / dt))
+    buf = np.zeros((d2 + 1, S, K.shape[0]))            # past commands v = K x, ring buffer
+    x = np.zeros((S, n))
+    zz = np.zeros(S)
+    ww = 0.0
+    A, B1, B2, C1, D1 = model.Ag, model.Bg1[:, 0], model.Bg2, model.C1, model.D1
+    per = np.asarray(periods, float)
+    for k in range(steps):
+        t = k * dt
+        buf[k % (d2 + 1)] = x @ K.T
+        phase = np.where(per > 0, (t % np.where(per > 0, per, 1.0)) / np.where(per > 0, per, 1.0), 1.0)
+        d = np.where(phase < duty, d1, d2)
+        ua = buf[(k - d) % (d2 + 1), np.arange(S)] if k >= d2 else np.zeros((S, K.shape[0]))
+        w = math.sin(omega * t)
+        z = x @ C1.T + ua @ D1.T
+        if t >= 1.0:
+            zz += np.sum(z * z, axis=1) * dt
+            ww += w * w * dt
+        x = x + dt * (x @ A.T + ua @ B2.T + w * B1[None, :])
+    return np.sqrt(zz / ww)
+
+
+@pytest.mark.slow
+def test_certified_gamma_bounds_simulated_time_varying_delays(cfg):
+    """Soundness, independently of the LMI code: the shipped gain (tests/data) under delays that switch between
+    5 and 10 ms (periods 2-60 ms) and a sine at the certificate's worst frequency, at the lightest mass; every
+    simulated gain stays below the channel LMI's certified gamma, which also bounds the constant-delay norm."""
+    import json
+    from pathlib import Path
+
+    from synthesis.polytope import model_at
+
+    g = json.loads((Path(__file__).parent / "data" / "gain_pang2019_I-ride.json").read_text())
+    K = np.asarray(g["K"], float)
+    model = model_at(cfg.vehicle, cfg.design, cfg.design.ms_min, True)
+    om = g["certificate"]["worst_omega_rad_s"]
+    sims = _simulated_tv_gain(model, K, om, periods=(0.0, 0.002, 0.005, 0.01, 0.02, 0.06))
+    const = hinf_norm(model, K, 0.01).norm
+    assert sims[0] == pytest.approx(const, rel=0.05)          # the simulation reproduces the frequency domain
+    assert np.all(sims < g["gamma"]), (sims, g["gamma"])
