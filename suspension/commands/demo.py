@@ -120,7 +120,7 @@ def run(args: argparse.Namespace) -> int:
         plot_run(res.run_dir, cfg)
         write_run_report(res.run_dir)
         r, tm = res.metrics["ride"], res.metrics["timing"]
-        print(f"{sc.name}: RMS d2zc {r['rms_d2zc']:.4f} m/s^2, RMS d2phi {r['rms_d2phi']:.4f} rad/s^2, "
+        print(f"{sc.name} (delay {delay}): RMS d2zc {r['rms_d2zc']:.4f} m/s^2, RMS d2phi {r['rms_d2phi']:.4f} rad/s^2, "
               f"{tm['real_time_factor']:.1f}x real time; {res.run_dir}/ (signals.csv, can.asc, metrics.json, "
               f"response.png, report.md)")
     print(f"({time.perf_counter() - t0:.1f} s)")
