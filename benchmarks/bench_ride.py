@@ -82,73 +82,43 @@ def _hil(gain: Path, duration: float, runs: Path) -> dict:
     return dict(random=out, bump=bump)
 
 
-#: (w_phi, hinf_cap) of the frontier's points; the shipped design is (1.5, None = 1.134 x floor = 8.00)
-FRONTIER = ((1.5, None), (1.5, 8.2), (2.5, 8.0), (2.5, 8.2), (4.0, 8.2), (4.0, 8.45))
-
-
-def _frontier(duration: float, runs: Path) -> list[dict]:
-    import numpy as np
+def _frontier(duration: float, runs: Path) -> tuple[list, list[dict]]:
+    from dataclasses import asdict
 
     from hil.runner import UNCONTROLLED, Scenario, parse_delay, run_scenario
     from suspension.config import load_config
-    from dataclasses import asdict
-
     from synthesis.artifact import GainArtifact, package_versions, write_gain
     from synthesis.certificate import certify
     from synthesis.pipeline import certificate_summary
-    from synthesis.ride import RideOptions, design_ride
+    from synthesis.ride import trace_frontier
 
     cfg = load_config()
     ref = run_scenario(Scenario(controller=UNCONTROLLED, road="random", duration=duration, delay=parse_delay("sine"),
                                 label="uncontrolled"), config=cfg, bus="virtual", runs_dir=runs).metrics["ride"]
-    pts = []
-    for w_phi, cap in FRONTIER:
-        t0 = time.perf_counter()
-        d = design_ride(cfg.vehicle, cfg.design, options=RideOptions(w_phi=w_phi, hinf_cap=cap))
-        wall = time.perf_counter() - t0
-        gpath = runs / f"frontier_{w_phi}_{cap}" / "gain.json"
-        art = GainArtifact(name=f"frontier_{w_phi}_{cap}", controller="I", label="frontier", spec_hash=cfg.spec_hash(),
-                           K=np.asarray(d.K), state_names=tuple(d.state_names), state_units=tuple(d.state_units),
+    pts, rows = trace_frontier(cfg.vehicle, cfg.design), []
+    for i, pt in enumerate(pts):
+        gpath = runs / f"frontier_{i}" / "gain.json"
+        cert = certify(cfg.vehicle, cfg.design, pt.K, pt.gamma, controller="I", preview=True)
+        d = pt.design
+        art = GainArtifact(name=f"frontier_{i}", controller="I", label="frontier", spec_hash=cfg.spec_hash(), K=d.K,
+                           state_names=tuple(d.state_names), state_units=tuple(d.state_units),
                            input_names=("uf [N]", "ur [N]"), gamma=d.gamma, preview=True,
                            tau_certified_s=tuple(d.delay_certified), masses_kg=tuple(d.masses), w_l2_bound=None,
-                           solver=asdict(d.solve), lmi_margins=d.lmi_margins,
-                           certificate=certificate_summary(certify(cfg.vehicle, cfg.design, d.K, d.gamma,
-                                                                   controller="I", preview=True)),
+                           solver=asdict(d.solve), lmi_margins=d.lmi_margins, certificate=certificate_summary(cert),
                            spec={"vehicle": asdict(cfg.vehicle), "design": asdict(cfg.design)},
                            versions=package_versions(), method="ride", design_extra=d.extra)
         write_gain(gpath, art)
         m = run_scenario(Scenario(controller=str(gpath), road="random", duration=duration, delay=parse_delay("sine"),
                                   label="frontier"), config=cfg, bus="virtual", runs_dir=runs).metrics["ride"]
-        pr = d.extra["predicted_rms_ratio_mean"]
-        pt = dict(w_phi=w_phi, hinf_cap=d.extra["tune"]["hinf_cap"], gamma=d.gamma, target_met=d.extra["gamma_target_met"],
-                  predicted_rz=pr["d2zc"], predicted_rp=pr["d2phi"], hil_rz=m["rms_d2zc"] / ref["rms_d2zc"],
-                  hil_rp=m["rms_d2phi"] / ref["rms_d2phi"], design_wall_s=wall)
-        pts.append(pt)
-        print(f"frontier w_phi {w_phi}, cap {pt['hinf_cap']}: gamma {d.gamma:.4f}, predicted {pr['d2zc']:.3f} / "
-              f"{pr['d2phi']:.3f}, HIL {pt['hil_rz']:.3f} / {pt['hil_rp']:.3f} ({wall:.1f} s)", flush=True)
-    return pts
-
-
-def _plot_frontier(pts: list[dict], path: Path) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(1, 2, figsize=(10, 4), sharey=True)
-    g = [p["gamma"] for p in pts]
-    for k, (what, lab) in enumerate((("rz", "RMS z̈c ratio"), ("rp", "RMS φ̈ ratio"))):
-        ax[k].scatter([p[f"hil_{what}"] for p in pts], g, label="HIL τ(t)")
-        ax[k].scatter([p[f"predicted_{what}"] for p in pts], g, marker="x", label="predicted")
-        ax[k].axhline(8.5394, color="r", lw=0.8, label="paper's γ 8.5394")
-        ax[k].axvline(0.5, color="k", lw=0.8, ls="--", label="−50 % target")
-        ax[k].set_xlabel(lab + " (controlled / passive)")
-    ax[0].set_ylabel("certified γ (channel LMI, τ(t) ∈ [5, 10] ms)")
-    ax[1].legend(fontsize=8)
-    fig.suptitle("ride design: certified γ against ride comfort (pang2019)")
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+        row = dict(w_phi=pt.w_phi, hinf_cap=pt.hinf_cap, gamma=pt.gamma, target_met=pt.gamma_target_met,
+                   certificate_passed=cert.passed, predicted_rz=pt.predicted_rz, predicted_rp=pt.predicted_rp,
+                   hil_rz=m["rms_d2zc"] / ref["rms_d2zc"], hil_rp=m["rms_d2phi"] / ref["rms_d2phi"],
+                   design_wall_s=pt.design_time_s)
+        rows.append(row)
+        print(f"frontier w_phi {pt.w_phi}, cap {pt.hinf_cap}: gamma {pt.gamma:.4f}, predicted {pt.predicted_rz:.3f} / "
+              f"{pt.predicted_rp:.3f}, HIL {row['hil_rz']:.3f} / {row['hil_rp']:.3f} ({pt.design_time_s:.1f} s)",
+              flush=True)
+    return pts, rows
 
 
 def main() -> int:
@@ -159,12 +129,15 @@ def main() -> int:
     ap.add_argument("--frontier", action="store_true", help="trace the frontier instead (see above)")
     a = ap.parse_args()
     if a.frontier:
+        from hil.figures import plot_frontier
+
         with tempfile.TemporaryDirectory(prefix="bench-ride-") as tmp:
-            pts = _frontier(a.duration, Path(tmp))
+            pts, rows = _frontier(a.duration, Path(tmp))
         out = RESULTS.with_name("ride_frontier.json")
-        out.write_text(json.dumps(dict(machine=platform.platform(), hil_duration_s=a.duration, points=pts), indent=2)
+        out.write_text(json.dumps(dict(machine=platform.platform(), hil_duration_s=a.duration, points=rows), indent=2)
                        + "\n")
-        _plot_frontier(pts, out.with_suffix(".png"))
+        plot_frontier(out.with_suffix(".png"), pts, 8.5394, hil=[(r["hil_rz"], r["hil_rp"]) for r in rows],
+                      title="ride design: certified γ against ride comfort (pang2019, HIL 20 s, τ(t))")
         print(f"wrote {out} and {out.with_suffix('.png')}")
         return 0
     with tempfile.TemporaryDirectory(prefix="bench-ride-") as tmp:

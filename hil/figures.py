@@ -40,7 +40,8 @@ from vehicle.halfcar import half_car, pade_filter
 from vehicle.params import VehicleParams
 
 __all__ = ["FIG2_FILE", "FIG3_FILE", "TIME_FIGURES", "COMFORT_BANDS_HZ", "accel_response", "SigmaSet",
-           "sigma_set", "band_peaks", "plot_sigma_controllers", "plot_sigma_mass", "plot_time_comparison"]
+           "sigma_set", "band_peaks", "plot_sigma_controllers", "plot_sigma_mass", "plot_time_comparison",
+           "plot_frontier"]
 
 log = logging.getLogger(__name__)
 
@@ -338,4 +339,27 @@ def plot_time_comparison(path: Path, runs: Mapping[str, Path], cfg, title: str) 
         ax[3, k].set_xlabel("time [s]")
     ax[0, 0].legend(fontsize=8, loc="upper right")
     fig.suptitle(title, fontsize=10)
+    return _save(fig, path)
+
+
+def plot_frontier(path: Path, points: Sequence, gamma_ref: float, hil: Sequence[tuple[float, float]] | None = None,
+                  title: str = "") -> Path:
+    """The ``ride`` design's frontier: certified gamma against the RMS heave and pitch ratios to the passive car,
+    predicted (``points``: :class:`synthesis.ride.FrontierPoint`) and, when given, measured in HIL (``hil``: one
+    ``(heave ratio, pitch ratio)`` per point); the paper's gamma and the -50 % target as lines."""
+    plt = _plt()
+    fig, ax = plt.subplots(1, 2, figsize=(10, 4), sharey=True)
+    g = [p.gamma for p in points]
+    for k, (attr, lab) in enumerate((("predicted_rz", "RMS z̈c ratio"), ("predicted_rp", "RMS φ̈ ratio"))):
+        if hil is not None:
+            ax[k].scatter([h[k] for h in hil], g, label="HIL τ(t)")
+        ax[k].scatter([getattr(p, attr) for p in points], g, marker="x", label="predicted")
+        ax[k].axhline(gamma_ref, color="r", lw=0.8, label=f"paper's γ {gamma_ref}")
+        ax[k].axvline(0.5, color="k", lw=0.8, ls="--", label="−50 % target")
+        ax[k].set_xlabel(lab + " (controlled / passive)")
+        ax[k].grid(True, alpha=0.3)
+    ax[0].set_ylabel("certified γ (channel LMI, τ(t) any rate)")
+    ax[1].legend(fontsize=8)
+    fig.suptitle(title or "ride design: certified γ against ride comfort")
+    fig.tight_layout()
     return _save(fig, path)

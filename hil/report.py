@@ -737,6 +737,14 @@ def _rms_table(runs, labels, road: str, delay: str, paper: dict | None) -> str:
                     pct = p[2 + k]
                     cells.append(_fmt(p[k]) + ("" if pct is None else f" (↓{pct:.2f} %)"))
             rows.append(cells)
+    # ISO 2631-1 frequency weighting (Wk vertical, We rotational): what a passenger feels
+    for key, name in (("wk_rms_d2zc", "Wk-weighted RMS z̈c [m/s²], this model"),
+                      ("we_rms_d2phi", "We-weighted RMS φ̈ [rad/s²], this model")):
+        cells = [name]
+        for lab in labels:
+            v = (runs[(lab, road, delay)].ride or {}).get(key)
+            cells.append(_fmt(v) + ("" if lab == UNC else _arrow(_pct(v, ref.get(key)))))
+        rows.append(cells)
     return _md_table(head, rows, right=range(1, len(head)))
 
 

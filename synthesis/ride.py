@@ -42,7 +42,8 @@ from synthesis.polytope import vertex_models
 from synthesis.spec import DesignSpec
 from vehicle.params import VehicleParams
 
-__all__ = ["RideOptions", "design_ride", "delay_free_floor", "ride_covers"]
+__all__ = ["RideOptions", "FrontierPoint", "FRONTIER_POINTS", "design_ride", "delay_free_floor", "ride_covers",
+           "trace_frontier"]
 
 log = logging.getLogger(__name__)
 
@@ -305,3 +306,51 @@ def ride_covers() -> dict[str, str]:
                    "(synthesis/tune.py); a prediction, measured in HIL",
         "certificate": "frequency sweep, exact e^{-j w tau}, constant delays x masses (necessary condition only)",
     }
+
+
+#: (w_phi, hinf_cap) of :func:`trace_frontier`'s default points; ``None``: the shipped cap (1.134 x floor)
+FRONTIER_POINTS = ((1.5, None), (1.5, 8.2), (2.5, 8.0), (2.5, 8.2), (4.0, 8.2), (4.0, 8.45))
+
+
+@dataclass(frozen=True)
+class FrontierPoint:
+    """One design of :func:`trace_frontier`: its settings, certified gamma and predicted comfort."""
+
+    w_phi: float
+    hinf_cap: float
+    gamma: float
+    gamma_target_met: bool
+    predicted_rz: float
+    predicted_rp: float
+    bump_u_N: float
+    design_time_s: float
+    #: the whole design (gain, LMI margins, solve record, trace)
+    design: GainDesign
+
+    @property
+    def K(self) -> np.ndarray:
+        return self.design.K
+
+
+def trace_frontier(p: VehicleParams, spec: DesignSpec, points=None, *,
+                   options: RideOptions | None = None) -> list[FrontierPoint]:
+    """The trade-off between the certified gamma and ride comfort: the ``ride`` design for each
+    ``(w_phi, hinf_cap)`` of ``points`` (default :data:`FRONTIER_POINTS`; other settings from ``options``), each
+    certified like the shipped one.
+
+    Returns one :class:`FrontierPoint` per setting, in order; HIL figures for them come from
+    ``benchmarks/bench_ride.py --frontier``.
+    """
+    base = options or RideOptions()
+    out = []
+    for w_phi, cap in (FRONTIER_POINTS if points is None else points):
+        t0 = time.perf_counter()
+        d = design_ride(p, spec, options=replace(base, w_phi=w_phi, hinf_cap=cap))
+        pr = d.extra["predicted_rms_ratio_mean"]
+        out.append(FrontierPoint(w_phi=w_phi, hinf_cap=d.extra["tune"]["hinf_cap"], gamma=d.gamma,
+                                 gamma_target_met=bool(d.extra["gamma_target_met"]), predicted_rz=pr["d2zc"],
+                                 predicted_rp=pr["d2phi"], bump_u_N=d.extra["bump_predicted_worst"]["u_N"],
+                                 design_time_s=time.perf_counter() - t0, design=d))
+        log.info("frontier w_phi %g, cap %g: gamma %.4f, predicted %.3f / %.3f", w_phi, out[-1].hinf_cap, d.gamma,
+                 pr["d2zc"], pr["d2phi"])
+    return out

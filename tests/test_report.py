@@ -476,6 +476,9 @@ def test_report_shows_a_design_beyond_the_paper_against_the_targets(cfg, tmp_pat
     mine = m[("I-ride", "random", "sine")]["ride"]
     assert _cells(t3, "RMS z̈c [")[-1] == _arrow(mine["rms_d2zc"], ref["rms_d2zc"])
     assert _cells(t3, "RMS z̈c [m/s²], paper")[-1] == "–"
+    # ISO 2631 weighted rows beside the plain ones
+    assert _cells(t3, "Wk-weighted RMS z̈c")[-1] == _arrow(mine["wk_rms_d2zc"], ref["wk_rms_d2zc"])
+    assert _cells(t3, "We-weighted RMS φ̈")[-1] == _arrow(mine["we_rms_d2phi"], ref["we_rms_d2phi"])
     block = _section(text, "### Designs beyond the paper", "## 5.")
     row = _cells(block, "Controller I (ride)")
     g = json.loads(GAIN_RIDE.read_text())

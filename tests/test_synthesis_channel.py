@@ -216,3 +216,28 @@ def test_certified_gamma_bounds_simulated_time_varying_delays(cfg):
     const = hinf_norm(model, K, 0.01).norm
     assert sims[0] == pytest.approx(const, rel=0.05)          # the simulation reproduces the frequency domain
     assert np.all(sims < g["gamma"]), (sims, g["gamma"])
+
+
+@pytest.mark.slow
+def test_synth_pareto_writes_the_frontier(tmp_path, monkeypatch, capsys):
+    """``suspension synth --pareto`` (two frontier points here, with a short budget): frontier.json with the
+    certified gamma and the predicted ratios of each point, and its plot; refused with another controller."""
+    import json
+
+    from suspension.cli import main
+    from synthesis import ride
+
+    monkeypatch.setattr(ride, "FRONTIER_POINTS", ((1.5, None), (2.5, 8.2)))
+    orig = ride.trace_frontier
+    monkeypatch.setattr(ride, "trace_frontier",
+                        lambda p, s, points=None, options=None: orig(p, s, points,
+                                                                     options=ride.RideOptions(tune_iter=30, steps=1)))
+    assert main(["synth", "--pareto", "--build-dir", str(tmp_path)]) == 0
+    d = json.loads((tmp_path / "pang2019_I-ride" / "frontier.json").read_text())
+    assert [(p["w_phi"]) for p in d["points"]] == [1.5, 2.5] and d["points"][1]["hinf_cap"] == 8.2
+    for p in d["points"]:
+        assert math.isfinite(p["gamma"]) and 0 < p["predicted_rms_ratio_d2zc"] < 1.5
+    assert (tmp_path / "pang2019_I-ride" / "frontier.png").stat().st_size > 1000
+    assert "wrote" in capsys.readouterr().out
+    assert main(["synth", "--pareto", "--controller", "II", "--build-dir", str(tmp_path / "x")]) == 2
+    assert "--pareto" in capsys.readouterr().err and not (tmp_path / "x").exists()

@@ -30,6 +30,10 @@ def register(sub) -> None:
     p.add_argument("--form", default="reduced", choices=["reduced", "published"],
                    help="LMI formulation: exact reduced form (default) or eq. 21-22 verbatim")
     p.add_argument("--force", action="store_true", help="solve again even if gain.json matches the spec")
+    p.add_argument("--pareto", action="store_true",
+                   help="trace the ride design's frontier instead (Controller I): certified gamma against predicted RMS "
+                        "heave and pitch for several pitch weights and tuning caps (~5 min); writes "
+                        "build/<name>_I-ride/frontier.json and frontier.png")
     p.add_argument("--verbose-solver", action="store_true", help="show the solver's iteration log")
     p.set_defaults(func=run)
 
@@ -43,6 +47,11 @@ def run(args: argparse.Namespace) -> int:
     rows = []
     from suspension.errors import ConfigError
 
+    if args.pareto:
+        if args.controller != ["I"] or args.method not in (None, "ride"):
+            raise ConfigError("--pareto traces the ride design's frontier: use it with --controller I and no other "
+                              "--method")
+        return _pareto(cfg, args.build_dir)
     for c in args.controller:
         if args.method not in (None, "paper") and c == "III":
             raise ConfigError(f"--method {args.method} designs a delayed controller: use --controller I or II")
@@ -63,4 +72,33 @@ def run(args: argparse.Namespace) -> int:
     print(f"{'controller':<12} {'certified gamma':>15} {'achieved worst':>15} {'uncontrolled':>13} {'stable':>7} {'passed':>7}")
     for c, g, w, u, st, ok in rows:
         print(f"{c:<12} {g:>15.4f} {w:>15.4f} {u:>13.4f} {str(st):>7} {str(ok):>7}")
+    return 0
+
+
+def _pareto(cfg, build_dir: Path) -> int:
+    """``--pareto``: :func:`synthesis.ride.trace_frontier` on the configuration, a JSON record and a plot."""
+    import json
+
+    from hil.figures import plot_frontier
+    from hil.paper_gains import PAPER_GAMMA_I
+    from synthesis.artifact import gain_path
+    from synthesis.ride import trace_frontier
+
+    out = gain_path(build_dir, cfg.name, "I", "ride").parent
+    with Ticker("synth --pareto: the ride design at each frontier point"):
+        pts = trace_frontier(cfg.vehicle, cfg.design)
+    out.mkdir(parents=True, exist_ok=True)
+    rows = [dict(w_phi=p.w_phi, hinf_cap=p.hinf_cap, gamma=p.gamma, gamma_target_met=p.gamma_target_met,
+                 predicted_rms_ratio_d2zc=p.predicted_rz, predicted_rms_ratio_d2phi=p.predicted_rp,
+                 bump_peak_force_N=p.bump_u_N, design_time_s=p.design_time_s, K=p.K.tolist()) for p in pts]
+    tmp = out / ".frontier.json.tmp"
+    tmp.write_text(json.dumps(dict(config=cfg.name, spec_hash=cfg.spec_hash(), points=rows), indent=2) + "\n")
+    tmp.replace(out / "frontier.json")
+    plot_frontier(out / "frontier.png", pts, PAPER_GAMMA_I, title=f"ride design: certified γ against ride comfort "
+                                                                  f"({cfg.name}, predicted)")
+    print(f"{'w_phi':>6} {'cap':>6} {'certified gamma':>15} {'heave ratio':>11} {'pitch ratio':>11} {'time [s]':>8}")
+    for p in pts:
+        print(f"{p.w_phi:>6g} {p.hinf_cap:>6.2f} {p.gamma:>15.4f} {p.predicted_rz:>11.3f} {p.predicted_rp:>11.3f} "
+              f"{p.design_time_s:>8.1f}")
+    print(f"wrote {out / 'frontier.json'} and {out / 'frontier.png'}")
     return 0
