@@ -66,6 +66,7 @@ from vehicle.params import VehicleParams
 
 __all__ = [
     "DEFAULT_RTOL",
+    "closed_loop_response",
     "NormPoint",
     "StabilityResult",
     "CertificateResult",
@@ -106,7 +107,7 @@ def _resolvent(Ag: np.ndarray, B: np.ndarray, s: np.ndarray) -> np.ndarray:
     return np.linalg.solve(R, np.broadcast_to(B.astype(complex), (len(s),) + B.shape))
 
 
-def _closed_loop(model: PreviewModel, K: np.ndarray, taus: np.ndarray, omega: np.ndarray) -> np.ndarray:
+def closed_loop_response(model: PreviewModel, K: np.ndarray, taus: np.ndarray, omega: np.ndarray) -> np.ndarray:
     """``H(j omega)`` for every delay in ``taus``: shape (len(taus), len(omega), nz, nw)."""
     nw = model.Bg1.shape[1]
     X = _resolvent(model.Ag, np.hstack([model.Bg1, model.Bg2]), 1j * omega)
@@ -149,7 +150,7 @@ def sigma_max_response(model: PreviewModel, K: np.ndarray, tau: float, omega: np
         stable (see :func:`delay_stability`).
     """
     w = np.atleast_1d(np.asarray(omega, dtype=float))
-    return _sigma_max(_closed_loop(model, np.asarray(K, float), np.array([float(tau)]), w))[0]
+    return _sigma_max(closed_loop_response(model, np.asarray(K, float), np.array([float(tau)]), w))[0]
 
 
 def _infer_preview(K: np.ndarray, preview: bool | None) -> bool:
@@ -213,7 +214,7 @@ def _peaks(model: PreviewModel, K: np.ndarray, taus: np.ndarray, omega: np.ndarr
            refine: bool = True, n_refine: int = 3) -> list[NormPoint]:
     """Refined peak for each delay in ``taus`` (one batched sweep, then local refinement)."""
     w = np.unique(np.concatenate([[0.0], omega, _resonances(model, K, omega[0], omega[-1])]))
-    S = _sigma_max(_closed_loop(model, K, taus, w))            # (T, N)
+    S = _sigma_max(closed_loop_response(model, K, taus, w))            # (T, N)
     out = []
     lw = np.log(np.maximum(w, 1e-3 * w[1]))                    # omega = 0 (DC) is evaluated, not refined
     for t, tau in enumerate(taus):

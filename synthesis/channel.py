@@ -79,8 +79,9 @@ class ChannelResult:
     margins: dict = field(default_factory=dict)
     #: the multipliers at the returned point (scaled coordinates), for :func:`k_step`
     values: dict | None = None
-    #: the dual matrices of the H-infinity LMIs (one per vertex and delay end), same order as the blocks
-    duals: tuple | None = None
+    #: ``"analysis"`` (:func:`certify_channel`, every multiplier free) or ``"k-step"`` (:func:`k_step`: the
+    #: multipliers P, Q1, R1, R2 of the previous analysis kept)
+    source: str = "analysis"
 
     @property
     def verified(self) -> bool:
@@ -187,28 +188,20 @@ def direct_blocks(models: list[PreviewModel], Kt, v: dict, h1: float, h2: float,
     return out
 
 
-def _np_block(rows):
-    return np.block([[np.asarray(b, dtype=float) for b in r] for r in rows])
+def _solve(prob, solver: str, what: str) -> tuple[str, float]:
+    """Solve with the solver's preset; ``(status, solve seconds)``, ``"solver_error"`` when the solver fails."""
+    import cvxpy as cp
 
+    from synthesis.design import SOLVER_PRESETS
 
-def _cvx_constraints(blocks, margin: float) -> list:
-    """``sym(M) <= -margin I`` (sign < 0) or ``>= margin I`` for each block."""
-    cons = []
-    for b in blocks:
-        Mx = (b.matrix + b.matrix.T) / 2
-        eye = np.eye(Mx.shape[0])
-        cons.append(Mx << -margin * eye if b.sign < 0 else Mx >> margin * eye)
-    return cons
-
-
-def _numpy_margins(blocks) -> dict[str, float]:
-    """Each block recomputed in numpy: its largest (sign < 0) or minus its smallest eigenvalue (negative = holds)."""
-    out = {}
-    for b in blocks:
-        M = np.asarray(b.matrix, float)
-        e = np.linalg.eigvalsh((M + M.T) / 2)
-        out[b.name] = float(e.max()) if b.sign < 0 else float(-e.min())
-    return out
+    t0 = time.perf_counter()
+    try:
+        prob.solve(solver=solver, **SOLVER_PRESETS.get(solver, {}))
+        status = prob.status
+    except cp.error.SolverError as exc:
+        log.warning("%s: %s failed: %s", what, solver, exc)
+        status = "solver_error"
+    return status, time.perf_counter() - t0
 
 
 def _setup(vehicle: VehicleParams, spec: DesignSpec, tau_max: float | None = None):
@@ -247,8 +240,6 @@ def certify_channel(vehicle: VehicleParams, spec: DesignSpec, K: np.ndarray, *, 
 def _certify_once(vehicle, spec, K, tau_range, solver, margin, vertex, form, t0) -> ChannelResult:
     import cvxpy as cp
 
-    from synthesis.design import SOLVER_PRESETS
-
     lo, hi = tau_range if tau_range is not None else (spec.tau_min, spec.tau_max)
     ms, sc = _setup(vehicle, spec, hi)
     Kt = sc.gain_to_scaled(np.asarray(K, dtype=float))
@@ -273,16 +264,8 @@ def _certify_once(vehicle, spec, K, tau_range, solver, margin, vertex, form, t0)
         v.update(Z1=cp.Variable((n, n)), Z2=cp.Variable((n, n)))
     assemble = direct_blocks if direct else channel_blocks
     blocks = assemble(ms, Kt, v, h1, h2, cp.bmat)
-    cons = _cvx_constraints(blocks, margin)
-    prob = cp.Problem(cp.Minimize(v["g"]), cons)
-    t1 = time.perf_counter()
-    try:
-        prob.solve(solver=solver, **SOLVER_PRESETS.get(solver, {}))
-        status = prob.status
-    except cp.error.SolverError as exc:
-        log.warning("channel LMI: %s failed: %s", solver, exc)
-        status = "solver_error"
-    t_solve = time.perf_counter() - t1
+    prob = cp.Problem(cp.Minimize(v["g"]), lmi.cvx_constraints(blocks, margin))
+    status, t_solve = _solve(prob, solver, "channel LMI")
     nvar = int(sum(x.size for x in prob.variables()))
     size = (n if direct else 2 * n) + 6 * m + ms[0].Bg1.shape[1] + ms[0].C1.shape[0] + (m if direct else 0)
     rng = (float(lo), float(hi))
@@ -290,13 +273,12 @@ def _certify_once(vehicle, spec, K, tau_range, solver, margin, vertex, form, t0)
         return ChannelResult(math.inf, status, t_solve, time.perf_counter() - t0, nvar, size, rng, solver, form)
     val = {k: ([np.asarray(x.value, float) for x in v[k]] if isinstance(v[k], list) else
                (float(v[k].value) if k == "g" else np.asarray(v[k].value, float))) for k in v}
-    margins = _numpy_margins(assemble(ms, Kt, val, h1, h2, _np_block))
-    duals = tuple(np.asarray(c.dual_value, float) for c, b in zip(cons, blocks) if b.name.startswith("channel-hinf"))
+    margins = lmi.numpy_margins(assemble(ms, Kt, val, h1, h2, lmi.np_block))
     gamma = math.sqrt(val["g"])
     log.info("channel LMI: gamma = %.5g over [%.4g, %.4g] ms (%s, %.2f s solve)", gamma, lo * 1e3, hi * 1e3,
              status, t_solve)
     return ChannelResult(gamma, status, t_solve, time.perf_counter() - t0, nvar, size, rng, solver, form, margins,
-                         values=val, duals=duals)
+                         values=val)
 
 
 def _kstep_blocks(models, Kv, K0t: np.ndarray, fixed: dict, free: dict, h1: float, h2: float, bmat):
@@ -363,8 +345,6 @@ def k_step(vehicle: VehicleParams, spec: DesignSpec, K0: np.ndarray, r: ChannelR
     multipliers, every block of :func:`direct_blocks` recomputed in numpy (``K`` None on failure)."""
     import cvxpy as cp
 
-    from synthesis.design import SOLVER_PRESETS
-
     if r.values is None or r.form != "direct":
         raise ValueError("k_step needs a solved direct-form analysis point")
     lo, hi = r.tau_range_s
@@ -375,21 +355,14 @@ def k_step(vehicle: VehicleParams, spec: DesignSpec, K0: np.ndarray, r: ChannelR
     Kv = cp.Variable(K0t.shape)
     free = dict(Q2=[cp.Variable((m, m), symmetric=True) for _ in range(nv)],
                 S=[cp.Variable((2 * m, 2 * m)) for _ in range(nv)], g=cp.Variable(nonneg=True))
-    cons = _cvx_constraints(_kstep_blocks(ms, Kv, K0t, r.values, free, h1, h2, cp.bmat), margin)
+    cons = lmi.cvx_constraints(_kstep_blocks(ms, Kv, K0t, r.values, free, h1, h2, cp.bmat), margin)
     dk = cp.vec(Kv - K0t, order="C")
     cons.append(cp.norm(dk) <= radius)
     obj = g_weight * free["g"]
     if objective is not None:
         obj = obj + objective(dk, cons)
     prob = cp.Problem(cp.Minimize(obj), cons)
-    t0 = time.perf_counter()
-    try:
-        prob.solve(solver=solver, **SOLVER_PRESETS.get(solver, {}))
-        status = prob.status
-    except cp.error.SolverError as exc:
-        log.warning("channel k-step: %s failed: %s", solver, exc)
-        status = "solver_error"
-    t_solve = time.perf_counter() - t0
+    status, t_solve = _solve(prob, solver, "channel k-step")
     nvar = int(sum(x.size for x in prob.variables()))
     if status not in ("optimal", "optimal_inaccurate") or Kv.value is None:
         return None, ChannelResult(math.inf, status, t_solve, t_solve, nvar, r.lmi_size, r.tau_range_s, solver)
@@ -397,7 +370,7 @@ def k_step(vehicle: VehicleParams, spec: DesignSpec, K0: np.ndarray, r: ChannelR
     val = dict(r.values)
     val.update(Q2=[np.asarray(x.value, float) for x in free["Q2"]], S=[np.asarray(x.value, float) for x in free["S"]],
                g=float(free["g"].value))
-    margins = _numpy_margins(direct_blocks(ms, K1t, val, h1, h2, _np_block))
+    margins = lmi.numpy_margins(direct_blocks(ms, K1t, val, h1, h2, lmi.np_block))
     res = ChannelResult(math.sqrt(val["g"]), status, t_solve, t_solve, nvar, r.lmi_size, r.tau_range_s, solver,
-                        "direct", margins, values=val)
+                        "direct", margins, values=val, source="k-step")
     return sc.gain_from_scaled(K1t), res

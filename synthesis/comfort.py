@@ -151,10 +151,10 @@ def h2_norm(model: PreviewModel, K: np.ndarray, tau: float, *, omega_max: float 
     ``||H||_2^2 = (1/pi) int_0^inf ||H(j omega)||_F^2 d omega`` on a log grid up to ``omega_max``, plus the
     analytic ``1/omega^2`` tail.  The loop must be stable for this to be a norm.
     """
-    from synthesis.certificate import _closed_loop
+    from synthesis.certificate import closed_loop_response
 
     w = np.logspace(-3, math.log10(omega_max), n)
-    H = _closed_loop(model, np.asarray(K, float), np.array([float(tau)]), w)[0]
+    H = closed_loop_response(model, np.asarray(K, float), np.array([float(tau)]), w)[0]
     F2 = np.sum(np.abs(H) ** 2, axis=(-2, -1))
     total = np.trapezoid(F2, w) + F2[-1] * w[-1]          # tail ~ c/omega^2: int = c/omega_max
     return float(math.sqrt(total / math.pi))

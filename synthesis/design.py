@@ -94,10 +94,6 @@ class GainDesign:
         return all(v < 0 for v in self.lmi_margins.values())
 
 
-def _np_block(rows):
-    return np.block([[np.asarray(b, dtype=float) for b in r] for r in rows])
-
-
 def _scaled_models(p: VehicleParams, spec: DesignSpec, preview: bool) -> tuple[list[PreviewModel], lmi.Scaling]:
     models = vertex_models(p, spec, preview)
     sc = lmi.default_scaling(models, spec.umax)
@@ -111,7 +107,7 @@ def _blocks(kind: str, ms: list[PreviewModel], v, spec: DesignSpec, be: str, for
 
         bmat, zeros, eye = cp.bmat, np.zeros, np.eye
     else:
-        bmat, zeros, eye = _np_block, np.zeros, np.eye
+        bmat, zeros, eye = lmi.np_block, np.zeros, np.eye
     out = []
     if kind == "delay":
         out += lmi.delay_lmis(ms, v, spec.tau_min, spec.tau_max, bmat, zeros, eye, form=form,
@@ -144,16 +140,6 @@ def _make_vars(kind: str, n: int, N: int, nv: int, form: str):
         g=cp.Variable(nonneg=True))
 
 
-def _constraints(blocks, margin: float = MARGIN):
-    """cvxpy constraints ``sym(M) < -margin I`` (sign < 0) or ``> margin I`` for each LMI block."""
-    cons = []
-    for b in blocks:
-        Mx = (b.matrix + b.matrix.T) / 2
-        I = np.eye(Mx.shape[0])
-        cons.append(Mx << -margin * I if b.sign < 0 else Mx >> margin * I)
-    return cons
-
-
 def _solve(kind, ms, spec, form, solver, options, gh2="all", verbose=False):
     import cvxpy as cp
 
@@ -161,7 +147,7 @@ def _solve(kind, ms, spec, form, solver, options, gh2="all", verbose=False):
     v = _make_vars(kind, n, 4 * n + nw, len(ms), form)
     t0 = time.perf_counter()
     blocks = _blocks(kind, ms, v, spec, "cvx", form, gh2)
-    prob = cp.Problem(cp.Minimize(v.g), _constraints(blocks))
+    prob = cp.Problem(cp.Minimize(v.g), lmi.cvx_constraints(blocks, MARGIN))
     opts = dict(SOLVER_PRESETS.get(solver, {}))
     opts.update(options or {})
     t1 = time.perf_counter()
@@ -215,13 +201,7 @@ def verify_design(kind: str, ms: list[PreviewModel], vals, spec: DesignSpec) -> 
         xs = lmi.free_weighting_x(vals.P, vals.S1, spec.tau_min, nw)
         vals = lmi.DelayLmiVars(P=vals.P, Q1=vals.Q1, Q2=vals.Q2, S1=vals.S1, S2=vals.S2, K=vals.K,
                                 X=[xs for _ in ms], Y=vals.Y, M=vals.M, g=vals.g)
-    margins = {}
-    for b in _blocks(kind, ms, vals, spec, "np", "published"):
-        Mx = np.asarray(b.matrix, dtype=float)
-        Mx = (Mx + Mx.T) / 2
-        e = np.linalg.eigvalsh(Mx)
-        margins[b.name] = float(e.max()) if b.sign < 0 else float(-e.min())
-    return margins
+    return lmi.numpy_margins(_blocks(kind, ms, vals, spec, "np", "published"))
 
 
 def design(p: VehicleParams, spec: DesignSpec, controller: str, *, solver: str = sdp.SOLVER_NAME,

@@ -30,7 +30,7 @@ from vehicle.halfcar import PreviewModel
 
 __all__ = [
     "Scaling", "scale_model", "default_scaling", "DelayLmiVars", "delay_lmis", "brl_lmis",
-    "gh2_rows", "LmiBlock", "free_weighting_x",
+    "gh2_rows", "LmiBlock", "free_weighting_x", "cvx_constraints", "numpy_margins", "np_block",
 ]
 
 log = logging.getLogger(__name__)
@@ -88,6 +88,32 @@ class LmiBlock:
     name: str
     matrix: Any
     sign: int  # -1: M < 0 required, +1: M > 0 required
+
+
+def cvx_constraints(blocks, margin: float) -> list:
+    """cvxpy constraints ``sym(M) <= -margin I`` (sign < 0) or ``>= margin I`` for each :class:`LmiBlock`."""
+    cons = []
+    for b in blocks:
+        Mx = (b.matrix + b.matrix.T) / 2
+        eye = np.eye(Mx.shape[0])
+        cons.append(Mx << -margin * eye if b.sign < 0 else Mx >> margin * eye)
+    return cons
+
+
+def np_block(rows) -> np.ndarray:
+    """``numpy.block`` of float arrays: the numeric ``bmat`` with which every LMI is assembled for its re-check."""
+    return np.block([[np.asarray(b, dtype=float) for b in r] for r in rows])
+
+
+def numpy_margins(blocks) -> dict[str, float]:
+    """Each numeric :class:`LmiBlock` recomputed by ``numpy.linalg.eigvalsh``: the largest eigenvalue of
+    ``sign * -sym(M)`` (negative means the block holds strictly)."""
+    out = {}
+    for b in blocks:
+        M = np.asarray(b.matrix, dtype=float)
+        e = np.linalg.eigvalsh((M + M.T) / 2)
+        out[b.name] = float(e.max()) if b.sign < 0 else float(-e.min())
+    return out
 
 
 @dataclass

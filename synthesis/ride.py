@@ -94,12 +94,6 @@ def delay_free_floor(p: VehicleParams, spec: DesignSpec) -> float:
         return float(design(p, sp, "III", solver="CLARABEL").gamma)
 
 
-def _sumsq(x):
-    import cvxpy as cp
-
-    return cp.sum_squares(x)
-
-
 def design_ride(p: VehicleParams, spec: DesignSpec, controller: str = "I", *, options: RideOptions | None = None,
                 solver: str = "CLARABEL", K0: np.ndarray | None = None) -> GainDesign:
     """The ``ride`` design (module docstring).
@@ -203,14 +197,16 @@ def design_ride(p: VehicleParams, spec: DesignSpec, controller: str = "I", *, op
 
         def objective(dk, cons, Gs=Gs, f=f, lim=lim, scale=scale):
             cons.append(f[1:] + Gs[1:] @ dk <= lim)
-            return scale * (o.lam * (Gs[0] @ dk) / J0 + o.prox * _sumsq(dk))
+            import cvxpy as cp
+
+            return scale * (o.lam * (Gs[0] @ dk) / J0 + o.prox * cp.sum_squares(dk))
 
         K1, a1 = k_step(p, spec, K, a, objective=objective, radius=radius, solver=solver)
         if K1 is None or not a1.verified:
             trace.append(dict(stage="descent", step=it, status=a1.status, gamma=a1.gamma, verified=a1.verified,
                               radius=radius))
             log.info("ride step %d: no certified point (%s)", it, a1.status)
-            if a.duals is None:                      # multipliers from a k-step: refresh them, all free
+            if a.source == "k-step":                # multipliers from a k-step: refresh them, all free
                 a = certify_channel(p, spec, K, solver=solver)
             else:
                 radius *= 0.5
@@ -234,7 +230,7 @@ def design_ride(p: VehicleParams, spec: DesignSpec, controller: str = "I", *, op
                 break
             continue
         K, a, f, G = K1, a1, f1, G1
-    if a.duals is None:            # the last point came from a k-step: solve the analysis with all multipliers free
+    if a.source == "k-step":       # the last point came from a k-step: solve the analysis with all multipliers free
         a2 = certify_channel(p, spec, K, solver=solver)
         if a2.verified and a2.gamma <= a.gamma:
             a = a2

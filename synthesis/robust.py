@@ -24,8 +24,8 @@ import numpy as np
 
 from suspension.errors import InfeasibleSpecError, SolverError
 from synthesis import sdp, wirtinger as W
-from synthesis.design import (CONTROLLERS, SOLVER_PRESETS, GainDesign, SolveInfo, _constraints,
-                              _np_block, _scaled_models)
+from synthesis import lmi
+from synthesis.design import CONTROLLERS, MARGIN, SOLVER_PRESETS, GainDesign, SolveInfo, _scaled_models
 from synthesis.spec import DesignSpec
 from vehicle.halfcar import AUG_STATE_NAMES, AUG_STATE_UNITS
 from vehicle.params import VehicleParams
@@ -97,15 +97,6 @@ def _val(x):
     return None if x is None else np.asarray(x.value, dtype=float)
 
 
-def _margins(blocks) -> dict[str, float]:
-    out = {}
-    for b in blocks:
-        Mx = np.asarray(b.matrix, dtype=float)
-        e = np.linalg.eigvalsh((Mx + Mx.T) / 2)
-        out[b.name] = float(e.max()) if b.sign < 0 else float(-e.min())
-    return out
-
-
 def design_method(p: VehicleParams, spec: DesignSpec, controller: str = "I", method: str = "rcc", *,
                   solver: str = "CLARABEL", options: dict | None = None, opts: MethodOptions | None = None,
                   verbose: bool = False) -> GainDesign:
@@ -139,7 +130,7 @@ def design_method(p: VehicleParams, spec: DesignSpec, controller: str = "I", met
     # ---- minimal gamma on the rcc criterion
     v = W.RccVars(X=cp.Variable((n, n)), K=cp.Variable((2, n)), g=cp.Variable(nonneg=True), **_vars(n, nv, opts.common))
     blocks = W.rcc_lmis(ms, v, h1, h2, opts.eps, cp.bmat, np.zeros, np.eye) + _gh2(ms, v, spec, opts, cp.bmat)
-    prob = cp.Problem(cp.Minimize(v.g), _constraints(blocks))
+    prob = cp.Problem(cp.Minimize(v.g), lmi.cvx_constraints(blocks, MARGIN))
     status, t_a, used = _solve(prob, solver, options)
     iters = [getattr(prob.solver_stats, "num_iters", None)]
     nvar = int(sum(x.size for x in prob.variables()))
@@ -156,8 +147,8 @@ def design_method(p: VehicleParams, spec: DesignSpec, controller: str = "I", met
     # ---- numpy re-check of every LMI at the returned point
     vals = W.RccVars(X=_val(final_v.X), K=_val(final_v.K), g=float(final_v.g.value),
                      **{k: [_val(x) for x in getattr(final_v, k)] for k in ("P", "Q1", "Q2", "R1", "R2", "S12")})
-    nb = W.rcc_lmis(ms, vals, h1, h2, opts.eps, _np_block, np.zeros, np.eye) + _gh2(ms, vals, spec, opts, _np_block)
-    margins = _margins(nb)
+    nb = W.rcc_lmis(ms, vals, h1, h2, opts.eps, lmi.np_block, np.zeros, np.eye) + _gh2(ms, vals, spec, opts, lmi.np_block)
+    margins = lmi.numpy_margins(nb)
     worst = max(margins, key=margins.get)
     if margins[worst] >= 0:
         raise SolverError(f"Controller {controller}/{method}: returned point violates {worst} "

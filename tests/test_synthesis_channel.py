@@ -11,6 +11,7 @@ import pytest
 from synthesis import channel as C
 from synthesis.certificate import certify, hinf_norm
 from synthesis.design import SOLVER_PRESETS
+from synthesis.lmi import np_block
 from vehicle.halfcar import PreviewModel
 
 
@@ -69,7 +70,7 @@ def test_channel_blocks_are_symmetric_and_sized():
     v = dict(P=[np.eye(3)], Q1=[one], Q2=[one], R1=[one], R2=[one], S=[np.zeros((2, 2))], g=4.0,
              Z1=one, Z2=one)
     for assemble, size in ((C.channel_blocks, 2 * 1 + 6 + 1 + 1), (C.direct_blocks, 1 + 6 + 1 + 1 + 1)):
-        hinf = [b for b in assemble([m], np.array([[-0.5]]), v, 0.005, 0.01, C._np_block)
+        hinf = [b for b in assemble([m], np.array([[-0.5]]), v, 0.005, 0.01, np_block)
                 if b.name.startswith("channel-hinf")]
         assert len(hinf) == 2                                # tau = h1 and tau = h2
         for b in hinf:

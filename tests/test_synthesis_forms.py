@@ -42,7 +42,7 @@ def _solve_published_nocross(ms, spec):
     blocks = lmi.delay_lmis(ms, v, spec.tau_min, spec.tau_max, cp.bmat, np.zeros, np.eye,
                             form="published", cross=False)
     blocks += [lmi.LmiBlock(f"{nm} > 0", getattr(v, nm), +1) for nm in ("Q1", "Q2", "S1", "S2")]
-    prob = cp.Problem(cp.Minimize(v.g), D._constraints(blocks))
+    prob = cp.Problem(cp.Minimize(v.g), lmi.cvx_constraints(blocks, D.MARGIN))
     prob.solve(solver="CLARABEL", **D.SOLVER_PRESETS["CLARABEL"])
     assert prob.status == "optimal"
     return v

@@ -11,7 +11,7 @@ import pytest
 from synthesis import wirtinger as W
 from synthesis.artifact import read_gain
 from synthesis.comfort import h2_norm, predicted_ride
-from synthesis.design import _np_block
+from synthesis.lmi import np_block
 from synthesis.pipeline import artifact_name, gain_path
 from synthesis.robust import METHODS
 from vehicle.halfcar import PreviewModel
@@ -34,7 +34,7 @@ def test_rcc_blocks_numpy_shapes_and_symmetry():
     eye = np.eye(n)
     v = W.RccVars(X=eye, K=np.zeros((1, n)), P=[eye], Q1=[eye], Q2=[eye], R1=[eye], R2=[eye],
                   S12=[np.zeros((n, n))], g=4.0)
-    blocks = W.rcc_lmis([m], v, 0.005, 0.01, 0.01, _np_block, np.zeros, np.eye)
+    blocks = W.rcc_lmis([m], v, 0.005, 0.01, 0.01, np_block, np.zeros, np.eye)
     main = blocks[0].matrix
     assert main.shape == (W.lmi_size(1, 1, 1),) * 2
     assert np.allclose(main, main.T)
