@@ -15,6 +15,13 @@ its HIL figures over the delay range.
    point's certified gamma against its predicted and HIL (tau(t)) RMS heave and pitch ratios; written to
    benchmarks/results/ride_frontier.json and plotted to benchmarks/results/ride_frontier.png.
 
+4. **Bounds** (``--bounds``): the constant-delay relaxation (:mod:`synthesis.bounds`: the best ride of gains
+   whose exact constant-delay norms stay below the paper's 8.5394, which any time-varying-delay certificate
+   implies) for several pitch weights, bump margins and starts, the same with no cap and with caps 8.8 / 9.2
+   (where 50 % / 50 % becomes reachable), and the adversarial time-varying-delay lower bound
+   (:mod:`synthesis.worstdelay`) of the shipped gain and of the best-balanced relaxed gain; written to
+   benchmarks/results/ride_bounds.json.
+
 Results: benchmarks/results/ride.json.  Wall-clock numbers: run on an otherwise idle machine.
 """
 
@@ -22,6 +29,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import platform
 import subprocess
 import sys
@@ -121,13 +129,73 @@ def _frontier(duration: float, runs: Path) -> tuple[list, list[dict]]:
     return pts, rows
 
 
+def _bounds() -> dict:
+    from dataclasses import asdict
+
+    from suspension.config import load_config
+    from synthesis.bounds import best_balanced, relaxed_frontier
+    from synthesis.polytope import model_at
+    from synthesis.ride import design_ride
+    from synthesis.worstdelay import worst_delay_gain
+
+    cfg = load_config()
+    p, spec = cfg.vehicle, cfg.design
+    t0 = time.perf_counter()
+    shipped = design_ride(p, spec)
+    print(f"shipped design: gamma {shipped.gamma:.4f} ({time.perf_counter() - t0:.1f} s)", flush=True)
+    starts = {"passive": None, "shipped": shipped.K}
+
+    def row(q):
+        d = asdict(q)
+        d["K"] = q.K.tolist()
+        print(f"relaxed cap {q.gamma_cap:g}, w_phi {q.w_phi:g}, bump {q.bump_margin:g}, {q.start}: constant-delay "
+              f"norm {q.constant_norm:.4f} ({'met' if q.cap_met else 'NOT met'}), predicted {q.predicted_rz:.3f} / "
+              f"{q.predicted_rp:.3f} ({q.time_s:.1f} s)", flush=True)
+        return d
+
+    groups = {}
+    for name, cap, kw in (("paper_gamma", 8.5394, {}),
+                          ("no_cap", math.inf, dict(w_phis=(1.5, 4.0), bump_margins=(0.85,), starts={"passive": None})),
+                          ("cap_8.8", 8.8, dict(w_phis=(2.5, 4.0), bump_margins=(0.98,))),
+                          ("cap_9.2", 9.2, dict(w_phis=(2.5, 4.0), bump_margins=(0.98,)))):
+        kw.setdefault("starts", starts)
+        pts = relaxed_frontier(p, spec, cap, **kw)
+        b = best_balanced(pts)
+        groups[name] = dict(gamma_cap=None if not math.isfinite(cap) else cap, points=[row(q) for q in pts],
+                            best_balanced=None if b is None else dict(w_phi=b.w_phi, bump_margin=b.bump_margin,
+                                                                      start=b.start, rz=b.predicted_rz,
+                                                                      rp=b.predicted_rp, constant_norm=b.constant_norm))
+        groups[name]["_best"] = b
+    lower = []
+    best = groups["paper_gamma"].pop("_best")
+    for g in groups.values():
+        g.pop("_best", None)
+    for label, K in (("shipped", shipped.K), ("best-balanced relaxed at 8.5394", None if best is None else best.K)):
+        if K is None:
+            continue
+        for ms in (spec.ms_min, spec.ms_max):
+            r = worst_delay_gain(model_at(p, spec, ms, True), K, (spec.tau_min, spec.tau_max))
+            lower.append(dict(gain=label, ms_kg=ms, tv_lower_bound=r.gain, held_delay=r.constant_gain,
+                              horizon_s=r.horizon_s, dt_s=r.dt_s, n_switches=r.n_switches, time_s=r.time_s))
+            print(f"worst delay ({label}, {ms:g} kg): gain >= {r.gain:.4f} (held delay {r.constant_gain:.4f}, "
+                  f"{r.horizon_s:g} s horizon, {r.n_switches} switches, {r.time_s:.1f} s)", flush=True)
+    return dict(machine=platform.platform(), shipped_gamma=shipped.gamma, relaxation=groups, worst_delay=lower,
+                wall_s=time.perf_counter() - t0)
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--duration", type=float, default=20.0)
     ap.add_argument("--hil-only", type=Path, default=None, metavar="GAIN_JSON")
     ap.add_argument("--frontier", action="store_true", help="trace the frontier instead (see above)")
+    ap.add_argument("--bounds", action="store_true", help="the relaxation and lower bounds instead (see above)")
     a = ap.parse_args()
+    if a.bounds:
+        out = RESULTS.with_name("ride_bounds.json")
+        out.write_text(json.dumps(_bounds(), indent=2, default=float) + "\n")
+        print(f"wrote {out}")
+        return 0
     if a.frontier:
         from hil.figures import plot_frontier
 

@@ -343,10 +343,13 @@ def plot_time_comparison(path: Path, runs: Mapping[str, Path], cfg, title: str) 
 
 
 def plot_frontier(path: Path, points: Sequence, gamma_ref: float, hil: Sequence[tuple[float, float]] | None = None,
-                  title: str = "") -> Path:
+                  title: str = "", relaxed: Sequence | None = None) -> Path:
     """The ``ride`` design's frontier: certified gamma against the RMS heave and pitch ratios to the passive car,
-    predicted (``points``: :class:`synthesis.ride.FrontierPoint`) and, when given, measured in HIL (``hil``: one
-    ``(heave ratio, pitch ratio)`` per point); the paper's gamma and the -50 % target as lines."""
+    predicted (``points``: :class:`synthesis.ride.FrontierPoint`, with a bar down to each gain's worst
+    constant-delay norm, below which no certificate of it can go) and, when given, measured in HIL (``hil``: one
+    ``(heave ratio, pitch ratio)`` per point) and the constant-delay relaxation (``relaxed``:
+    :class:`synthesis.bounds.RelaxedPoint`, at their constant-delay norms); the paper's gamma and the -50 %
+    target as lines."""
     plt = _plt()
     fig, ax = plt.subplots(1, 2, figsize=(10, 4), sharey=True)
     g = [p.gamma for p in points]
@@ -354,11 +357,18 @@ def plot_frontier(path: Path, points: Sequence, gamma_ref: float, hil: Sequence[
         if hil is not None:
             ax[k].scatter([h[k] for h in hil], g, label="HIL τ(t)")
         ax[k].scatter([getattr(p, attr) for p in points], g, marker="x", label="predicted")
+        lows = [getattr(p, "constant_norm", None) for p in points]
+        if all(x is not None for x in lows):
+            ax[k].vlines([getattr(p, attr) for p in points], lows, g, color="0.6", lw=1.0,
+                         label="down to the constant-delay norm")
+        if relaxed:
+            ax[k].scatter([getattr(q, attr) for q in relaxed], [q.constant_norm for q in relaxed], marker="s",
+                          facecolors="none", edgecolors="g", label="constant-delay relaxation")
         ax[k].axhline(gamma_ref, color="r", lw=0.8, label=f"paper's γ {gamma_ref}")
         ax[k].axvline(0.5, color="k", lw=0.8, ls="--", label="−50 % target")
         ax[k].set_xlabel(lab + " (controlled / passive)")
         ax[k].grid(True, alpha=0.3)
-    ax[0].set_ylabel("certified γ (channel LMI, τ(t) any rate)")
+    ax[0].set_ylabel("γ (certified: channel LMI, τ(t) any rate)")
     ax[1].legend(fontsize=8)
     fig.suptitle(title or "ride design: certified γ against ride comfort")
     fig.tight_layout()

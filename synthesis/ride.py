@@ -36,6 +36,7 @@ import numpy as np
 
 from suspension.errors import InfeasibleSpecError, SolverError
 from synthesis import lmi
+from synthesis.certificate import certify
 from synthesis.channel import certify_channel, k_step
 from synthesis.design import GainDesign, SolveInfo
 from synthesis.polytope import vertex_models
@@ -320,6 +321,9 @@ class FrontierPoint:
     predicted_rp: float
     bump_u_N: float
     design_time_s: float
+    #: the worst exact H-infinity norm over constant delays x masses (synthesis.certificate.certify): a lower
+    #: bound of the gain's time-varying-delay L2 gain, so no certificate of this gain can go below it
+    constant_norm: float
     #: the whole design (gain, LMI margins, solve record, trace)
     design: GainDesign
 
@@ -332,7 +336,8 @@ def trace_frontier(p: VehicleParams, spec: DesignSpec, points=None, *,
                    options: RideOptions | None = None) -> list[FrontierPoint]:
     """The trade-off between the certified gamma and ride comfort: the ``ride`` design for each
     ``(w_phi, hinf_cap)`` of ``points`` (default :data:`FRONTIER_POINTS`; other settings from ``options``), each
-    certified like the shipped one.
+    certified like the shipped one, with its worst constant-delay norm (the lower end of what any certificate
+    of that gain could give; :mod:`synthesis.bounds` for the relaxation over all gains).
 
     Returns one :class:`FrontierPoint` per setting, in order; HIL figures for them come from
     ``benchmarks/bench_ride.py --frontier``.
@@ -343,10 +348,12 @@ def trace_frontier(p: VehicleParams, spec: DesignSpec, points=None, *,
         t0 = time.perf_counter()
         d = design_ride(p, spec, options=replace(base, w_phi=w_phi, hinf_cap=cap))
         pr = d.extra["predicted_rms_ratio_mean"]
+        lower = certify(p, spec, d.K, d.gamma, controller="I", preview=True).worst_norm
         out.append(FrontierPoint(w_phi=w_phi, hinf_cap=d.extra["tune"]["hinf_cap"], gamma=d.gamma,
                                  gamma_target_met=bool(d.extra["gamma_target_met"]), predicted_rz=pr["d2zc"],
                                  predicted_rp=pr["d2phi"], bump_u_N=d.extra["bump_predicted_worst"]["u_N"],
-                                 design_time_s=time.perf_counter() - t0, design=d))
+                                 design_time_s=time.perf_counter() - t0, constant_norm=float(lower),
+                                 design=d))
         log.info("frontier w_phi %g, cap %g: gamma %.4f, predicted %.3f / %.3f", w_phi, out[-1].hinf_cap, d.gamma,
                  pr["d2zc"], pr["d2phi"])
     return out

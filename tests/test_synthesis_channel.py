@@ -222,7 +222,7 @@ def test_certified_gamma_bounds_simulated_time_varying_delays(cfg):
 @pytest.mark.slow
 def test_synth_pareto_writes_the_frontier(tmp_path, monkeypatch, capsys):
     """``suspension synth --pareto`` (two frontier points here, with a short budget): frontier.json with the
-    certified gamma and the predicted ratios of each point, and its plot; refused with another controller."""
+    certified gamma, the worst constant-delay norm and the predicted ratios of each point, and its plot; refused with another controller."""
     import json
 
     from suspension.cli import main
@@ -238,6 +238,7 @@ def test_synth_pareto_writes_the_frontier(tmp_path, monkeypatch, capsys):
     assert [(p["w_phi"]) for p in d["points"]] == [1.5, 2.5] and d["points"][1]["hinf_cap"] == 8.2
     for p in d["points"]:
         assert math.isfinite(p["gamma"]) and 0 < p["predicted_rms_ratio_d2zc"] < 1.5
+        assert 0 < p["constant_delay_norm"] <= p["gamma"]       # the certificate bounds every constant delay
     assert (tmp_path / "pang2019_I-ride" / "frontier.png").stat().st_size > 1000
     assert "wrote" in capsys.readouterr().out
     assert main(["synth", "--pareto", "--controller", "II", "--build-dir", str(tmp_path / "x")]) == 2

@@ -90,15 +90,17 @@ def _pareto(cfg, build_dir: Path) -> int:
     out.mkdir(parents=True, exist_ok=True)
     rows = [dict(w_phi=p.w_phi, hinf_cap=p.hinf_cap, gamma=p.gamma, gamma_target_met=p.gamma_target_met,
                  predicted_rms_ratio_d2zc=p.predicted_rz, predicted_rms_ratio_d2phi=p.predicted_rp,
-                 bump_peak_force_N=p.bump_u_N, design_time_s=p.design_time_s, K=p.K.tolist()) for p in pts]
+                 bump_peak_force_N=p.bump_u_N, design_time_s=p.design_time_s,
+                 constant_delay_norm=p.constant_norm, K=p.K.tolist()) for p in pts]
     tmp = out / ".frontier.json.tmp"
     tmp.write_text(json.dumps(dict(config=cfg.name, spec_hash=cfg.spec_hash(), points=rows), indent=2) + "\n")
     tmp.replace(out / "frontier.json")
     plot_frontier(out / "frontier.png", pts, PAPER_GAMMA_I, title=f"ride design: certified γ against ride comfort "
                                                                   f"({cfg.name}, predicted)")
-    print(f"{'w_phi':>6} {'cap':>6} {'certified gamma':>15} {'heave ratio':>11} {'pitch ratio':>11} {'time [s]':>8}")
+    print(f"{'w_phi':>6} {'cap':>6} {'certified gamma':>15} {'const-delay norm':>16} {'heave ratio':>11} "
+          f"{'pitch ratio':>11} {'time [s]':>8}")
     for p in pts:
-        print(f"{p.w_phi:>6g} {p.hinf_cap:>6.2f} {p.gamma:>15.4f} {p.predicted_rz:>11.3f} {p.predicted_rp:>11.3f} "
-              f"{p.design_time_s:>8.1f}")
+        print(f"{p.w_phi:>6g} {p.hinf_cap:>6.2f} {p.gamma:>15.4f} {p.constant_norm:>16.4f} {p.predicted_rz:>11.3f} "
+              f"{p.predicted_rp:>11.3f} {p.design_time_s:>8.1f}")
     print(f"wrote {out / 'frontier.json'} and {out / 'frontier.png'}")
     return 0
