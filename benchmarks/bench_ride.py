@@ -134,9 +134,7 @@ def _bounds() -> dict:
 
     from suspension.config import load_config
     from synthesis.bounds import best_balanced, relaxed_frontier
-    from synthesis.polytope import model_at
     from synthesis.ride import design_ride
-    from synthesis.worstdelay import worst_delay_gain
 
     cfg = load_config()
     p, spec = cfg.vehicle, cfg.design
@@ -165,22 +163,48 @@ def _bounds() -> dict:
                             best_balanced=None if b is None else dict(w_phi=b.w_phi, bump_margin=b.bump_margin,
                                                                       start=b.start, rz=b.predicted_rz,
                                                                       rp=b.predicted_rp, constant_norm=b.constant_norm))
-        groups[name]["_best"] = b
+    return dict(machine=platform.platform(), shipped_gamma=shipped.gamma, shipped_K=shipped.K.tolist(),
+                relaxation=groups, wall_s=time.perf_counter() - t0)
+
+
+def _bounds_certify(rec: dict) -> dict:
+    """Stage 2 of ``--bounds`` (alone: ``--bounds-certify``, on the recorded gains): the channel LMI's certified
+    gamma of every relaxed gain, and the adversarial delay's lower bound of the shipped gain and of the
+    best-balanced relaxed gain at the paper's gamma (4 s horizon)."""
+    import numpy as np
+
+    from suspension.config import load_config
+    from synthesis.channel import certify_channel
+    from synthesis.polytope import model_at
+    from synthesis.worstdelay import worst_delay_gain
+
+    cfg = load_config()
+    p, spec = cfg.vehicle, cfg.design
+    if "shipped_K" not in rec:                       # a record of the first version of this benchmark
+        from synthesis.ride import design_ride
+
+        rec["shipped_K"] = design_ride(p, spec).K.tolist()
+    rec.pop("worst_delay", None)
+    for name, g in rec["relaxation"].items():
+        for q in g["points"]:
+            c = certify_channel(p, spec, np.asarray(q["K"], float))
+            q["channel_gamma"] = c.gamma if c.verified else None
+            print(f"{name}: w_phi {q['w_phi']:g}, bump {q['bump_margin']:g}, {q['start']}: constant-delay norm "
+                  f"{q['constant_norm']:.4f}, channel LMI {c.gamma:.4f}", flush=True)
+    bb = rec["relaxation"]["paper_gamma"]["best_balanced"]
+    best = next(q for q in rec["relaxation"]["paper_gamma"]["points"]
+                if (q["w_phi"], q["bump_margin"], q["start"]) == (bb["w_phi"], bb["bump_margin"], bb["start"]))
     lower = []
-    best = groups["paper_gamma"].pop("_best")
-    for g in groups.values():
-        g.pop("_best", None)
-    for label, K in (("shipped", shipped.K), ("best-balanced relaxed at 8.5394", None if best is None else best.K)):
-        if K is None:
-            continue
+    for label, K in (("shipped", rec["shipped_K"]), ("best-balanced relaxed at 8.5394", best["K"])):
         for ms in (spec.ms_min, spec.ms_max):
-            r = worst_delay_gain(model_at(p, spec, ms, True), K, (spec.tau_min, spec.tau_max))
+            r = worst_delay_gain(model_at(p, spec, ms, True), np.asarray(K, float), (spec.tau_min, spec.tau_max),
+                                 horizon_s=4.0, iterations=60)
             lower.append(dict(gain=label, ms_kg=ms, tv_lower_bound=r.gain, held_delay=r.constant_gain,
                               horizon_s=r.horizon_s, dt_s=r.dt_s, n_switches=r.n_switches, time_s=r.time_s))
             print(f"worst delay ({label}, {ms:g} kg): gain >= {r.gain:.4f} (held delay {r.constant_gain:.4f}, "
                   f"{r.horizon_s:g} s horizon, {r.n_switches} switches, {r.time_s:.1f} s)", flush=True)
-    return dict(machine=platform.platform(), shipped_gamma=shipped.gamma, relaxation=groups, worst_delay=lower,
-                wall_s=time.perf_counter() - t0)
+    rec["worst_delay"] = lower
+    return rec
 
 
 def main() -> int:
@@ -190,10 +214,13 @@ def main() -> int:
     ap.add_argument("--hil-only", type=Path, default=None, metavar="GAIN_JSON")
     ap.add_argument("--frontier", action="store_true", help="trace the frontier instead (see above)")
     ap.add_argument("--bounds", action="store_true", help="the relaxation and lower bounds instead (see above)")
+    ap.add_argument("--bounds-certify", action="store_true",
+                    help="only the certification stage of --bounds, on the gains recorded in ride_bounds.json")
     a = ap.parse_args()
-    if a.bounds:
+    if a.bounds or a.bounds_certify:
         out = RESULTS.with_name("ride_bounds.json")
-        out.write_text(json.dumps(_bounds(), indent=2, default=float) + "\n")
+        rec = json.loads(out.read_text()) if a.bounds_certify else _bounds()
+        out.write_text(json.dumps(_bounds_certify(rec), indent=2, default=float) + "\n")
         print(f"wrote {out}")
         return 0
     if a.frontier:
