@@ -59,7 +59,7 @@ from firmware_model.loop import FirmwareLoop  # noqa: E402
 from hil.outputs import CanLog, write_signals_csv  # noqa: E402
 from hil.plant import DelaySchedule, PlantEmulator  # noqa: E402
 from hil.runner import SIGNAL_COLUMNS, Scenario, run_scenario  # noqa: E402
-from suspension.config import load_config  # noqa: E402
+from suspension_core.config import load_config  # noqa: E402
 from synthesis.artifact import read_gain  # noqa: E402
 from vehicle.road import RandomRoad  # noqa: E402
 

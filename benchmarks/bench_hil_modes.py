@@ -48,7 +48,7 @@ sys.path.insert(0, str(ROOT))
 
 from can_bus import uml  # noqa: E402
 from hil.runner import Scenario, parse_delay, run_scenario  # noqa: E402
-from suspension.config import load_config  # noqa: E402
+from suspension_core.config import load_config  # noqa: E402
 
 log = logging.getLogger("bench_hil_modes")
 RESULTS = ROOT / "benchmarks" / "results" / "hil_modes.json"
@@ -58,7 +58,7 @@ _INNER = r"""
 import json, sys, tempfile
 sys.path.insert(0, {root!r})
 from hil.runner import Scenario, parse_delay, run_scenario
-from suspension.config import load_config
+from suspension_core.config import load_config
 cfg = load_config()
 out = {{}}
 warm = Scenario(controller={gain!r}, road="random", duration=0.05, delay=parse_delay("sine"), label="I")

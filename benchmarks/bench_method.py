@@ -24,7 +24,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from suspension.config import load_config  # noqa: E402
+from suspension_core.config import load_config  # noqa: E402
 from synthesis.certificate import certify  # noqa: E402
 from synthesis.robust import design_method  # noqa: E402
 

@@ -45,7 +45,7 @@ sys.path.insert(0, str(ROOT))
 
 from hil.cplant import CPlantEmulator  # noqa: E402
 from hil.plant import DelaySchedule, PlantEmulator  # noqa: E402
-from suspension.config import load_config  # noqa: E402
+from suspension_core.config import load_config  # noqa: E402
 from vehicle.road import RandomRoad  # noqa: E402
 
 log = logging.getLogger("bench_plant")

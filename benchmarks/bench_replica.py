@@ -48,7 +48,7 @@ from codegen.fixedpoint import design_from_artifact  # noqa: E402
 from firmware_model.c_core import CCore, render_and_build  # noqa: E402
 from firmware_model.loop import FirmwareLoop  # noqa: E402
 from firmware_model.replica import BatchReplica, Replica  # noqa: E402
-from suspension.config import load_config  # noqa: E402
+from suspension_core.config import load_config  # noqa: E402
 from synthesis.artifact import read_gain  # noqa: E402
 
 log = logging.getLogger("bench_replica")

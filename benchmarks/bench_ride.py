@@ -62,7 +62,7 @@ def _design(repeat: int, build: Path) -> list[dict]:
 
 def _hil(gain: Path, duration: float, runs: Path) -> dict:
     from hil.runner import UNCONTROLLED, Scenario, parse_delay, run_scenario
-    from suspension.config import load_config
+    from suspension_core.config import load_config
 
     cfg = load_config()
     keys = ("rms_d2zc", "rms_d2phi", "wk_rms_d2zc", "we_rms_d2phi")
@@ -94,7 +94,7 @@ def _frontier(duration: float, runs: Path) -> tuple[list, list[dict]]:
     from dataclasses import asdict
 
     from hil.runner import UNCONTROLLED, Scenario, parse_delay, run_scenario
-    from suspension.config import load_config
+    from suspension_core.config import load_config
     from synthesis.artifact import GainArtifact, package_versions, write_gain
     from synthesis.certificate import certify
     from synthesis.pipeline import certificate_summary
@@ -132,7 +132,7 @@ def _frontier(duration: float, runs: Path) -> tuple[list, list[dict]]:
 def _bounds() -> dict:
     from dataclasses import asdict
 
-    from suspension.config import load_config
+    from suspension_core.config import load_config
     from synthesis.bounds import best_balanced, relaxed_frontier
     from synthesis.polytope import model_at
     from synthesis.ride import design_ride

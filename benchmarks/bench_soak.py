@@ -53,7 +53,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from hil.campaign import SoakResult, run_soak  # noqa: E402
-from suspension.config import load_config  # noqa: E402
+from suspension_core.config import load_config  # noqa: E402
 
 log = logging.getLogger("bench_soak")
 

@@ -40,7 +40,7 @@ sys.path.insert(0, str(ROOT))
 
 import cvxpy as cp  # noqa: E402
 
-from suspension.config import load_config  # noqa: E402
+from suspension_core.config import load_config  # noqa: E402
 from synthesis import design as D  # noqa: E402
 from synthesis import lmi  # noqa: E402
 

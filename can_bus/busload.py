@@ -44,12 +44,13 @@ from dataclasses import dataclass
 
 import cantools
 
-from suspension.errors import ConfigError
+from suspension_core.errors import ConfigError
+from suspension_core.params import CanConfig
 
 __all__ = [
     "FD_LENGTHS", "E2E_HEADER_BYTES", "LOAD_LIMIT",
     "classic_frame_bits", "fd_frame_bits", "FdFrameBits", "frame_time_s",
-    "FrameLoad", "BusLoad", "bus_load", "classic_repack",
+    "FrameLoad", "BusLoad", "bus_load", "check_bus_load", "classic_repack",
     "BusOption", "BUS_OPTIONS", "OptionResult", "INT16_VELOCITY_RANGE", "compare", "format_table",
 ]
 
@@ -197,6 +198,27 @@ def bus_load(db: cantools.database.can.Database | None = None, *, rate_hz: float
     return BusLoad(fd, int(bitrate_bps), int(data_bitrate_bps) if fd and data_bitrate_bps else None,
                    float(rate_hz), tuple(frames))
 
+
+def check_bus_load(can: CanConfig, db: cantools.database.can.Database | None = None) -> BusLoad:
+    """Refuse a ``[can]`` table whose worst-case load of the DBC's frames exceeds its ``max_bus_load``.
+
+    The CLI runs it on every configuration it loads (``suspension/loading.py``); returns the computed load.
+
+    Raises
+    ------
+    ConfigError
+        one line naming the load, the limit and the largest frame.
+    """
+    load = bus_load(db, rate_hz=can.rate_hz, bitrate_bps=can.bitrate_bps,
+                    data_bitrate_bps=can.data_bitrate_bps if can.fd else None, fd=can.fd)
+    if load.total > can.max_bus_load:
+        big = max(load.frames, key=lambda f: f.load)
+        bus = (f"CAN FD {can.bitrate_bps / 1e6:g}/{can.data_bitrate_bps / 1e6:g} Mbit/s" if can.fd
+               else f"classic CAN {can.bitrate_bps / 1e6:g} Mbit/s")
+        raise ConfigError(f"can: worst-case bus load {100 * load.total:.1f} % at {can.rate_hz:g} Hz on {bus} "
+                          f"exceeds can.max_bus_load = {100 * can.max_bus_load:.0f} % (limit 60 %; "
+                          f"largest frame {big.name} {100 * big.load:.1f} %)")
+    return load
 
 def classic_repack(db: cantools.database.can.Database | None = None,
                    sizes: dict[str, Sequence[int]] | None = None) -> tuple[tuple[str, tuple[int, ...], int], ...]:

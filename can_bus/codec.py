@@ -3,7 +3,7 @@
 The DBC (``suspension.dbc``) is the single source of truth for frame layout, scales and ranges; this
 module adds one frozen dataclass per frame, E2E protection on every frame (:mod:`can_bus.e2e`) and
 the range rule: a value outside its signal's ``[minimum, maximum]`` raises
-:class:`~suspension.errors.SignalRangeError` -- it is never clamped and never wrapped.
+:class:`~suspension_core.errors.SignalRangeError` -- it is never clamped and never wrapped.
 
 Examples
 --------
@@ -48,7 +48,7 @@ from can_bus.e2e import (
     read_counter,
     read_crc,
 )
-from suspension.errors import ArtifactError, BusError, SignalRangeError
+from suspension_core.errors import ArtifactError, BusError, SignalRangeError
 
 __all__ = [
     "DBC_PATH", "GAIN_BOUND", "FORCE_LSB", "STATE_SIGNALS", "ROAD_SIGNAL", "SENSOR_SIGNALS",

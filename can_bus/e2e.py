@@ -34,7 +34,7 @@ import functools
 import logging
 from dataclasses import dataclass
 
-from suspension.errors import ConfigError
+from suspension_core.errors import ConfigError
 
 __all__ = [
     "CRC8_POLY", "CRC8_INIT", "CRC8_XOR_OUT", "CRC8_REFLECT", "CRC8_CHECK",

@@ -34,7 +34,7 @@ from typing import Any
 
 import can
 
-from suspension.errors import BusError, ConfigError
+from suspension_core.errors import BusError, ConfigError
 
 __all__ = ["BusSpec", "open_bus", "resolve_spec", "interface_up", "open_buses",
            "DEFAULT_VCAN", "DEFAULT_VIRTUAL_CHANNEL", "ALLOWED_INTERFACES", "ACCEPTED_FORMS"]

@@ -21,7 +21,7 @@ from pathlib import Path
 from typing import Any
 
 from can_bus.codec import DBC_PATH, load_database
-from suspension.errors import ArtifactError
+from suspension_core.errors import ArtifactError
 
 __all__ = ["GAIN_FRAMES", "dbc_description", "dbc_record"]
 

@@ -28,7 +28,7 @@ import subprocess
 from dataclasses import dataclass
 from pathlib import Path
 
-from suspension.errors import ToolchainError
+from suspension_core.errors import ToolchainError
 
 __all__ = ["WARNING_FLAGS", "HOST_FLAGS", "ARM_FLAGS", "HOST_CC", "ARM_CC", "ARM_SIZE", "ToolchainError",
            "find_tool", "ObjectSize", "HostBuild", "ArmBuild", "build_host", "build_arm"]

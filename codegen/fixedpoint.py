@@ -66,13 +66,13 @@ from typing import Any
 
 import numpy as np
 
-from suspension.errors import FixedPointError, GainOverflowError
+from suspension_core.errors import FixedPointError, GainOverflowError
 
 __all__ = [
     "INT32_MAX", "INT32_MIN", "INT64_MAX", "COEF_MAX", "MIN_FRAC_BITS", "MAX_SHIFT", "INPUT_ABS_MAX",
     "FAIL_SAFE_RAMP_TIME_S", "round_shift", "round_half_away", "qformat_name", "QRow", "quantize_row",
     "l1_impulse", "FixedPointDesign", "design_fixed_point", "design_from_artifact", "reference_step",
-    "saturate", "ramp_to_zero", "filter_bound_check", "output_error_bound",
+    "saturate", "ramp_to_zero", "filter_bound_check", "output_error_bound", "check_force_limit",
 ]
 
 log = logging.getLogger(__name__)
@@ -369,6 +369,24 @@ class FixedPointDesign:
     def road_index(self) -> int:
         return self.n_in - 1
 
+
+def check_force_limit(umax: float, db: Any = None) -> None:
+    """Refuse a force limit ``umax`` (N) above the largest force the DBC's ``ActuatorCmd.ForceF`` can carry.
+
+    The export refuses such a design anyway (:func:`design_fixed_point`, in force LSB); the CLI runs this on
+    every configuration it loads (``suspension/loading.py``) so that the mistake is named before any work.
+
+    Raises
+    ------
+    ConfigError
+        ``design.umax = <value>: expected <= <max> N, ...``.
+    """
+    from can_bus.codec import load_database
+    from suspension_core.schema import check
+
+    force = (db or load_database()).get_message_by_name("ActuatorCmd").get_signal_by_name("ForceF")
+    check(umax <= force.maximum, "design.umax", umax,
+          f"<= {force.maximum:g} N, the largest force the DBC's ActuatorCmd.ForceF can carry")
 
 def _db_signals(db: Any) -> tuple[tuple[str, ...], tuple[float, ...], tuple[str, ...], tuple[int, int]]:
     from can_bus.codec import SENSOR_SIGNALS

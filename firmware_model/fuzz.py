@@ -432,7 +432,7 @@ def _default_design() -> FixedPointDesign:
 
 def _design_from_gain(path: Path, config: Path | None) -> FixedPointDesign:
     from codegen.fixedpoint import design_from_artifact
-    from suspension.config import DEFAULT_CONFIG, load_config
+    from suspension_core.config import DEFAULT_CONFIG, load_config
     from synthesis.artifact import read_gain
 
     cfg = load_config(config or DEFAULT_CONFIG)

@@ -102,7 +102,7 @@ from codegen.loop_rules import (
     sensor_raw_limits,
 )
 from firmware_model.replica import Replica, ReplicaState
-from suspension.errors import BusError, SignalRangeError
+from suspension_core.errors import BusError, SignalRangeError
 
 __all__ = [
     "SENSOR_TIMEOUT_TICKS", "E2E_WINDOW_TICKS", "E2E_MAX_BAD_FRAMES", "OUT_OF_RANGE_TRIP",

@@ -60,7 +60,7 @@ import numpy as np
 
 from codegen import build, render
 from codegen.fixedpoint import INT32_MAX, INT32_MIN, FixedPointDesign, ramp_to_zero, reference_step
-from suspension.errors import ToolchainError
+from suspension_core.errors import ToolchainError
 
 __all__ = [
     "QEMU", "MACHINE", "HARNESS_DIR", "INSTALL_HINT", "OP_STEP", "OP_INIT_STEP", "OP_FAIL_SAFE", "RESULT_DTYPE",
@@ -712,7 +712,7 @@ def qemu_instructions_per_step(design: FixedPointDesign, n1: int = 200, n2: int 
 
 def _design(gain: str, config: str | None) -> FixedPointDesign:
     from codegen.fixedpoint import design_from_artifact
-    from suspension.config import load_config
+    from suspension_core.config import load_config
     from synthesis.artifact import read_gain
 
     cfg = load_config(config) if config else load_config()

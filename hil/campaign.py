@@ -59,7 +59,7 @@ from firmware_model.loop import (
 from hil.faults import FaultPlan, expected_e2e, parse_faults, unpack_fates
 from hil.outputs import atomic_write_text, write_json
 from hil.runner import SIGNAL_COLUMNS, RunResult, Scenario, parse_delay, run_scenario
-from suspension.errors import ConfigError
+from suspension_core.errors import ConfigError
 
 __all__ = [
     "CASES",

@@ -12,19 +12,19 @@ generator, :meth:`~hil.plant.DelaySchedule.tau`) and the :class:`~hil.plant.Plan
 
 Roads: ``vehicle.road.RandomRoad`` (ISO 8608, piecewise-constant velocity on its knot grid) and
 ``vehicle.road.Bump`` (a smooth window, integrated in ``max_substep`` first-order-hold sub-steps);
-any other profile is refused with a :class:`~suspension.errors.ConfigError` (use the Python
+any other profile is refused with a :class:`~suspension_core.errors.ConfigError` (use the Python
 emulator).  A road velocity requested outside a random road's profile raises the road's own
-:class:`~suspension.errors.ConfigError`, as the Python emulator does.  At most
+:class:`~suspension_core.errors.ConfigError`, as the Python emulator does.  At most
 :data:`QUEUE_CAPACITY` commands may be pending (a delay of up to ~60 sample periods).
 
 The shared library is compiled on first use with ``gcc`` (:data:`CFLAGS`) into a per-user cache,
 ``$SUSPENSION_CACHE`` or ``$XDG_CACHE_HOME/suspension`` or ``~/.cache/suspension``, under a name
 keyed by the SHA-256 of the source and the flags, written under a temporary name and renamed
-(parallel processes do not race).  No gcc: a one-line :class:`~suspension.errors.ToolchainError`.
+(parallel processes do not race).  No gcc: a one-line :class:`~suspension_core.errors.ToolchainError`.
 
 Examples
 --------
->>> from suspension.config import load_config
+>>> from suspension_core.config import load_config
 >>> from hil.plant import DelaySchedule, PlantEmulator
 >>> from vehicle.road import Bump
 >>> v = load_config().vehicle
@@ -58,8 +58,8 @@ from hil.plant import (
     bump_constants,
     random_road_constants,
 )
-from suspension.errors import ConfigError, SuspensionError, ToolchainError
-from vehicle.params import VehicleParams
+from suspension_core.errors import ConfigError, SuspensionError, ToolchainError
+from suspension_core.params import VehicleParams
 
 __all__ = ["CFLAGS", "QUEUE_CAPACITY", "SOURCE", "CPlantEmulator", "build_library", "cache_dir"]
 

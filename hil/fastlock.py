@@ -29,7 +29,7 @@ same results byte for byte as in-process (a test runs both inside user-mode Linu
 injection there (as :func:`~hil.runner.run_scenario`: faults need the in-process firmware).
 
 What is not the runner's lockstep with the C plant and the C firmware is refused with a one-line
-:class:`~suspension.errors.ConfigError` (real time, the firmware in a process over the virtual bus
+:class:`~suspension_core.errors.ConfigError` (real time, the firmware in a process over the virtual bus
 or in this process over SocketCAN, the Python replica or the Python plant, faults over SocketCAN, a
 road the C plant does not integrate).
 
@@ -84,7 +84,7 @@ from hil.runner import (
     resolve_bus,
     write_outputs,
 )
-from suspension.errors import (
+from suspension_core.errors import (
     BusError,
     BusTimeoutError,
     ConfigError,
@@ -378,7 +378,7 @@ def run_compiled(scenario: Scenario, *, config: Any = None, runs_dir: str | Path
     ----------
     scenario : Scenario
     config : ProjectConfig, optional
-        default :func:`suspension.config.load_config`.
+        default :func:`suspension_core.config.load_config`.
     runs_dir, name :
         as :func:`~hil.runner.run_scenario`'s.
     faults : FaultPlan, optional
@@ -409,7 +409,7 @@ def run_compiled(scenario: Scenario, *, config: Any = None, runs_dir: str | Path
         as :func:`~hil.runner.run_scenario` (a value a frame cannot carry raises the codec's error).
     """
     if config is None:
-        from suspension.config import load_config
+        from suspension_core.config import load_config
 
         config = load_config()
     if mode != "lockstep":

@@ -43,7 +43,7 @@ from hil.firmware_node import (
     node_parser,
     run_node,
 )
-from suspension.errors import BusError, BusTimeoutError, ConfigError, SuspensionError
+from suspension_core.errors import BusError, BusTimeoutError, ConfigError, SuspensionError
 
 __all__ = ["CHUNK", "CompiledFirmwareProcess", "main", "serve_compiled", "socket_fd"]
 
@@ -99,7 +99,7 @@ def serve_compiled(fw: Any, bus: Any, steps: int, *, timeout_s: float = 2.0,
     bus : can.interfaces.socketcan.SocketcanBus
     steps : int
     timeout_s : float
-        wait for the next frame before :class:`~suspension.errors.BusTimeoutError`.
+        wait for the next frame before :class:`~suspension_core.errors.BusTimeoutError`.
     should_stop : callable
         looked at every :data:`CHUNK` steps.
 

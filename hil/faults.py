@@ -47,7 +47,7 @@ Examples
 >>> parse_faults("loss:1.5")
 Traceback (most recent call last):
     ...
-suspension.errors.ConfigError: fault loss = 1.5: expected a probability in [0, 1]
+suspension_core.errors.ConfigError: fault loss = 1.5: expected a probability in [0, 1]
 """
 
 from __future__ import annotations
@@ -62,7 +62,7 @@ import can
 import numpy as np
 
 from can_bus.e2e import read_counter
-from suspension.errors import ConfigError
+from suspension_core.errors import ConfigError
 
 __all__ = [
     "BABBLE_ID",

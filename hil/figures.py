@@ -19,7 +19,7 @@ is exactly the design model's :func:`synthesis.certificate.sigma_max_response`.
 
 Examples
 --------
->>> from suspension.config import load_config
+>>> from suspension_core.config import load_config
 >>> cfg = load_config()
 >>> H = accel_response(cfg.vehicle, np.zeros((2, 8)), 0.0, 690.0, np.array([2 * np.pi * 1.0]))
 >>> H.shape
@@ -37,7 +37,7 @@ from pathlib import Path
 import numpy as np
 
 from vehicle.halfcar import half_car, pade_filter
-from vehicle.params import VehicleParams
+from suspension_core.params import VehicleParams
 
 __all__ = ["FIG2_FILE", "FIG3_FILE", "TIME_FIGURES", "COMFORT_BANDS_HZ", "accel_response", "SigmaSet",
            "sigma_set", "band_peaks", "plot_sigma_controllers", "plot_sigma_mass", "plot_time_comparison",

@@ -43,7 +43,7 @@ from typing import Any
 
 import can
 
-from suspension.errors import BusError, BusTimeoutError, SuspensionError
+from suspension_core.errors import BusError, BusTimeoutError, SuspensionError
 
 __all__ = ["LockstepServer", "FirmwareProcess", "serve_lockstep", "serve_realtime", "status_dict", "load_firmware", "make_firmware", "main",
            "node_parser", "run_node", "FIRMWARE_IMPLS", "READY_LINE", "WATCHDOG_FACTOR"]
@@ -103,7 +103,7 @@ def make_firmware(design: Any, impl: str = "replica", build_dir: str | Path | No
         if build_dir is None:
             return CFirmwareLoop(design, cached_library(design), codec=codec)
         return CFirmwareLoop.build(design, build_dir, codec=codec)
-    from suspension.errors import ConfigError
+    from suspension_core.errors import ConfigError
 
     raise ConfigError(f"firmware implementation {impl!r}: expected one of {', '.join(FIRMWARE_IMPLS)}")
 
@@ -116,7 +116,7 @@ class LockstepServer:
     fw : FirmwareLoop
     bus : can.BusABC
     timeout_s : float
-        wall-clock wait for a sensor frame before :class:`~suspension.errors.BusTimeoutError`.
+        wall-clock wait for a sensor frame before :class:`~suspension_core.errors.BusTimeoutError`.
     """
 
     def __init__(self, fw: Any, bus: can.BusABC, timeout_s: float = 2.0) -> None:

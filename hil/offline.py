@@ -27,7 +27,7 @@ import numpy as np
 
 from hil.plant import PlantEmulator
 from hil.runner import Scenario, build_world, ride_metrics
-from suspension.errors import ConfigError
+from suspension_core.errors import ConfigError
 
 __all__ = ["OfflineResult", "simulate_float"]
 
@@ -62,7 +62,7 @@ def simulate_float(scenario: Scenario, config: Any = None) -> OfflineResult:
     OfflineResult
     """
     if config is None:
-        from suspension.config import load_config
+        from suspension_core.config import load_config
 
         config = load_config()
     if scenario.controlled and not scenario.gain_path.is_file():

@@ -19,7 +19,7 @@ from typing import Any
 import can
 import numpy as np
 
-from suspension.errors import ConfigError
+from suspension_core.errors import ConfigError
 
 __all__ = ["SIGNALS_FILE", "CAN_LOG_FILE", "METRICS_FILE", "make_run_dir", "atomic_write_text", "write_json",
            "write_signals_csv", "CanLog"]

@@ -43,7 +43,7 @@ from typing import Any
 
 import numpy as np
 
-from suspension.errors import CertificateError, ConfigError
+from suspension_core.errors import CertificateError, ConfigError
 from vehicle.halfcar import AUG_STATE_NAMES, AUG_STATE_UNITS, STATE_NAMES, STATE_UNITS
 
 __all__ = ["PAPER_GAMMA_I", "PaperGain", "PAPER_GAINS", "ORDERINGS", "ORDERING_DESCRIPTIONS",

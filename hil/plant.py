@@ -40,9 +40,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from suspension.errors import ConfigError
+from suspension_core.errors import ConfigError
 from vehicle.halfcar import half_car
-from vehicle.params import VehicleParams
+from suspension_core.params import VehicleParams
 
 __all__ = ["DelaySchedule", "PlantSample", "PlantEmulator"]
 

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
-from suspension.errors import ArtifactError
+from suspension_core.errors import ArtifactError
 
 __all__ = ["PLOT_FILE", "load_signals", "plot_run"]
 
@@ -36,7 +36,7 @@ def plot_run(run_dir: Path, config=None) -> Path:
     The limits (zmax, umax, static tyre loads at the run's body mass) come from ``config`` (default:
     the shipped configuration) and the scenario recorded in ``metrics.json``.
     """
-    from suspension.config import load_config
+    from suspension_core.config import load_config
 
     cfg = config or load_config()
     import matplotlib

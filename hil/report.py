@@ -19,7 +19,7 @@ figures; the run ids and wall-clock times of the HIL runs are listed in that las
 
 Examples
 --------
->>> from suspension.config import load_config                       # doctest: +SKIP
+>>> from suspension_core.config import load_config                       # doctest: +SKIP
 >>> make_report(load_config(), bump_duration=3.0, random_duration=10.0)  # doctest: +SKIP
 PosixPath('reports/pang2019/report.md')
 """
@@ -41,7 +41,7 @@ from typing import Any
 import numpy as np
 
 from hil.outputs import METRICS_FILE, atomic_write_text, write_json
-from suspension.errors import ArtifactError, ConfigError, SuspensionError
+from suspension_core.errors import ArtifactError, ConfigError, SuspensionError
 
 __all__ = [
     "CONTROLLERS",
@@ -312,7 +312,7 @@ def make_report(config: Any, *, build_dir: Path = Path("build"), runs_dir: Path 
     Parameters
     ----------
     config : ProjectConfig or path
-        the configuration (a path is loaded with :func:`suspension.config.load_config`).
+        the configuration (a path is loaded with :func:`suspension_core.config.load_config`).
     build_dir : path
         where ``suspension synth`` wrote ``<config name>_<C>/gain.json``.
     runs_dir : path
@@ -358,7 +358,7 @@ def make_report(config: Any, *, build_dir: Path = Path("build"), runs_dir: Path 
     ``<runs_dir>/.paper-gains/<config name>_paper_<key>/`` (so that each run's ``metrics.json`` names a
     file that stays); ``build_dir`` is only read.
     """
-    from suspension.config import ProjectConfig, load_config
+    from suspension_core.config import ProjectConfig, load_config
 
     cfg = config if isinstance(config, ProjectConfig) else load_config(config)
     bump_duration = _check_duration("bump duration", bump_duration)

@@ -67,7 +67,7 @@ from hil.outputs import (
     write_signals_csv,
 )
 from hil.plant import DelaySchedule, PlantEmulator
-from suspension.errors import BusTimeoutError, ConfigError
+from suspension_core.errors import BusTimeoutError, ConfigError
 from vehicle.metrics import ConstraintLimits, RideMetrics
 
 __all__ = [
@@ -595,7 +595,7 @@ def run_scenario(scenario: Scenario, *, config: Any = None, bus: str | None = "v
     ----------
     scenario : Scenario
     config : ProjectConfig, optional
-        default :func:`suspension.config.load_config` (the embedded default).
+        default :func:`suspension_core.config.load_config` (the embedded default).
     bus : str, optional
         ``"virtual"`` (a private in-process channel, default), ``virtual:<name>``,
         ``socketcan:<ifname>``, or None/``"auto"`` (see :func:`can_bus.factory.open_bus`).
@@ -640,7 +640,7 @@ def run_scenario(scenario: Scenario, *, config: Any = None, bus: str | None = "v
     ConfigError, ArtifactError, BusError
     """
     if config is None:
-        from suspension.config import load_config
+        from suspension_core.config import load_config
 
         config = load_config()
     if mode not in MODES:

@@ -14,14 +14,14 @@ import logging
 import sys
 
 from suspension import __version__
-from suspension.errors import SuspensionError
+from suspension_core.errors import SuspensionError
 
 __all__ = ["main", "COMMANDS", "EXIT_CODES"]
 
 #: subcommand modules, in the order of the pipeline
 COMMANDS = ["synth", "certify", "export", "hil", "faults", "report", "demo", "bus"]
 
-#: exit status -> meaning (the table of :mod:`suspension.errors`, shown by ``suspension --help``)
+#: exit status -> meaning (the table of :mod:`suspension_core.errors`, shown by ``suspension --help``)
 EXIT_CODES = {
     0: "success",
     1: "internal error (a bug: please report the traceback shown by --debug)",

@@ -5,7 +5,7 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
-from suspension.errors import ConfigError
+from suspension_core.errors import ConfigError
 
 __all__ = ["check_output_dir", "check_replaceable_dir"]
 

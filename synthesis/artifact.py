@@ -29,7 +29,7 @@ from typing import Any
 
 import numpy as np
 
-from suspension.errors import ArtifactError
+from suspension_core.errors import ArtifactError
 
 __all__ = ["FORMAT", "GainArtifact", "write_gain", "read_gain", "check_gain_matches", "canonical_checksum",
            "package_versions", "artifact_name", "gain_path", "checked_gain"]
@@ -298,7 +298,7 @@ def check_gain_matches(art: GainArtifact, path: str | Path, *, spec_hash: str, c
     art, path
         the gain and its file (named in the message).
     spec_hash, config
-        the current configuration's :meth:`~suspension.config.ProjectConfig.spec_hash` and its file.
+        the current configuration's :meth:`~suspension_core.config.ProjectConfig.spec_hash` and its file.
     dbc
         the current DBC record (default: :func:`can_bus.fingerprint.dbc_record` of the packaged DBC).
 

@@ -26,9 +26,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from synthesis.certificate import certify
-from synthesis.spec import DesignSpec
+from suspension_core.params import DesignSpec
 from synthesis.tune import TuneProblem, TuneSettings, tune_gain
-from vehicle.params import VehicleParams
+from suspension_core.params import VehicleParams
 
 __all__ = ["RelaxedPoint", "relaxed_point", "relaxed_frontier", "best_balanced"]
 

@@ -58,11 +58,11 @@ from typing import Sequence
 import numpy as np
 from scipy.optimize import minimize_scalar
 
-from suspension.errors import CertificateError
+from suspension_core.errors import CertificateError
 from synthesis.polytope import model_at
-from synthesis.spec import DesignSpec
+from suspension_core.params import DesignSpec
 from vehicle.halfcar import PreviewModel
-from vehicle.params import VehicleParams
+from suspension_core.params import VehicleParams
 
 __all__ = [
     "DEFAULT_RTOL",
@@ -491,7 +491,7 @@ class CertificateResult:
         return None
 
     def raise_if_failed(self) -> "CertificateResult":
-        """Return ``self`` if passed, else raise :class:`~suspension.errors.CertificateError`."""
+        """Return ``self`` if passed, else raise :class:`~suspension_core.errors.CertificateError`."""
         msg = self.failure()
         if msg is not None:
             raise CertificateError(msg)

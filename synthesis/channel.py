@@ -49,9 +49,9 @@ import numpy as np
 
 from synthesis import lmi
 from synthesis.polytope import vertex_models
-from synthesis.spec import DesignSpec
+from suspension_core.params import DesignSpec
 from vehicle.halfcar import PreviewModel
-from vehicle.params import VehicleParams
+from suspension_core.params import VehicleParams
 
 __all__ = ["ChannelResult", "MARGIN", "channel_blocks", "direct_blocks", "certify_channel", "k_step"]
 

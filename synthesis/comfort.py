@@ -20,7 +20,7 @@ white; that is this road to within the sub-0.14 Hz roll-off.
 
 Examples
 --------
->>> from suspension.config import load_config
+>>> from suspension_core.config import load_config
 >>> cfg = load_config()
 >>> r = predicted_ride(cfg.vehicle, cfg.design, None, 0.0, cfg.vehicle.ms)   # uncontrolled
 >>> 0.2 < r.rms["d2zc"] < 0.5
@@ -37,9 +37,9 @@ from typing import Sequence
 import numpy as np
 
 from synthesis.polytope import model_at
-from synthesis.spec import DesignSpec
+from suspension_core.params import DesignSpec
 from vehicle.halfcar import PreviewModel, half_car, pade_filter
-from vehicle.params import VehicleParams
+from suspension_core.params import VehicleParams
 from vehicle.road import N0, N00_DEFAULT, iso8608_g0
 
 __all__ = ["RIDE_KEYS", "RideResponse", "road_velocity_psd", "ride_frequency_response", "predicted_ride",

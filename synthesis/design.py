@@ -17,12 +17,12 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from suspension.errors import InfeasibleSpecError, SolverError
+from suspension_core.errors import InfeasibleSpecError, SolverError
 from synthesis import lmi, sdp
 from synthesis.polytope import vertex_models
-from synthesis.spec import DesignSpec
+from suspension_core.params import DesignSpec
 from vehicle.halfcar import AUG_STATE_NAMES, AUG_STATE_UNITS, STATE_NAMES, STATE_UNITS, PreviewModel
-from vehicle.params import VehicleParams
+from suspension_core.params import VehicleParams
 
 __all__ = ["CONTROLLERS", "SolveInfo", "GainDesign", "design", "verify_design", "SOLVER_PRESETS"]
 
@@ -223,7 +223,7 @@ def design(p: VehicleParams, spec: DesignSpec, controller: str, *, solver: str =
 
     known = set(cp.installed_solvers()) | {"SUSPENSION_IPM"}
     if solver not in known:
-        from suspension.errors import ConfigError
+        from suspension_core.errors import ConfigError
 
         raise ConfigError(f"solver = {solver!r}: expected one of the installed solvers {', '.join(sorted(known))}")
     kind = "delay" if c["delay"] else "brl"

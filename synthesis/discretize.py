@@ -16,7 +16,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import scipy.linalg as sla
 
-from suspension.errors import ConfigError
+from suspension_core.errors import ConfigError
 from vehicle.halfcar import PreviewModel, pade_filter
 
 __all__ = ["zoh", "preview_filter_zoh", "delayed_zoh", "closed_loop_matrix", "SampledDataReport",

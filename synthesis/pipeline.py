@@ -6,7 +6,7 @@ import logging
 from dataclasses import asdict
 from pathlib import Path
 
-from suspension.errors import ArtifactError, CertificateError, ConfigError
+from suspension_core.errors import ArtifactError, CertificateError, ConfigError
 from synthesis.artifact import GainArtifact, artifact_name, gain_path, package_versions, read_gain, write_gain
 from synthesis.certificate import CertificateResult, certify
 from synthesis.design import CONTROLLERS, design

@@ -2,9 +2,9 @@
 
 from __future__ import annotations
 
-from synthesis.spec import DesignSpec
+from suspension_core.params import DesignSpec
 from vehicle.halfcar import PreviewModel, half_car, preview_model
-from vehicle.params import VehicleParams
+from suspension_core.params import VehicleParams
 
 __all__ = ["vertex_masses", "vertex_models", "lambda1", "model_at"]
 

@@ -22,13 +22,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from suspension.errors import InfeasibleSpecError, SolverError
+from suspension_core.errors import InfeasibleSpecError, SolverError
 from synthesis import sdp, wirtinger as W
 from synthesis import lmi
 from synthesis.design import CONTROLLERS, MARGIN, SOLVER_PRESETS, GainDesign, SolveInfo, _scaled_models
-from synthesis.spec import DesignSpec
+from suspension_core.params import DesignSpec
 from vehicle.halfcar import AUG_STATE_NAMES, AUG_STATE_UNITS
-from vehicle.params import VehicleParams
+from suspension_core.params import VehicleParams
 
 __all__ = ["METHODS", "BUMP_W_L2", "MethodOptions", "design_method"]
 

@@ -48,9 +48,9 @@ import numpy as np
 
 from synthesis.comfort import road_velocity_psd
 from synthesis.polytope import model_at
-from synthesis.spec import DesignSpec
+from suspension_core.params import DesignSpec
 from vehicle.halfcar import half_car, pade_filter
-from vehicle.params import VehicleParams
+from suspension_core.params import VehicleParams
 
 __all__ = ["TuneSettings", "TuneProblem", "TuneResult", "tune_gain"]
 

@@ -8,7 +8,7 @@ import tempfile
 
 import pytest
 
-from suspension.config import load_config
+from suspension_core.config import load_config
 from synthesis.pipeline import synthesize
 
 _CACHE: str | None = None

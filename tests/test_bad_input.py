@@ -26,8 +26,8 @@ import pytest
 from tomlcases import DROP, dumps, mutate, set_dotted
 
 from suspension.cli import EXIT_CODES, main
-from suspension.config import DEFAULT_CONFIG, ProjectConfig, load_config
-from suspension.errors import ArtifactError
+from suspension_core.config import DEFAULT_CONFIG, ProjectConfig, load_config
+from suspension_core.errors import ArtifactError
 from synthesis.artifact import FORMAT, canonical_checksum, read_gain, write_gain
 
 DATA = Path(__file__).parent / "data"

@@ -6,11 +6,11 @@ import math
 
 import pytest
 
-from can_bus.busload import (FD_LENGTHS, bus_load, classic_frame_bits, classic_repack, compare, fd_frame_bits,
+from can_bus.busload import (FD_LENGTHS, bus_load, check_bus_load, classic_frame_bits, classic_repack, compare, fd_frame_bits,
                              format_table, frame_time_s)
-from can_bus.config import CanConfig
-from suspension.config import DEFAULT_CONFIG, load_config, parse_config
-from suspension.errors import ConfigError
+from suspension_core.config import DEFAULT_CONFIG, load_config, parse_config
+from suspension_core.errors import ConfigError
+from suspension_core.params import CanConfig
 
 
 def test_classic_bits_hand_computed():
@@ -82,10 +82,15 @@ def _cfg_table(**over):
     return data
 
 
+def _load(data):
+    """The schema (suspension_core), then the bus-load check the CLI runs on every configuration."""
+    check_bus_load(parse_config(data).can)
+
+
 def test_shipped_config_validates():
     cfg = load_config()
     assert cfg.can.fd and cfg.can.data_bitrate_bps == 2_000_000
-    cfg.can.validate()
+    assert check_bus_load(cfg.can).total < cfg.can.max_bus_load
 
 
 @pytest.mark.parametrize("over,needle", [
@@ -95,18 +100,18 @@ def test_shipped_config_validates():
 ])
 def test_validation_refuses_load_above_60_percent(over, needle):
     with pytest.raises(ConfigError) as exc:
-        parse_config(_cfg_table(**over))
+        _load(_cfg_table(**over))
     msg = str(exc.value)
     assert needle in msg and "60 %" in msg and "can.max_bus_load" in msg and "\n" not in msg
 
 
 def test_validation_refuses_classic_bus_and_bad_limits():
     with pytest.raises(ConfigError, match=r"can.fd = false: frame PlantSensors \(48 bytes\) needs CAN FD"):
-        parse_config(_cfg_table(fd=False))
+        _load(_cfg_table(fd=False))
     with pytest.raises(ConfigError, match=r"can.max_bus_load = 0.7: expected <= 0.6"):
         parse_config(_cfg_table(max_bus_load=0.7))
     with pytest.raises(ConfigError, match="can.data_bitrate_bps = 500000: expected >= can.bitrate_bps"):
         parse_config(_cfg_table(data_bitrate_bps=500_000))
     # a tighter limit of the user's own is honoured
     with pytest.raises(ConfigError, match="39.4 % .* exceeds can.max_bus_load = 30 %"):
-        CanConfig(bitrate_bps=1_000_000, rate_hz=1000.0, max_bus_load=0.3).validate()
+        check_bus_load(CanConfig(bitrate_bps=1_000_000, rate_hz=1000.0, max_bus_load=0.3))

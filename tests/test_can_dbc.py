@@ -15,7 +15,7 @@ from can_bus.codec import (DBC_PATH, ENVELOPE, FORCE_LSB, FRAME_TYPES, GAIN_BOUN
                            ActuatorCmd, Codec, CtrlMode, CtrlStatus, PlantSensors, PlantStatus, from_raw,
                            load_database, lsb_force_sensitivity, to_raw)
 from can_bus.e2e import PROFILES, crc8
-from suspension.errors import ArtifactError, SignalRangeError
+from suspension_core.errors import ArtifactError, SignalRangeError
 
 SEED = settings(derandomize=True, max_examples=60, deadline=None)
 DB = cantools.database.load_file(str(DBC_PATH), strict=True)

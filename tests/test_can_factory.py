@@ -13,7 +13,7 @@ from can_bus import factory
 from can_bus.codec import Codec, PlantSensors
 from can_bus.e2e import PROFILES, E2EMonitor
 from can_bus.factory import ACCEPTED_FORMS, BusSpec, interface_up, open_bus, open_buses, resolve_spec
-from suspension.errors import BusError, ConfigError
+from suspension_core.errors import BusError, ConfigError
 
 
 def test_parse_specs():

@@ -8,8 +8,8 @@ import time
 import numpy as np
 import pytest
 
-from suspension.config import load_config
-from suspension.errors import CertificateError
+from suspension_core.config import load_config
+from suspension_core.errors import CertificateError
 from synthesis.certificate import (
     CertificateResult, certify, check_certificate, delay_stability, format_certificate_table, hinf_norm,
     norm_grid, sigma_max_response, sigma_response,

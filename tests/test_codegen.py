@@ -22,7 +22,7 @@ import pytest
 from codegen import build, render
 from codegen.fixedpoint import INT32_MAX, INT32_MIN, design_from_artifact, ramp_to_zero, reference_step
 from suspension.cli import main
-from suspension.config import DEFAULT_CONFIG, load_config
+from suspension_core.config import DEFAULT_CONFIG, load_config
 from synthesis.artifact import read_gain
 
 DATA = Path(__file__).parent / "data"

@@ -17,8 +17,8 @@ from pathlib import Path
 import pytest
 from tomlcases import DROP, dumps, mutate
 
-from suspension.config import DEFAULT_CONFIG, ProjectConfig, load_config, parse_config
-from suspension.errors import ConfigError, SuspensionError
+from suspension_core.config import DEFAULT_CONFIG, ProjectConfig, load_config, parse_config
+from suspension_core.errors import ConfigError, SuspensionError
 
 # ---------------------------------------------------------------------------------------------------------
 # helpers
@@ -256,6 +256,9 @@ CLI_BAD = [
     pytest.param("vehicle.Iy", DROP, "vehicle.Iy", id="missing-key"),
     pytest.param("vehicle.ms", math.nan, "vehicle.ms", id="nan"),
     pytest.param("design.w_l2_bound", "off", "design.w_l2_bound", id="l2-bound"),
+    # checks above the base, run by the shell's loader (suspension/loading.py)
+    pytest.param("design.umax", 5000.0, "design.umax", id="force-beyond-the-dbc"),
+    pytest.param("can.rate_hz", 2000.0, "can.max_bus_load", id="bus-load-above-the-limit"),
 ]
 
 
@@ -287,6 +290,19 @@ def test_cli_debug_shows_the_traceback(tmp_path, shipped):
     f = write(tmp_path, mutate(shipped, "vehicle.ms", -690.0))
     r = run_cli(["--debug", "bus", "load", "--config", str(f)], tmp_path)
     assert r.returncode != 0 and "Traceback" in r.stderr and "vehicle.ms = -690.0" in r.stderr
+
+
+def test_the_base_loader_checks_the_schema_and_the_shell_adds_the_dbc_and_bus_checks(tmp_path, shipped):
+    """``suspension_core`` knows no DBC: its loader accepts a force limit the DBC cannot carry and a bus load
+    above the limit; the shell's loader (every command) refuses both in one line."""
+    from suspension.loading import load_project
+
+    for dotted, value, needle in (("design.umax", 5000.0, "design.umax = 5000.0: expected <= "),
+                                  ("can.rate_hz", 2000.0, "exceeds can.max_bus_load")):
+        data = mutate(shipped, dotted, value)
+        assert isinstance(parse_config(data), ProjectConfig)
+        with pytest.raises(ConfigError, match=needle):
+            load_project(write(tmp_path, data))
 
 
 def test_cli_good_config_exits_0(tmp_path, shipped):

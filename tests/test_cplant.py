@@ -20,7 +20,7 @@ import pytest
 from hil import cplant
 from hil.cplant import QUEUE_CAPACITY, CPlantEmulator, build_library
 from hil.plant import DelaySchedule, PlantEmulator
-from suspension.errors import ConfigError, ToolchainError
+from suspension_core.errors import ConfigError, ToolchainError
 from vehicle.road import Bump, RandomRoad
 
 Ts = 1e-3

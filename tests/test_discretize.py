@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 from scipy.signal import cont2discrete
 
-from suspension.errors import ConfigError
+from suspension_core.errors import ConfigError
 from synthesis.discretize import (check_gain_sampled, closed_loop_matrix, delayed_zoh, preview_filter_zoh,
                                   rms_sampled, zoh)
 from synthesis.polytope import model_at

@@ -17,7 +17,7 @@ from hil.faults import FaultInjector, parse_faults, precompute_fates
 from hil.outputs import write_signals_csv
 from hil.plant import DelaySchedule
 from hil.runner import SIGNAL_COLUMNS, Scenario, parse_delay, run_scenario
-from suspension.errors import ConfigError
+from suspension_core.errors import ConfigError
 
 GAIN = Path(__file__).parent / "data" / "gain_pang2019_I.json"
 #: every fault kind, dense: lost, corrupted, repeated, burst, silenced, out-of-range frames, restarts

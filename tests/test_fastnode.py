@@ -16,7 +16,7 @@ import pytest
 
 from hil.fastnode import CompiledFirmwareProcess, main, serve_compiled, socket_fd
 from hil.firmware_node import load_firmware
-from suspension.errors import ConfigError
+from suspension_core.errors import ConfigError
 
 ROOT = Path(__file__).resolve().parent.parent
 GAIN = Path(__file__).parent / "data" / "gain_pang2019_I.json"

@@ -17,7 +17,7 @@ from firmware_model import loop as L
 from firmware_model.c_core import CCore
 from firmware_model.loop import FaultReason, FirmwareLoop, LoopRules
 from firmware_model.replica import Replica
-from suspension.config import load_config
+from suspension_core.config import load_config
 from synthesis.artifact import read_gain
 
 DATA = Path(__file__).parent / "data"

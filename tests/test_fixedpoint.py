@@ -15,7 +15,7 @@ from codegen.fixedpoint import (
     filter_bound_check, l1_impulse, output_error_bound, quantize_row, ramp_to_zero, reference_step,
     round_half_away, round_shift,
 )
-from suspension.errors import FixedPointError, GainOverflowError
+from suspension_core.errors import FixedPointError, GainOverflowError
 from synthesis.artifact import read_gain
 
 DATA = Path(__file__).parent / "data"

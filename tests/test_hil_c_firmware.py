@@ -11,7 +11,7 @@ import pytest
 
 from hil.faults import parse_faults
 from hil.runner import Scenario, parse_delay, run_scenario
-from suspension.errors import ConfigError
+from suspension_core.errors import ConfigError
 
 GAIN = Path(__file__).parent / "data" / "gain_pang2019_I.json"
 #: every fault kind whose effect reaches the firmware (lost, corrupted, repeated, silenced, out-of-range

@@ -35,7 +35,7 @@ from hil.faults import (
     unpack_fates,
 )
 from hil.runner import Scenario, run_scenario
-from suspension.errors import ConfigError
+from suspension_core.errors import ConfigError
 
 DATA = Path(__file__).parent / "data"
 GAIN_I = DATA / "gain_pang2019_I.json"
@@ -92,7 +92,7 @@ def test_fates_round_trip():
 # ------------------------------------------------------------------------------------------ the campaign
 @pytest.fixture(scope="module")
 def campaign(tmp_path_factory):
-    from suspension.config import load_config
+    from suspension_core.config import load_config
 
     runs = tmp_path_factory.mktemp("campaign")
     return run_campaign(load_config(), GAIN_I, duration=2.0, runs_dir=runs), runs
@@ -132,7 +132,7 @@ def test_campaign_files(campaign, tmp_path):
 
 
 def _one(tmp_path, case: FaultCase, monkeypatch=None):
-    from suspension.config import load_config
+    from suspension_core.config import load_config
 
     return run_campaign(load_config(), GAIN_I, duration=1.6, runs_dir=tmp_path, cases=(case,)).cases[0]
 
@@ -171,7 +171,7 @@ def test_counted_check_fails_when_a_counter_is_missed(tmp_path, monkeypatch):
 
 
 def test_campaign_refuses_a_run_too_short_for_its_windows(tmp_path):
-    from suspension.config import load_config
+    from suspension_core.config import load_config
 
     with pytest.raises(ConfigError, match="campaign duration = 1.0: expected >= 1.6 s"):
         run_campaign(load_config(), GAIN_I, duration=1.0, runs_dir=tmp_path)
@@ -220,7 +220,7 @@ def test_lost_commands_leave_the_actuator_on_its_last_setpoint(cfg, tmp_path):
 
 # ------------------------------------------------------------------------------------------ soak
 def test_shortened_soak_memory_flat_and_counters_consistent(tmp_path):
-    from suspension.config import load_config
+    from suspension_core.config import load_config
 
     s = run_soak(load_config(), GAIN_I, duration=30.0, runs_dir=tmp_path, sample_s=5.0)
     assert s.simulated_s == pytest.approx(30.0)

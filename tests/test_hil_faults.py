@@ -13,7 +13,7 @@ from can_bus.factory import open_buses
 from firmware_model.loop import RECOVERY_GOOD_FRAMES, SENSOR_TIMEOUT_TICKS
 from hil.faults import FaultPlan, parse_faults
 from hil.runner import SIGNAL_COLUMNS, UNCONTROLLED, Scenario, run_scenario
-from suspension.errors import ConfigError
+from suspension_core.errors import ConfigError
 
 DATA = Path(__file__).parent / "data"
 GAIN_I = DATA / "gain_pang2019_I.json"

@@ -16,7 +16,7 @@ from can_bus.factory import open_buses
 from hil.firmware_node import FirmwareProcess
 from hil.runner import Scenario, parse_delay, pipeline_depth, run_scenario
 from suspension.cli import main
-from suspension.errors import BusError, ConfigError
+from suspension_core.errors import BusError, ConfigError
 
 ROOT = Path(__file__).resolve().parent.parent
 DATA = Path(__file__).parent / "data"

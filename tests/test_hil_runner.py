@@ -15,7 +15,7 @@ from can_bus.codec import Codec
 from can_bus.factory import open_buses
 from hil.plant import DelaySchedule
 from hil.runner import SIGNAL_COLUMNS, UNCONTROLLED, Scenario, parse_delay, run_scenario
-from suspension.errors import ConfigError
+from suspension_core.errors import ConfigError
 
 DATA = Path(__file__).parent / "data"
 GAIN_I = DATA / "gain_pang2019_I.json"
@@ -192,7 +192,7 @@ def test_cli_writes_the_response_plot(tmp_path, capsys):
 
 def test_plot_refuses_a_folder_without_signals(tmp_path):
     from hil.plots import plot_run
-    from suspension.errors import ArtifactError
+    from suspension_core.errors import ArtifactError
 
     with pytest.raises(ArtifactError, match="signals.csv"):
         plot_run(tmp_path)

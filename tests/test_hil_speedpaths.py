@@ -45,7 +45,7 @@ from codegen.fixedpoint import design_from_artifact
 from firmware_model.loop import FirmwareLoop, TickReport
 from hil.outputs import CanLog
 from hil.plant import DelaySchedule, PlantEmulator, PlantSample
-from suspension.errors import SignalRangeError
+from suspension_core.errors import SignalRangeError
 from synthesis.artifact import read_gain
 from vehicle.halfcar import half_car
 from vehicle.road import Bump, RandomRoad

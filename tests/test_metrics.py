@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from scipy import signal
 
-from suspension.errors import ConfigError
+from suspension_core.errors import ConfigError
 from vehicle.metrics import (
     ISO2631_TABLE3_WK,
     PAPER_LIMITS,
@@ -29,7 +29,7 @@ from vehicle.metrics import (
     weighted_rms,
     weighting_sos,
 )
-from vehicle.params import VehicleParams
+from suspension_core.params import VehicleParams
 
 # ------------------------------------------------------------------------- the analogue weighting
 

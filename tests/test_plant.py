@@ -11,7 +11,7 @@ import scipy.linalg as sla
 from scipy.integrate import solve_ivp
 
 from hil.plant import DelaySchedule, PlantEmulator
-from suspension.errors import ConfigError
+from suspension_core.errors import ConfigError
 from vehicle.halfcar import half_car
 from vehicle.road import Bump, RandomRoad
 

@@ -10,7 +10,7 @@ import pytest
 from can_bus.codec import CtrlMode
 from codegen.fixedpoint import INT32_MAX, INT32_MIN, design_from_artifact, round_shift
 from firmware_model.replica import BatchReplica, Replica, ReplicaState, round_shift_array
-from suspension.config import load_config
+from suspension_core.config import load_config
 from synthesis.artifact import read_gain
 
 DATA = Path(__file__).parent / "data"

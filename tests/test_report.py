@@ -24,7 +24,7 @@ from hil.paper_gains import (
 )
 from hil.report import PAPER_TABLE2, PAPER_TABLE3, make_report, write_run_report
 from hil.runner import UNCONTROLLED, Scenario, parse_delay, run_scenario
-from suspension.errors import ArtifactError, ConfigError
+from suspension_core.errors import ArtifactError, ConfigError
 
 DATA = Path(__file__).parent / "data"
 GAIN = {"I": DATA / "gain_pang2019_I.json", "II": DATA / "gain_pang2019_II.json"}

@@ -14,8 +14,8 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from suspension.config import DEFAULT_CONFIG, load_config, parse_config
-from suspension.errors import SuspensionError
+from suspension_core.config import DEFAULT_CONFIG, load_config, parse_config
+from suspension_core.errors import SuspensionError
 from synthesis.certificate import certify
 from synthesis.ride import RideOptions, design_ride
 

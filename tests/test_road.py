@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from scipy import signal
 
-from suspension.errors import ConfigError, SuspensionError
+from suspension_core.errors import ConfigError, SuspensionError
 from vehicle.road import (
     ISO8608_CLASSES,
     ISO8608_G0,

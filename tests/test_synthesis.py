@@ -12,8 +12,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from suspension.config import DEFAULT_CONFIG, load_config
-from suspension.errors import ArtifactError, InfeasibleSpecError
+from suspension_core.config import DEFAULT_CONFIG, load_config
+from suspension_core.errors import ArtifactError, InfeasibleSpecError
 from synthesis.artifact import read_gain
 from synthesis.certificate import certify
 from synthesis.design import _scaled_models, design, verify_design

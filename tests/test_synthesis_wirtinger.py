@@ -82,7 +82,7 @@ def test_artifact_names_do_not_clobber_the_reproduction(tmp_path):
 
 
 def test_method_round_trips_and_is_required(tmp_path):
-    from suspension.errors import ArtifactError
+    from suspension_core.errors import ArtifactError
     from synthesis.artifact import GainArtifact, canonical_checksum, write_gain
 
     art = GainArtifact(name="x", controller="I", label="l", spec_hash="0" * 64, K=np.zeros((2, 10)),

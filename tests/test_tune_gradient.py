@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from suspension.config import load_config
+from suspension_core.config import load_config
 from synthesis import lmi
 from synthesis.polytope import vertex_models
 from synthesis.tune import TuneProblem, TuneSettings, _scaled_objective

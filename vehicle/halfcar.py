@@ -12,7 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from vehicle.params import VehicleParams
+from suspension_core.params import VehicleParams
 
 __all__ = [
     "STATE_NAMES", "STATE_UNITS", "AUG_STATE_NAMES", "AUG_STATE_UNITS",

@@ -77,7 +77,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy import signal
 
-from suspension.errors import ConfigError
+from suspension_core.errors import ConfigError
 
 __all__ = [
     "Weighting",
@@ -455,7 +455,7 @@ class ConstraintLimits:
     @classmethod
     def from_params(cls, params: Any, ms: float | None = None, *, zmax: float = 0.1,
                     umax: float = 1500.0) -> "ConstraintLimits":
-        """Limits for a :class:`vehicle.params.VehicleParams` at body mass ``ms`` (default nominal)."""
+        """Limits for a :class:`suspension_core.params.VehicleParams` at body mass ``ms`` (default nominal)."""
         ftf, ftr = params.static_tyre_loads(ms)
         return cls(zmax=zmax, umax=umax, kt=(float(params.ktf), float(params.ktr)),
                    static_tyre_loads=(float(ftf), float(ftr)))

@@ -70,7 +70,7 @@ from typing import Protocol, runtime_checkable
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from suspension.errors import ConfigError
+from suspension_core.errors import ConfigError
 
 __all__ = [
     "N0",

@@ -17,9 +17,9 @@ log = logging.getLogger(__name__)
 
 def _load(args: argparse.Namespace) -> int:
     from can_bus.busload import bus_load, compare, format_table
-    from suspension.config import DEFAULT_CONFIG, load_config
+    from suspension.loading import DEFAULT_CONFIG, load_project
 
-    cfg = load_config(args.config or DEFAULT_CONFIG).can
+    cfg = load_project(args.config or DEFAULT_CONFIG).can
     rate = cfg.rate_hz if args.rate is None else args.rate
     bl = bus_load(rate_hz=rate, bitrate_bps=cfg.bitrate_bps,
                   data_bitrate_bps=cfg.data_bitrate_bps if cfg.fd else None, fd=cfg.fd)

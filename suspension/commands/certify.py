@@ -5,8 +5,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from suspension.config import DEFAULT_CONFIG, load_config
-from suspension.errors import ArtifactError, CertificateError
+from suspension.loading import DEFAULT_CONFIG, load_project
+from suspension_core.errors import ArtifactError, CertificateError
 
 
 def register(sub) -> None:
@@ -22,7 +22,7 @@ def run(args: argparse.Namespace) -> int:
     from synthesis.certificate import format_certificate_table
     from synthesis.pipeline import certify_artifact
 
-    cfg = load_config(args.config)
+    cfg = load_project(args.config)
     results = []
     for g in args.gain:
         art = read_gain(g)

@@ -19,7 +19,7 @@ import sys
 import time
 from pathlib import Path
 
-from suspension.config import DEFAULT_CONFIG
+from suspension_core.config import DEFAULT_CONFIG
 
 __all__ = ["register", "run"]
 
@@ -54,13 +54,13 @@ def run(args: argparse.Namespace) -> int:
     from hil.report import make_report, write_run_report
     from hil.runner import UNCONTROLLED, Scenario, parse_delay, resolve_bus, run_scenario
     from suspension.commands.export import export
-    from suspension.config import load_config
-    from suspension.errors import BusError, ConfigError, ToolchainError
+    from suspension.loading import load_project
+    from suspension_core.errors import BusError, ConfigError, ToolchainError
     from suspension.paths import check_output_dir
     from synthesis.pipeline import synthesize
 
     t_all = time.perf_counter()
-    cfg = load_config(args.config)
+    cfg = load_project(args.config)
     # every argument is checked before the first (minutes-long) step writes anything
     for opt, road, dur in (("--bump-duration", "bump", args.bump_duration),
                            ("--random-duration", "random", args.random_duration)):

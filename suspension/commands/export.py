@@ -18,8 +18,8 @@ import shutil
 import tempfile
 from pathlib import Path
 
-from suspension.config import DEFAULT_CONFIG, load_config
-from suspension.errors import ConfigError
+from suspension.loading import DEFAULT_CONFIG, load_project
+from suspension_core.errors import ConfigError
 from suspension.paths import check_replaceable_dir
 
 __all__ = ["register", "run", "export"]
@@ -77,7 +77,7 @@ def export(gain_path: Path, config_path: Path = DEFAULT_CONFIG, out: Path | None
     from synthesis.discretize import check_gain_sampled
 
     art = read_gain(gain_path)
-    cfg = load_config(config_path)
+    cfg = load_project(config_path)
     check_gain_matches(art, gain_path, spec_hash=cfg.spec_hash(), config=config_path)
     c_dir = Path(out) if out is not None else Path(gain_path).resolve().parent / "c"
     obj_dir = c_dir.with_name("obj")

@@ -6,7 +6,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from suspension.config import DEFAULT_CONFIG
+from suspension_core.config import DEFAULT_CONFIG
 
 __all__ = ["register", "run_faults", "run_soak_cmd"]
 
@@ -52,10 +52,10 @@ def _gain(args: argparse.Namespace, cfg) -> Path:
 
 def run_faults(args: argparse.Namespace) -> int:
     from hil.campaign import run_campaign, write_campaign
-    from suspension.config import load_config
+    from suspension.loading import load_project
     from suspension.paths import check_output_dir
 
-    cfg = load_config(args.config)
+    cfg = load_project(args.config)
     check_output_dir(args.runs_dir, "--runs-dir")
     gain = _gain(args, cfg)
 
@@ -80,11 +80,11 @@ def run_faults(args: argparse.Namespace) -> int:
 
 def run_soak_cmd(args: argparse.Namespace) -> int:
     from hil.campaign import run_soak, soak_summary, write_soak
-    from suspension.config import load_config
-    from suspension.errors import ConfigError
+    from suspension.loading import load_project
+    from suspension_core.errors import ConfigError
     from suspension.paths import check_output_dir
 
-    cfg = load_config(args.config)
+    cfg = load_project(args.config)
     if not (args.minutes == args.minutes and 10 / 60 <= args.minutes <= 600):
         raise ConfigError(f"--minutes {args.minutes!r}: expected 10/60 .. 600 minutes")
     check_output_dir(args.runs_dir, "--runs-dir")

@@ -7,7 +7,7 @@ import sys
 import time
 from pathlib import Path
 
-from suspension.config import DEFAULT_CONFIG
+from suspension_core.config import DEFAULT_CONFIG
 
 __all__ = ["register", "run"]
 
@@ -95,11 +95,11 @@ class _Progress:
 def run(args: argparse.Namespace) -> int:
     from hil.faults import parse_faults
     from hil.runner import UNCONTROLLED, Scenario, parse_delay, run_scenario
-    from suspension.config import load_config
+    from suspension.loading import load_project
     from suspension.paths import check_output_dir
     from synthesis.artifact import checked_gain
 
-    cfg = load_config(args.config)
+    cfg = load_project(args.config)
     faults = parse_faults(args.faults, seed=args.seed) if args.faults is not None else None
     check_output_dir(args.runs_dir, "--runs-dir")
     if args.controller == "none":

@@ -10,7 +10,7 @@ import sys
 import time
 from pathlib import Path
 
-from suspension.config import DEFAULT_CONFIG
+from suspension_core.config import DEFAULT_CONFIG
 
 __all__ = ["register", "run"]
 
@@ -37,9 +37,9 @@ def register(sub) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from hil.report import make_report
-    from suspension.config import load_config
+    from suspension.loading import load_project
 
-    cfg = load_config(args.config)
+    cfg = load_project(args.config)
     def progress(i: int, n: int, what: str) -> None:
         print(f"report: [{i:>2}/{n}] {what}", file=sys.stderr, flush=True)
 

@@ -9,7 +9,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from suspension.config import DEFAULT_CONFIG, load_config
+from suspension.loading import DEFAULT_CONFIG, load_project
 from suspension.progress import Ticker
 
 
@@ -42,10 +42,10 @@ def run(args: argparse.Namespace) -> int:
     from suspension.paths import check_output_dir
     from synthesis.pipeline import DEFAULT_METHOD, synthesize
 
-    cfg = load_config(args.config)
+    cfg = load_project(args.config)
     check_output_dir(args.build_dir, "--build-dir")
     rows = []
-    from suspension.errors import ConfigError
+    from suspension_core.errors import ConfigError
 
     if args.pareto:
         if args.controller != ["I"] or args.method not in (None, "ride"):

@@ -2,7 +2,7 @@
 
 Each dataclass field may carry metadata: ``unit`` (shown in errors), ``gt``/``ge``/``lt``/``le``
 (numeric bounds) and ``choices``.  :func:`build` refuses unknown keys, missing keys, wrong types and
-out-of-range values with a :class:`~suspension.errors.ConfigError` whose message names the key (as a
+out-of-range values with a :class:`~suspension_core.errors.ConfigError` whose message names the key (as a
 dotted path) and the offending value.
 """
 
@@ -14,7 +14,7 @@ import types
 import typing
 from typing import Any, TypeVar
 
-from suspension.errors import ConfigError
+from suspension_core.errors import ConfigError
 
 __all__ = ["build", "field", "check"]
 

@@ -8,11 +8,9 @@ import tomllib
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
-from can_bus.config import CanConfig
-from suspension.errors import ConfigError
-from suspension.schema import build, check
-from synthesis.spec import ControllerSpec, DesignSpec
-from vehicle.params import VehicleParams
+from suspension_core.errors import ConfigError
+from suspension_core.params import CanConfig, ControllerSpec, DesignSpec, VehicleParams
+from suspension_core.schema import build, check
 
 __all__ = ["ProjectConfig", "load_config", "parse_config", "DEFAULT_CONFIG"]
 
@@ -48,11 +46,9 @@ def _cross_checks(cfg: ProjectConfig) -> None:
         check(d.w_l2_bound > 0, "design.w_l2_bound", d.w_l2_bound, "a positive number or 'none'")
     check(cfg.controller.Ts_ms <= max(d.tau_max_ms, 1.0) * 10, "controller.Ts_ms", cfg.controller.Ts_ms,
           "a sample period shorter than ten times the largest delay")
-    from can_bus.codec import load_database
-
-    force = load_database().get_message_by_name("ActuatorCmd").get_signal_by_name("ForceF")
-    check(d.umax <= force.maximum, "design.umax", d.umax,
-          f"<= {force.maximum:g} N, the largest force the DBC's ActuatorCmd.ForceF can carry")
+    c = cfg.can
+    check(not c.fd or c.data_bitrate_bps >= c.bitrate_bps, "can.data_bitrate_bps", c.data_bitrate_bps,
+          f">= can.bitrate_bps = {c.bitrate_bps}")
     check(bool(cfg.name.strip()) and all(c.isalnum() or c in "-_." for c in cfg.name), "name", cfg.name,
           "a non-empty name of letters, digits, '-', '_' or '.'")
 
@@ -61,9 +57,6 @@ def parse_config(data: dict, source: str = "<config>") -> ProjectConfig:
     """Validate an already-parsed TOML document."""
     cfg = build(ProjectConfig, data, "")
     _cross_checks(cfg)
-    extra = getattr(cfg.can, "validate", None)
-    if callable(extra):
-        extra()
     return cfg
 
 

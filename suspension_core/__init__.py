@@ -1,0 +1,4 @@
+"""The ground floor every layer may use (and the CLI shell, :mod:`suspension`, sits on top of): the error tree
+(:mod:`suspension_core.errors`), the strict config schema (:mod:`suspension_core.schema`), the typed tables of a
+configuration file (:mod:`suspension_core.params`) and the typed :class:`~suspension_core.config.ProjectConfig`
+with its loader (:mod:`suspension_core.config`).  It imports nothing of the project above it."""
