@@ -173,7 +173,7 @@ def _bounds_certify(rec: dict) -> dict:
     best-balanced relaxed gain at the paper's gamma (4 s horizon)."""
     import numpy as np
 
-    from suspension.config import load_config
+    from suspension_core.config import load_config
     from synthesis.channel import certify_channel
     from synthesis.polytope import model_at
     from synthesis.worstdelay import worst_delay_gain
