@@ -107,7 +107,7 @@ def main(argv=None) -> int:
 
     cfg = load_config()
     p, spec = cfg.vehicle, cfg.design
-    ms, _ = D._scaled_models(p, spec, True)
+    ms, _ = D.scaled_models(p, spec, True)
     rows = []
     if a.with_naive:
         rows.append(run_case("naive", ms, spec, "published", True, "CLARABEL", CLARABEL_DEFAULTS))

@@ -56,6 +56,7 @@ __all__ = [
     "CtrlMode", "PlantSensors", "ActuatorCmd", "CtrlStatus", "PlantStatus", "Frame", "FRAME_TYPES",
     "RawFrame", "Decoded", "Codec", "CodecMessage", "load_database", "to_raw", "from_raw",
     "LsbSensitivity", "lsb_force_sensitivity",
+    "SignalKind", "SignalLayout", "FrameLayout", "frame_layout", "physical_to_raw",
 ]
 
 log = logging.getLogger(__name__)
@@ -389,7 +390,15 @@ def _raw_range(sig: Any) -> tuple[int, int]:
     return max(lo, rmin), min(hi, rmax)
 
 
-def _physical_to_raw(frame: str, sig: Any, value: Any) -> int:
+def physical_to_raw(frame: str, sig: Any, value: Any) -> int:
+    """The raw integer of the physical ``value`` of the cantools signal ``sig`` of frame ``frame``, with the
+    encoder's checks.
+
+    Raises
+    ------
+    SignalRangeError
+        naming ``<frame>.<signal>``, the value and the signal's range.
+    """
     unit = f" {sig.unit}" if sig.unit else ""
     rng = f"[{_fmt(sig.minimum)}, {_fmt(sig.maximum)}]{unit}"
     if isinstance(value, (bool, np.bool_)):
@@ -466,7 +475,7 @@ class _SigSpec:
         return raw * self.scale + self.offset
 
     def to_raw(self, frame: str, value: Any) -> int:
-        """Same checks, messages and result as :func:`_physical_to_raw`."""
+        """Same checks, messages and result as :func:`physical_to_raw`."""
         if isinstance(value, (bool, np.bool_)):
             value = int(value)
         if not isinstance(value, _NUMBER_TYPES):
@@ -841,6 +850,66 @@ def _spec(msg: Any) -> _MsgSpec:
     return sp
 
 
+class SignalKind(enum.IntEnum):
+    """How a raw signal integer becomes the frame dataclass's attribute (:class:`SignalLayout`)."""
+
+    FLOAT = _K_FLOAT
+    INT = _K_INT
+    BOOL = _K_BOOL
+    MODE = _K_MODE
+
+
+@dataclass(frozen=True)
+class SignalLayout:
+    """One data signal of a frame, as the frame dataclass's field sees it (:func:`frame_layout`)."""
+
+    field: str              # the dataclass attribute
+    signal: str             # the DBC signal
+    start: int
+    length: int
+    signed: bool
+    identity: bool          # scale 1 and offset 0: the raw integer is the value
+    kind: SignalKind
+    lo: int                 # raw integers whose value lies in [minimum, maximum]
+    hi: int
+    div: int | None         # a decimal scale 1/div, applied as raw / div (correctly rounded)
+    scale: float
+    offset: float
+    minimum: float
+    maximum: float
+    range_checked: bool     # [lo, hi] is narrower than what the raw integer can hold
+    range_text: str         # "[minimum, maximum] unit", as the codec's errors print it
+
+
+@dataclass(frozen=True)
+class FrameLayout:
+    """The bit layout of a DBC frame's data signals in the order of its frame dataclass (E2E signals
+    excluded): the public table a compiled engine reads instead of the codec's internals."""
+
+    name: str
+    frame_id: int
+    length: int
+    extended: bool
+    fd: bool
+    brs: bool
+    simple: bool            # plain little-endian integer signals only
+    signals: tuple[SignalLayout, ...]
+
+
+def frame_layout(msg: Any) -> FrameLayout:
+    """The :class:`FrameLayout` of the cantools message ``msg`` (a frame of :data:`FRAME_TYPES`)."""
+    sp = _spec(msg)
+    _aid, ext, fd, brs = sp.msg_args
+    sigs = tuple(SignalLayout(field=f, signal=s.name, start=s.start, length=s.length, signed=s.signed,
+                              identity=bool(s.identity), kind=SignalKind(kind), lo=s.lo, hi=s.hi, div=s.div,
+                              scale=float(s.scale), offset=float(s.offset), minimum=float(s.minimum),
+                              maximum=float(s.maximum), range_checked=(s.lo, s.hi) != _raw_limits(s.sig),
+                              range_text=s.rng)
+                 for f, s, kind in sp.fields)
+    return FrameLayout(name=sp.name, frame_id=sp.frame_id, length=sp.length, extended=bool(ext), fd=bool(fd),
+                       brs=bool(brs), simple=bool(sp.simple), signals=sigs)
+
+
 def to_raw(value: Frame, db: cantools.database.can.Database | None = None) -> dict[str, int]:
     """Physical frame -> raw integers of its data signals (E2E signals excluded).
 
@@ -856,7 +925,7 @@ def to_raw(value: Frame, db: cantools.database.can.Database | None = None) -> di
         out = {}
         for f in _fields(type(value)):
             name = f.metadata["signal"]
-            out[name] = _physical_to_raw(value.FRAME, msg.get_signal_by_name(name), getattr(value, f.name))
+            out[name] = physical_to_raw(value.FRAME, msg.get_signal_by_name(name), getattr(value, f.name))
         return out
     return sp.raw_from_value(value)
 

@@ -301,27 +301,25 @@ def delay_arrays(delay: DelaySchedule, Ts: float, n: int, check_every: int = 97)
 # ------------------------------------------------------------------------------------------ frames
 def _msg_struct(codec: Codec, name: str, fields: tuple[str, ...]) -> _Msg:
     """The C layout of frame ``name``: the codec's signal specs of ``fields`` (dataclass order)."""
-    from can_bus.codec import _K_BOOL, _K_FLOAT, _K_INT, _K_MODE, _raw_limits, _spec
+    from can_bus.codec import SignalKind, frame_layout
 
-    msg = codec.db.get_message_by_name(name)
-    sp = _spec(msg)
-    if not sp.simple:
+    lay = frame_layout(codec.db.get_message_by_name(name))
+    if not lay.simple:
         raise ConfigError(f"DBC frame {name}: not plain little-endian integer signals (the compiled engine packs "
                           "only those)")
-    got = tuple(f for f, _s, _k in sp.fields)
+    got = tuple(s.field for s in lay.signals)
     if got != fields:
         raise ConfigError(f"DBC frame {name}: fields {got}, the compiled engine expects {fields}")
     m = _Msg()
-    m.id, m.len = msg.frame_id, sp.length
-    _aid, ext, fd, brs = sp.msg_args
-    m.flags = (_FLAG_EXTENDED if ext else 0) | (_FLAG_FD if fd else 0) | (_FLAG_BRS if brs else 0)
-    m.nsig = len(sp.fields)
+    m.id, m.len = lay.frame_id, lay.length
+    m.flags = (_FLAG_EXTENDED if lay.extended else 0) | (_FLAG_FD if lay.fd else 0) | (_FLAG_BRS if lay.brs else 0)
+    m.nsig = len(lay.signals)
     m.data_ids[:] = list(codec.profiles[name].data_ids)
-    kinds = {_K_FLOAT: 0, _K_INT: 1, _K_BOOL: 2, _K_MODE: 3}
-    for i, (_f, s, kind) in enumerate(sp.fields):
+    kinds = {SignalKind.FLOAT: 0, SignalKind.INT: 1, SignalKind.BOOL: 2, SignalKind.MODE: 3}   # engine.c's codes
+    for i, s in enumerate(lay.signals):
         g = m.sig[i]
         g.start, g.length, g.is_signed, g.identity = s.start, s.length, int(s.signed), int(s.identity)
-        g.kind, g.check = kinds[kind], int((s.lo, s.hi) != _raw_limits(s.sig))
+        g.kind, g.check = kinds[s.kind], int(s.range_checked)
         g.lo, g.hi, g.div = s.lo, s.hi, (s.div or 0)
         g.scale, g.offset, g.minimum, g.maximum = float(s.scale), float(s.offset), float(s.minimum), float(s.maximum)
     return m
@@ -329,10 +327,10 @@ def _msg_struct(codec: Codec, name: str, fields: tuple[str, ...]) -> _Msg:
 
 def _status_struct(codec: Codec) -> _Msg:
     """CtrlStatus: only its checked fields matter to the plant (CRC check and range check)."""
-    from can_bus.codec import _spec
+    from can_bus.codec import frame_layout
 
-    sp = _spec(codec.db.get_message_by_name("CtrlStatus"))
-    return _msg_struct(codec, "CtrlStatus", tuple(f for f, _s, _k in sp.fields))
+    lay = frame_layout(codec.db.get_message_by_name("CtrlStatus"))
+    return _msg_struct(codec, "CtrlStatus", tuple(s.field for s in lay.signals))
 
 
 def _message(kind: int, data: bytes, ids: dict[int, tuple[int, bool, bool, bool]], fd: bool) -> can.Message:
@@ -553,8 +551,8 @@ def _run(scenario, config, codec, plant, fw, road, limits, table, faults, files,
     cfg.cstatus = _status_struct(codec)
     cfg.babble_id, cfg.babble_len = BABBLE_ID, BABBLE_LENGTH
     cfg.babble_flags = (_FLAG_FD | _FLAG_BRS) if fd else 0
-    cfg.oor_sig = _SENSOR_FIELDS.index(next(f for f, s, _k in _sensor_fields(codec) if s.name == OOR_SIGNAL))
-    oor_spec = next(s for _f, s, _k in _sensor_fields(codec) if s.name == OOR_SIGNAL)
+    cfg.oor_sig = _SENSOR_FIELDS.index(next(s.field for s in _sensor_fields(codec) if s.signal == OOR_SIGNAL))
+    oor_spec = next(s for s in _sensor_fields(codec) if s.signal == OOR_SIGNAL)
     if not oor_spec.lo <= OOR_RAW <= oor_spec.hi:
         raise SignalRangeError(f"PlantSensors.{OOR_SIGNAL} = raw {OOR_RAW}: outside the signal range "
                                f"[{oor_spec.lo}, {oor_spec.hi}] raw")
@@ -712,14 +710,14 @@ def _run(scenario, config, codec, plant, fw, road, limits, table, faults, files,
 
 
 def _sensor_fields(codec: Codec) -> tuple:
-    from can_bus.codec import _spec
+    from can_bus.codec import frame_layout
 
-    return _spec(codec.db.get_message_by_name("PlantSensors")).fields
+    return frame_layout(codec.db.get_message_by_name("PlantSensors")).signals
 
 
 def _raise(rc: int, res: _Result, codec: Codec, plant: Any, cfg: _Config, split: dict | None = None) -> None:
     """Turn an engine error into the exception the runner would have raised."""
-    from can_bus.codec import _spec
+    from can_bus.codec import frame_layout, physical_to_raw
 
     k = int(res.err_step)
     if rc == LS_ERR_BUS:
@@ -734,10 +732,11 @@ def _raise(rc: int, res: _Result, codec: Codec, plant: Any, cfg: _Config, split:
         plant.raise_for(int(res.err_rc))
     if rc == _ERR_ENCODE:
         name = "PlantStatus" if res.err_kind == _K_PSTATUS else "PlantSensors"
-        sp = _spec(codec.db.get_message_by_name(name))
-        _f, s, _k = sp.fields[int(res.err_sig)]
-        s.to_raw(name, float(res.err_value))   # raises the codec's SignalRangeError
-        raise SignalRangeError(f"{name}.{s.name} = {float(res.err_value)!r}: outside the signal range {s.rng}")
+        m = codec.db.get_message_by_name(name)
+        s = frame_layout(m).signals[int(res.err_sig)]
+        physical_to_raw(name, m.get_signal_by_name(s.signal), float(res.err_value))   # raises the codec's error
+        raise SignalRangeError(f"{name}.{s.signal} = {float(res.err_value)!r}: outside the signal range "
+                               f"{s.range_text}")
     if rc == _ERR_DECODE:
         name = "ActuatorCmd" if res.err_kind == _K_CMD else "CtrlStatus"
         m = codec.db.get_message_by_name(name)

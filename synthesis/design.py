@@ -24,7 +24,7 @@ from suspension_core.params import DesignSpec
 from vehicle.halfcar import AUG_STATE_NAMES, AUG_STATE_UNITS, STATE_NAMES, STATE_UNITS, PreviewModel
 from suspension_core.params import VehicleParams
 
-__all__ = ["CONTROLLERS", "SolveInfo", "GainDesign", "design", "verify_design", "SOLVER_PRESETS"]
+__all__ = ["CONTROLLERS", "SolveInfo", "GainDesign", "design", "verify_design", "SOLVER_PRESETS", "scaled_models"]
 
 log = logging.getLogger(__name__)
 
@@ -94,7 +94,9 @@ class GainDesign:
         return all(v < 0 for v in self.lmi_margins.values())
 
 
-def _scaled_models(p: VehicleParams, spec: DesignSpec, preview: bool) -> tuple[list[PreviewModel], lmi.Scaling]:
+def scaled_models(p: VehicleParams, spec: DesignSpec, preview: bool) -> tuple[list[PreviewModel], lmi.Scaling]:
+    """The polytope's vertex models in the SDP's scaled coordinates (:func:`synthesis.lmi.default_scaling`)
+    and the scaling, shared by the paper's design and the rcc design."""
     models = vertex_models(p, spec, preview)
     sc = lmi.default_scaling(models, spec.umax)
     return [lmi.scale_model(m, sc) for m in models], sc
@@ -229,7 +231,7 @@ def design(p: VehicleParams, spec: DesignSpec, controller: str, *, solver: str =
     kind = "delay" if c["delay"] else "brl"
     if kind == "delay" and spec.tau_min <= 0:
         form = "published"
-    ms, sc = _scaled_models(p, spec, c["preview"])
+    ms, sc = scaled_models(p, spec, c["preview"])
     log.info("Controller %s: %s; %s formulation, solver %s", controller, c["label"], form, solver)
     v, info = _solve(kind, ms, spec, form, solver, options, verbose=verbose)
     if info.status in ("infeasible", "infeasible_inaccurate"):

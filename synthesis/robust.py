@@ -25,7 +25,7 @@ import numpy as np
 from suspension_core.errors import InfeasibleSpecError, SolverError
 from synthesis import sdp, wirtinger as W
 from synthesis import lmi
-from synthesis.design import CONTROLLERS, MARGIN, SOLVER_PRESETS, GainDesign, SolveInfo, _scaled_models
+from synthesis.design import CONTROLLERS, MARGIN, SOLVER_PRESETS, GainDesign, SolveInfo, scaled_models
 from suspension_core.params import DesignSpec
 from vehicle.halfcar import AUG_STATE_NAMES, AUG_STATE_UNITS
 from suspension_core.params import VehicleParams
@@ -122,7 +122,7 @@ def design_method(p: VehicleParams, spec: DesignSpec, controller: str = "I", met
         raise ValueError(f"controller = {controller!r}: method {method!r} designs a delayed controller (I or II)")
     opts = opts or MethodOptions()
     c = CONTROLLERS[controller]
-    ms, sc = _scaled_models(p, spec, c["preview"])
+    ms, sc = scaled_models(p, spec, c["preview"])
     n, nv = ms[0].n, len(ms)
     h1, h2 = spec.tau_min, spec.tau_max
     t_start = time.perf_counter()

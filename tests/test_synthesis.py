@@ -16,7 +16,7 @@ from suspension_core.config import DEFAULT_CONFIG, load_config
 from suspension_core.errors import ArtifactError, InfeasibleSpecError
 from synthesis.artifact import read_gain
 from synthesis.certificate import certify
-from synthesis.design import _scaled_models, design, verify_design
+from synthesis.design import scaled_models, design, verify_design
 from synthesis.pipeline import synthesize
 
 CLI = [sys.executable, "-m", "suspension.cli"]
@@ -39,7 +39,7 @@ def test_numpy_recheck_catches_a_violated_lmi(cfg):
 
     from synthesis import design as dm
 
-    ms, sc = _scaled_models(cfg.vehicle, cfg.design, True)
+    ms, sc = scaled_models(cfg.vehicle, cfg.design, True)
     v, info = dm._solve("brl", ms, cfg.design, "reduced", "CLARABEL", None)
     vals = dm._values(v)
     good = verify_design("brl", ms, vals, cfg.design)

@@ -1,0 +1,43 @@
+"""The house's contracts that import-linter does not state: no private name is imported across modules.
+
+``lint-imports`` (pyproject.toml) checks the package layers; this test reads every library module's AST and
+refuses ``from X import _name`` of another module's private name.  The crossings still to remove are listed
+with their reason (issue 15) so that the list can only shrink.  (Private *attributes* read across modules --
+``hil/cplant.py`` on the plant emulator's modal data, ``hil/plant.py`` on the road's slope -- are not imports
+and not caught here; they are issue 15's too.)"""
+
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+PACKAGES = ("suspension", "suspension_core", "vehicle", "synthesis", "codegen", "firmware_model", "can_bus", "hil")
+
+#: (importing module, imported module, name): still to make public or to move (issue 15)
+KNOWN = {
+    ("hil.fastlock", "hil.fastnode", "_Serve"),        # the compiled engine's node protocol: behind one engine
+    ("hil.fastlock", "hil.fastnode", "_ServeResult"),  # interface (issue 15, item 3)
+}
+
+
+def _private_imports():
+    for pkg in PACKAGES:
+        for f in sorted((ROOT / pkg).rglob("*.py")):
+            mod = ".".join(f.relative_to(ROOT).with_suffix("").parts).removesuffix(".__init__")
+            for node in ast.walk(ast.parse(f.read_text(encoding="utf-8"))):
+                if isinstance(node, ast.ImportFrom) and node.module and node.level == 0 \
+                        and node.module.split(".")[0] in PACKAGES and node.module != mod:
+                    for a in node.names:
+                        if a.name.startswith("_") and not a.name.startswith("__"):
+                            yield mod, node.module, a.name
+
+
+def test_no_private_name_crosses_a_module():
+    found = set(_private_imports())
+    assert found - KNOWN == set(), sorted(found - KNOWN)
+
+
+def test_the_known_crossings_are_still_there():
+    """A crossing removed must leave the list too (so the list stays the true debt)."""
+    assert KNOWN <= set(_private_imports())
