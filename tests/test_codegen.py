@@ -273,6 +273,61 @@ def test_export_writes_and_builds(tmp_path, capsys):
     assert main(["export", "--gain", str(gain)]) == 0
 
 
+def _same_design(a, b) -> None:
+    from dataclasses import fields
+
+    for f in fields(a):
+        x, y = getattr(a, f.name), getattr(b, f.name)
+        if isinstance(x, np.ndarray):
+            assert x.dtype == y.dtype and x.shape == y.shape and np.array_equal(x, y), f.name
+        else:
+            assert x == y, f.name
+
+
+def test_export_writes_the_fixed_point_design_it_rendered(tmp_path):
+    """The export stage's artifact: ``fixedpoint.json`` beside ``c/`` loads (:func:`load_fixed_point`) into
+    the design the C was rendered from, field by field, and rendering the loaded design gives the exported C
+    byte for byte; a second export replaces it."""
+    from codegen.export import FIXEDPOINT_FILE, export_gain, load_fixed_point
+
+    gain, cfg = _gain_for_default_config(tmp_path), load_config()
+    r = export_gain(gain, cfg, arm=False)
+    assert r.fixedpoint == gain.parent / FIXEDPOINT_FILE and r.fixedpoint.is_file()
+    loaded = load_fixed_point(gain.parent)
+    _same_design(loaded, r.design)
+    _same_design(loaded, design_from_artifact(read_gain(gain), cfg.controller.Ts, cfg.vehicle.preview_delay,
+                                              cfg.design.umax))
+    for name, text in render.render_all(loaded).items():
+        assert (r.c_dir / name).read_text(encoding="utf-8") == text, name
+    first = r.fixedpoint.read_bytes()
+    export_gain(gain, load_config(), arm=False)
+    assert r.fixedpoint.read_bytes() == first                    # deterministic
+    assert not list(gain.parent.glob(".fixedpoint.json.*"))
+
+
+def test_fixed_point_artifact_refuses_what_it_did_not_write(tmp_path):
+    """A missing, non-JSON, other-format or edited-shape ``fixedpoint.json`` is refused in one line; an export
+    does not overwrite a ``fixedpoint.json`` it did not write (and writes nothing)."""
+    from codegen.export import FIXEDPOINT_FILE, export_gain, fixed_point_to_json, load_fixed_point
+    from suspension_core.errors import ArtifactError, ConfigError
+
+    with pytest.raises(ArtifactError, match="cannot read.*suspension export"):
+        load_fixed_point(tmp_path)
+    f = tmp_path / FIXEDPOINT_FILE
+    for text, needle in (("{", "not JSON"), ('{"format": "other/9"}', "format 'other/9'"),
+                         (json.dumps({**fixed_point_to_json(_design("pang2019_I")), "extra": 1}), "unknown extra")):
+        f.write_text(text)
+        with pytest.raises(ArtifactError, match=needle) as ei:
+            load_fixed_point(f)
+        assert "\n" not in str(ei.value)
+    gain = _gain_for_default_config(tmp_path / "p")
+    mine = gain.parent / FIXEDPOINT_FILE
+    mine.write_text("my notes")
+    with pytest.raises(ConfigError, match="did not write"):
+        export_gain(gain, load_config(), arm=False)
+    assert mine.read_text() == "my notes" and not (gain.parent / "c").exists()
+
+
 def _refused(capsys, argv, tmp_dir: Path, pattern: str):
     assert main(argv) == 2
     err = capsys.readouterr().err.strip()

@@ -53,10 +53,10 @@ def run(args: argparse.Namespace) -> int:
     from hil.plots import plot_run
     from hil.report import make_report, write_run_report
     from hil.runner import UNCONTROLLED, Scenario, parse_delay, resolve_bus, run_scenario
-    from suspension.commands.export import export
+    from codegen.export import export_gain
     from suspension.loading import load_project
     from suspension_core.errors import BusError, ConfigError, ToolchainError
-    from suspension.paths import check_output_dir
+    from suspension_core.paths import check_output_dir
     from synthesis.pipeline import synthesize
 
     t_all = time.perf_counter()
@@ -100,7 +100,8 @@ def run(args: argparse.Namespace) -> int:
         print(f"{ARM_CC} not found: skipping the Cortex-M4 build (install gcc-arm-none-eabi, or .ci/install-cross)")
     for c, _, _ in DEMO_DESIGNS:
         try:
-            c_dir, files, d, rep, host, arm_build = export(gains[c], args.config, arm=arm)
+            r = export_gain(gains[c], cfg, arm=arm, config_label=args.config)
+            c_dir, files, host, arm_build = r.c_dir, r.files, r.host, r.arm
         except ToolchainError as exc:
             print(f"Controller {c}: C not built: {exc}")
             continue

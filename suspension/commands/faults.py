@@ -53,7 +53,7 @@ def _gain(args: argparse.Namespace, cfg) -> Path:
 def run_faults(args: argparse.Namespace) -> int:
     from hil.campaign import run_campaign, write_campaign
     from suspension.loading import load_project
-    from suspension.paths import check_output_dir
+    from suspension_core.paths import check_output_dir
 
     cfg = load_project(args.config)
     check_output_dir(args.runs_dir, "--runs-dir")
@@ -82,7 +82,7 @@ def run_soak_cmd(args: argparse.Namespace) -> int:
     from hil.campaign import run_soak, soak_summary, write_soak
     from suspension.loading import load_project
     from suspension_core.errors import ConfigError
-    from suspension.paths import check_output_dir
+    from suspension_core.paths import check_output_dir
 
     cfg = load_project(args.config)
     if not (args.minutes == args.minutes and 10 / 60 <= args.minutes <= 600):

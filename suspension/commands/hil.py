@@ -96,7 +96,7 @@ def run(args: argparse.Namespace) -> int:
     from hil.faults import parse_faults
     from hil.runner import UNCONTROLLED, Scenario, parse_delay, run_scenario
     from suspension.loading import load_project
-    from suspension.paths import check_output_dir
+    from suspension_core.paths import check_output_dir
     from synthesis.artifact import checked_gain
 
     cfg = load_project(args.config)

@@ -39,7 +39,7 @@ def register(sub) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from suspension.paths import check_output_dir
+    from suspension_core.paths import check_output_dir
     from synthesis.pipeline import DEFAULT_METHOD, synthesize
 
     cfg = load_project(args.config)

@@ -1,0 +1,263 @@
+"""The export stage: ``gain.json`` -> the fixed-point design, the ECU C and its built objects, as one folder.
+
+:func:`export_gain` reads the gain and checks it against the configuration (spec hash, DBC fingerprint: see
+:func:`synthesis.artifact.check_gain_matches`), chooses the fixed-point formats (refusing a gain that does not
+fit), runs the sampled-data check at Ts (both mass vertices and the nominal mass, every delay on a grid over
+``[tau_min, tau_max]``), renders the C and the cantools pack/unpack code, compiles it with the host compiler
+(objects + ctypes shared library) and arm-none-eabi-gcc for Cortex-M4.  Everything is staged in a temporary
+directory next to the output and renamed into place only when every step passed, so a refused gain leaves
+nothing half-written; an output folder that holds anything but a previous export's files is refused before
+any work is done.
+
+The folder (default: beside the gain)::
+
+    c/               the generated C (what the ECU integrates)
+    obj/host, obj/arm  the built objects
+    fixedpoint.json  the fixed-point design (formats, shifts, coefficients, proven bounds): the stage's
+                     artifact, loaded by :func:`load_fixed_point`
+
+``fixedpoint.json`` (format ``suspension-fixedpoint/1``) holds every field of
+:class:`~codegen.fixedpoint.FixedPointDesign`, integers exactly and floats as their shortest round-trip
+decimal, so that loading it gives the design the C was rendered from, equal field by field.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import shutil
+import tempfile
+from dataclasses import dataclass, fields
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from codegen.build import ArmBuild, HostBuild
+from codegen.fixedpoint import FixedPointDesign, QRow
+from suspension_core.config import ProjectConfig
+from suspension_core.errors import ArtifactError, ConfigError
+from suspension_core.paths import check_replaceable_dir
+
+__all__ = ["FIXEDPOINT_FORMAT", "FIXEDPOINT_FILE", "ExportResult", "export_gain", "fixed_point_to_json",
+           "fixed_point_from_json", "write_fixed_point", "load_fixed_point"]
+
+log = logging.getLogger(__name__)
+
+FIXEDPOINT_FORMAT = "suspension-fixedpoint/1"
+#: the fixed-point design's file in an export folder
+FIXEDPOINT_FILE = "fixedpoint.json"
+
+_ARRAYS = ("K", "Ad", "Bd")
+_ROWS = ("gain_rows", "filter_rows")
+
+
+@dataclass(frozen=True)
+class ExportResult:
+    """What :func:`export_gain` wrote: the C folder, the file names in it, the fixed-point design (also in
+    ``fixedpoint``), the sampled-data check and the builds (``arm`` is None without the Cortex-M4 build)."""
+
+    c_dir: Path
+    files: tuple[str, ...]
+    design: FixedPointDesign
+    fixedpoint: Path
+    sampled: Any
+    host: HostBuild
+    arm: ArmBuild | None
+
+
+def fixed_point_to_json(d: FixedPointDesign) -> dict[str, Any]:
+    """The JSON document of ``d`` (deterministic: fields in declaration order, exact integers)."""
+    out: dict[str, Any] = {"format": FIXEDPOINT_FORMAT}
+    for f in fields(d):
+        v = getattr(d, f.name)
+        if f.name in _ARRAYS:
+            v = np.asarray(v, dtype=float).tolist()
+        elif f.name in _ROWS:
+            v = [{g.name: (list(getattr(r, g.name)) if isinstance(getattr(r, g.name), tuple) else getattr(r, g.name))
+                  for g in fields(r)} for r in v]
+        elif isinstance(v, tuple):
+            v = list(v)
+        out[f.name] = v
+    return out
+
+
+def fixed_point_from_json(doc: Any, source: str = "<fixedpoint>") -> FixedPointDesign:
+    """The :class:`FixedPointDesign` of a :func:`fixed_point_to_json` document.
+
+    Raises
+    ------
+    ArtifactError
+        another format, a missing or unknown field, a value of the wrong shape (one line naming it).
+    """
+    if not isinstance(doc, dict) or doc.get("format") != FIXEDPOINT_FORMAT:
+        got = doc.get("format") if isinstance(doc, dict) else type(doc).__name__
+        raise ArtifactError(f"{source}: format {got!r}, expected {FIXEDPOINT_FORMAT!r}: run `suspension export` again")
+    names = [f.name for f in fields(FixedPointDesign)]
+    extra = sorted(set(doc) - set(names) - {"format"})
+    missing = [n for n in names if n not in doc]
+    if extra or missing:
+        raise ArtifactError(f"{source}: fields {'missing ' + ', '.join(missing) if missing else ''}"
+                            f"{'; ' if extra and missing else ''}{'unknown ' + ', '.join(extra) if extra else ''}")
+    kw: dict[str, Any] = {}
+    try:
+        for f in fields(FixedPointDesign):
+            v = doc[f.name]
+            if f.name in _ARRAYS:
+                v = np.asarray(v, dtype=float)
+            elif f.name in _ROWS:
+                v = tuple(QRow(**{g.name: (tuple(r[g.name]) if isinstance(r[g.name], list) else r[g.name])
+                                  for g in fields(QRow)}) for r in v)
+            elif isinstance(v, list):
+                v = tuple(v)
+            kw[f.name] = v
+    except (TypeError, KeyError, ValueError) as exc:
+        raise ArtifactError(f"{source}: field {f.name}: {exc}") from None
+    return FixedPointDesign(**kw)
+
+
+def write_fixed_point(path: Path, d: FixedPointDesign) -> Path:
+    """Write ``fixedpoint.json`` atomically (a temporary file in the same folder, then renamed)."""
+    path = Path(path)
+    text = json.dumps(fixed_point_to_json(d), indent=1, allow_nan=False) + "\n"
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
+    with os.fdopen(fd, "w", encoding="utf-8") as fh:
+        fh.write(text)
+    os.replace(tmp, path)
+    return path
+
+
+def load_fixed_point(path: str | Path) -> FixedPointDesign:
+    """The fixed-point design of an export: ``path`` is the export folder or its ``fixedpoint.json``.
+
+    Raises
+    ------
+    ArtifactError
+        missing, unreadable, not JSON, or not this format.
+    """
+    p = Path(path)
+    if p.is_dir():
+        p = p / FIXEDPOINT_FILE
+    try:
+        text = p.read_text(encoding="utf-8")
+    except OSError as exc:
+        raise ArtifactError(f"{p}: cannot read ({exc.strerror or exc}): run `suspension export` first") from None
+    try:
+        doc = json.loads(text)
+    except ValueError as exc:
+        raise ArtifactError(f"{p}: not JSON ({exc})") from None
+    return fixed_point_from_json(doc, str(p))
+
+
+def _replace_dir(src: Path, dst: Path) -> None:
+    if dst.exists():
+        old = dst.with_name(f".{dst.name}.old")
+        shutil.rmtree(old, ignore_errors=True)
+        dst.rename(old)
+        src.rename(dst)
+        shutil.rmtree(old, ignore_errors=True)
+    else:
+        src.rename(dst)
+
+
+def _remove_empty(dirs: list[Path]) -> None:
+    for d in dirs:   # deepest first
+        try:
+            d.rmdir()
+        except OSError:
+            return
+
+
+def _check_fixed_point_slot(path: Path) -> None:
+    """Refuse to overwrite a ``fixedpoint.json`` that a previous export did not write."""
+    if path.is_symlink() or (path.exists() and not path.is_file()):
+        raise ConfigError(f"{str(path)!r}: exists and is not a previous export's {FIXEDPOINT_FILE}")
+    if path.exists():
+        try:
+            load_fixed_point(path)
+        except ArtifactError:
+            raise ConfigError(f"{str(path)!r}: holds a file this command did not write: choose a new or empty "
+                              "directory") from None
+
+
+def export_gain(gain_path: str | Path, cfg: ProjectConfig, out: str | Path | None = None, *, arm: bool = True,
+                config_label: str | Path = "the configuration") -> ExportResult:
+    """Run the export (module docstring).
+
+    Parameters
+    ----------
+    gain_path
+        the ``gain.json`` to export.
+    cfg
+        the configuration it must match (its spec hash); ``config_label`` names it in messages.
+    out
+        the C folder (default ``c/`` beside the gain); ``obj/`` and ``fixedpoint.json`` go beside it.
+    arm
+        also build for Cortex-M4.
+
+    Raises
+    ------
+    ArtifactError
+        corrupt gain, spec-hash or DBC mismatch.
+    ConfigError
+        the sampled-data check refused Ts; an output that cannot be written or holds files the export did not
+        write.
+    GainOverflowError
+        a gain coefficient does not fit its format.
+    ToolchainError
+        a compiler is missing or refused the code.
+    """
+    from codegen.build import build_arm, build_host
+    from codegen.fixedpoint import design_from_artifact
+    from codegen.render import render_all
+    from synthesis.artifact import check_gain_matches, read_gain
+    from synthesis.discretize import check_gain_sampled
+
+    art = read_gain(gain_path)
+    check_gain_matches(art, gain_path, spec_hash=cfg.spec_hash(), config=config_label)
+    c_dir = Path(out) if out is not None else Path(gain_path).resolve().parent / "c"
+    obj_dir = c_dir.with_name("obj")
+    fp_path = c_dir.with_name(FIXEDPOINT_FILE)
+    check_replaceable_dir(c_dir, "--out", suffixes=(".c", ".h"))
+    check_replaceable_dir(obj_dir, "object directory (beside --out)", subdirs=("host", "arm"))
+    _check_fixed_point_slot(fp_path)
+    design = design_from_artifact(art, cfg.controller.Ts, cfg.vehicle.preview_delay, cfg.design.umax)
+    report = check_gain_sampled(cfg.vehicle, cfg.design, art.K, art.preview, cfg.controller.Ts, gamma=art.gamma,
+                                gamma_delays=tuple(art.tau_certified_s))
+    files = render_all(design)
+
+    created = []   # the parents of --out made here, removed again if the export fails
+    a = c_dir.parent
+    while not a.exists() and a != a.parent:
+        created.append(a)
+        a = a.parent
+    ok = False
+    try:
+        c_dir.parent.mkdir(parents=True, exist_ok=True)
+        stage = Path(tempfile.mkdtemp(prefix=".export-", dir=c_dir.parent))
+    except OSError as exc:
+        _remove_empty(created)
+        raise ConfigError(f"--out {str(c_dir)!r}: cannot write ({exc.strerror or exc})") from None
+    try:
+        s_c, s_obj = stage / "c", stage / "obj"
+        s_c.mkdir()
+        for name, text in files.items():
+            (s_c / name).write_text(text, encoding="utf-8")
+        host = build_host(s_c, s_obj / "host")
+        arm_build = build_arm(s_c, s_obj / "arm") if arm else None
+        write_fixed_point(stage / FIXEDPOINT_FILE, design)
+        _replace_dir(s_c, c_dir)
+        _replace_dir(s_obj, obj_dir)
+        os.replace(stage / FIXEDPOINT_FILE, fp_path)
+        ok = True
+    finally:
+        shutil.rmtree(stage, ignore_errors=True)
+        if not ok:
+            _remove_empty(created)
+    host = type(host)(host.compiler, host.flags, tuple(obj_dir / "host" / p.name for p in host.objects),
+                      obj_dir / "host" / host.shared_library.name if host.shared_library else None)
+    log.info("export: %s -> %s (%d files, %s)", gain_path, c_dir, len(files), fp_path.name)
+    return ExportResult(c_dir=c_dir, files=tuple(sorted(files)), design=design, fixedpoint=fp_path, sampled=report,
+                        host=host, arm=arm_build)
+
