@@ -224,7 +224,7 @@ def main() -> int:
         print(f"wrote {out}")
         return 0
     if a.frontier:
-        from hil.figures import plot_frontier
+        from studies.figures import plot_frontier
 
         with tempfile.TemporaryDirectory(prefix="bench-ride-") as tmp:
             pts, rows = _frontier(a.duration, Path(tmp))

@@ -2,8 +2,8 @@
 
     python benchmarks/bench_soak.py [--minutes 10] [--python-seconds 60] [--quick] [--keep-runs]
 
-What is measured (``hil.campaign.run_soak``: Controller I, ISO 8608 class B random road, seed 1, the
-soak's fault plan :func:`hil.campaign.soak_plan` -- loss, CRC, repeats, command loss, and every
+What is measured (``studies.campaign.run_soak``: Controller I, ISO 8608 class B random road, seed 1, the
+soak's fault plan :func:`studies.campaign.soak_plan` -- loss, CRC, repeats, command loss, and every
 20 s a burst, a silence, a saturating babble, every 40 s a restart):
 
 * ``compiled``: the ``--minutes`` soak with ``engine="compiled"``:
@@ -14,7 +14,7 @@ soak's fault plan :func:`hil.campaign.soak_plan` -- loss, CRC, repeats, command 
     set-up (world, fault fates, delay arrays, library load), the loop in chunks of 10 s with the
     CAN log written out after each, and the outputs (``signals.csv``, ``can.asc``,
     ``metrics.json``);
-  - ``evaluate_s``: the soak's checks afterwards (:func:`hil.campaign.evaluate`, which reads
+  - ``evaluate_s``: the soak's checks afterwards (:func:`studies.campaign.evaluate`, which reads
     ``signals.csv`` back with ``numpy.loadtxt``);
   - ``rss_mb`` and ``us_per_step``: the samples every 10 s of simulated time (RSS from
     ``/proc/self/statm``; us/step the wall time of the chunk, CAN-log writing included, over its
@@ -22,7 +22,7 @@ soak's fault plan :func:`hil.campaign.soak_plan` -- loss, CRC, repeats, command 
     and the last/first ratio of the us/step samples;
   - every check of the soak (``checks``) and the injected fault counts;
 * ``python_first``: the first ``--python-seconds`` of the same soak (the same plan restricted to
-  them: :func:`~hil.campaign.soak_plan` of the shorter duration places the same windows) with
+  them: :func:`~studies.campaign.soak_plan` of the shorter duration places the same windows) with
   ``engine="nodes"`` (:func:`hil.runner.run_scenario`, Python plant and replica over python-can's
   virtual bus), and the compiled engine over the same span in the same process; ``ratio``: Python
   us/step over compiled (loop and whole run).
@@ -52,7 +52,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from hil.campaign import SoakResult, run_soak  # noqa: E402
+from studies.campaign import SoakResult, run_soak  # noqa: E402
 from suspension_core.config import load_config  # noqa: E402
 
 log = logging.getLogger("bench_soak")
@@ -69,7 +69,7 @@ def _stats(s: SoakResult) -> dict:
 
 def soak(cfg, engine: str, duration: float, runs: Path, timings: dict) -> tuple[SoakResult, dict]:
     """One soak; ``timings`` gets the run's own wall split (run vs evaluate)."""
-    from hil import campaign
+    from studies import campaign
 
     spent: dict[str, float] = {}
     real_evaluate = campaign.evaluate

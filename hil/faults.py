@@ -35,7 +35,7 @@ path (``cmdloss``) has its own generator (seeded from ``(seed, 1)``, one draw pe
 window starves the command path as well as the sensor path.
 
 A delay beyond the design's tau range (15 ms, 30 ms) is not a frame fault: it is the scenario's
-delay (``suspension hil --delay constant:15``), and the fault campaign (:mod:`hil.campaign`) runs it.
+delay (``suspension hil --delay constant:15``), and the fault campaign (:mod:`studies.campaign`) runs it.
 
 Examples
 --------

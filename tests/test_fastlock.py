@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from can_bus.codec import Codec, PlantSensors, PlantStatus
-from hil.campaign import run_soak
+from studies.campaign import run_soak
 from hil.fastlock import _load, _write_csv, delay_arrays, format_g17, run_compiled
 from hil.faults import FaultInjector, parse_faults, precompute_fates
 from hil.outputs import write_signals_csv
@@ -290,7 +290,7 @@ def test_soak_cli_engine(tmp_path, capsys):
 def test_campaign_on_each_engine_gives_the_same_verdicts(cfg, tmp_path):
     """The fault campaign (every case, every check with its details) is the same on the compiled engine, on
     the nodes with the C firmware and on the nodes with the replica: the engines differ in speed only."""
-    from hil.campaign import CASES, campaign_markdown, run_campaign
+    from studies.campaign import CASES, campaign_markdown, run_campaign
 
     cases = [c for c in CASES if c.key in ("loss-10", "burst-50ms", "crc", "repeat", "babble", "oor", "restart",
                                            "cmd-loss", "mixed")]

@@ -1,4 +1,4 @@
-"""The fault campaign (hil.campaign): its oracle, every case's requirements, checks that do fail on a
+"""The fault campaign (studies.campaign): its oracle, every case's requirements, checks that do fail on a
 broken firmware, the babbling node and the command path, and a shortened soak (memory flat, counters
 consistent).  The full soak is ``suspension soak --minutes 10`` (README)."""
 
@@ -14,7 +14,7 @@ import pytest
 
 import firmware_model.loop as loop_mod
 from can_bus.factory import open_buses
-from hil.campaign import (
+from studies.campaign import (
     CASES,
     FaultCase,
     campaign_markdown,

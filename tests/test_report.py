@@ -14,15 +14,15 @@ import numpy as np
 import pytest
 
 from can_bus.factory import open_buses
-from hil import report as rep
-from hil.figures import accel_response
-from hil.paper_gains import (
+from studies import report as rep
+from studies.figures import accel_response
+from studies.paper_gains import (
     ORDERINGS,
     PAPER_GAINS,
     evaluate_paper_gain,
     in_project_order,
 )
-from hil.report import PAPER_TABLE2, PAPER_TABLE3, make_report, write_run_report
+from studies.report import PAPER_TABLE2, PAPER_TABLE3, make_report, write_run_report
 from hil.runner import UNCONTROLLED, Scenario, parse_delay, run_scenario
 from suspension_core.errors import ArtifactError, ConfigError
 

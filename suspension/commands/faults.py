@@ -51,7 +51,7 @@ def _gain(args: argparse.Namespace, cfg) -> Path:
 
 
 def run_faults(args: argparse.Namespace) -> int:
-    from hil.campaign import run_campaign, write_campaign
+    from studies.campaign import run_campaign, write_campaign
     from suspension.loading import load_project
     from suspension_core.paths import check_output_dir
 
@@ -79,7 +79,7 @@ def run_faults(args: argparse.Namespace) -> int:
 
 
 def run_soak_cmd(args: argparse.Namespace) -> int:
-    from hil.campaign import run_soak, soak_summary, write_soak
+    from studies.campaign import run_soak, soak_summary, write_soak
     from suspension.loading import load_project
     from suspension_core.errors import ConfigError
     from suspension_core.paths import check_output_dir

@@ -36,7 +36,7 @@ def register(sub) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from hil.report import make_report
+    from studies.report import make_report
     from suspension.loading import load_project
 
     cfg = load_project(args.config)

@@ -79,8 +79,8 @@ def _pareto(cfg, build_dir: Path) -> int:
     """``--pareto``: :func:`synthesis.ride.trace_frontier` on the configuration, a JSON record and a plot."""
     import json
 
-    from hil.figures import plot_frontier
-    from hil.paper_gains import PAPER_GAMMA_I
+    from studies.figures import plot_frontier
+    from studies.paper_gains import PAPER_GAMMA_I
     from synthesis.artifact import gain_path
     from synthesis.ride import trace_frontier
 

@@ -4,8 +4,8 @@
 the uncontrolled car and every controller present (I, II, III), under the paper's bump (eq. 63) and
 an ISO 8608 class B random road (eq. 64), with ``tau = 0`` and ``tau(t) = 7.5 + 2.5 sin(t/25) ms``; it
 reads the certificates of the synthesis from each ``gain.json``, evaluates the paper's printed gains
-K1-K3 in this model (:mod:`hil.paper_gains`), and writes ``report.md``, ``report.json`` and the
-figures (:mod:`hil.figures`) into ``reports/<config name>/``:
+K1-K3 in this model (:mod:`studies.paper_gains`), and writes ``report.md``, ``report.json`` and the
+figures (:mod:`studies.figures`) into ``reports/<config name>/``:
 
 * RMS tables in the form of the paper's Tables 2 (random road, tau = 0) and 3 (random road, tau(t)),
   with the paper's own numbers beside, and the same for the bump (the paper prints no bump table);
@@ -333,7 +333,7 @@ def make_report(config: Any, *, build_dir: Path = Path("build"), runs_dir: Path 
     on_progress : callable, optional
         ``on_progress(i, n, what)`` before each of the ``n`` steps (``i`` from 1).
     fault_duration : float or None
-        simulated time of each case of the fault campaign (:mod:`hil.campaign`, Controller I or the
+        simulated time of each case of the fault campaign (:mod:`studies.campaign`, Controller I or the
         first controller given; its table is section 8, ``faults.md`` / ``faults.json`` beside the
         report); None leaves the campaign out.
 
@@ -389,8 +389,8 @@ def make_report(config: Any, *, build_dir: Path = Path("build"), runs_dir: Path 
 def _build(cfg, staging: Path, out_dir: Path, gains: dict[str, Path], runs_dir: Path, bus, bump_duration: float,
            random_duration: float, on_progress: Progress | None, fault_duration: float | None = None,
            skipped: dict[str, str] | None = None) -> Path:
-    from hil import figures
-    from hil.paper_gains import PAPER_GAMMA_I, evaluate_paper_gains, paper_gain_artifact
+    from studies import figures
+    from studies.paper_gains import PAPER_GAMMA_I, evaluate_paper_gains, paper_gain_artifact
     from hil.runner import UNCONTROLLED, Scenario, parse_delay, run_scenario
     from synthesis.artifact import read_gain, write_gain
     from synthesis.certificate import certify
@@ -499,7 +499,7 @@ def _build(cfg, staging: Path, out_dir: Path, gains: dict[str, Path], runs_dir: 
 
     campaign = None
     if fault_duration is not None:
-        from hil.campaign import run_campaign, write_campaign
+        from studies.campaign import run_campaign, write_campaign
 
         progress("fault campaign")
         t0 = time.perf_counter()
@@ -669,8 +669,8 @@ def _paper_row(ev, gamma_ref: float) -> dict[str, Any]:
 
 def _report_data(cfg, arts, gains, runs, recheck, iii_delay, paper, paper_hil, ss, bump_duration, random_duration,
                  bus, gamma_ref) -> dict[str, Any]:
-    from hil import figures
-    from hil.paper_gains import ORDERING_DESCRIPTIONS
+    from studies import figures
+    from studies.paper_gains import ORDERING_DESCRIPTIONS
 
     zmax, umax = float(cfg.design.zmax), float(cfg.design.umax)
     req = []
@@ -754,8 +754,8 @@ def _yn(b: bool | None) -> str:
 
 def _markdown(cfg, data, labels, runs, paper, paper_hil, ss, fig3_label, out_dir: Path, wall, timings,
               total_wall: float, runs_dir: Path, campaign: Any = None) -> str:
-    from hil import figures
-    from hil.paper_gains import ORDERING_DESCRIPTIONS, PAPER_GAINS
+    from studies import figures
+    from studies.paper_gains import ORDERING_DESCRIPTIONS, PAPER_GAINS
 
     st = data["settings"]
     zmax, umax = float(cfg.design.zmax), float(cfg.design.umax)
@@ -878,7 +878,7 @@ def _markdown(cfg, data, labels, runs, paper, paper_hil, ss, fig3_label, out_dir
     # ---- paper gains
     add("## 5. The paper's printed gains K1–K3 in this model")
     add("")
-    add("The gains are copied as literal constants from the seed (`hil/paper_gains.py`, Section 4 of the paper): "
+    add("The gains are copied as literal constants from the seed (`studies/paper_gains.py`, Section 4 of the paper): "
         + "; ".join(f"{g.name} (Controller {g.controller}) = {g.scale:.0e} × (2 × {len(g.printed[0])})" for g in PAPER_GAINS)
         + ". The paper does not say in which state order they are printed. State orderings evaluated:")
     add("")
@@ -975,7 +975,7 @@ def _markdown(cfg, data, labels, runs, paper, paper_hil, ss, fig3_label, out_dir
         add("")
     # ---- faults
     if campaign is not None:
-        from hil.campaign import campaign_markdown
+        from studies.campaign import campaign_markdown
 
         add("## 8. Faults: what the firmware does when things go wrong")
         add("")
