@@ -46,7 +46,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from can_bus import uml  # noqa: E402
+from umlrun import runner as uml  # noqa: E402
 from hil.runner import Scenario, parse_delay, run_scenario  # noqa: E402
 from suspension_core.config import load_config  # noqa: E402
 

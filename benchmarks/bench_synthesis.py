@@ -10,7 +10,7 @@ Rows (all the same problem: the feasible set in (K, gamma) of Theorem 2 with the
 * ``reduced/CLARABEL``: the exact reduced form (X eliminated), ``SOLVER_PRESETS['CLARABEL']``.
 * ``reduced/COPT``: the reduced form with COPT's SDP barrier (``pip install coptpy``; its bundled
   size-limited licence allows 2000 variables / 2000 constraints, non-commercial use).
-* ``reduced/SUSPENSION_IPM``: the reduced form with :mod:`synthesis.sdp` (sparse Schur-complement
+* ``reduced/SUSPENSION_IPM``: the reduced form with :mod:`sdpipm.solver` (sparse Schur-complement
   primal-dual IPM, numpy/scipy only; the default solver of ``design()``),
   ``SOLVER_PRESETS['SUSPENSION_IPM']`` (Clarabel's stopping test at the CLARABEL preset's tolerances).
 * ``reference``: a tight solve of the same problem: the first of Clarabel at its default tolerances

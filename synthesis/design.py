@@ -18,7 +18,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from suspension_core.errors import InfeasibleSpecError, SolverError
-from synthesis import lmi, sdp
+from sdpipm import solver as sdp
+from synthesis import lmi
 from synthesis.polytope import vertex_models
 from suspension_core.params import DesignSpec
 from vehicle.halfcar import AUG_STATE_NAMES, AUG_STATE_UNITS, STATE_NAMES, STATE_UNITS, PreviewModel
@@ -43,7 +44,7 @@ SOLVER_PRESETS: dict[str, dict] = {
     # COPT's SDP barrier (pip install coptpy; bundled licence: <= 2000 variables and constraints,
     # non-commercial use). Default tolerances reach 'optimal' on Controller I in ~2.5 s.
     "COPT": dict(),
-    # synthesis/sdp.py: sparse Schur-complement primal-dual IPM (numpy/scipy); Clarabel's stopping
+    # sdpipm/solver.py: sparse Schur-complement primal-dual IPM (numpy/scipy); Clarabel's stopping
     # test (feasibility 1e-7, relative gap 1e-6), i.e. the same tolerances as the CLARABEL preset
     sdp.SOLVER_NAME: dict(tol_feas=1e-7, tol_gap_rel=1e-6),
 }

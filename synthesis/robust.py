@@ -22,11 +22,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from sdpipm import solver as sdp
 from suspension_core.errors import InfeasibleSpecError, SolverError
-from synthesis import sdp, wirtinger as W
-from synthesis import lmi
-from synthesis.design import CONTROLLERS, MARGIN, SOLVER_PRESETS, GainDesign, SolveInfo, scaled_models
 from suspension_core.params import DesignSpec
+from synthesis import lmi
+from synthesis import wirtinger as W
+from synthesis.design import CONTROLLERS, MARGIN, SOLVER_PRESETS, GainDesign, SolveInfo, scaled_models
 from vehicle.halfcar import AUG_STATE_NAMES, AUG_STATE_UNITS
 from suspension_core.params import VehicleParams
 

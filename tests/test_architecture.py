@@ -12,7 +12,7 @@ import ast
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-PACKAGES = ("suspension", "suspension_core", "studies", "vehicle", "synthesis", "codegen", "firmware_model", "can_bus", "hil")
+PACKAGES = ("suspension", "suspension_core", "studies", "umlrun", "sdpipm", "vehicle", "synthesis", "codegen", "firmware_model", "can_bus", "hil")
 
 #: (importing module, imported module, name): still to make public or to move (issue 15)
 KNOWN = {

@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from can_bus import uml
+from umlrun import runner as uml
 from can_bus.factory import open_buses
 from hil.firmware_node import FirmwareProcess
 from hil.runner import Scenario, parse_delay, pipeline_depth, run_scenario

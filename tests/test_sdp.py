@@ -1,4 +1,4 @@
-"""synthesis.sdp: the svec convention cvxpy hands over, small SDPs / LPs / equality-constrained
+"""sdpipm.solver: the svec convention cvxpy hands over, small SDPs / LPs / equality-constrained
 problems against Clarabel, the Gram-form Schur term, and Controller III through design()."""
 
 from __future__ import annotations
@@ -8,8 +8,8 @@ import pytest
 
 cp = pytest.importorskip("cvxpy")
 
-from synthesis import sdp  # noqa: E402
-from synthesis.sdp import SuspensionIPM, smat, solve_conic, svec  # noqa: E402
+from sdpipm import solver as sdp  # noqa: E402
+from sdpipm.solver import SuspensionIPM, smat, solve_conic, svec  # noqa: E402
 
 
 def test_svec_convention_matches_cvxpy_data():

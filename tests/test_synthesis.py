@@ -57,7 +57,7 @@ def test_clarabel_cross_checked_against_sdpa(cfg):
 
 
 def test_suspension_ipm_cross_checked_against_clarabel(cfg):
-    """The default solver (synthesis.sdp) and Clarabel agree on gamma; both points pass the numpy re-check."""
+    """The default solver (sdpipm.solver) and Clarabel agree on gamma; both points pass the numpy re-check."""
     d1 = design(cfg.vehicle, cfg.design, "III", solver="CLARABEL")
     d2 = design(cfg.vehicle, cfg.design, "III", solver="SUSPENSION_IPM")
     assert d1.solve.status == "optimal" and d2.solve.status == "optimal"

@@ -1,4 +1,4 @@
-"""The UML runner (can_bus.uml, scripts/uml-run): output, exit status, vcan0, cleanup.
+"""The UML runner (umlrun.runner, scripts/uml-run): output, exit status, vcan0, cleanup.
 
 Tests that boot a kernel skip, with the reason, only where ``linux.uml`` or
 its CAN modules are missing (``.ci/install-uml`` installs them; CI has them).
@@ -16,7 +16,7 @@ from pathlib import Path
 
 import pytest
 
-from can_bus import uml
+from umlrun import runner as uml
 
 ROOT = Path(__file__).resolve().parent.parent
 UML_RUN = ROOT / "scripts" / "uml-run"
