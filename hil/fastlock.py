@@ -48,7 +48,6 @@ import errno
 import logging
 import os
 import shutil
-import subprocess
 import time
 from collections.abc import Callable
 from dataclasses import asdict
@@ -60,6 +59,16 @@ import numpy as np
 
 from can_bus.codec import Codec, CodecMessage
 from can_bus.e2e import COUNTER_MODULO, CRC8_INIT, CRC8_POLY, CRC8_XOR_OUT, E2ECounters
+from hil.engine import (
+    LS_ERR_BUS,
+    MAXDATA,
+    NLAYOUT,
+    CConfig,
+    CMsg,
+    CResult,
+    load_library,
+    write_signals_csv_c,
+)
 from hil.faults import (
     BABBLE_ID,
     BABBLE_LENGTH,
@@ -90,18 +99,15 @@ from suspension_core.errors import (
     ConfigError,
     SignalRangeError,
     SuspensionError,
-    ToolchainError,
 )
 
-__all__ = ["CFLAGS", "ENGINE", "ENGINES", "LS_ERR_BUS", "SOURCE", "build_library", "delay_arrays", "format_g17",
-           "load_library", "run_compiled", "write_signals_csv_c"]
+__all__ = ["ENGINE", "ENGINES", "delay_arrays", "run_compiled"]
 
 log = logging.getLogger(__name__)
 
-#: the C source of the engine
-SOURCE: Path = Path(__file__).resolve().parent / "csrc" / "lockstep.c"
-#: gcc flags of the engine's shared library (part of its cache key)
-CFLAGS: tuple[str, ...] = ("-O2", "-shared", "-fPIC", "-std=c99", "-Wall", "-Wextra", "-Werror")
+c_i32, c_i64, c_u8, c_u32, c_d, c_vp = (ctypes.c_int32, ctypes.c_int64, ctypes.c_uint8, ctypes.c_uint32,
+                                        ctypes.c_double, ctypes.c_void_p)
+
 #: ``metrics.json`` ``timing.engine``
 ENGINE = "compiled"
 #: the lockstep engines: the Python nodes over python-can (:func:`hil.runner.run_scenario`) or this one
@@ -109,11 +115,9 @@ ENGINES = ("nodes", "compiled")
 #: default steps between two ``on_sample`` calls (10 s at 1 kHz)
 SAMPLE_EVERY = 10_000
 
-_NSIG, _NLAYOUT, _NCOL, _MAXDATA, _MAXBABBLE = 16, 5, 18, 64, 256
+_NCOL, _MAXBABBLE = 18, 256
 _K_PSTATUS, _K_SENSORS, _K_BABBLE, _K_CSTATUS, _K_CMD = range(5)
 _ERR_PLANT, _ERR_ENCODE, _ERR_DECODE, _ERR_FRAME = -1, -2, -3, -4
-#: ``ls_run`` / ``ls_serve``: a SocketCAN read or write failed or timed out (``err_rc`` = -errno)
-LS_ERR_BUS = -6
 #: the codec dataclass fields the C fills, in order (PlantSensors: x[0..7], road velocity, step)
 _SENSOR_FIELDS = ("susp_defl_f", "susp_defl_r", "body_vel_f", "body_vel_r", "tyre_defl_f", "tyre_defl_r",
                   "wheel_vel_f", "wheel_vel_r", "road_vel_f", "sample_step")
@@ -123,135 +127,6 @@ _STATUS_FIELDS = ("ticks", "mode", "crc_errors", "counter_jumps", "repeated_coun
                   "lost_frames", "timeouts", "out_of_range", "bad_frames", "foreign_frames", "fail_safe_entries",
                   "recoveries", "good_run", "last_fault")
 _FLAG_EXTENDED, _FLAG_FD, _FLAG_BRS = 0x01, 0x08, 0x10
-
-c_i32, c_i64, c_u8, c_u32, c_d, c_vp = (ctypes.c_int32, ctypes.c_int64, ctypes.c_uint8, ctypes.c_uint32,
-                                        ctypes.c_double, ctypes.c_void_p)
-
-
-class _Sig(ctypes.Structure):
-    _fields_ = [("start", c_i32), ("length", c_i32), ("is_signed", c_i32), ("identity", c_i32), ("kind", c_i32),
-                ("check", c_i32), ("lo", c_i64), ("hi", c_i64), ("div", c_i64), ("scale", c_d), ("offset", c_d),
-                ("minimum", c_d), ("maximum", c_d)]
-
-
-class _Msg(ctypes.Structure):
-    _fields_ = [("id", c_u32), ("len", c_i32), ("flags", c_i32), ("nsig", c_i32), ("data_ids", c_u8 * 16),
-                ("sig", _Sig * _NSIG)]
-
-
-class _Config(ctypes.Structure):
-    _fields_ = [("n", c_i64), ("Ts", c_d), ("controlled", c_i32), ("status_period", c_i32),
-                ("delay_random", c_i32), ("max_delta_counter", c_i32), ("crc_poly", c_i32), ("crc_init", c_i32),
-                ("crc_xor", c_i32), ("faults", c_i32),
-                ("plant", c_vp), ("io", c_vp), ("sample", c_vp), ("command", c_vp), ("advance", c_vp),
-                ("tau", c_vp), ("arrival", c_vp),
-                ("fw", c_vp), ("tick", c_vp), ("reset", c_vp), ("status", c_vp), ("restart_status", c_vp),
-                ("status_words", c_i32), ("restart_cap", c_i32),
-                ("sensors", _Msg), ("pstatus", _Msg), ("cmd", _Msg), ("cstatus", _Msg),
-                ("babble_id", c_u32), ("babble_len", c_i32), ("babble_flags", c_i32), ("oor_sig", c_i32),
-                ("oor_raw", c_i64),
-                ("sensor_fate", c_vp), ("crc_byte", c_vp), ("crc_mask", c_vp), ("status_sent", c_vp),
-                ("cmd_lost", c_vp), ("restart", c_vp), ("babble_n", c_vp), ("cmd_budget", c_vp),
-                ("ft_cmd", c_d), ("ft_cstatus", c_d),
-                ("rows", c_vp), ("cmd_fate", c_vp),
-                ("log_on", c_i32), ("pad0", c_i32), ("log_buf", c_vp), ("log_cap", c_i64), ("log_step_max", c_i64),
-                ("lay_pre", ctypes.c_char_p * _NLAYOUT), ("lay_suf", ctypes.c_char_p * _NLAYOUT),
-                ("can_fd", c_i32), ("pad1", c_i32)]
-
-
-class _Result(ctypes.Structure):
-    _fields_ = [(name, c_i64) for name in (
-        "k", "log_len", "frames_logged", "restarts", "bad_cmd", "foreign", "cmd_lost", "starved_cmd",
-        "starved_ctrl_status", "mon_received", "mon_valid", "mon_crc_errors", "mon_counter_jumps", "mon_lost_frames",
-        "mon_repeated", "have_ctrl_status", "first_pending", "first_kind", "first_len", "err_step", "err_kind",
-        "err_sig", "err_rc", "err_len")] + \
-        [(name, c_d) for name in ("first_t", "started", "err_value", "fw_s", "total_s")] + \
-        [(name, c_u8 * _MAXDATA) for name in ("first_data", "ctrl_status", "err_data")]
-
-
-_lib: ctypes.CDLL | None = None
-
-
-def build_library() -> Path:
-    """Compile ``hil/csrc/lockstep.c`` (once per source, flags and compiler: :func:`codegen.cache.cached_build`).
-
-    Returns
-    -------
-    Path
-        ``liblockstep.so`` in the per-user build cache.
-
-    Raises
-    ------
-    ToolchainError
-        no gcc, or gcc refused the source (its first error line).
-    """
-    from codegen.build import HOST_CC, find_tool
-    from codegen.cache import cached_build, compiler_version
-
-    text = SOURCE.read_text(encoding="utf-8")
-    inputs = ["lockstep.c", text, "flags", *CFLAGS, "cc", compiler_version(HOST_CC)]
-
-    def build(d: Path) -> None:
-        cc = find_tool(HOST_CC)
-        src = d / "lockstep.c"
-        src.write_text(text, encoding="utf-8")
-        proc = subprocess.run([cc, *CFLAGS, str(src), "-o", str(d / "liblockstep.so"), "-lm"], cwd=d,
-                              stdin=subprocess.DEVNULL, capture_output=True, text=True, check=False)
-        if proc.returncode != 0:
-            lines = [ln for ln in (proc.stderr or proc.stdout).splitlines() if ln.strip()]
-            first = next((ln for ln in lines if "error" in ln), lines[0] if lines else f"exit status {proc.returncode}")
-            raise ToolchainError(f"gcc failed on lockstep.c: {first.strip()}")
-
-    return cached_build("lockstep", inputs, build) / "liblockstep.so"
-
-
-def load_library() -> ctypes.CDLL:
-    """The engine's shared library (built on first use, :func:`build_library`), its functions typed."""
-    return _load()
-
-
-def _load() -> ctypes.CDLL:
-    global _lib
-    if _lib is not None:
-        return _lib
-    lib = ctypes.CDLL(str(build_library()))
-    lib.ls_sizes.restype = ctypes.c_int
-    lib.ls_sizes.argtypes = [c_vp]
-    sizes = (c_i64 * 4)()
-    lib.ls_sizes(sizes)
-    want = (ctypes.sizeof(_Config), ctypes.sizeof(_Result), ctypes.sizeof(_Msg), 6 + _MAXDATA + 2)
-    if tuple(sizes) != want:   # pragma: no cover - the source and this module disagree
-        raise ToolchainError(f"lockstep.c structure sizes {tuple(sizes)}, expected {want}")
-    lib.ls_new.restype = c_vp
-    lib.ls_new.argtypes = [ctypes.POINTER(_Config)]
-    lib.ls_free.restype = None
-    lib.ls_free.argtypes = [c_vp]
-    lib.ls_run.restype = c_i64
-    lib.ls_run.argtypes = [c_vp, c_i64]
-    lib.ls_result.restype = None
-    lib.ls_result.argtypes = [c_vp, ctypes.POINTER(_Result)]
-    lib.ls_log_taken.restype = None
-    lib.ls_log_taken.argtypes = [c_vp]
-    lib.ls_format_g17.restype = None
-    lib.ls_format_g17.argtypes = [c_vp, c_i64, c_vp]
-    lib.ls_write_csv.restype = ctypes.c_int
-    lib.ls_write_csv.argtypes = [ctypes.c_char_p, c_vp, c_i64, c_i32, c_vp]
-    lib.ls_can_prepare.restype = ctypes.c_int
-    lib.ls_can_prepare.argtypes = [ctypes.c_int, ctypes.c_int]
-    lib.ls_serve.restype = c_i64
-    lib.ls_serve.argtypes = [c_vp, c_vp, c_i64]
-    lib.ls_serve_sizes.restype = ctypes.c_int
-    lib.ls_serve_sizes.argtypes = [c_vp]
-    from hil.fastnode import _Serve, _ServeResult
-
-    ssizes = (c_i64 * 2)()
-    lib.ls_serve_sizes(ssizes)
-    if tuple(ssizes) != (ctypes.sizeof(_Serve), ctypes.sizeof(_ServeResult)):   # pragma: no cover
-        raise ToolchainError(f"lockstep.c serve structure sizes {tuple(ssizes)}, expected "
-                             f"{(ctypes.sizeof(_Serve), ctypes.sizeof(_ServeResult))}")
-    _lib = lib
-    return lib
-
 
 # ------------------------------------------------------------------------------------------ delay
 def delay_arrays(delay: DelaySchedule, Ts: float, n: int, check_every: int = 97) -> tuple[np.ndarray, np.ndarray, bool]:
@@ -299,7 +174,7 @@ def delay_arrays(delay: DelaySchedule, Ts: float, n: int, check_every: int = 97)
 
 
 # ------------------------------------------------------------------------------------------ frames
-def _msg_struct(codec: Codec, name: str, fields: tuple[str, ...]) -> _Msg:
+def _msg_struct(codec: Codec, name: str, fields: tuple[str, ...]) -> CMsg:
     """The C layout of frame ``name``: the codec's signal specs of ``fields`` (dataclass order)."""
     from can_bus.codec import SignalKind, frame_layout
 
@@ -310,7 +185,7 @@ def _msg_struct(codec: Codec, name: str, fields: tuple[str, ...]) -> _Msg:
     got = tuple(s.field for s in lay.signals)
     if got != fields:
         raise ConfigError(f"DBC frame {name}: fields {got}, the compiled engine expects {fields}")
-    m = _Msg()
+    m = CMsg()
     m.id, m.len = lay.frame_id, lay.length
     m.flags = (_FLAG_EXTENDED if lay.extended else 0) | (_FLAG_FD if lay.fd else 0) | (_FLAG_BRS if lay.brs else 0)
     m.nsig = len(lay.signals)
@@ -325,7 +200,7 @@ def _msg_struct(codec: Codec, name: str, fields: tuple[str, ...]) -> _Msg:
     return m
 
 
-def _status_struct(codec: Codec) -> _Msg:
+def _status_struct(codec: Codec) -> CMsg:
     """CtrlStatus: only its checked fields matter to the plant (CRC check and range check)."""
     from can_bus.codec import frame_layout
 
@@ -461,7 +336,7 @@ def run_compiled(scenario: Scenario, *, config: Any = None, runs_dir: str | Path
                                  status_period=PLANT_STATUS_PERIOD)
     vehicle, road, design, limits = build_world(scenario, config)
     plant = CPlantEmulator(vehicle, road, scenario.delay, Ts, float(config.design.umax), ms=scenario.mass)
-    lib = _load()
+    lib = load_library()
     fw = None
     if scenario.controlled and not split:
         from hil.firmware_node import make_firmware
@@ -516,7 +391,7 @@ def _run(scenario, config, codec, plant, fw, road, limits, table, faults, files,
          can_log, spec, fd, progress, split) -> RunResult:
     db = codec.db
     controlled = fw is not None or (split is not None and split["proc"] is not None)
-    cfg = _Config()
+    cfg = CConfig()
     keep: list[Any] = []      # what the C holds pointers into
 
     def ptr(a: np.ndarray) -> int:
@@ -586,14 +461,14 @@ def _run(scenario, config, codec, plant, fw, road, limits, table, faults, files,
         ids[kind] = (m.frame_id, bool(m.is_extended_frame), bool(ms.flags & _FLAG_FD), bool(ms.flags & _FLAG_BRS))
     lengths = {_K_PSTATUS: cfg.pstatus.len, _K_SENSORS: cfg.sensors.len, _K_BABBLE: BABBLE_LENGTH,
                _K_CSTATUS: cfg.cstatus.len, _K_CMD: cfg.cmd.len}
-    res = _Result()
+    res = CResult()
     wall0 = time.perf_counter()
     interrupted = False
     with CanLog(files["can_log"]) as canlog:
         log_buf = None
         if can_log:
             pre, suf = [], []
-            for kind in range(_NLAYOUT):
+            for kind in range(NLAYOUT):
                 msg = _message(kind, bytes(lengths[kind]), ids, fd)
                 msg.is_rx = kind in (_K_BABBLE, _K_CSTATUS, _K_CMD)
                 msg.channel = 1
@@ -601,7 +476,7 @@ def _run(scenario, config, codec, plant, fw, road, limits, table, faults, files,
                 pre.append(a.encode("ascii"))
                 suf.append(b.encode("ascii"))
             step_max = (4 + int(table.babble_frames.max(initial=0) if table is not None else 0)) * \
-                (32 + max(map(len, pre)) + max(map(len, suf)) + 3 * _MAXDATA)
+                (32 + max(map(len, pre)) + max(map(len, suf)) + 3 * MAXDATA)
             cap = max(8 << 20, 4 * step_max)
             log_buf = ctypes.create_string_buffer(cap)
             cfg.log_on, cfg.log_buf, cfg.log_cap, cfg.log_step_max = 1, ctypes.addressof(log_buf), cap, step_max
@@ -704,7 +579,7 @@ def _run(scenario, config, codec, plant, fw, road, limits, table, faults, files,
                    "sensor_fates": pack_fates(sf.tobytes()), "cmd_fates": pack_fates(cmd_fate.tobytes())}
     metrics, data = write_outputs(scenario, rows[:steps], plant, road, limits, files, n, interrupted, e2e,
                                   canlog.frames, timing, spec, Ts, summary,
-                                  write_csv=lambda path, d: _write_csv(lib, path, d))
+                                  write_csv=lambda path, d: write_signals_csv_c(path, d, SIGNAL_COLUMNS, INT_COLUMNS))
     return RunResult(run_dir=files["metrics"].parent, steps=steps, partial=interrupted, metrics=metrics, files=files,
                      signals=data)
 
@@ -715,7 +590,7 @@ def _sensor_fields(codec: Codec) -> tuple:
     return frame_layout(codec.db.get_message_by_name("PlantSensors")).signals
 
 
-def _raise(rc: int, res: _Result, codec: Codec, plant: Any, cfg: _Config, split: dict | None = None) -> None:
+def _raise(rc: int, res: CResult, codec: Codec, plant: Any, cfg: CConfig, split: dict | None = None) -> None:
     """Turn an engine error into the exception the runner would have raised."""
     from can_bus.codec import frame_layout, physical_to_raw
 
@@ -748,37 +623,3 @@ def _raise(rc: int, res: _Result, codec: Codec, plant: Any, cfg: _Config, split:
         raise SuspensionError(f"compiled engine: step {k}: the firmware sent frame 0x{int(res.err_kind):X} of "
                               f"{int(res.err_len)} bytes, expected ActuatorCmd (then CtrlStatus)")
     raise SuspensionError(f"compiled engine: error {rc} at step {k}")   # pragma: no cover
-
-
-def format_g17(values: np.ndarray) -> list[str]:
-    """``"%.17g" % v`` of each value, by the engine's CSV formatter (for tests)."""
-    v = np.ascontiguousarray(values, dtype=float).reshape(-1)
-    out = ctypes.create_string_buffer(32 * max(1, v.size))
-    _load().ls_format_g17(v.ctypes.data, v.size, out)
-    raw = out.raw
-    return [raw[32 * i:32 * i + 32].split(b"\0", 1)[0].decode("ascii") for i in range(v.size)]
-
-
-def write_signals_csv_c(path: Path, data: np.ndarray) -> None:
-    """:func:`hil.outputs.write_signals_csv` of the :data:`~hil.runner.SIGNAL_COLUMNS` signals, byte for byte,
-    by the engine's C formatter (about 10x faster; the runner uses it with the compiled plant)."""
-    _write_csv(_load(), path, np.ascontiguousarray(data, dtype=float))
-
-
-def _write_csv(lib: ctypes.CDLL, path: Path, data: np.ndarray) -> None:
-    """Atomic ``signals.csv``, byte for byte :func:`hil.outputs.write_signals_csv`'s."""
-    if data.ndim != 2 or data.shape[1] != len(SIGNAL_COLUMNS):
-        raise ValueError(f"signals of shape {data.shape} for {len(SIGNAL_COLUMNS)} columns")
-    tmp = path.with_name(f".{path.name}.tmp")
-    with open(tmp, "w", encoding="utf-8", newline="\n") as f:
-        f.write(",".join(SIGNAL_COLUMNS) + "\n")
-    is_int = np.array([c in INT_COLUMNS for c in SIGNAL_COLUMNS], dtype=np.uint8)
-    if data.shape[0] and lib.ls_write_csv(os.fsencode(tmp), data.ctypes.data, data.shape[0], data.shape[1],
-                                          is_int.ctypes.data) != 0:
-        raise OSError(f"cannot write {tmp}")
-    fd = os.open(tmp, os.O_RDONLY)
-    try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)
-    os.replace(tmp, path)

@@ -54,15 +54,6 @@ CHUNK = 1000
 
 
 
-class _Serve(ctypes.Structure):
-    _fields_ = [("fd", ctypes.c_int32), ("pad", ctypes.c_int32), ("sensors_id", ctypes.c_uint32),
-                ("sensors_flags", ctypes.c_uint32), ("fw", ctypes.c_void_p), ("tick", ctypes.c_void_p)]
-
-
-class _ServeResult(ctypes.Structure):
-    _fields_ = [(name, ctypes.c_int64) for name in ("served", "frames_in", "frames_out", "dropped", "err_rc")]
-
-
 def socket_fd(bus: Any, timeout_s: float) -> int:
     """The raw CAN socket of a python-can SocketCAN bus, made blocking with a receive timeout for the C loop.
 
@@ -73,7 +64,7 @@ def socket_fd(bus: Any, timeout_s: float) -> int:
     BusError
         the socket could not be set up (the OS error).
     """
-    from hil.fastlock import load_library
+    from hil.engine import load_library
 
     sock = getattr(bus, "socket", None)
     if sock is None or not hasattr(sock, "fileno"):
@@ -118,13 +109,13 @@ def serve_compiled(fw: Any, bus: Any, steps: int, *, timeout_s: float = 2.0,
     """
     import os
 
-    from hil.fastlock import LS_ERR_BUS, load_library
+    from hil.engine import LS_ERR_BUS, CServe, CServeResult, load_library
 
     lib = load_library()
     m = fw.codec.db.get_message_by_name("PlantSensors")
-    cfg = _Serve(fd=socket_fd(bus, timeout_s), sensors_id=m.frame_id, sensors_flags=int(bool(m.is_extended_frame)),
+    cfg = CServe(fd=socket_fd(bus, timeout_s), sensors_id=m.frame_id, sensors_flags=int(bool(m.is_extended_frame)),
                  fw=fw.state_address, tick=ctypes.cast(fw.lib.suspension_fw_tick, ctypes.c_void_p).value)
-    res = _ServeResult()
+    res = CServeResult()
     done = 0
     while done < steps and not should_stop():
         r = lib.ls_serve(ctypes.byref(cfg), ctypes.byref(res), min(steps, done + CHUNK))

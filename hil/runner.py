@@ -749,7 +749,10 @@ def run_scenario(scenario: Scenario, *, config: Any = None, bus: str | None = "v
     steps = len(rows)
     write_csv = None
     if plant_impl == "c":   # compiled code was chosen: its CSV writer too (the same bytes)
-        from hil.fastlock import write_signals_csv_c as write_csv
+        from hil.engine import write_signals_csv_c
+
+        def write_csv(path, d):
+            write_signals_csv_c(path, d, SIGNAL_COLUMNS, INT_COLUMNS)
     metrics, data = _finish(scenario, rows, plant, road, limits, files, steps, n, state.interrupted, fw_status, pnode,
                             canlog, timing, spec, Ts, injector, write_csv)
     return RunResult(run_dir=run_dir, steps=steps, partial=state.interrupted, metrics=metrics, files=files,

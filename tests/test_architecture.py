@@ -15,10 +15,7 @@ ROOT = Path(__file__).resolve().parents[1]
 PACKAGES = ("suspension", "suspension_core", "studies", "umlrun", "sdpipm", "vehicle", "synthesis", "codegen", "firmware_model", "can_bus", "hil")
 
 #: (importing module, imported module, name): still to make public or to move (issue 15)
-KNOWN = {
-    ("hil.fastlock", "hil.fastnode", "_Serve"),        # the compiled engine's node protocol: behind one engine
-    ("hil.fastlock", "hil.fastnode", "_ServeResult"),  # interface (issue 15, item 3)
-}
+KNOWN: set[tuple[str, str, str]] = set()
 
 
 def _private_imports():

@@ -11,12 +11,13 @@ import numpy as np
 import pytest
 
 from can_bus.codec import Codec, PlantSensors, PlantStatus
-from studies.campaign import run_soak
-from hil.fastlock import _load, _write_csv, delay_arrays, format_g17, run_compiled
+from hil.engine import format_g17, write_signals_csv_c
+from hil.fastlock import delay_arrays, run_compiled
 from hil.faults import FaultInjector, parse_faults, precompute_fates
 from hil.outputs import write_signals_csv
 from hil.plant import DelaySchedule
-from hil.runner import SIGNAL_COLUMNS, Scenario, parse_delay, run_scenario
+from hil.runner import INT_COLUMNS, SIGNAL_COLUMNS, Scenario, parse_delay, run_scenario
+from studies.campaign import run_soak
 from suspension_core.errors import ConfigError
 
 GAIN = Path(__file__).parent / "data" / "gain_pang2019_I.json"
@@ -166,9 +167,9 @@ def test_csv_writer_equals_write_signals_csv(tmp_path):
     data[:, ints] = rng.integers(-1, 3, (500, 3))
     a, b = tmp_path / "a.csv", tmp_path / "b.csv"
     write_signals_csv(a, SIGNAL_COLUMNS, data, ("sat_f", "sat_r", "mode"))
-    _write_csv(_load(), b, np.ascontiguousarray(data))
+    write_signals_csv_c(b, data, SIGNAL_COLUMNS, INT_COLUMNS)
     assert a.read_bytes() == b.read_bytes()
-    _write_csv(_load(), b, np.zeros((0, len(SIGNAL_COLUMNS))))
+    write_signals_csv_c(b, np.zeros((0, len(SIGNAL_COLUMNS))), SIGNAL_COLUMNS, INT_COLUMNS)
     write_signals_csv(a, SIGNAL_COLUMNS, np.zeros((0, len(SIGNAL_COLUMNS))))
     assert a.read_bytes() == b.read_bytes()
 
