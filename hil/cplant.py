@@ -225,12 +225,13 @@ class CPlantEmulator:
         self._rng = np.random.default_rng(delay.seed)
         self._lib = lib = _load()
 
-        nm = len(ref._mlam)
-        modal = np.array([ref._mlam, ref._minv, ref._mbw0, ref._mbw1, ref._mbu0, ref._mbu1], dtype=complex)
-        out = np.ascontiguousarray(ref._out, dtype=complex)
-        z0 = np.array(ref._z, dtype=complex)
+        mf = ref.modal_form()
+        nm = len(mf.lam)
+        modal = np.array([mf.lam, mf.inv, mf.bw0, mf.bw1, mf.bu0, mf.bu1], dtype=complex)
+        out = np.ascontiguousarray(mf.out, dtype=complex)
+        z0 = np.array(mf.z, dtype=complex)
         scal = np.array([ref.Ts, float(umax), ref.d, float(max_substep)])
-        win = np.array(ref._smooth, dtype=float).reshape(-1)
+        win = np.array(mf.smooth, dtype=float).reshape(-1)
         if type(road) is RandomRoad:
             v, xs, dx, vk, lo, hi, tol = random_road_constants(road)
             kind, par, vk = _ROAD_GRID, np.array([v, xs, dx, lo - tol, hi + tol, road.z.size]), \
@@ -241,7 +242,7 @@ class CPlantEmulator:
         view = np.frombuffer(io, dtype=float)
         self._xv = view[:_NX]
         h = lib.plant_core_new(nm, modal.ctypes.data, out.ctypes.data, z0.ctypes.data, scal.ctypes.data,
-                               len(ref._smooth), win.ctypes.data if win.size else None, kind, par.ctypes.data,
+                               len(mf.smooth), win.ctypes.data if win.size else None, kind, par.ctypes.data,
                                vk.size, vk.ctypes.data, ctypes.addressof(io))
         if not h:
             raise ConfigError("CPlantEmulator: the C core refused its set-up (modes, smooth windows or road)")

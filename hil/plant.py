@@ -44,7 +44,7 @@ from suspension_core.errors import ConfigError
 from vehicle.halfcar import half_car
 from suspension_core.params import VehicleParams
 
-__all__ = ["DelaySchedule", "PlantSample", "PlantEmulator"]
+__all__ = ["DelaySchedule", "PlantSample", "PlantEmulator", "ModalForm"]
 
 log = logging.getLogger(__name__)
 
@@ -131,6 +131,22 @@ class PlantSample:
         d["force_applied"] = force_applied
         d["tau"] = tau
         d["saturated"] = saturated
+
+
+@dataclass(frozen=True)
+class ModalForm:
+    """:meth:`PlantEmulator.modal_form`: ``x = Re(out @ z)``, ``dz_m = lam_m z_m + bw0_m vf + bw1_m vr + bu0_m uf
+    + bu1_m ur`` per mode ``m`` (``inv = 1 / lam``), and the road-smoothing windows."""
+
+    lam: tuple[complex, ...]
+    inv: tuple[complex, ...]
+    bw0: tuple[complex, ...]
+    bw1: tuple[complex, ...]
+    bu0: tuple[complex, ...]
+    bu1: tuple[complex, ...]
+    out: np.ndarray
+    z: tuple[complex, ...]
+    smooth: tuple
 
 
 @dataclass
@@ -451,6 +467,14 @@ class PlantEmulator:
         self._bu_of: object = None
         self._bu = [0j] * len(modes)
 
+    def modal_form(self) -> "ModalForm":
+        """The plant's exact integrator in modal form (what the compiled plant core, :mod:`hil.cplant`, is
+        handed): eigenvalues, their inverses, the modal road and force inputs, the output map, the modal
+        state now and the smoothing windows."""
+        return ModalForm(lam=tuple(self._mlam), inv=tuple(self._minv), bw0=tuple(self._mbw0), bw1=tuple(self._mbw1),
+                         bu0=tuple(self._mbu0), bu1=tuple(self._mbu1), out=self._out, z=tuple(self._z),
+                         smooth=tuple(self._smooth))
+
     def _modal_force(self) -> list[complex]:
         """Modal input of the saturated force now acting (cached until the command changes)."""
         umax = self.umax
@@ -579,7 +603,7 @@ def random_road_constants(road) -> tuple[float, float, float, np.ndarray, float,
         profile's first and last knot (m) and the tolerance of its range check (m).
     """
     v, x0, dx = road.speed, road.x_start, road.dx
-    vk = v * road._slope          # v * slope[k], as vehicle.road's velocity() computes it
+    vk = v * road.interval_slopes  # v * slope[k], as vehicle.road's velocity() computes it
     lo, hi = road.x_start, road.x_end
     tol = 1e-9 * max(1.0, abs(lo), abs(hi))
     return v, x0, dx, vk, lo, hi, tol

@@ -400,6 +400,12 @@ class RandomRoad:
         object.__setattr__(self, "z", z)
         object.__setattr__(self, "_slope", slope)
 
+    @property
+    def interval_slopes(self) -> NDArray[np.float64]:
+        """The profile's slope on each grid interval, ``diff(z) / dx`` (read-only; what :meth:`velocity`
+        multiplies by the speed)."""
+        return self._slope
+
     @classmethod
     def generate(cls, road_class: str = "B", *, speed: float = PAPER_SPEED, duration: float = 20.0,
                  seed: int | np.random.Generator | None = 0, dx: float = 0.01,
