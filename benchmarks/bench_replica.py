@@ -42,7 +42,8 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from can_bus.codec import SENSOR_SIGNALS, Codec  # noqa: E402
+from can_bus.codec import Codec
+from codegen.sizing import SENSOR_SIGNALS
 from codegen.build import HOST_CC, HOST_FLAGS, find_tool  # noqa: E402
 from codegen.fixedpoint import design_from_artifact  # noqa: E402
 from firmware_model.c_core import CCore, render_and_build  # noqa: E402

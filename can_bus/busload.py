@@ -51,7 +51,7 @@ __all__ = [
     "FD_LENGTHS", "E2E_HEADER_BYTES", "LOAD_LIMIT",
     "classic_frame_bits", "fd_frame_bits", "FdFrameBits", "frame_time_s",
     "FrameLoad", "BusLoad", "bus_load", "check_bus_load", "classic_repack",
-    "BusOption", "BUS_OPTIONS", "OptionResult", "INT16_VELOCITY_RANGE", "compare", "format_table",
+
 ]
 
 log = logging.getLogger(__name__)
@@ -259,88 +259,3 @@ def classic_repack(db: cantools.database.can.Database | None = None,
         dlcs = tuple(E2E_HEADER_BYTES + b for b in bins) or (E2E_HEADER_BYTES,)
         out.append((m.name, dlcs, _cycle_periods(m)))
     return tuple(out)
-
-
-@dataclass(frozen=True)
-class BusOption:
-    """One candidate bus configuration and layout for the comparison table."""
-
-    label: str
-    fd: bool
-    bitrate_bps: int
-    data_bitrate_bps: int | None
-    #: "dbc" = the DBC as it is; "repack" = its signals repacked into classic frames;
-    #: "int16" = a classic layout with the nine sensor signals cut to 16 bits
-    layout: str
-
-
-#: the options compared in CAN.md and by ``suspension bus load``
-BUS_OPTIONS = (
-    BusOption("classic 500 kbit/s, DBC signals repacked", False, 500_000, None, "repack"),
-    BusOption("classic 1 Mbit/s, DBC signals repacked", False, 1_000_000, None, "repack"),
-    BusOption("classic 500 kbit/s, 16-bit sensor signals", False, 500_000, None, "int16"),
-    BusOption("classic 1 Mbit/s, 16-bit sensor signals", False, 1_000_000, None, "int16"),
-    BusOption("CAN FD 500 kbit/s / 2 Mbit/s", True, 500_000, 2_000_000, "dbc"),
-    BusOption("CAN FD 1 Mbit/s / 2 Mbit/s", True, 1_000_000, 2_000_000, "dbc"),
-    BusOption("CAN FD 1 Mbit/s / 5 Mbit/s", True, 1_000_000, 5_000_000, "dbc"),
-)
-
-#: 16-bit alternative: nine sensor signals of 2 bytes (sample step dropped), status frames as in the DBC
-_INT16_SIZES = {"PlantSensors": [2] * 9}
-#: range the 16-bit alternative needs on the velocity signals (m/s): the 3 m/s envelope with margin
-INT16_VELOCITY_RANGE = 4.0
-
-
-@dataclass(frozen=True)
-class OptionResult:
-    """Figures of one :class:`BusOption`."""
-
-    option: BusOption
-    frames_per_period: float
-    load: float
-    #: worst force change (N) caused by one LSB of a sensor signal, gains at codec.GAIN_BOUND
-    force_per_lsb: float
-
-    @property
-    def ok(self) -> bool:
-        """Whether the load stays at or below :data:`LOAD_LIMIT`."""
-        return self.load <= LOAD_LIMIT
-
-
-def compare(db: cantools.database.can.Database | None = None, rate_hz: float = 1000.0,
-            options: Sequence[BusOption] = BUS_OPTIONS) -> tuple[OptionResult, ...]:
-    """Worst-case load of each option at ``rate_hz``."""
-    import numpy as np
-
-    from can_bus.codec import GAIN_BOUND, lsb_force_sensitivity
-
-    db = _db(db)
-    dbc_lsb = lsb_force_sensitivity(np.full((2, 9), GAIN_BOUND), db=db).worst
-    int16_lsb = GAIN_BOUND * INT16_VELOCITY_RANGE / 2 ** 15
-    out = []
-    for opt in options:
-        if opt.layout == "dbc":
-            bl = bus_load(db, rate_hz=rate_hz, bitrate_bps=opt.bitrate_bps,
-                          data_bitrate_bps=opt.data_bitrate_bps, fd=opt.fd)
-            n = sum(f.rate_hz for f in bl.frames) / rate_hz
-            out.append(OptionResult(opt, n, bl.total, dbc_lsb))
-            continue
-        packed = classic_repack(db, _INT16_SIZES if opt.layout == "int16" else None)
-        load = n = 0.0
-        for _, dlcs, periods in packed:
-            for d in dlcs:
-                load += rate_hz / periods * classic_frame_bits(d) / opt.bitrate_bps
-                n += 1.0 / periods
-        out.append(OptionResult(opt, n, load, int16_lsb if opt.layout == "int16" else dbc_lsb))
-    return tuple(out)
-
-
-def format_table(results: Sequence[OptionResult]) -> str:
-    """A Markdown table of :func:`compare` results."""
-    lines = ["| bus | frames / period | worst-case load | <= 60 % | force per sensor LSB at 2e5 |",
-             "|---|---:|---:|:---:|---:|"]
-    for r in results:
-        lines.append(f"| {r.option.label} | {r.frames_per_period:.1f} | {100 * r.load:.1f} % | "
-                     f"{'yes' if r.ok else 'no'} | {r.force_per_lsb:.3g} N |")
-    return "\n".join(lines)
-

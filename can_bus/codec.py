@@ -27,7 +27,6 @@ import logging
 import math
 import operator
 import struct
-import types
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -51,11 +50,9 @@ from can_bus.e2e import (
 from suspension_core.errors import ArtifactError, BusError, SignalRangeError
 
 __all__ = [
-    "DBC_PATH", "GAIN_BOUND", "FORCE_LSB", "STATE_SIGNALS", "ROAD_SIGNAL", "SENSOR_SIGNALS",
-    "ENVELOPE", "E2E_SIGNALS",
+    "DBC_PATH", "FORCE_LSB", "E2E_SIGNALS",
     "CtrlMode", "PlantSensors", "ActuatorCmd", "CtrlStatus", "PlantStatus", "Frame", "FRAME_TYPES",
     "RawFrame", "Decoded", "Codec", "CodecMessage", "load_database", "to_raw", "from_raw",
-    "LsbSensitivity", "lsb_force_sensitivity",
     "SignalKind", "SignalLayout", "FrameLayout", "frame_layout", "physical_to_raw",
 ]
 
@@ -64,38 +61,12 @@ log = logging.getLogger(__name__)
 #: the CAN database shipped with the package
 DBC_PATH = Path(__file__).resolve().parent / "suspension.dbc"
 
-#: Assumed bound on every state-feedback gain coefficient, in SI units per unit of the state
-#: (N/m on deflections, N s/m on velocities, N s/m on the road-velocity path).  The paper prints
-#: gains up to ~1e5 N/m and ~1e4 N s/m; the sensor signal resolutions below are sized so that one LSB
-#: moves the force by well under one force LSB for any gain up to this bound.  The export stage checks
-#: the real gain with :func:`lsb_force_sensitivity`.
-GAIN_BOUND = 2.0e5
-
 #: resolution of the force command signals ForceF / ForceR (N), equal to their DBC scale
 FORCE_LSB = 0.1
 
-#: the eight plant states in model order x = [zsf-zuf, zsr-zur, dzsf, dzsr, zuf-zrf, zur-zrr, dzuf, dzur]
-STATE_SIGNALS = ("SuspDeflF", "SuspDeflR", "BodyVelF", "BodyVelR",
-                 "TyreDeflF", "TyreDeflR", "WheelVelF", "WheelVelR")
-#: the preview input dzrf
-ROAD_SIGNAL = "RoadVelF"
-#: every signal a gain acts on: the states, then the road velocity
-SENSOR_SIGNALS = STATE_SIGNALS + (ROAD_SIGNAL,)
 #: signals owned by the E2E layer (filled by the sender, not by the caller)
 E2E_SIGNALS = ("Crc", "Counter")
 
-#: Design envelope of each sensor signal (|value| expected to stay below), for documentation and the
-#: margin check in the tests: zmax = 0.1 m; static tyre load / tyre stiffness = 4014.5 / 200 000 m and
-#: 3580.5 / 200 000 m; 3 m/s for every vertical and road velocity (bump peak 0.785 m/s, ISO 8608
-#: class B white-noise road sampled at 1 kHz: sigma about 0.56 m/s); umax = 1500 N for the forces.
-ENVELOPE: Mapping[str, float] = types.MappingProxyType({
-    "SuspDeflF": 0.1, "SuspDeflR": 0.1,
-    "BodyVelF": 3.0, "BodyVelR": 3.0,
-    "TyreDeflF": 4014.5 / 200_000.0, "TyreDeflR": 3580.5 / 200_000.0,
-    "WheelVelF": 3.0, "WheelVelR": 3.0,
-    "RoadVelF": 3.0,
-    "ForceF": 1500.0, "ForceR": 1500.0,
-})
 
 
 class CtrlMode(enum.IntEnum):
@@ -150,7 +121,7 @@ class PlantSensors:
 
     @property
     def states(self) -> tuple[float, ...]:
-        """The eight states in model order (see :data:`STATE_SIGNALS`)."""
+        """The eight states in model order (:data:`codegen.sizing.STATE_SIGNALS` names their signals)."""
         return (self.susp_defl_f, self.susp_defl_r, self.body_vel_f, self.body_vel_r,
                 self.tyre_defl_f, self.tyre_defl_r, self.wheel_vel_f, self.wheel_vel_r)
 
@@ -1219,87 +1190,3 @@ class Codec:
         if not res.valid:
             log.debug("%s: E2E %s", name, res.status.value)
         return m, sp, t, res, vals
-
-
-@dataclass(frozen=True)
-class LsbSensitivity:
-    """Worst force change caused by one LSB of each sensor signal, for a given gain.
-
-    Attributes
-    ----------
-    signals : tuple of str
-        DBC signal names (columns of the gain).
-    lsb : tuple of float
-        resolution of each signal (SI).
-    force_per_lsb : tuple of float
-        ``max_j |K[j, i]| * lsb[i]`` in N.
-    worst, worst_signal
-        the largest of them and its signal.
-    total : float
-        worst force change if every signal moved by one LSB at once, ``max_j sum_i |K[j, i]| lsb[i]`` (N).
-    force_lsb : float
-        resolution of the force command (N).
-    gain_max : float
-        ``max |K|``; ``within_bound`` tells whether it is at most :data:`GAIN_BOUND`.
-    """
-
-    signals: tuple[str, ...]
-    lsb: tuple[float, ...]
-    force_per_lsb: tuple[float, ...]
-    worst: float
-    worst_signal: str
-    total: float
-    force_lsb: float
-    gain_max: float
-    within_bound: bool
-
-    @property
-    def ratio(self) -> float:
-        """``worst / force_lsb``: below 1 means no single sensor LSB moves the force by a force LSB."""
-        return self.worst / self.force_lsb
-
-
-def lsb_force_sensitivity(K: Any, road_gain: Any = None,
-                          db: cantools.database.can.Database | None = None) -> LsbSensitivity:
-    """Worst force change caused by one LSB of each sensor signal.
-
-    Parameters
-    ----------
-    K : array_like, shape (2, 8) or (2, 9)
-        force gain on the states in model order (:data:`STATE_SIGNALS`), SI units (N/m, N s/m);
-        a ninth column is the gain of the road-velocity path (N per m/s of dzrf).
-    road_gain : array_like, shape (2,), optional
-        the road-velocity path gain, if not given as the ninth column (e.g. the preview filter's
-        steady-state gain K_eta (-A_eta^-1 B_eta), computed by the caller).
-    db : cantools Database, optional
-
-    Examples
-    --------
-    >>> import numpy as np
-    >>> s = lsb_force_sensitivity(np.full((2, 9), GAIN_BOUND))
-    >>> s.worst_signal, round(s.worst, 6), s.ratio < 0.05
-    ('BodyVelF', 0.002, True)
-    """
-    db = db or load_database()
-    k = np.asarray(K, dtype=float)
-    if k.ndim != 2 or k.shape[0] != 2 or k.shape[1] not in (8, 9):
-        raise ValueError(f"gain of shape {k.shape}: expected (2, 8) or (2, 9)")
-    if road_gain is not None:
-        if k.shape[1] == 9:
-            raise ValueError("road_gain given twice (ninth column and road_gain)")
-        rg = np.asarray(road_gain, dtype=float).reshape(-1)
-        if rg.shape != (2,):
-            raise ValueError(f"road_gain of shape {rg.shape}: expected (2,)")
-        k = np.column_stack([k, rg])
-    if not np.all(np.isfinite(k)):
-        raise ValueError("gain has non-finite entries")
-    names = SENSOR_SIGNALS[: k.shape[1]]
-    sensors = db.get_message_by_name("PlantSensors")
-    lsb = tuple(float(sensors.get_signal_by_name(n).scale) for n in names)
-    contrib = np.abs(k) * np.asarray(lsb)
-    per = tuple(float(v) for v in contrib.max(axis=0))
-    i_worst = int(np.argmax(per))
-    force_lsb = float(db.get_message_by_name("ActuatorCmd").get_signal_by_name("ForceF").scale)
-    gmax = float(np.max(np.abs(k)))
-    return LsbSensitivity(names, lsb, per, per[i_worst], names[i_worst], float(contrib.sum(axis=1).max()), force_lsb,
-                          gmax, gmax <= GAIN_BOUND)

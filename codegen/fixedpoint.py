@@ -389,7 +389,7 @@ def check_force_limit(umax: float, db: Any = None) -> None:
           f"<= {force.maximum:g} N, the largest force the DBC's ActuatorCmd.ForceF can carry")
 
 def _db_signals(db: Any) -> tuple[tuple[str, ...], tuple[float, ...], tuple[str, ...], tuple[int, int]]:
-    from can_bus.codec import SENSOR_SIGNALS
+    from codegen.sizing import SENSOR_SIGNALS
 
     sensors = db.get_message_by_name("PlantSensors")
     lsb, units = [], []
@@ -467,7 +467,7 @@ def design_fixed_point(K: np.ndarray, state_names: Sequence[str], *, Ts: float, 
     db : cantools Database, optional
         default: the packaged DBC.
     check_gain_bound : bool
-        also refuse a gain beyond the sensor sizing bound ``can_bus.codec.GAIN_BOUND``.
+        also refuse a gain beyond the sensor sizing bound ``codegen.sizing.GAIN_BOUND``.
 
     Raises
     ------
@@ -477,7 +477,8 @@ def design_fixed_point(K: np.ndarray, state_names: Sequence[str], *, Ts: float, 
     FixedPointError
         the DBC formats or the force limit cannot be represented.
     """
-    from can_bus.codec import GAIN_BOUND, load_database, lsb_force_sensitivity
+    from can_bus.codec import load_database
+    from codegen.sizing import GAIN_BOUND, lsb_force_sensitivity
     from synthesis.discretize import preview_filter_zoh
     from vehicle.halfcar import pade_filter
 

@@ -275,7 +275,8 @@ def fw_header_context(design: FixedPointDesign, db: Any = None, rules: Any = Non
 
     ``rules`` is a :class:`codegen.loop_rules.LoopRules` (default: the module constants).
     """
-    from can_bus.codec import SENSOR_SIGNALS, load_database
+    from can_bus.codec import load_database
+    from codegen.sizing import SENSOR_SIGNALS
     from can_bus.e2e import (
         COUNTER_BYTE,
         COUNTER_MODULO,
@@ -371,7 +372,8 @@ _FW_STATUS_FIELDS = ("ticks", "mode", "crc_errors", "counter_jumps", "repeated_c
 
 def fw_source_context(design: FixedPointDesign, db: Any = None, rules: Any = None) -> dict[str, Any]:
     """Context of ``suspension_fw.c.j2``: the CRC table, the DataIDLists, the input map and range checks."""
-    from can_bus.codec import SENSOR_SIGNALS, load_database
+    from can_bus.codec import load_database
+    from codegen.sizing import SENSOR_SIGNALS
     from can_bus.e2e import CRC8_TABLE
 
     db = db if db is not None else load_database()

@@ -16,7 +16,7 @@ Each tick
    when E2E refuses it (wrong CRC or length, repeated counter, counter step > ``max_delta_counter``) or
    it cannot be decoded (error/remote frame with the sensor identifier).  An E2E-valid frame is
    **out of range** when a raw value lies outside its DBC signal range or outside the plausibility
-   envelope :data:`PLAUSIBLE_RAW` (``PLAUSIBILITY_MARGIN`` x :data:`can_bus.codec.ENVELOPE`); its data
+   envelope :data:`PLAUSIBLE_RAW` (``PLAUSIBILITY_MARGIN`` x :data:`codegen.sizing.ENVELOPE`); its data
    is never used.  Of the remaining (good) frames the latest is the sample of this tick.
 2. **Faults** (checked in this order, each one enters FAIL_SAFE from INIT or ACTIVE):
 
@@ -84,7 +84,8 @@ from typing import Protocol
 
 import can
 
-from can_bus.codec import SENSOR_SIGNALS, Codec, CtrlMode
+from can_bus.codec import Codec, CtrlMode
+from codegen.sizing import SENSOR_SIGNALS
 from can_bus.e2e import E2EMonitor, E2EStatus
 from codegen.fixedpoint import FixedPointDesign
 from codegen.loop_rules import (

@@ -11,9 +11,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from can_bus.codec import (DBC_PATH, ENVELOPE, FORCE_LSB, FRAME_TYPES, GAIN_BOUND, SENSOR_SIGNALS, STATE_SIGNALS,
-                           ActuatorCmd, Codec, CtrlMode, CtrlStatus, PlantSensors, PlantStatus, from_raw,
-                           load_database, lsb_force_sensitivity, to_raw)
+from can_bus.codec import DBC_PATH, FORCE_LSB, FRAME_TYPES, ActuatorCmd, Codec, CtrlMode, CtrlStatus, PlantSensors, PlantStatus, from_raw, load_database, to_raw
+from codegen.sizing import ENVELOPE, GAIN_BOUND, SENSOR_SIGNALS, STATE_SIGNALS, lsb_force_sensitivity
 from can_bus.e2e import PROFILES, crc8
 from suspension_core.errors import ArtifactError, SignalRangeError
 

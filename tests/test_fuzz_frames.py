@@ -13,7 +13,8 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from can_bus.codec import SENSOR_SIGNALS, Codec
+from can_bus.codec import Codec
+from codegen.sizing import SENSOR_SIGNALS
 from codegen.fixedpoint import INT32_MAX, INT32_MIN, design_from_artifact
 from codegen.loop_rules import sensor_raw_limits
 from firmware_model import fuzz

@@ -16,7 +16,8 @@ log = logging.getLogger(__name__)
 
 
 def _load(args: argparse.Namespace) -> int:
-    from can_bus.busload import bus_load, compare, format_table
+    from can_bus.busload import bus_load
+    from codegen.sizing import compare, format_table
     from suspension.loading import DEFAULT_CONFIG, load_project
 
     cfg = load_project(args.config or DEFAULT_CONFIG).can
