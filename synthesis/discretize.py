@@ -131,13 +131,11 @@ def sampled_data_check(models_by_mass: dict[float, PreviewModel], K: np.ndarray,
 
 
 def response_continuous(model: PreviewModel, K: np.ndarray, tau: float, omega: np.ndarray) -> np.ndarray:
-    """``H(jw) = (C1 + D1 K e^{-jw tau}) (jwI - Ag - Bg2 K e^{-jw tau})^-1 Bg1``, shape (len(w), nz, nw)."""
-    n = model.n
-    e = np.exp(-1j * omega * tau)[:, None, None]
-    BK, DK = model.Bg2 @ K, model.D1 @ K
-    M = 1j * omega[:, None, None] * np.eye(n) - model.Ag - e * BK
-    X = np.linalg.solve(M, np.broadcast_to(model.Bg1, (len(omega),) + model.Bg1.shape))
-    return (model.C1 + e * DK) @ X
+    """``H(jw) = (C1 + D1 K e^{-jw tau}) (jwI - Ag - Bg2 K e^{-jw tau})^-1 Bg1``, shape (len(w), nz, nw): the
+    certificate's kernel (:func:`synthesis.certificate.closed_loop_response`) at one delay."""
+    from synthesis.certificate import closed_loop_response
+
+    return closed_loop_response(model, np.asarray(K, float), np.array([float(tau)]), np.asarray(omega, float))[0]
 
 
 def _sampled_loop(model: PreviewModel, K: np.ndarray, Ts: float, tau: float):
