@@ -1,4 +1,5 @@
-"""A small elapsed-time ticker for long library calls (the CLI's only progress channel)."""
+"""The CLI's progress channels: an elapsed-time ticker for long library calls (:class:`Ticker`) and the
+step progress line of a HIL run (:class:`StepProgress`)."""
 
 from __future__ import annotations
 
@@ -6,7 +7,7 @@ import sys
 import threading
 import time
 
-__all__ = ["Ticker"]
+__all__ = ["Ticker", "StepProgress"]
 
 
 class Ticker:
@@ -42,3 +43,38 @@ class Ticker:
             self._thread.join()
         if self._tty:
             print(" " * 60, end="\r", file=self.stream, flush=True)
+
+
+class StepProgress:
+    """``on_step(k, n)`` of a HIL run: one stderr line with a bar, the percentage and the estimated time left,
+    rewritten at most every 0.5 s on a terminal (a new line every 5 s in a log), for runs longer than
+    ``after_s`` of wall time."""
+
+    def __init__(self, stream=None, after_s: float = 2.0) -> None:
+        self.stream = stream if stream is not None else sys.stderr  # resolved now, not at import
+        self.after = after_s
+        self.t0: float | None = None   # set at the first step (setup, e.g. a node process starting, excluded)
+        self.next = 0.0
+        self.shown = False
+        self.tty = bool(getattr(stream, "isatty", lambda: False)())
+
+    def __call__(self, k: int, n: int) -> None:
+        if k & 63:
+            return
+        now = time.perf_counter()
+        if self.t0 is None:
+            self.t0, self.next = now, now + self.after
+            return
+        if now < self.next:
+            return
+        self.next = now + (0.5 if self.tty else 5.0)
+        frac = (k + 1) / n
+        eta = (now - self.t0) * (1 - frac) / frac
+        bar = "#" * int(30 * frac)
+        print(f"hil: [{bar:<30}] {100 * frac:5.1f} %  eta {eta:4.0f} s", end="\r" if self.tty else "\n",
+              file=self.stream, flush=True)
+        self.shown = True
+
+    def close(self) -> None:
+        if self.shown and self.tty:
+            print(" " * 70, end="\r", file=self.stream, flush=True)

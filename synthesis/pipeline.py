@@ -11,7 +11,7 @@ from synthesis.artifact import GainArtifact, artifact_name, gain_path, package_v
 from synthesis.certificate import CertificateResult, certify
 from synthesis.design import CONTROLLERS, design
 
-__all__ = ["gain_path", "synthesize", "certificate_summary", "certify_artifact", "DEFAULT_METHOD", "DEFAULT_SOLVER"]
+__all__ = ["gain_path", "synthesize", "design_extra", "certificate_summary", "certify_artifact", "DEFAULT_METHOD", "DEFAULT_SOLVER"]
 
 log = logging.getLogger(__name__)
 
@@ -32,7 +32,7 @@ def certify_artifact(cfg, art: GainArtifact) -> CertificateResult:
                    preview=art.preview, delay_free=(art.controller == "III"))
 
 
-def _extra(d, method: str) -> dict:
+def design_extra(d, method: str) -> dict:
     """``design_extra`` of the artifact: the method's record and ``covers``, what is proven by an LMI and what is
     only checked, for every method."""
     from synthesis.ride import ride_covers
@@ -127,6 +127,6 @@ def synthesize(cfg, controller: str, build_dir: Path = Path("build"), *, force: 
         tau_certified_s=tuple(d.delay_certified), masses_kg=tuple(d.masses), w_l2_bound=d.w_l2_bound,
         solver=asdict(d.solve), lmi_margins=d.lmi_margins, certificate=certificate_summary(cert),
         spec={"vehicle": asdict(cfg.vehicle), "design": asdict(cfg.design)}, versions=package_versions(),
-        method=method, design_extra=_extra(d, method), dbc=dbc)
+        method=method, design_extra=design_extra(d, method), dbc=dbc)
     write_gain(path, art)
     return art, path, False

@@ -52,7 +52,7 @@ from suspension_core.params import DesignSpec
 from vehicle.halfcar import half_car, pade_filter
 from suspension_core.params import VehicleParams
 
-__all__ = ["TuneSettings", "TuneProblem", "TuneResult", "tune_gain"]
+__all__ = ["TuneSettings", "TuneProblem", "TuneResult", "tune_gain", "scaled_objective"]
 
 log = logging.getLogger(__name__)
 
@@ -500,7 +500,7 @@ def _inv2(M: np.ndarray) -> np.ndarray:
     return out
 
 
-def _scaled_objective(pb: TuneProblem, sc) -> Callable[[np.ndarray], tuple[float, np.ndarray]]:
+def scaled_objective(pb: TuneProblem, sc) -> Callable[[np.ndarray], tuple[float, np.ndarray]]:
     """``x -> (evaluate(K)[0], dF/dx)`` in the scaled coordinates ``K = sc.gain_from_scaled(x)``, i.e.
     ``K = (Du Kt) T^-1``, so ``dF/dKt = Du (dF/dK) T^-T`` (the function :func:`tune_gain` minimises)."""
     Du, Tinv = np.asarray(sc.Du, float), np.asarray(sc.Tinv, float)
@@ -535,7 +535,7 @@ def tune_gain(vehicle: VehicleParams, spec: DesignSpec, K0: np.ndarray, settings
         return pb.evaluate(sc.gain_from_scaled(x.reshape(2, -1)))[0]
 
     if analytic_gradient:
-        r = minimize(_scaled_objective(pb, sc), x0, jac=True, method="L-BFGS-B",
+        r = minimize(scaled_objective(pb, sc), x0, jac=True, method="L-BFGS-B",
                      options=dict(maxiter=settings.maxiter))
     else:
         r = minimize(f, x0, method="L-BFGS-B", options=dict(maxiter=settings.maxiter, eps=1e-6))

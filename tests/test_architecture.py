@@ -18,8 +18,8 @@ PACKAGES = ("suspension", "suspension_core", "studies", "umlrun", "sdpipm", "veh
 KNOWN: set[tuple[str, str, str]] = set()
 
 
-def _private_imports():
-    for pkg in PACKAGES:
+def _private_imports(dirs=PACKAGES):
+    for pkg in dirs:
         for f in sorted((ROOT / pkg).rglob("*.py")):
             mod = ".".join(f.relative_to(ROOT).with_suffix("").parts).removesuffix(".__init__")
             for node in ast.walk(ast.parse(f.read_text(encoding="utf-8"))):
@@ -33,6 +33,12 @@ def _private_imports():
 def test_no_private_name_crosses_a_module():
     found = set(_private_imports())
     assert found - KNOWN == set(), sorted(found - KNOWN)
+
+
+def test_tests_import_no_private_name():
+    """Tests go through public contracts: no test imports a private name of the package it tests."""
+    found = sorted(x for x in _private_imports(("tests",)) if not x[1].startswith("tests"))
+    assert found == [], found
 
 
 def test_the_known_crossings_are_still_there():

@@ -170,9 +170,9 @@ def test_cli_hil(tmp_path, capsys):
 
 def test_progress_line_writes_to_the_current_stderr(capsys):
     """The progress line resolves sys.stderr when created (pytest swaps it per test)."""
-    from suspension.commands.hil import _Progress
+    from suspension.progress import StepProgress
 
-    p = _Progress(after_s=0.0)
+    p = StepProgress(after_s=0.0)
     p(0, 128)          # the first step starts the clock (setup such as a node process is not in the eta)
     p(64, 128)
     err = capsys.readouterr().err

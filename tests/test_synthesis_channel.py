@@ -152,20 +152,20 @@ def test_gain_json_says_what_each_method_proves():
     """design_extra.covers names, for every method, what an LMI proves and what is only checked."""
     from types import SimpleNamespace
 
-    from synthesis.pipeline import _extra
+    from synthesis.pipeline import design_extra
     from synthesis.robust import METHODS
 
     d = SimpleNamespace(extra={"gamma_rcc": 9.37})
     for m in METHODS:
-        cov = _extra(d, m)["covers"]
+        cov = design_extra(d, m)["covers"]
         assert {"gamma", "constraint_rows", "comfort", "certificate"} <= set(cov)
         assert cov["gamma"].startswith("LMI")
-    assert _extra(d, "ride")["covers"]["constraint_rows"].startswith("not an LMI")
-    assert _extra(d, "ride")["covers"]["comfort"].startswith("not an LMI")
-    assert "channel" in _extra(d, "ride")["covers"]["gamma"]
-    assert _extra(d, "rcc")["covers"]["constraint_rows"].startswith("LMI:")
-    assert _extra(d, "paper")["covers"]["constraint_rows"].startswith("LMI:")
-    assert _extra(d, "rcc")["gamma_rcc"] == 9.37
+    assert design_extra(d, "ride")["covers"]["constraint_rows"].startswith("not an LMI")
+    assert design_extra(d, "ride")["covers"]["comfort"].startswith("not an LMI")
+    assert "channel" in design_extra(d, "ride")["covers"]["gamma"]
+    assert design_extra(d, "rcc")["covers"]["constraint_rows"].startswith("LMI:")
+    assert design_extra(d, "paper")["covers"]["constraint_rows"].startswith("LMI:")
+    assert design_extra(d, "rcc")["gamma_rcc"] == 9.37
 
 
 def _simulated_tv_gain(model: PreviewModel, K: np.ndarray, omega: float, periods, duty: float = 0.5,

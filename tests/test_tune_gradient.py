@@ -8,7 +8,7 @@ import pytest
 from suspension_core.config import load_config
 from synthesis import lmi
 from synthesis.polytope import vertex_models
-from synthesis.tune import TuneProblem, TuneSettings, _scaled_objective
+from synthesis.tune import TuneProblem, TuneSettings, scaled_objective
 
 # every constraint of the penalised objective active at the test gain: the H-infinity grid above the cap at
 # some frequencies, the small-gain cap (off by default) and the three bump rows (margin 0.2)
@@ -129,7 +129,7 @@ def test_penalised_objective_gradient_matches_finite_differences(setup):
     F, G = pb.evaluate_grad(K)
     assert F == pb.evaluate(K)[0]
     assert _rel(G.ravel(), _fd(lambda k: pb.evaluate(k)[0], K, step)[0]) < 1e-4
-    fg = _scaled_objective(pb, sc)
+    fg = scaled_objective(pb, sc)
     x = sc.gain_to_scaled(K).ravel()
     Fx, gx = fg(x)
     assert Fx == pytest.approx(F, rel=1e-12)

@@ -3,10 +3,9 @@
 from __future__ import annotations
 
 import argparse
-import sys
-import time
 from pathlib import Path
 
+from suspension.progress import StepProgress
 from suspension_core.config import DEFAULT_CONFIG
 
 __all__ = ["register", "run"]
@@ -59,39 +58,6 @@ def register(sub) -> None:
     p.set_defaults(func=run)
 
 
-class _Progress:
-    """One stderr line, rewritten at most every 0.5 s, for runs longer than a few seconds of wall time."""
-
-    def __init__(self, stream=None, after_s: float = 2.0) -> None:
-        self.stream = stream if stream is not None else sys.stderr  # resolved now, not at import
-        self.after = after_s
-        self.t0: float | None = None   # set at the first step (setup, e.g. a node process starting, excluded)
-        self.next = 0.0
-        self.shown = False
-        self.tty = bool(getattr(stream, "isatty", lambda: False)())
-
-    def __call__(self, k: int, n: int) -> None:
-        if k & 63:
-            return
-        now = time.perf_counter()
-        if self.t0 is None:
-            self.t0, self.next = now, now + self.after
-            return
-        if now < self.next:
-            return
-        self.next = now + (0.5 if self.tty else 5.0)
-        frac = (k + 1) / n
-        eta = (now - self.t0) * (1 - frac) / frac
-        bar = "#" * int(30 * frac)
-        print(f"hil: [{bar:<30}] {100 * frac:5.1f} %  eta {eta:4.0f} s", end="\r" if self.tty else "\n",
-              file=self.stream, flush=True)
-        self.shown = True
-
-    def close(self) -> None:
-        if self.shown and self.tty:
-            print(" " * 70, end="\r", file=self.stream, flush=True)
-
-
 def run(args: argparse.Namespace) -> int:
     from hil.faults import parse_faults
     from hil.runner import UNCONTROLLED, Scenario, parse_delay, run_scenario
@@ -112,7 +78,7 @@ def run(args: argparse.Namespace) -> int:
     sc = Scenario(controller=controller, road=args.road, road_class=args.road_class, seed=args.seed,
                   speed=args.speed, mass=args.mass, delay=parse_delay(args.delay, seed=args.seed),
                   duration=args.duration, label=label)
-    prog = _Progress()
+    prog = StepProgress()
     try:
         if args.engine == "compiled":
             from hil.fastlock import run_compiled
