@@ -19,7 +19,7 @@ admissible delay signal and one input:
   when the energy rises.  The search alternates the two.
 
 Uses: the soundness test of the channel LMI against the strongest admissible delay it can find
-(``tests/test_synthesis_worstdelay.py``) and the frontier's lower side (``benchmarks/bench_ride.py --bounds``,
+(``tests/test_synthesis_bounds.py``) and the frontier's lower side (``benchmarks/bench_ride.py --bounds``,
 ``synthesis/METHODS.md``): a gain whose lower bound exceeds a target can be certified below it by no method.
 """
 
