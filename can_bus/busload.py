@@ -220,6 +220,7 @@ def check_bus_load(can: CanConfig, db: cantools.database.can.Database | None = N
                           f"largest frame {big.name} {100 * big.load:.1f} %)")
     return load
 
+
 def classic_repack(db: cantools.database.can.Database | None = None,
                    sizes: dict[str, Sequence[int]] | None = None) -> tuple[tuple[str, tuple[int, ...], int], ...]:
     """The classic-CAN frames needed to carry each DBC frame's signals.

@@ -63,10 +63,11 @@ def relaxed_point(p: VehicleParams, spec: DesignSpec, gamma_cap: float, *, w_phi
     last gain, up to ``rounds`` times.  ``cap_met`` says whether the returned gain satisfies the relaxation."""
     t0 = time.perf_counter()
     K = np.zeros((2, 10)) if K0 is None else np.asarray(K0, float)
-    cap, norm, r, k = gamma_cap, math.inf, None, 0
+    cap, norm, r, pb, k = gamma_cap, math.inf, None, None, 0
     for k in range(1, rounds + 1):
         s = TuneSettings(hinf_cap=cap, w_phi=w_phi, penalty=penalty, maxiter=maxiter, bump_margin=bump_margin)
-        r = tune_gain(p, spec, K, s)
+        pb = TuneProblem(p, spec, s)
+        r = tune_gain(p, spec, K, s, problem=pb)
         K = r.K
         norm = certify(p, spec, K, 1.0, controller="I", preview=True).worst_norm
         log.info("relaxed point (cap %.4g, w_phi %g, bump %.2f, %s) round %d: constant-delay norm %.4f, "
@@ -75,7 +76,7 @@ def relaxed_point(p: VehicleParams, spec: DesignSpec, gamma_cap: float, *, w_phi
         if not math.isfinite(gamma_cap) or norm <= gamma_cap:
             break
         cap *= gamma_cap / norm
-    rz, rp = TuneProblem(p, spec, TuneSettings(bump_margin=bump_margin)).ride_ratios(K)
+    rz, rp = pb.ride_ratios(K)            # the last round's precomputed responses (masses, RMS delays)
     return RelaxedPoint(gamma_cap=float(gamma_cap), w_phi=float(w_phi), bump_margin=float(bump_margin), start=start,
                         constant_norm=float(norm), cap_met=bool(norm <= gamma_cap), predicted_rz=float(rz.mean()),
                         predicted_rp=float(rp.mean()), bump=dict(r.bump), rounds=k,
