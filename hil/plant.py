@@ -475,6 +475,33 @@ class PlantEmulator:
                          bu0=tuple(self._mbu0), bu1=tuple(self._mbu1), out=self._out, z=tuple(self._z),
                          smooth=tuple(self._smooth))
 
+    # ------------------------------------------------------------------ inspection (tests)
+    def modal_state(self) -> tuple[np.ndarray, tuple[float, float], float]:
+        """The integrator's state now, as :meth:`hil.cplant.CPlantEmulator.modal_state` gives the compiled one's.
+
+        Returns
+        -------
+        z : ndarray of complex
+            the modal coordinates (one per integrated mode, :meth:`modal_form`'s order).
+        u : tuple of float
+            the commanded force acting (before saturation), N.
+        u_index : float
+            the issue index of that command (-1 before the first arrival).
+        """
+        u0, u1 = self._u
+        return np.array(self._z, dtype=complex), (float(u0), float(u1)), float(self._u_index)
+
+    def pending(self) -> list[tuple[float, float, tuple[float, float]]]:
+        """The commands registered and not yet arrived, ``(arrival, j, (u0, u1))`` by (arrival, j), the stable
+        order in which they will be applied (as :meth:`hil.cplant.CPlantEmulator.pending`).
+
+        Returns
+        -------
+        list of tuple
+            arrival time (s), issue index (as a float) and the two commanded forces (N) of each command.
+        """
+        return [(a, float(j), (float(u[0]), float(u[1]))) for a, j, u in self._pending]
+
     def _modal_force(self) -> list[complex]:
         """Modal input of the saturated force now acting (cached until the command changes)."""
         umax = self.umax

@@ -137,12 +137,11 @@ def test_modal_state_is_the_python_one(cfg, roads):
             py.command(k, u)
             issued.append(k)
         py.advance(), c.advance()
-        z, uc, ui = c.modal_state()
-        zp = np.array(py._z)
+        (z, uc, ui), (zp, up, uip) = c.modal_state(), py.modal_state()
         assert np.allclose(z, zp, rtol=0.0, atol=RTOL * np.abs(zp).max())
-        assert uc == tuple(py._u) and ui == py._u_index
-        assert c.pending() == [(a, float(j), tuple(uu)) for a, j, uu in py._pending]
-        applied.add(py._u_index)
+        assert (uc, ui) == (up, uip)
+        assert c.pending() == py.pending()
+        applied.add(uip)
     assert np.any(np.diff(arrivals) < 0), "no out-of-order arrival: the newest-wins rule is not exercised"
     dropped = [j for j, a in zip(issued, arrivals) if a < py.t and j not in applied]
     assert dropped, "no command dropped by the newest-wins rule"
@@ -281,7 +280,8 @@ def test_math_of_the_bump_sub_steps_is_exercised(cfg, roads):
     v = cfg.vehicle
     py = PlantEmulator(v, roads["bump"], DelaySchedule(kind="zero"), Ts, UMAX, max_substep=1e-4)
     c = CPlantEmulator(v, roads["bump"], DelaySchedule(kind="zero"), Ts, UMAX, max_substep=1e-4)
-    assert py._smooth and math.isclose(py._smooth[1][0] - py._smooth[0][0], py.d)
+    smooth = py.modal_form().smooth
+    assert smooth and math.isclose(smooth[1][0] - smooth[0][0], py.d)
     _check(_lockstep(py, c, [None] * 1700))
 
 
@@ -314,7 +314,7 @@ def test_modal_state_is_bitwise_the_python_one_on_x86_64(cfg, roads):
             if u is not None:
                 py.command(k, u), c.command(k, u)
             py.advance(), c.advance()
-            assert np.array_equal(c.modal_state()[0], np.array(py._z)), f"{road}: step {k}"
+            assert np.array_equal(c.modal_state()[0], py.modal_state()[0]), f"{road}: step {k}"
 
 
 @dataclasses.dataclass(frozen=True)
@@ -342,10 +342,11 @@ def test_equal_arrivals_keep_the_order_of_the_python_queue(cfg, roads):
     for k in range(12):
         for j, u in script.get(k, []):
             assert c.command(j, u) == py.command(j, u)
-        assert c.pending() == [(a, float(j), uu) for a, j, uu in py._pending]
+        assert c.pending() == py.pending()
         py.advance(), c.advance()
-        assert c.modal_state()[1:] == (tuple(py._u), float(py._u_index))
+        acting = py.modal_state()[1]
+        assert c.modal_state()[1:] == py.modal_state()[1:]
         assert np.allclose(c.x, py.x, rtol=0.0, atol=RTOL * np.abs(py.x).max())
-        seen.add(tuple(py._u))
+        seen.add(acting)
     # j = 3 twice at 4 ms: the first one wins; j = 6, 7, 7 (repeated), 7.5 at 9 ms: 7.5 wins
     assert (1.0, 1.0) in seen and (3.0, 3.0) not in seen and (10.0, 10.0) in seen and (12.0, 12.0) in seen

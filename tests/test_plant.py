@@ -116,12 +116,20 @@ def test_saturation_and_flags(cfg):
 
 
 def test_random_delay_newest_wins(cfg):
-    plant = PlantEmulator(cfg.vehicle, Bump(), DelaySchedule(kind="constant", mean=5e-3), Ts, 1500.0)
-    plant._pending = [(3e-3, 2, np.array([2.0, 2.0])), (4e-3, 1, np.array([1.0, 1.0]))]
-    plant._apply_arrivals(3.5e-3)
-    assert plant._u_index == 2
-    plant._apply_arrivals(4.5e-3)  # the older command arrives later: dropped
-    assert plant._u_index == 2 and np.array_equal(plant._u, [2.0, 2.0])
+    """A newer command that arrives first is applied; the older one arriving after it is dropped."""
+    plant = PlantEmulator(cfg.vehicle, Bump(), DelaySchedule(kind="random", lo=1e-3, hi=9e-3, seed=0), Ts, 1500.0)
+    forces = []
+    for k in range(12):
+        forces.append(tuple(plant.sample().force_applied))
+        if k == 1:
+            a1 = plant.command(1, (1.0, 1.0))
+        elif k == 2:
+            a2 = plant.command(2, (2.0, 2.0))
+            assert a2 < 6 * Ts < a1 < 8 * Ts   # seed 0: the newer command arrives 2 ms before the older one
+            assert [(j, u) for _a, j, u in plant.pending()] == [(2.0, (2.0, 2.0)), (1.0, (1.0, 1.0))]
+        plant.advance()
+    assert forces[:6] == [(0.0, 0.0)] * 6 and forces[6:] == [(2.0, 2.0)] * 6   # (1, 1) never acts
+    assert plant.pending() == [] and plant.modal_state()[1:] == ((2.0, 2.0), 2.0)
 
 
 def test_rear_wheel_sees_the_front_road_exactly_d_later(cfg):
