@@ -24,10 +24,12 @@ from can_bus.codec import (
     CodecMessage,
     CtrlMode,
     CtrlStatus,
+    FRAME_TYPES,
     Decoded,
     PlantSensors,
     PlantStatus,
     RawFrame,
+    from_raw,
     to_raw,
 )
 from can_bus.e2e import (
@@ -95,8 +97,9 @@ def test_unpack_and_pack_match_cantools():
         for _ in range(400):
             data = rng.integers(0, 256, msg.length, dtype=np.uint8).tobytes()
             ref = msg.decode(data, decode_choices=False, scaling=False)
-            ints = codec._specs[msg.name].unpack_values(data)
-            assert ints == tuple(int(ref[s.name]) for s in msg.signals)
+            frame = can.Message(arbitration_id=msg.frame_id, is_extended_id=msg.is_extended_frame, is_fd=True, data=data)
+            raw = codec.decode_raw(frame)             # E2E unchecked: every random payload decodes
+            assert raw.signals == tuple((s.name, int(ref[s.name])) for s in msg.signals)
             raw = _random_raw(rng, msg)
             m = codec.encode_raw(msg.name, raw, counter=int(rng.integers(0, 16)))
             full = {"Crc": m.data[0], "Counter": m.data[1] & 0x0F, **raw}
@@ -153,22 +156,24 @@ def _frame_values(rng, k):
     yield "PlantStatus", (int(rng.integers(0, 2**32)), int(rng.integers(0, 65536)), bool(k % 2), np.bool_(k % 3 == 0))
 
 
-def test_compiled_pack_equals_the_loop_and_the_reference():
-    """_MsgSpec.pack_fields (written out per frame) == the loop over the fields == to_raw + pack, and
-    encode_values(name, values) == encode(cls(*values)), message, counter and all."""
+def test_compiled_pack_equals_the_reference():
+    """encode_values(name, values) (the pack written out per frame) == encode(cls(*values)) == to_raw +
+    cantools encode + the E2E sender, message, counter and all; decode_values (the unpack written out per
+    frame) == from_raw of cantools' raw decode, field by field."""
     rng = np.random.default_rng(SEED + 11)
-    a, b = Codec(), Codec()
+    a, b, ref = Codec(), Codec(), Codec()
     for k in range(200):
         for name, values in _frame_values(rng, k):
-            sp = a._specs[name]
-            cls = sp.cls
-            ref = sp.pack({"Crc": 0, "Counter": 0, **to_raw(cls(*values), a.db)})
-            assert sp.pack_fields(values) == sp._pack_values_loop(values) == sp.pack_value(cls(*values)) == ref
+            cls = FRAME_TYPES[name]
             got, want = a.encode_values(name, values), b.encode(cls(*values))
             assert _fields_of(got) == _fields_of(want) and type(got) is type(want)
-            ints = sp.unpack_values(bytes(got.data))
-            assert sp.unpack_fields(ints) == sp._field_values_loop(ints) == list(dataclasses.astuple(
-                sp.value_from_raw(dict(zip(sp.names, ints)))))
+            msg = ref.db.get_message_by_name(name)
+            payload = bytes(msg.encode({"Crc": 0, "Counter": 0, **to_raw(cls(*values), ref.db)}, scaling=False,
+                                       padding=False, strict=False))
+            assert bytes(got.data) == ref.sender(name).protect(payload)
+            ints = msg.decode(bytes(got.data), decode_choices=False, scaling=False)
+            fields, want_fields = a.decode_values(got), dataclasses.astuple(from_raw(name, ints, ref.db))
+            assert fields == list(want_fields) and list(map(type, fields)) == list(map(type, want_fields))
     vals = PlantSensors.values_from_states(np.arange(8) * 1e-3, 0.5, 3)
     assert PlantSensors(*vals) == PlantSensors.from_states(np.arange(8) * 1e-3, 0.5, 3)
     assert vals == PlantSensors.values_from_states(list(np.arange(8) * 1e-3), 0.5, 3)
@@ -398,50 +403,82 @@ def test_sample_row_is_sample(cfg, impl):
 
 
 class _NumpyIntervalPlant:
-    """The integrator the plant had before: every interval between events through numpy's complex
-    exponentials of all eight modes, sub-interval by sub-interval (the reference here)."""
+    """The integrator the plant had before, built from the public model alone (the reference here): the
+    half-car of :func:`vehicle.halfcar.half_car`, the road's own ``velocity`` and ``breakpoints``, its own
+    queue of commands (arrivals from the delay schedule with the same seeded generator, newest wins), and
+    every interval between events through numpy's complex exponentials of all eight modes, sub-interval
+    by sub-interval (``max_substep`` on the bump, first-order hold of the road velocity)."""
 
-    def __init__(self, p: PlantEmulator) -> None:
-        self.p = p
-        self.z = p._Vi @ p.x
+    def __init__(self, vehicle, road, delay: DelaySchedule, Ts: float, umax: float, max_substep: float = 2.5e-4):
+        car = half_car(vehicle)
+        self.lam, self.V = np.linalg.eig(car.A)
+        self.Bt = np.linalg.inv(self.V) @ np.hstack([car.B1, car.B2])
+        self.road, self.delay, self.Ts, self.umax, self.max_substep = road, delay, Ts, umax, max_substep
+        self.d = vehicle.preview_delay
+        base = [(road.start_time, road.end_time)] if isinstance(road, Bump) else []   # where the velocity is smooth
+        self.smooth = base + [(lo + self.d, hi + self.d) for lo, hi in base]
+        self.rng = np.random.default_rng(delay.seed)
+        self.k, self.z = 0, np.zeros(8, dtype=complex)
+        self.queue: list[tuple[float, int, np.ndarray]] = []      # (arrival, j, u) by (arrival, j), stable
+        self.u, self.j = np.zeros(2), -1
 
-    def advance(self) -> None:
-        p = self.p
-        t0, t1 = p.k * p.Ts, (p.k + 1) * p.Ts
-        d = p.d
-        ev = {t0, t1} | {a for a, _, _ in p._pending if t0 < a < t1}
-        ev |= {min(max(b, t0), t1) for b in p._breakpoints(t0, t1)}
-        ev |= {min(max(b + d, t0), t1) for b in p._breakpoints(t0 - d, t1 - d)}
+    def command(self, j: int, u) -> float:
+        a = self.delay.arrival(j * self.Ts, self.rng)
+        self.queue.append((a, j, np.asarray(u, dtype=float)))
+        self.queue.sort(key=lambda e: (e[0], e[1]))
+        return a
+
+    def _arrivals(self, t: float) -> None:
+        while self.queue and self.queue[0][0] <= t + 1e-12:
+            _a, j, u = self.queue.pop(0)
+            if j > self.j:
+                self.u, self.j = u, j
+
+    def force(self) -> tuple[np.ndarray, tuple[bool, bool]]:
+        """The force acting at ``k Ts`` and the saturation flags."""
+        self._arrivals(self.k * self.Ts)
+        return np.clip(self.u, -self.umax, self.umax), (bool(abs(self.u[0]) > self.umax),
+                                                       bool(abs(self.u[1]) > self.umax))
+
+    def advance(self) -> np.ndarray:
+        road, d = self.road, self.d
+        t0, t1 = self.k * self.Ts, (self.k + 1) * self.Ts
+        ev = {t0, t1} | {a for a, _, _ in self.queue if t0 < a < t1}
+        ev |= {min(max(float(b), t0), t1) for b in road.breakpoints(t0, t1)}
+        ev |= {min(max(float(b) + d, t0), t1) for b in road.breakpoints(t0 - d, t1 - d)}
         ev = sorted(ev)
         edges = [ev[0]]
         for ta, tb in zip(ev[:-1], ev[1:]):
             n = 1
-            if any(ta < hi and tb > lo for lo, hi in p._smooth):
-                n = max(1, int(math.ceil((tb - ta) / p.max_substep - 1e-9)))
+            if any(ta < hi and tb > lo for lo, hi in self.smooth):
+                n = max(1, int(math.ceil((tb - ta) / self.max_substep - 1e-9)))
             edges.extend([tb] if n == 1 else np.linspace(ta, tb, n + 1)[1:].tolist())
-        z = self.z
+        z, Bt = self.z, self.Bt
+
+        def vel(t: float) -> float:
+            return float(road.velocity(t))
+
         for ta, tb in zip(edges[:-1], edges[1:]):
-            p._apply_arrivals(ta)
-            u = np.clip(np.asarray(p._u, dtype=float), -p.umax, p.umax)
+            self._arrivals(ta)
+            u = np.clip(self.u, -self.umax, self.umax)
             h = tb - ta
             eps = min(1e-9, 0.25 * h)
-            fa, ra, fb, rb = p._vel(ta + eps), p._vel(ta + eps - d), p._vel(tb - eps), p._vel(tb - eps - d)
+            fa, ra, fb, rb = vel(ta + eps), vel(ta + eps - d), vel(tb - eps), vel(tb - eps - d)
             sf = (fb - fa) / max(h - 2 * eps, 1e-30) if h > 2 * eps else 0.0
             sr = (rb - ra) / max(h - 2 * eps, 1e-30) if h > 2 * eps else 0.0
             wa = np.array([fa - sf * eps, ra - sr * eps])
             wb = np.array([fb + sf * eps, rb + sr * eps])
-            lh = p._lam * h
+            lh = self.lam * h
             e = np.exp(lh)
             small = np.abs(lh) < 1e-4
-            lam = np.where(small, 1.0, p._lam)
+            lam = np.where(small, 1.0, self.lam)
             phi1 = np.where(small, h * (1 + lh / 2 + lh**2 / 6), (e - 1) / lam)
             phi2 = np.where(small, h * (0.5 + lh / 6 + lh**2 / 24), (e - 1 - lh) / (lam**2 * h))
-            Bt = p._Bt
             z = e * z + phi1 * (Bt[:, :2] @ wa + Bt[:, 2:] @ u) + phi2 * (Bt[:, :2] @ (wb - wa))
         self.z = z
-        p.k += 1
-        p._apply_arrivals(p.k * p.Ts)
-        return (p._V @ z).real
+        self.k += 1
+        self._arrivals(self.k * self.Ts)
+        return (self.V @ z).real
 
 
 def _force(k: int) -> tuple[float, float]:
@@ -457,14 +494,12 @@ def _force(k: int) -> tuple[float, float]:
 def test_integrator_agrees_with_the_numpy_per_interval_one(cfg, road, delay, n):
     v = cfg.vehicle
     rd = RandomRoad.generate("B", speed=v.speed, duration=4.0, seed=11) if road == "random" else Bump(speed=v.speed)
-    fast, slow = PlantEmulator(v, rd, delay, 1e-3, 1500.0), PlantEmulator(v, rd, delay, 1e-3, 1500.0)
-    ref = _NumpyIntervalPlant(slow)
+    fast, ref = PlantEmulator(v, rd, delay, 1e-3, 1500.0), _NumpyIntervalPlant(v, rd, delay, 1e-3, 1500.0)
     xs, rs = [], []
     for k in range(n):
-        a, b = fast.sample(), slow.sample()
-        assert np.array_equal(a.force_applied, b.force_applied) and a.saturated == b.saturated
-        fast.command(k, _force(k))
-        slow.command(k, np.array(_force(k)))
+        a, (f, sat) = fast.sample(), ref.force()
+        assert np.array_equal(a.force_applied, f) and a.saturated == sat
+        assert fast.command(k, _force(k)) == ref.command(k, np.array(_force(k)))
         fast.advance()
         xs.append(fast.x.copy())
         rs.append(ref.advance())
@@ -474,13 +509,17 @@ def test_integrator_agrees_with_the_numpy_per_interval_one(cfg, road, delay, n):
 
 
 def test_constant_road_path_equals_the_generic_interval_path(cfg):
-    """The jump sums of a piecewise-constant road step, with and without the generic interval walk."""
+    """The jump sums of a piecewise-constant road step, with and without the generic interval walk: the
+    same road declared smooth everywhere (a road's ``smooth_windows()``, which the emulator asks for) takes
+    the first-order-hold walk over every interval, one sub-step per event interval (``max_substep`` 1 s),
+    with zero ramps."""
     v = cfg.vehicle
     road = RandomRoad.generate("C", speed=v.speed, duration=2.0, seed=3)
+    smooth = copy.copy(road)                 # still a RandomRoad: the same velocity look-up and knots
+    object.__setattr__(smooth, "smooth_windows", lambda: [(-math.inf, math.inf)])   # (a frozen dataclass)
     a = PlantEmulator(v, road, DelaySchedule(), 1e-3, 1500.0)
-    b = PlantEmulator(v, road, DelaySchedule(), 1e-3, 1500.0)
-    b._smooth = [(-math.inf, math.inf)]     # every step through _jumps_intervals (one interval per event)
-    b.max_substep = 1.0
+    b = PlantEmulator(v, smooth, DelaySchedule(), 1e-3, 1500.0, max_substep=1.0)
+    assert a.modal_form().smooth == () and b.modal_form().smooth == ((-math.inf, math.inf),) * 2
     for k in range(1500):
         a.sample(), b.sample()
         a.command(k, _force(k)), b.command(k, _force(k))
@@ -488,19 +527,26 @@ def test_constant_road_path_equals_the_generic_interval_path(cfg):
         assert np.allclose(a.x, b.x, rtol=0, atol=1e-15 * (1 + np.abs(b.x).max()))
 
 
-def test_all_modes_fallback_agrees_with_the_conjugate_pairs(cfg):
+def test_all_modes_fallback_agrees_with_the_conjugate_pairs(cfg, monkeypatch):
+    """An eigen-decomposition whose complex modes are not in exact conjugate pairs (one eigenvector turned
+    by a phase: still an eigenvector) makes the emulator integrate every mode (weight 1, ``x = Re(V z)``):
+    the same states as one mode of each pair (weight 2)."""
     v = cfg.vehicle
     road = RandomRoad.generate("B", speed=v.speed, duration=1.0, seed=5)
     a = PlantEmulator(v, road, DelaySchedule(), 1e-3, 1500.0)
-    b = PlantEmulator(v, road, DelaySchedule(), 1e-3, 1500.0)
-    assert len(a._modes) == 4   # four complex pairs: body heave, pitch, two wheel hops
-    n = a._lam.size
-    b._modes = np.arange(n)
-    b._mlam = [complex(x) for x in b._lam]
-    b._minv = [1.0 / x for x in b._mlam]
-    b._mbw0, b._mbw1, b._mbu0, b._mbu1 = ([complex(x) for x in b._Bt[:, j]] for j in range(4))
-    b._out, b._bu, b._eT = b._V.copy(), [0j] * n, {}
-    b._z = [complex(x) for x in b._Vi @ b.x]
+    assert len(a.modal_form().lam) == 4   # four complex pairs: body heave, pitch, two wheel hops
+    eig = np.linalg.eig
+
+    def unpaired(A):
+        lam, V = eig(A)
+        V = V.copy()
+        V[:, int(np.flatnonzero(lam.imag)[0])] *= np.exp(0.25j)
+        return lam, V
+
+    with monkeypatch.context() as m:
+        m.setattr(np.linalg, "eig", unpaired)
+        b = PlantEmulator(v, road, DelaySchedule(), 1e-3, 1500.0)
+    assert len(b.modal_form().lam) == 8
     for k in range(800):
         a.sample(), b.sample()
         a.command(k, _force(k)), b.command(k, _force(k))
@@ -515,7 +561,7 @@ def test_commands_keep_the_arrival_order_of_a_stable_sort(cfg):
     for j in rng.permutation(200):
         a = plant.command(int(j), [float(j), -float(j)])
         keys.append((a, int(j)))
-    assert [(a, j) for a, j, _ in plant._pending] == sorted(keys)
+    assert [(a, j) for a, j, _ in plant.pending()] == sorted(keys)
     with pytest.raises(ValueError, match="expected 2 forces"):
         plant.command(0, [1.0, 2.0, 3.0])
     car = half_car(cfg.vehicle)
