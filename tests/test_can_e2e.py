@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import random
+
 import crccheck
 import pytest
 from hypothesis import given, settings
@@ -9,16 +11,21 @@ from hypothesis import strategies as st
 
 from can_bus.codec import DBC_PATH, ActuatorCmd, Codec, CtrlMode, PlantSensors
 from can_bus.e2e import (CRC8_CHECK, CRC8_INIT, CRC8_POLY, CRC8_REFLECT, CRC8_XOR_OUT, PROFILES, E2EMonitor,
-                         E2EProfile, E2ESender, E2EStatus, crc8)
+                         E2EProfile, E2ESender, E2EStatus, crc8, crc8h2f)
 
 SEED = settings(derandomize=True, max_examples=80, deadline=None)
 P = PROFILES["ActuatorCmd"]
 
 
 def test_crc_parameters_match_the_library():
+    """The constants define the library's CRC-8H2F: crccheck's generic CRC built from them computes what its
+    AUTOSAR CRC-8 computes, on the check string and on random data."""
     lib = crccheck.crc.Crc8Autosar
-    assert (lib._poly, lib._initvalue, lib._xor_output, lib._reflect_input, lib._reflect_output) == \
-        (CRC8_POLY, CRC8_INIT, CRC8_XOR_OUT, CRC8_REFLECT, CRC8_REFLECT)
+    ours = crccheck.crc.Crc(8, CRC8_POLY, initvalue=CRC8_INIT, reflect_input=CRC8_REFLECT,
+                            reflect_output=CRC8_REFLECT, xor_output=CRC8_XOR_OUT)
+    rng = random.Random(7)
+    for data in [b"", b"123456789", bytes(64), b"\xff" * 64] + [rng.randbytes(rng.randrange(1, 65)) for _ in range(200)]:
+        assert ours.calc(data) == lib.calc(data) == crc8h2f(data), data
     assert lib.calc(b"123456789") == CRC8_CHECK == 0xDF
 
 
