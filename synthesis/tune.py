@@ -158,14 +158,33 @@ class TuneProblem:
         return dict(s=s, Gb=Gb, Gu=Gu, eta=eta, Cout=Cout, Dout=Dout, P=P)
 
     @staticmethod
-    def _loop(K: np.ndarray, o: dict, tau: float) -> tuple[np.ndarray, np.ndarray]:
-        """Outputs [d2zc, d2phi, defl_f, defl_r, tyre_f, tyre_r] and u per unit front road velocity."""
+    def loop_response(K: np.ndarray, o: dict, tau: float) -> tuple[np.ndarray, np.ndarray]:
+        """The closed loop's frequency response to the front road velocity, on one open-loop case.
+
+        Parameters
+        ----------
+        K : ndarray, shape (2, 10)
+            Physical gain.
+        o : dict
+            One open-loop case: an entry of :attr:`ride` or :attr:`bump` (one mass, on the frequencies
+            ``f_rms`` or ``f_bump``).
+        tau : float
+            Constant actuator delay (s).
+
+        Returns
+        -------
+        Y : ndarray of complex, shape (n_freq, 6)
+            Outputs ``[d2zc, d2phi, defl_f, defl_r, tyre_f, tyre_r]`` per unit front road velocity (the
+            deflections in m, the tyre rows as load ratios).
+        U : ndarray of complex, shape (n_freq, 2)
+            The actuator forces per unit front road velocity (N).
+        """
         Y, U, _ = TuneProblem._loop_lin(K, o, tau, False)
         return Y, U
 
     @staticmethod
     def _loop_lin(K: np.ndarray, o: dict, tau: float, lin: bool = True) -> tuple[np.ndarray, np.ndarray, dict | None]:
-        """:meth:`_loop` and (``lin``) its linearisation ``dU = eMi dK z``: ``dict(eMi=(N, 2, 2), z=(N, 10))``."""
+        """:meth:`loop_response` and (``lin``) its linearisation ``dU = eMi dK z``: ``dict(eMi=(N, 2, 2), z=(N, 10))``."""
         e = np.exp(-o["s"] * tau)[:, None, None]
         Kx, Ke = K[:, :8], K[:, 8:]
         M = np.eye(2)[None] - e * (Kx[None] @ o["Gu"])
@@ -182,7 +201,7 @@ class TuneProblem:
         if K is None:
             Y = (o["Cout"][None] @ o["Gb"])[..., 0]
         else:
-            Y, _ = self._loop(K, o, tau)
+            Y, _ = self.loop_response(K, o, tau)
         P = np.abs(Y[:, :2]) ** 2 * self.S_rms[:, None]
         return np.sqrt(np.trapezoid(P, self.f_rms, axis=0))
 

@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import dataclasses
+import math
+
 import numpy as np
 import pytest
 
@@ -68,7 +71,7 @@ def _bump_argmax(pb: TuneProblem, K: np.ndarray) -> dict:
         vals = []
         for o in pb.bump:
             for tau in (pb.s.taus_hinf[0], pb.s.taus_hinf[-1]):
-                Y, U = pb._loop(K, o, tau)
+                Y, U = pb.loop_response(K, o, tau)
                 sig = np.fft.irfft((Y if on_y else U) * pb.w_bump[:, None], n=n, axis=0)[:, c0:c0 + 2]
                 vals.append(np.abs(sig).ravel())
         a = np.concatenate(vals)
@@ -139,13 +142,16 @@ def test_penalised_objective_gradient_matches_finite_differences(setup):
 
 
 def test_small_gain_term_gradient(setup):
-    """The small-gain penalty alone (the only term with an SVD): its gradient against differences."""
+    """The small-gain penalty alone (the only term with an SVD): its share of ``evaluate`` and of
+    ``evaluate_grad`` (the same problem with the cap and without it) against differences."""
     pb, _, K, step = setup
     s = pb.s
+    off = TuneProblem(pb.v, pb.spec, dataclasses.replace(s, sg_cap=math.inf))
 
     def pen(k):
         return float(np.sum(np.maximum(pb.small_gain(k) / s.sg_cap - 1.0, 0.0) ** 2))
 
-    g = sum(pb._sg_grad(parts, 2.0 * np.maximum(sg / s.sg_cap - 1.0, 0.0) / s.sg_cap) for sg, parts in pb._sg_cases(K))
+    assert pb.evaluate(K)[0] - off.evaluate(K)[0] == pytest.approx(s.penalty * pen(K), rel=1e-9)
+    g = (pb.evaluate_grad(K)[1] - off.evaluate_grad(K)[1]) / s.penalty
     assert np.linalg.norm(g) > 0
     assert _rel(g.ravel(), _fd(pen, K, step)[0]) < 1e-4
