@@ -4,14 +4,8 @@ It matches Clarabel on small SDPs and LPs and on Controllers I-III (tests/test_s
 tests/test_synthesis.py, benchmarks/bench_synthesis.py); ``design()`` still re-checks every LMI of
 the returned point in numpy.
 
-Problem (the standard conic form cvxpy hands to SCS / Clarabel)::
-
-    minimise    c'x
-    subject to  A x + s = b,   s in K = {0}^f  x  R_+^l  x  S_+^{n_1}  x ... x  S_+^{n_p}
-
-with every PSD block stored as ``svec``: the **lower triangle, column by column**, off-diagonal
-entries multiplied by ``sqrt(2)`` (cvxpy's ``TriangleKind.LOWER`` with ``PSD_SQRT2_SCALING``, the SCS
-convention), so that ``svec(X)'svec(Y) = trace(XY)``.  The dual is ``max -b'z`` s.t. ``A'z + c = 0``,
+Problem: ``min c'x  s.t.  A x + s = b, s in K`` in the standard conic form cvxpy hands to SCS / Clarabel,
+every PSD block as ``svec`` (see :mod:`sdpipm.conic`).  The dual is ``max -b'z`` s.t. ``A'z + c = 0``,
 ``z in K*`` (``z`` free on the zero cone).
 
 Method: infeasible-start primal-dual path following with Nesterov-Todd scaling and Mehrotra's
@@ -50,8 +44,11 @@ met at iteration 35, with equal steps at 21), and the stopping test is Clarabel'
 Equality rows (the zero cone) are kept in the Newton system as ``[[M + Aeq'Aeq, Aeq'], [Aeq, 0]]`` and eliminated by a second Schur
 complement.
 
-:class:`SuspensionIPM` plugs the solver into cvxpy (``prob.solve(solver=SuspensionIPM())``);
-:func:`solve_conic` is the solver itself.
+The package by job: :mod:`sdpipm.conic` (the ``svec`` convention, the PSD blocks' structure and Schur
+terms, the problem data), :mod:`sdpipm.linalg` (NT scaling, the Schur complement's factorisation, PCG, step
+lengths), this module (the iteration: :func:`solve_conic`, :class:`SdpResult`, :data:`DEFAULTS`) and
+:mod:`sdpipm.cvxpy_interface` (:class:`~sdpipm.cvxpy_interface.SuspensionIPM`, which plugs the solver into
+cvxpy: ``prob.solve(solver=SuspensionIPM())``).
 """
 
 from __future__ import annotations
@@ -62,15 +59,13 @@ import time
 from dataclasses import dataclass, field
 
 import numpy as np
-import scipy.linalg as sla
-import scipy.sparse as sp
 
-__all__ = ["SOLVER_NAME", "SdpResult", "solve_conic", "svec", "smat", "SuspensionIPM", "DEFAULTS"]
+from sdpipm.conic import ConicProblem, identity_e, min_eig
+from sdpipm.linalg import KKTFactor, NTScaling, max_step_lin, max_step_psd, pcg, schur_complement
+
+__all__ = ["SdpResult", "solve_conic", "DEFAULTS"]
 
 log = logging.getLogger(__name__)
-
-#: the name the cvxpy hook answers to (``design(..., solver=SOLVER_NAME)``)
-SOLVER_NAME = "SUSPENSION_IPM"
 
 #: default settings of :func:`solve_conic`
 DEFAULTS: dict = dict(
@@ -91,182 +86,6 @@ DEFAULTS: dict = dict(
     pcg=20,                    # >0: up to this many PCG steps on the exact Schur operator (without a zero cone)
     pcg_tol=1e-13,             # relative residual at which PCG stops
 )
-
-_SQ2 = math.sqrt(2.0)
-
-
-# ----------------------------------------------------------------------------------------------
-# svec convention
-# ----------------------------------------------------------------------------------------------
-
-def _tri(n: int) -> tuple[np.ndarray, np.ndarray]:
-    """Row and column indices ``(i, j)``, ``i >= j``, of the lower triangle, column by column."""
-    j, i = np.triu_indices(n)  # row-major upper (r <= c) == column-major lower with (i, j) = (c, r)
-    return i, j
-
-
-def svec(X: np.ndarray) -> np.ndarray:
-    """Lower triangle of symmetric ``X`` column by column, off-diagonals times ``sqrt(2)``."""
-    X = np.asarray(X, dtype=float)
-    i, j = _tri(X.shape[0])
-    v = X[i, j].copy()
-    v[i != j] *= _SQ2
-    return v
-
-
-def smat(v: np.ndarray, n: int | None = None) -> np.ndarray:
-    """Inverse of :func:`svec`."""
-    v = np.asarray(v, dtype=float)
-    if n is None:
-        n = int(round((math.sqrt(8 * v.size + 1) - 1) / 2))
-    i, j = _tri(n)
-    w = v.copy()
-    w[i != j] /= _SQ2
-    X = np.zeros((n, n))
-    X[i, j] = w
-    X[j, i] = w
-    return X
-
-
-# ----------------------------------------------------------------------------------------------
-# cones
-# ----------------------------------------------------------------------------------------------
-
-class _PsdCone:
-    """One PSD block: its rows in ``s`` and the sparse structure used to form its Schur term."""
-
-    def __init__(self, n: int, off: int, A_rows: sp.csr_matrix):
-        self.n, self.off = n, off
-        self.nt = n * (n + 1) // 2
-        self.sl = slice(off, off + self.nt)
-        i, j = _tri(n)
-        self.i, self.j = i, j
-        self.scale = np.where(i == j, 1.0, _SQ2)
-        Ac = A_rows.tocsc()
-        J = np.flatnonzero(np.diff(Ac.indptr))
-        self.J = J
-        nJ = J.size
-        coo = Ac[:, J].tocoo()
-        t, jj, a = coo.row.astype(np.int64), coo.col.astype(np.int64), coo.data
-        T = np.unique(t)
-        self.T = T
-        tpos = np.full(self.nt, -1, dtype=np.int64)
-        tpos[T] = np.arange(T.size)
-        # A_T' (|J| x |T|), so that M_loc = A_T' svec(H)
-        self.AtT = sp.csr_matrix((a, (jj, tpos[t])), shape=(nJ, T.size))
-        # full-matrix entries of every F_jj (both triangles)
-        it, jt, val = i[t], j[t], a / self.scale[t]
-        off_d = it != jt
-        E_jj = np.concatenate([jj, jj[off_d]])
-        E_p = np.concatenate([it, jt[off_d]])
-        E_q = np.concatenate([jt, it[off_d]])
-        E_v = np.concatenate([val, val[off_d]])
-        key = E_jj * n + E_p
-        ukey, inv = np.unique(key, return_inverse=True)
-        R = ukey.size
-        self.R = R
-        # Fs: row r <-> (jj, p), Fs[r, q] = F_jj[p, q]  =>  G = Fs @ V holds the rows p of F_jj V
-        self.Fs = sp.csr_matrix((E_v, (inv, E_q)), shape=(R, n))
-        rjj, rp = ukey // n, ukey % n
-        starts = np.searchsorted(rjj, np.arange(nJ + 1))
-        cnt = np.diff(starts)
-        # Vblk (|J| n x R): row (jj, a) has V[a, p_r] at the columns r of group jj
-        row_len = np.repeat(cnt, n)
-        self.vb_indptr = np.concatenate([[0], np.cumsum(row_len)]).astype(np.int64)
-        tot = int(self.vb_indptr[-1])
-        # column indices: for every row (jj, a) the range starts[jj] .. starts[jj+1]
-        row_start = np.repeat(np.repeat(starts[:-1], n), row_len)
-        pos_in_row = np.arange(tot) - np.repeat(self.vb_indptr[:-1], row_len)
-        self.vb_indices = (row_start + pos_in_row).astype(np.int32 if R < 2**31 else np.int64)
-        a_of_row = np.tile(np.arange(n), nJ)
-        self.vb_vidx = np.repeat(a_of_row, row_len) * n + rp[self.vb_indices]
-        self.vb_shape = (nJ * n, R)
-        # gather of the needed entries of H_jj = V F_jj V: svec rows T of every jj
-        hidx = (np.arange(nJ)[:, None] * n + i[T][None, :]) * n + j[T][None, :]
-        self.hidx = hidx.astype(np.int64)
-        self.scT = self.scale[T]
-        # gather of all svec entries of Ri F_jj Ri' (Gram form of the Schur term)
-        self.hidx_all = ((np.arange(nJ)[:, None] * n + i[None, :]) * n + j[None, :]).astype(np.int64)
-
-    def schur_gram(self, Ri: np.ndarray) -> np.ndarray:
-        """Same as :meth:`schur` but as the Gram matrix ``B B'`` of ``B_j = svec(Ri F_j Ri')`` (``V = Ri'Ri``):
-        positive semidefinite by construction and accurate relative to its diagonal."""
-        G = self.Fs @ Ri.T
-        Vblk = sp.csr_matrix((Ri.ravel()[self.vb_vidx], self.vb_indices, self.vb_indptr), shape=self.vb_shape)
-        H = Vblk @ G
-        B = H.ravel()[self.hidx_all]
-        B *= self.scale[None, :]
-        return _gram(B)
-
-    def schur(self, V: np.ndarray) -> np.ndarray:
-        """``A_k' (V (x)_s V) A_k`` restricted to the variables ``J`` touching this block."""
-        G = self.Fs @ V
-        Vblk = sp.csr_matrix((V.ravel()[self.vb_vidx], self.vb_indices, self.vb_indptr), shape=self.vb_shape)
-        H = Vblk @ G
-        Hs = H.ravel()[self.hidx]
-        Hs *= self.scT
-        return np.asarray(self.AtT @ Hs.T)
-
-    def smat(self, v: np.ndarray) -> np.ndarray:
-        w = v / self.scale
-        X = np.zeros((self.n, self.n))
-        X[self.i, self.j] = w
-        X[self.j, self.i] = w
-        return X
-
-    def svec(self, X: np.ndarray) -> np.ndarray:
-        return X[self.i, self.j] * self.scale
-
-
-class _Scaling:
-    """Nesterov-Todd scaling of one PSD block: ``R' Z R = R^-1 S R^-T = diag(lam)``, ``W = R R'``."""
-
-    __slots__ = ("R", "Ri", "lam", "V")
-
-    def __init__(self, S: np.ndarray, Z: np.ndarray):
-        Ls, Lz = _chol(S), _chol(Z)
-        U, lam, Vt = np.linalg.svd(Lz.T @ Ls)
-        if not np.all(lam > 0):
-            raise np.linalg.LinAlgError("NT scaling: singular iterate")
-        rl = 1.0 / np.sqrt(lam)
-        self.R = (Ls @ Vt.T) * rl[None, :]
-        self.Ri = rl[:, None] * (U.T @ Lz.T)
-        self.lam = lam
-        self.V = self.Ri.T @ self.Ri
-
-
-def _gram(B: np.ndarray) -> np.ndarray:
-    """``B B'`` via the BLAS rank-k update (lower triangle), symmetrised."""
-    from scipy.linalg.blas import dsyrk
-
-    C = dsyrk(1.0, B, lower=1)
-    il = np.triu_indices(C.shape[0], 1)
-    C[il] = C.T[il]
-    return C
-
-
-def _chol(X: np.ndarray) -> np.ndarray:
-    try:
-        return np.linalg.cholesky(X)
-    except np.linalg.LinAlgError:
-        e, Q = np.linalg.eigh((X + X.T) / 2)
-        if e.max() <= 0:
-            raise
-        e = np.maximum(e, e.max() * 1e-15)
-        # any factor L with L L' = X serves: use Q sqrt(e) (not triangular; fine for the SVD step)
-        return Q * np.sqrt(e)[None, :]
-
-
-def _max_step_psd(lam: np.ndarray, D: np.ndarray) -> float:
-    """Largest ``a`` with ``diag(lam) + a D >= 0``."""
-    r = 1.0 / np.sqrt(lam)
-    e = np.linalg.eigvalsh(r[:, None] * D * r[None, :])
-    return math.inf if e[0] >= 0 else -1.0 / e[0]
-
-
-def _max_step_lin(v: np.ndarray, dv: np.ndarray) -> float:
-    neg = dv < 0
-    return math.inf if not np.any(neg) else float(np.min(-v[neg] / dv[neg]))
 
 
 # ----------------------------------------------------------------------------------------------
@@ -314,161 +133,10 @@ class SdpResult:
         return self.status in ("optimal", "optimal_inaccurate")
 
 
+
 # ----------------------------------------------------------------------------------------------
 # the solver
 # ----------------------------------------------------------------------------------------------
-
-class _Problem:
-    def __init__(self, c, A, b, f, l, psd):
-        self.c = np.asarray(c, dtype=float).ravel()
-        A = sp.csr_matrix(A, dtype=float)
-        self.b = np.asarray(b, dtype=float).ravel()
-        self.m = self.c.size
-        nrows = f + l + sum(k * (k + 1) // 2 for k in psd)
-        if A.shape != (nrows, self.m) or self.b.size != nrows:
-            raise ValueError(f"A is {A.shape}, b has {self.b.size} rows; the cones need {nrows} rows "
-                             f"and c has {self.m} entries")
-        self.f, self.l = f, l
-        self.A = A
-        self.Aeq = A[:f]
-        self.AeqT = self.Aeq.T.tocsr()
-        self.beq = self.b[:f]
-        self.Ain = A[f:]
-        self.AinT = self.Ain.T.tocsr()
-        self.bin = self.b[f:]
-        self.Al = A[f:f + l]
-        self.cones = []
-        off = l  # offsets within the inequality part
-        for k in psd:
-            cone = _PsdCone(k, off, A[f + off:f + off + k * (k + 1) // 2])
-            self.cones.append(cone)
-            off += cone.nt
-        self.nin = off
-        self.nu = l + sum(psd)  # degree of the cone
-        self.nb = max(1.0, float(np.linalg.norm(self.b)))
-        self.nc = max(1.0, float(np.linalg.norm(self.c)))
-        self.nb_inf = float(np.max(np.abs(self.b))) if self.b.size else 0.0
-        self.nc_inf = float(np.max(np.abs(self.c))) if self.c.size else 0.0
-
-
-def _identity_e(P: _Problem) -> np.ndarray:
-    e = np.zeros(P.nin)
-    e[:P.l] = 1.0
-    for k in P.cones:
-        e[k.sl] = k.svec(np.eye(k.n))
-    return e
-
-
-def _min_eig(P: _Problem, v: np.ndarray) -> float:
-    vals = [np.min(v[:P.l])] if P.l else []
-    for k in P.cones:
-        vals.append(np.linalg.eigvalsh(k.smat(v[k.sl]))[0])
-    return float(min(vals)) if vals else 1.0
-
-
-class _KKT:
-    """Factorisation of the Schur system ``[[M, Aeq'], [Aeq, 0]]``."""
-
-    def __init__(self, P: _Problem, M: np.ndarray, reg: float, jacobi: bool = False):
-        self.P = P
-        if P.f:
-            M += (P.AeqT @ P.Aeq).toarray()
-        # Jacobi scaling + static regularisation: M ~ D (Ms + reg I) D
-        if jacobi:
-            dg = np.diag(M).copy()
-            dg[dg <= 0] = 1.0
-            self.d = 1.0 / np.sqrt(dg)
-            M *= self.d[:, None]
-            M *= self.d[None, :]
-        else:
-            self.d = np.ones(M.shape[0])
-        if reg:
-            M[np.diag_indices_from(M)] += reg * (1.0 if jacobi else float(np.mean(np.diag(M))))
-        self.L = _cho(M)
-        if P.f:
-            X = self._msolve(P.AeqT.toarray())
-            self.X = X
-            self.Ls = _cho(np.asarray(P.Aeq @ X))
-
-    def solve_m(self, r):
-        return self._msolve(r)
-
-    def _msolve(self, r):
-        d = self.d if r.ndim == 1 else self.d[:, None]
-        return d * sla.cho_solve(self.L, d * r, check_finite=False)
-
-    def solve(self, r1, r2):
-        P = self.P
-        if P.f:
-            r1 = r1 + P.AeqT @ r2
-            u = self._msolve(r1)
-            dy = sla.cho_solve(self.Ls, P.Aeq @ u - r2, check_finite=False)
-            dx = u - self.X @ dy
-            return dx, dy
-        return self._msolve(r1), np.zeros(0)
-
-
-def _pcg(apply, prec, b, x, maxit, tol):
-    """Preconditioned conjugate gradients on ``apply(x) = b`` from ``x``; returns the iterate with the
-    smallest residual seen (the preconditioner is the regularised Cholesky factor of the formed M)."""
-    r = b - apply(x)
-    nb = max(float(np.linalg.norm(b)), 1e-300)
-    best_x, best_r = x, float(np.linalg.norm(r))
-    if best_r <= tol * nb:
-        return x
-    zr = prec(r)
-    p = zr.copy()
-    rz = float(r @ zr)
-    for _ in range(maxit):
-        Ap = apply(p)
-        pAp = float(p @ Ap)
-        if not pAp > 0:
-            break
-        a = rz / pAp
-        x = x + a * p
-        r = r - a * Ap
-        nr = float(np.linalg.norm(r))
-        if nr < best_r:
-            best_x, best_r = x, nr
-        if nr <= tol * nb:
-            break
-        zr = prec(r)
-        rz_new = float(r @ zr)
-        p = zr + (rz_new / rz) * p
-        rz = rz_new
-    log.debug("pcg: relative residual %.2e", best_r / nb)
-    return best_x
-
-
-def _cho(M: np.ndarray):
-    d = np.diag(M)
-    scale = max(1.0, float(np.max(np.abs(d)))) if d.size else 1.0
-    reg = 0.0
-    for _ in range(4):
-        try:
-            if reg:
-                M2 = M.copy()
-                M2[np.diag_indices_from(M2)] += reg
-            else:
-                M2 = M
-            return sla.cho_factor(M2, lower=True, check_finite=False)
-        except np.linalg.LinAlgError:
-            reg = 1e-12 * scale if reg == 0 else reg * 1000
-            log.debug("Cholesky failed; regularising with %.1e", reg)
-    raise np.linalg.LinAlgError("Schur complement is not positive definite")
-
-
-def _schur(P: _Problem, scal, dl, timing) -> np.ndarray:
-    t = time.perf_counter()
-    M = np.zeros((P.m, P.m))
-    if P.l:
-        M += (P.Al.T @ sp.diags(dl) @ P.Al).toarray()
-    for k, sc in zip(P.cones, scal):
-        Mk = k.schur_gram(sc.Ri) if P.gram else k.schur(sc.V)
-        M[np.ix_(k.J, k.J)] += Mk
-    timing["schur"] += time.perf_counter() - t
-    return M
-
 
 def solve_conic(c, A, b, cones: dict, *, verbose: bool = False, **options) -> SdpResult:
     """Solve ``min c'x  s.t.  A x + s = b, s in K``.
@@ -512,7 +180,7 @@ def solve_conic(c, A, b, cones: dict, *, verbose: bool = False, **options) -> Sd
     lvl = logging.INFO if verbose else logging.DEBUG
     t0 = time.perf_counter()
     f, l, psd = int(cones.get("f", 0)), int(cones.get("l", 0)), [int(k) for k in cones.get("s", [])]
-    P = _Problem(c, A, b, f, l, psd)
+    P = ConicProblem(c, A, b, f, l, psd)
     P.refine = int(opts["refine"])
     P.pcg = int(opts["pcg"])
     P.gram = False
@@ -520,7 +188,7 @@ def solve_conic(c, A, b, cones: dict, *, verbose: bool = False, **options) -> Sd
     timing = dict(schur=0.0, factor=0.0, solve=0.0, scaling=0.0, step=0.0, residual=0.0)
     t_setup = time.perf_counter() - t0
     m, nin = P.m, P.nin
-    e = _identity_e(P)
+    e = identity_e(P)
 
     def newton(kkt, r_d, T_list, rp_in, rp_eq, scal, dl, wl):
         """Newton direction for the scaled complementarity target ``T``.
@@ -552,7 +220,7 @@ def solve_conic(c, A, b, cones: dict, *, verbose: bool = False, **options) -> Sd
             return P.AinT @ w, Adx
 
         if f == 0 and P.pcg:
-            dx = _pcg(lambda v: apply_M(v)[0], kkt.solve_m, r1, dx, P.pcg, P.pcg_tol)
+            dx = pcg(lambda v: apply_M(v)[0], kkt.solve_m, r1, dx, P.pcg, P.pcg_tol)
         else:
             # safeguarded iterative refinement: keep a correction only while it lowers the residual
             def resid(dx, dy):
@@ -592,11 +260,11 @@ def solve_conic(c, A, b, cones: dict, *, verbose: bool = False, **options) -> Sd
         t = time.perf_counter()
         ap = az = math.inf
         if P.l:
-            ap = min(ap, _max_step_lin(lam_l, ds_sc[0]))
-            az = min(az, _max_step_lin(lam_l, dz_sc[0]))
+            ap = min(ap, max_step_lin(lam_l, ds_sc[0]))
+            az = min(az, max_step_lin(lam_l, dz_sc[0]))
         for sc, Ds, Dz in zip(scal, ds_sc[1:], dz_sc[1:]):
-            ap = min(ap, _max_step_psd(sc.lam, Ds))
-            az = min(az, _max_step_psd(sc.lam, Dz))
+            ap = min(ap, max_step_psd(sc.lam, Ds))
+            az = min(az, max_step_psd(sc.lam, Dz))
         timing["step"] += time.perf_counter() - t
         return ap, az
 
@@ -604,13 +272,13 @@ def solve_conic(c, A, b, cones: dict, *, verbose: bool = False, **options) -> Sd
     t = time.perf_counter()
     ident = []
     for k in P.cones:
-        sc = _Scaling.__new__(_Scaling)
+        sc = NTScaling.__new__(NTScaling)
         sc.R = sc.Ri = sc.V = np.eye(k.n)
         sc.lam = np.ones(k.n)
         ident.append(sc)
-    M = _schur(P, ident, np.ones(P.l), timing)
+    M = schur_complement(P, ident, np.ones(P.l), timing)
     try:
-        kkt = _KKT(P, M, 0.0)
+        kkt = KKTFactor(P, M, 0.0)
     except np.linalg.LinAlgError:
         return _fail(P, "numerical_error", 0, t0, t_setup, timing)
     x, yeq = kkt.solve(P.AinT @ P.bin, P.beq)
@@ -619,7 +287,7 @@ def solve_conic(c, A, b, cones: dict, *, verbose: bool = False, **options) -> Sd
     z = -(P.Ain @ u)
     y = -ny
     for v in (s, z):
-        a = -_min_eig(P, v) if nin else -1.0
+        a = -min_eig(P, v) if nin else -1.0
         if a >= -1e-8 * max(np.linalg.norm(v), 1.0):
             v += (1.0 + a) * e
     timing["factor"] += time.perf_counter() - t
@@ -685,7 +353,7 @@ def solve_conic(c, A, b, cones: dict, *, verbose: bool = False, **options) -> Sd
         # ---------------- scaling and Schur complement ----------------
         t = time.perf_counter()
         try:
-            scal = [_Scaling(k.smat(s[k.sl]), k.smat(z[k.sl])) for k in P.cones]
+            scal = [NTScaling(k.smat(s[k.sl]), k.smat(z[k.sl])) for k in P.cones]
         except np.linalg.LinAlgError:
             status = "numerical_error"
             break
@@ -699,10 +367,10 @@ def solve_conic(c, A, b, cones: dict, *, verbose: bool = False, **options) -> Sd
         timing["scaling"] += time.perf_counter() - t
         g = opts["gram"]
         P.gram = bool(g) if not isinstance(g, float) else merit < g
-        M = _schur(P, scal, dl, timing)
+        M = schur_complement(P, scal, dl, timing)
         t = time.perf_counter()
         try:
-            kkt = _KKT(P, M, opts["reg"], opts["jacobi"])
+            kkt = KKTFactor(P, M, opts["reg"], opts["jacobi"])
         except np.linalg.LinAlgError:
             status = "numerical_error"
             break
@@ -757,70 +425,3 @@ def _fail(P, status, it, t0, t_setup, timing):
                      iterations=it, pobj=nan, dobj=nan, pres=nan, dres=nan, gap_rel=nan, setup_time_s=t_setup,
                      solve_time_s=t_end - t0 - t_setup, timing=timing)
 
-
-# ----------------------------------------------------------------------------------------------
-# cvxpy hook
-# ----------------------------------------------------------------------------------------------
-
-def _make_cvxpy_solver():
-    import cvxpy.settings as s
-    from cvxpy.constraints import SvecPSD
-    from cvxpy.error import SolverError
-    from cvxpy.reductions.solution import Solution, failure_solution
-    from cvxpy.reductions.solvers import utilities
-    from cvxpy.reductions.solvers.conic_solvers.conic_solver import ConicSolver
-    from cvxpy.utilities.psd_utils import TriangleKind
-
-    class SuspensionIPM(ConicSolver):
-        """cvxpy interface: ``prob.solve(solver=SuspensionIPM(), **options)`` (options: :data:`DEFAULTS`)."""
-
-        MIP_CAPABLE = False
-        SUPPORTED_CONSTRAINTS = ConicSolver.SUPPORTED_CONSTRAINTS + [SvecPSD]
-        PSD_TRIANGLE_KIND = TriangleKind.LOWER
-        PSD_SQRT2_SCALING = True
-        STATUS_MAP = {"optimal": s.OPTIMAL, "optimal_inaccurate": s.OPTIMAL_INACCURATE,
-                      "infeasible": s.INFEASIBLE, "unbounded": s.UNBOUNDED,
-                      "max_iterations": s.USER_LIMIT, "numerical_error": s.SOLVER_ERROR,
-                      "stalled": s.SOLVER_ERROR}
-
-        def name(self):
-            return SOLVER_NAME
-
-        def import_solver(self) -> None:
-            return None
-
-        def cite(self, data):
-            return ""
-
-        def solve_via_data(self, data, warm_start: bool, verbose: bool, solver_opts, solver_cache=None):
-            dims = data[ConicSolver.DIMS]
-            if dims.soc or dims.exp or dims.p3d or getattr(dims, "pnd", None):
-                raise SolverError(f"{SOLVER_NAME} handles zero, nonnegative and PSD cones only")
-            return solve_conic(data[s.C], data[s.A], data[s.B],
-                               dict(f=dims.zero, l=dims.nonneg, s=list(dims.psd)), verbose=verbose,
-                               **solver_opts)
-
-        def invert(self, solution: SdpResult, inverse_data):
-            status = self.STATUS_MAP.get(solution.status, s.SOLVER_ERROR)
-            attr = {s.SOLVE_TIME: solution.solve_time_s, s.SETUP_TIME: solution.setup_time_s,
-                    s.NUM_ITERS: solution.iterations, s.EXTRA_STATS: solution}
-            if status in s.SOLUTION_PRESENT:
-                zero = inverse_data[ConicSolver.DIMS].zero
-                dual_vars = utilities.get_dual_values(solution.y[:zero], utilities.extract_dual_value,
-                                                      inverse_data[self.EQ_CONSTR])
-                dual_vars.update(utilities.get_dual_values(solution.y[zero:], utilities.extract_dual_value,
-                                                           inverse_data[self.NEQ_CONSTR]))
-                return Solution(status, solution.pobj + inverse_data[s.OFFSET],
-                                {inverse_data[self.VAR_ID]: solution.x}, dual_vars, attr)
-            return failure_solution(status, attr)
-
-    return SuspensionIPM
-
-
-def __getattr__(name):
-    # the cvxpy subclass is built on first use so that importing this module does not import cvxpy
-    if name == "SuspensionIPM":
-        cls = _make_cvxpy_solver()
-        globals()["SuspensionIPM"] = cls
-        return cls
-    raise AttributeError(name)

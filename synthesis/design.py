@@ -18,7 +18,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from suspension_core.errors import InfeasibleSpecError, SolverError
-from sdpipm import solver as sdp
+from sdpipm import cvxpy_interface as sdp
 from synthesis import lmi
 from synthesis.polytope import vertex_models
 from suspension_core.params import DesignSpec

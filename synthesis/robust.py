@@ -22,7 +22,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from sdpipm import solver as sdp
+from sdpipm import cvxpy_interface as sdp
 from suspension_core.errors import InfeasibleSpecError, SolverError
 from suspension_core.params import DesignSpec
 from synthesis import lmi

@@ -1,4 +1,4 @@
-"""sdpipm.solver: the svec convention cvxpy hands over, small SDPs / LPs / equality-constrained
+"""sdpipm (conic, solver, cvxpy_interface): the svec convention cvxpy hands over, small SDPs / LPs / equality-constrained
 problems against Clarabel, the Gram-form Schur term, and Controller III through design()."""
 
 from __future__ import annotations
@@ -8,8 +8,9 @@ import pytest
 
 cp = pytest.importorskip("cvxpy")
 
-from sdpipm import solver as sdp  # noqa: E402
-from sdpipm.solver import SuspensionIPM, smat, solve_conic, svec  # noqa: E402
+from sdpipm.conic import PsdCone, smat, svec  # noqa: E402
+from sdpipm.cvxpy_interface import SOLVER_NAME, SuspensionIPM  # noqa: E402
+from sdpipm.solver import solve_conic  # noqa: E402
 
 
 def test_svec_convention_matches_cvxpy_data():
@@ -106,7 +107,7 @@ def test_controller_III_matches_clarabel(cfg):
     from synthesis.design import design
 
     d_ref = design(cfg.vehicle, cfg.design, "III", solver="CLARABEL")
-    d = design(cfg.vehicle, cfg.design, "III", solver=sdp.SOLVER_NAME)
+    d = design(cfg.vehicle, cfg.design, "III", solver=SOLVER_NAME)
     assert d.solve.status == "optimal"
     assert d.verified
     assert d.gamma == pytest.approx(d_ref.gamma, rel=1e-4)
@@ -117,7 +118,7 @@ def test_controller_III_reaches_tight_tolerances(cfg):
     (before: the dual residual stalled at ~1e-4)."""
     from synthesis.design import design
 
-    d = design(cfg.vehicle, cfg.design, "III", solver=sdp.SOLVER_NAME,
+    d = design(cfg.vehicle, cfg.design, "III", solver=SOLVER_NAME,
                options=dict(tol_feas=1e-8, tol_gap_rel=1e-8))
     assert d.solve.status == "optimal"
     assert d.verified
@@ -132,7 +133,7 @@ def test_gram_form_equals_direct_schur_term():
     nt = n * (n + 1) // 2
     A = sps.random(nt, m, density=0.3, random_state=3, format="csr")
     A = A + sps.csr_matrix((np.ones(m), (rng.integers(0, nt, m), np.arange(m))), shape=(nt, m))
-    cone = sdp._PsdCone(n, 0, sps.csr_matrix(A))
+    cone = PsdCone(n, 0, sps.csr_matrix(A))
     Ri = rng.standard_normal((n, n)) + n * np.eye(n)
     V = Ri.T @ Ri
     direct = cone.schur(V)
