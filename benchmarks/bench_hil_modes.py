@@ -46,7 +46,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from umlrun import runner as uml  # noqa: E402
+from umlrun.host import UmlNotInstalled, discover  # noqa: E402
 from hil.runner import Scenario, parse_delay, run_scenario  # noqa: E402
 from suspension_core.config import load_config  # noqa: E402
 
@@ -192,8 +192,8 @@ def bench_realtime(gain: Path, duration: float) -> dict:
 
 def bench_uml(gain: Path, duration: float, compiled_duration: float = 20.0) -> dict:
     try:
-        uml.discover()
-    except uml.UmlNotInstalled as exc:
+        discover()
+    except UmlNotInstalled as exc:
         return {"skipped": str(exc)}
     py, c = ("python", "replica"), ("c", "c")
     cases = [("vcan_uml_lockstep", "socketcan:vcan0", "lockstep", *py), ("virtual_uml_lockstep", "virtual", "lockstep", *py),

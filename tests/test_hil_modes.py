@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from umlrun import runner as uml
+from umlrun.host import UmlNotInstalled, discover
 from can_bus.factory import open_buses
 from hil.firmware_node import FirmwareProcess
 from hil.runner import Scenario, parse_delay, pipeline_depth, run_scenario
@@ -24,9 +24,9 @@ GAIN_I = DATA / "gain_pang2019_I.json"
 GAIN_II = DATA / "gain_pang2019_II.json"
 
 try:
-    uml.discover()
+    discover()
     _NO_UML = ""
-except uml.UmlNotInstalled as exc:
+except UmlNotInstalled as exc:
     _NO_UML = str(exc)
 
 

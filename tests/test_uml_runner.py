@@ -1,4 +1,4 @@
-"""The UML runner (umlrun.runner, scripts/uml-run): output, exit status, vcan0, cleanup.
+"""The UML runner (umlrun, scripts/uml-run): output, exit status, vcan0, cleanup.
 
 Tests that boot a kernel skip, with the reason, only where ``linux.uml`` or
 its CAN modules are missing (``.ci/install-uml`` installs them; CI has them).
@@ -16,16 +16,18 @@ from pathlib import Path
 
 import pytest
 
-from umlrun import runner as uml
+from umlrun.guest import EXIT_RUNNER_FAILED, render_init
+from umlrun.host import CAN_MODULES, UmlNotInstalled, UmlSetup, discover
+from umlrun.runner import EXIT_TIMEOUT, group_alive, run
 
 ROOT = Path(__file__).resolve().parent.parent
 UML_RUN = ROOT / "scripts" / "uml-run"
 VCAN_UP = ROOT / "scripts" / "vcan-up"
 
 try:
-    uml.discover()
+    discover()
     _MISSING = ""
-except uml.UmlNotInstalled as exc:
+except UmlNotInstalled as exc:
     _MISSING = str(exc)
 
 
@@ -48,13 +50,13 @@ def _uml_dirs() -> set[str]:
 
 
 def test_missing_kernel_names_install_script(tmp_path: Path) -> None:
-    with pytest.raises(uml.UmlNotInstalled, match=r"install user-mode-linux: \.ci/install-uml"):
-        uml.run(["true"], kernel=tmp_path / "linux.uml")
+    with pytest.raises(UmlNotInstalled, match=r"install user-mode-linux: \.ci/install-uml"):
+        run(["true"], kernel=tmp_path / "linux.uml")
 
 
 def test_cli_missing_kernel_exit_status(tmp_path: Path) -> None:
     proc = _uml_run("--kernel", str(tmp_path / "nope"), "--", "true")
-    assert proc.returncode == uml.EXIT_RUNNER_FAILED
+    assert proc.returncode == EXIT_RUNNER_FAILED
     assert ".ci/install-uml" in proc.stderr
 
 
@@ -72,20 +74,20 @@ def test_cli_requires_command() -> None:
 ])
 def test_rejects_bad_arguments(kwargs: dict, match: str) -> None:
     with pytest.raises(ValueError, match=match):
-        uml.run(["true"], **kwargs)
+        run(["true"], **kwargs)
 
 
 def test_init_script_loads_modules_in_order() -> None:
-    setup = uml.UmlSetup(kernel=Path("/usr/bin/linux.uml"), version="6.1.176",
-                         modules=tuple(Path("/m/kernel") / m for m in uml.CAN_MODULES),
+    setup = UmlSetup(kernel=Path("/usr/bin/linux.uml"), version="6.1.176",
+                         modules=tuple(Path("/m/kernel") / m for m in CAN_MODULES),
                          ip=Path("/usr/sbin/ip"), insmod=Path("/usr/sbin/insmod"))
-    text = uml.render_init(setup, Path("/tmp/w"), ["echo", "a b"], cwd="/work", fd=True)
-    positions = [text.index(f"/m/kernel/{m}") for m in uml.CAN_MODULES]
+    text = render_init(setup, Path("/tmp/w"), ["echo", "a b"], cwd="/work", fd=True)
+    positions = [text.index(f"/m/kernel/{m}") for m in CAN_MODULES]
     assert positions == sorted(positions)
     assert "ip link add dev vcan0 type vcan" in text
     assert "mtu 72" in text
     assert "echo 'a b' </dev/null >\"$W/stdout\"" in text
-    no_kmod = uml.render_init(dataclasses.replace(setup, insmod=None), Path("/tmp/w"), ["true"], cwd="/")
+    no_kmod = render_init(dataclasses.replace(setup, insmod=None), Path("/tmp/w"), ["true"], cwd="/")
     assert "finit_module" in no_kmod and "insmod" not in no_kmod.replace("insmod (kmod)", "")
 
 
@@ -102,7 +104,7 @@ def test_stdout_and_exit_status_pass_through(need_uml: None) -> None:
 def test_signal_status_and_binary_output(need_uml: None) -> None:
     payload = bytes(range(256))
     out = io.BytesIO()
-    result = uml.run([sys.executable, "-c", "import sys, os; sys.stdout.buffer.write(bytes(range(256))); "
+    result = run([sys.executable, "-c", "import sys, os; sys.stdout.buffer.write(bytes(range(256))); "
                       "sys.stdout.flush(); os.kill(os.getpid(), 15)"], stdout=out, stderr=io.BytesIO())
     assert result.returncode == 128 + 15
     assert out.getvalue() == payload
@@ -113,7 +115,7 @@ def test_vcan0_up_inside_with_environment(need_uml: None, tmp_path: Path) -> Non
     script = ("import os, sys; n='/sys/class/net/vcan0/'; r=lambda f: open(n+f).read().strip(); "
               "print(r('type'), int(r('flags'), 16) & 1, r('mtu')); print(os.environ['UML_TEST_TOKEN']); "
               "print(os.getcwd()); print(sys.prefix)")
-    result = uml.run([sys.executable, "-c", script], capture=True, cwd=tmp_path, env=env)
+    result = run([sys.executable, "-c", script], capture=True, cwd=tmp_path, env=env)
     assert result.returncode == 0, result.stderr
     lines = result.stdout.decode().splitlines()
     assert lines[0] == "280 1 16", "vcan0 must exist (ARPHRD_CAN), be up and classic (mtu 16)"
@@ -125,7 +127,7 @@ def test_vcan0_up_inside_with_environment(need_uml: None, tmp_path: Path) -> Non
 
 def test_fd_mtu_and_vcan_up_script(need_uml: None) -> None:
     cmd = f"{VCAN_UP} vcan1 >/dev/null && {VCAN_UP} --fd vcan1 && cat /sys/class/net/vcan0/mtu /sys/class/net/vcan1/mtu"
-    result = uml.run(["sh", "-c", cmd], capture=True, fd=True)
+    result = run(["sh", "-c", cmd], capture=True, fd=True)
     assert result.returncode == 0, result.stderr
     assert result.stdout.decode().split() == ["vcan-up:", "vcan1", "is", "up", "(mtu", "72,", "CAN", "FD)", "72",
                                               "72"]
@@ -133,19 +135,19 @@ def test_fd_mtu_and_vcan_up_script(need_uml: None) -> None:
 
 def test_cleans_up_processes_and_temp_dir(need_uml: None) -> None:
     before = _uml_dirs()
-    result = uml.run(["true"], capture=True)
+    result = run(["true"], capture=True)
     assert result.returncode == 0
     assert not result.workdir.exists()
-    assert uml.group_alive(result.pgid) == []
+    assert group_alive(result.pgid) == []
     assert _uml_dirs() <= before
 
 
 def test_timeout_kills_the_kernel(need_uml: None) -> None:
     before = _uml_dirs()
-    result = uml.run(["sleep", "600"], capture=True, timeout=8)
-    assert result.timed_out and result.returncode == uml.EXIT_TIMEOUT
+    result = run(["sleep", "600"], capture=True, timeout=8)
+    assert result.timed_out and result.returncode == EXIT_TIMEOUT
     assert result.total_s < 30
-    assert uml.group_alive(result.pgid) == []
+    assert group_alive(result.pgid) == []
     assert _uml_dirs() <= before
 
 
