@@ -19,6 +19,7 @@ __all__ = ["main"]
 
 log = logging.getLogger(__name__)
 
+
 def _set_child_subreaper() -> None:
     """Become a child subreaper so orphaned UML helpers are reparented to (and reaped by) us."""
     try:
