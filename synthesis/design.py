@@ -25,7 +25,8 @@ from suspension_core.params import DesignSpec
 from vehicle.halfcar import AUG_STATE_NAMES, AUG_STATE_UNITS, STATE_NAMES, STATE_UNITS, PreviewModel
 from suspension_core.params import VehicleParams
 
-__all__ = ["CONTROLLERS", "SolveInfo", "GainDesign", "design", "verify_design", "SOLVER_PRESETS", "scaled_models"]
+__all__ = ["CONTROLLERS", "SolveInfo", "GainDesign", "design", "verify_design", "SOLVER_PRESETS", "scaled_models",
+           "make_lmi_vars", "solve_lmis", "lmi_values"]
 
 log = logging.getLogger(__name__)
 
@@ -129,7 +130,16 @@ def _blocks(kind: str, ms: list[PreviewModel], v, spec: DesignSpec, be: str, for
     return out
 
 
-def _make_vars(kind: str, n: int, N: int, nv: int, form: str):
+def make_lmi_vars(kind: str, n: int, N: int, nv: int, form: str):
+    """The cvxpy variables of Theorem 2 (``kind="delay"``) or of the bounded-real lemma (``"brl"``).
+
+    Parameters
+    ----------
+    n, N, nv : int
+        state dimension, rows of the free-weighting matrices (``4 n + nw``), polytope vertices.
+    form : {"reduced", "published"}
+        ``published`` adds the theorem's X matrices, which the reduced form eliminates.
+    """
     import cvxpy as cp
 
     sym = lambda: cp.Variable((n, n), symmetric=True)  # noqa: E731
@@ -143,11 +153,17 @@ def _make_vars(kind: str, n: int, N: int, nv: int, form: str):
         g=cp.Variable(nonneg=True))
 
 
-def _solve(kind, ms, spec, form, solver, options, gh2="all", verbose=False):
+def solve_lmis(kind, ms, spec, form, solver, options, gh2="all", verbose=False):
+    """Build and solve the LMIs of ``kind`` over the vertex models ``ms``; returns ``(variables, SolveInfo)``.
+
+    ``gh2`` selects the generalised-H2 rows (``"all"``, ``"none"`` or one group: ``"defl"``, ``"tyre"``,
+    ``"u"``); a solver failure is a status (``"solver_error"``), not an exception.  Read the values with
+    :func:`lmi_values`.
+    """
     import cvxpy as cp
 
     n, nw = ms[0].n, ms[0].Bg1.shape[1]
-    v = _make_vars(kind, n, 4 * n + nw, len(ms), form)
+    v = make_lmi_vars(kind, n, 4 * n + nw, len(ms), form)
     t0 = time.perf_counter()
     blocks = _blocks(kind, ms, v, spec, "cvx", form, gh2)
     prob = cp.Problem(cp.Minimize(v.g), lmi.cvx_constraints(blocks, MARGIN))
@@ -172,14 +188,14 @@ def _solve(kind, ms, spec, form, solver, options, gh2="all", verbose=False):
 
 def _diagnose(kind, ms, spec, form, solver, options) -> str:
     """Name the constraint set that makes the design infeasible."""
-    v, info = _solve(kind, ms, spec, form, solver, options, gh2="none")
+    v, info = solve_lmis(kind, ms, spec, form, solver, options, gh2="none")
     core = "delay LMIs (eq. 21-22)" if kind == "delay" else "bounded-real LMIs"
     if info.status not in ("optimal", "optimal_inaccurate"):
         return (f"the {core} alone are infeasible for tau in [{spec.tau_min_ms}, {spec.tau_max_ms}] ms "
                 f"and ms in [{spec.ms_min}, {spec.ms_max}] kg")
     culprits = []
     for grp, label in (("defl", "suspension-deflection"), ("tyre", "tyre-load"), ("u", "actuator-force")):
-        _, gi = _solve(kind, ms, spec, form, solver, options, gh2=grp)
+        _, gi = solve_lmis(kind, ms, spec, form, solver, options, gh2=grp)
         if gi.status not in ("optimal", "optimal_inaccurate"):
             culprits.append(label)
     which = ", ".join(culprits) if culprits else "deflection, tyre-load and actuator (only together)"
@@ -187,7 +203,8 @@ def _diagnose(kind, ms, spec, form, solver, options) -> str:
             f"together with the {core}; lower w_l2_bound or set it to 'none'")
 
 
-def _values(v):
+def lmi_values(v):
+    """The numeric values of :func:`make_lmi_vars`' variables after a solve (``DelayLmiVars`` of arrays)."""
     def val(x):
         return None if x is None else np.asarray(x.value, dtype=float)
 
@@ -234,13 +251,13 @@ def design(p: VehicleParams, spec: DesignSpec, controller: str, *, solver: str =
         form = "published"
     ms, sc = scaled_models(p, spec, c["preview"])
     log.info("Controller %s: %s; %s formulation, solver %s", controller, c["label"], form, solver)
-    v, info = _solve(kind, ms, spec, form, solver, options, verbose=verbose)
+    v, info = solve_lmis(kind, ms, spec, form, solver, options, verbose=verbose)
     if info.status in ("infeasible", "infeasible_inaccurate"):
         raise InfeasibleSpecError(f"Controller {controller}: " + _diagnose(kind, ms, spec, form, solver, options))
     if info.status not in ("optimal", "optimal_inaccurate") or v.g.value is None:
         raise SolverError(f"Controller {controller}: solver {solver} ended with status {info.status!r} "
                           f"after {info.solve_time_s:.1f} s")
-    vals = _values(v)
+    vals = lmi_values(v)
     margins = verify_design(kind, ms, vals, spec)
     worst = max(margins, key=margins.get)
     if margins[worst] >= 0:

@@ -65,13 +65,6 @@ KNOWN_ATTRIBUTES: dict[tuple[str, str, str], str] = {
 
 #: the same for tests/: tests outside issue 15's public-tests change that still reach into a module
 KNOWN_TEST_ATTRIBUTES: dict[tuple[str, str, str], str] = {
-    ("tests.test_sdp", "sdp", "_PsdCone"):
-        "sdpipm.solver's PSD cone block (the Gram form of the Schur term is checked on it): to make public there",
-    ("tests.test_synthesis", "dm", "_solve"): "synthesis.design's solve step: to make public there",
-    ("tests.test_synthesis", "dm", "_values"): "synthesis.design's variable values: to make public there",
-    ("tests.test_synthesis_forms", "D", "_make_vars"): "synthesis.design's LMI variables: to make public there",
-    ("tests.test_synthesis_forms", "D", "_solve"): "synthesis.design's solve step: to make public there",
-    ("tests.test_synthesis_forms", "D", "_values"): "synthesis.design's variable values: to make public there",
 }
 
 _ATTR_CALLS = ("getattr", "setattr", "hasattr", "delattr")

@@ -40,8 +40,8 @@ def test_numpy_recheck_catches_a_violated_lmi(cfg):
     from synthesis import design as dm
 
     ms, sc = scaled_models(cfg.vehicle, cfg.design, True)
-    v, info = dm._solve("brl", ms, cfg.design, "reduced", "CLARABEL", None)
-    vals = dm._values(v)
+    v, info = dm.solve_lmis("brl", ms, cfg.design, "reduced", "CLARABEL", None)
+    vals = dm.lmi_values(v)
     good = verify_design("brl", ms, vals, cfg.design)
     assert max(good.values()) < 0
     bad = replace(vals, K=3 * vals.K)

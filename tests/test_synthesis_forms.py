@@ -38,7 +38,7 @@ SPEC = SimpleNamespace(tau_min=0.05, tau_max=0.15, gh2=False, w_l2_bound="none")
 
 def _solve_published_nocross(ms, spec):
     n, nw = ms[0].n, ms[0].Bg1.shape[1]
-    v = D._make_vars("delay", n, 4 * n + nw, len(ms), "published")
+    v = D.make_lmi_vars("delay", n, 4 * n + nw, len(ms), "published")
     blocks = lmi.delay_lmis(ms, v, spec.tau_min, spec.tau_max, cp.bmat, np.zeros, np.eye,
                             form="published", cross=False)
     blocks += [lmi.LmiBlock(f"{nm} > 0", getattr(v, nm), +1) for nm in ("Q1", "Q2", "S1", "S2")]
@@ -53,9 +53,9 @@ def gammas():
     ms = _toy_models()
     out = {}
     for form in ("published", "reduced"):  # published = eq. 21 + eq. 22 cross conditions
-        v, info = D._solve("delay", ms, SPEC, form, "CLARABEL", {})
+        v, info = D.solve_lmis("delay", ms, SPEC, form, "CLARABEL", {})
         assert info.status == "optimal", (form, info.status)
-        vals = D._values(v)
+        vals = D.lmi_values(v)
         margins = D.verify_design("delay", ms, vals, SPEC)
         assert max(margins.values()) < 0, (form, max(margins, key=margins.get))
         out[form] = float(np.sqrt(vals.g))
@@ -74,8 +74,8 @@ def test_cross_conditions_are_implied(gammas):
 
 def test_free_weighting_x_rebuilds_published_lmis():
     ms = _toy_models()
-    v, info = D._solve("delay", ms, SPEC, "reduced", "CLARABEL", {})
-    vals = D._values(v)
+    v, info = D.solve_lmis("delay", ms, SPEC, "reduced", "CLARABEL", {})
+    vals = D.lmi_values(v)
     assert vals.X == []  # verify_design rebuilds X* = (e1 - e2)(S1 - 2P)/tau_min itself
     X = lmi.free_weighting_x(vals.P, vals.S1, SPEC.tau_min, 1)
     assert X.shape == (4 * 3 + 1, 3)
