@@ -57,8 +57,6 @@ def test_the_known_crossings_are_still_there():
 #: (module, object, attribute) of the library modules: private attributes of another module's objects still
 #: read, each with its reason (issue 15)
 KNOWN_ATTRIBUTES: dict[tuple[str, str, str], str] = {
-    ("suspension.commands.bus", "argparse", "_SubParsersAction"):
-        "argparse gives the type of ArgumentParser.add_subparsers() no public name (a type annotation only)",
     ("can_bus.factory", "b", "_is_shutdown"):
         "python-can has no public shut-down flag on a bus; open_buses() prunes the buses shut down",
 }

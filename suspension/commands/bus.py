@@ -61,7 +61,7 @@ def _which(args: argparse.Namespace) -> int:
     return 0
 
 
-def register(subparsers: argparse._SubParsersAction) -> None:
+def register(subparsers) -> None:
     """Add the ``bus`` subcommand."""
     p = subparsers.add_parser("bus", help="CAN frames, bus load and bus choice",
                               description=__doc__.splitlines()[0])
