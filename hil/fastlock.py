@@ -11,8 +11,8 @@ for byte, the same fault injection -- is stepped by ``hil/csrc/lockstep.c``:
   pointers, on their own handles;
 * every frame layout number (start bit, length, scale, offset, DBC range, raw range, data IDs, the
   CRC polynomial) is taken from :mod:`can_bus.codec` / :mod:`can_bus.e2e` (the DBC) and handed to C;
-* the fault decisions are precomputed for all steps (:func:`hil.faults.precompute_fates`, the
-  :class:`~hil.faults.FaultInjector`'s random streams and rules), the command path's rule is
+* the fault decisions are precomputed for all steps (:func:`hil.fates.precompute_fates`, the
+  :class:`~hil.injector.FaultInjector`'s random streams and rules), the command path's rule is
   applied in C to what the firmware sends;
 * the delay schedule's arrival times and ``tau(t)`` are computed with numpy (checked against the
   scalar :meth:`~hil.plant.DelaySchedule.arrival` on a sample of steps; the scalar loop is used
@@ -69,17 +69,8 @@ from hil.engine import (
     load_library,
     write_signals_csv_c,
 )
-from hil.faults import (
-    BABBLE_ID,
-    BABBLE_LENGTH,
-    FAULT_KINDS,
-    OOR_RAW,
-    OOR_SIGNAL,
-    FateTable,
-    FaultPlan,
-    pack_fates,
-    precompute_fates,
-)
+from hil.fates import FateTable, pack_fates, precompute_fates
+from hil.faults import BABBLE_ID, BABBLE_LENGTH, FAULT_KINDS, OOR_RAW, OOR_SIGNAL, FaultPlan
 from hil.outputs import CanLog
 from hil.plant import DelaySchedule
 from hil.runner import (

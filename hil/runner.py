@@ -18,7 +18,7 @@ lockstep schedule); neither reads the other's objects.  An *uncontrolled* run ha
 (zero force) and is the reference for comparisons.
 
 With ``faults`` (a :class:`hil.faults.FaultPlan`; lockstep, in-process firmware) the plant node's
-transmitted frames pass through a :class:`hil.faults.FaultInjector` (lost, corrupted, repeated,
+transmitted frames pass through a :class:`hil.injector.FaultInjector` (lost, corrupted, repeated,
 out-of-range sensor frames; firmware restarts); a step whose sensor frame was lost is still ticked
 by the firmware, on what did arrive, and ``metrics.json`` records ``faults_injected``.
 
@@ -55,7 +55,8 @@ import numpy as np
 from can_bus.codec import Codec, CtrlMode, PlantSensors, PlantStatus
 from can_bus.e2e import E2EMonitor
 from can_bus.factory import open_bus, resolve_spec
-from hil.faults import FaultInjector, FaultPlan
+from hil.faults import FaultPlan
+from hil.injector import FaultInjector
 from hil.firmware_node import FIRMWARE_IMPLS, LockstepServer, make_firmware, status_dict
 from hil.outputs import (
     CAN_LOG_FILE,

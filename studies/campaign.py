@@ -25,7 +25,7 @@ failed (with the figures) or not applicable:
 ``counted``
     the firmware's counters (CRC errors, repeated counters, counter jumps, lost frames, wrong
     sequences, out-of-range frames, timeout episodes, per segment between restarts) equal what
-    :func:`hil.faults.expected_e2e` predicts from the injected fates; the last CtrlStatus frame the
+    :func:`hil.fates.expected_e2e` predicts from the injected fates; the last CtrlStatus frame the
     plant received carries them; the plant's ActuatorCmd monitor counts the lost commands.
 ``design``
     the four design requirements (suspension deflection and tyre load below their limits, applied
@@ -56,7 +56,8 @@ from firmware_model.loop import (
     RECOVERY_GOOD_FRAMES,
     SENSOR_TIMEOUT_TICKS,
 )
-from hil.faults import FaultPlan, expected_e2e, parse_faults, unpack_fates
+from hil.fates import expected_e2e, unpack_fates
+from hil.faults import FaultPlan, parse_faults
 from hil.outputs import atomic_write_text, write_json
 from hil.runner import SIGNAL_COLUMNS, RunResult, Scenario, parse_delay, run_scenario
 from suspension_core.errors import ConfigError

@@ -23,7 +23,8 @@ from firmware_model.c_core import render_and_build
 from firmware_model.c_loop import CFirmwareLoop
 from firmware_model.loop import FaultReason, FirmwareLoop
 from firmware_model.replica import Replica
-from hil.faults import OOR_RAW, FaultInjector, parse_faults
+from hil.faults import OOR_RAW, parse_faults
+from hil.injector import FaultInjector
 from hil.plant import DelaySchedule, PlantEmulator
 from synthesis.artifact import read_gain
 from vehicle.road import Bump

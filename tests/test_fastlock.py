@@ -13,7 +13,9 @@ import pytest
 from can_bus.codec import Codec, PlantSensors, PlantStatus
 from hil.engine import format_g17, write_signals_csv_c
 from hil.fastlock import delay_arrays, run_compiled
-from hil.faults import FaultInjector, parse_faults, precompute_fates
+from hil.fates import precompute_fates
+from hil.faults import parse_faults
+from hil.injector import FaultInjector
 from hil.outputs import write_signals_csv
 from hil.plant import DelaySchedule
 from hil.runner import INT_COLUMNS, SIGNAL_COLUMNS, Scenario, parse_delay, run_scenario

@@ -22,8 +22,7 @@ from studies.campaign import (
     run_soak,
     write_campaign,
 )
-from hil.faults import (
-    BABBLE_ID,
+from hil.fates import (
     FATE_CRC,
     FATE_MISSING,
     FATE_OK,
@@ -31,9 +30,9 @@ from hil.faults import (
     FATE_REPEATED,
     expected_e2e,
     pack_fates,
-    parse_faults,
     unpack_fates,
 )
+from hil.faults import BABBLE_ID, parse_faults
 from hil.runner import Scenario, run_scenario
 from suspension_core.errors import ConfigError
 

@@ -2,7 +2,7 @@
  * lockstep.c -- the compiled lockstep HIL engine (loaded with ctypes by hil/fastlock.py).
  *
  * The step loop of hil.runner's lockstep mode (_lockstep, _PlantNode.emit/receive/_handle, the
- * firmware node's step, hil.faults.FaultInjector's frame faults) for n steps, in C:
+ * firmware node's step, hil.injector.FaultInjector's frame faults) for n steps, in C:
  *
  *   per step k (t = k Ts):
  *     1. plant sample (plant_core_sample through a function pointer, on the CPlantEmulator's handle);
@@ -10,7 +10,7 @@
  *        physical -> raw by round-half-even((v - offset) / scale), range-checked against the DBC
  *        [minimum, maximum], packed little-endian, E2E profile 2 (alive counter, CRC-8H2F over
  *        bytes 1 .. n-1 and DataIDList[counter]); every layout number comes from Python (the DBC);
- *     3. the precomputed fault fates (hil.faults.precompute_fates): frame dropped, one bit flipped
+ *     3. the precomputed fault fates (hil.fates.precompute_fates): frame dropped, one bit flipped
  *        (CRC error), the last clean sensor frame repeated, an out-of-range value re-protected with
  *        the same counter, babbling frames (ID babble_id) before the plant's own, PlantStatus lost;
  *     4. the firmware restart (status snapshot, then suspension_fw_reset) and suspension_fw_tick on
@@ -67,7 +67,7 @@
 #define LS_K_CSTATUS 3
 #define LS_K_CMD 4
 
-/* hil.faults FATE_* */
+/* hil.fates FATE_* */
 #define FATE_OK 0
 #define FATE_MISSING 1
 #define FATE_CRC 2
