@@ -56,9 +56,10 @@ from can_bus.e2e import E2EMonitor  # noqa: E402
 from can_bus.factory import open_bus  # noqa: E402
 from codegen.fixedpoint import design_from_artifact  # noqa: E402
 from firmware_model.loop import FirmwareLoop  # noqa: E402
-from hil.outputs import CanLog, write_signals_csv  # noqa: E402
+from hil.outputs import SIGNAL_COLUMNS, CanLog, write_signals_csv  # noqa: E402
 from hil.plant import DelaySchedule, PlantEmulator  # noqa: E402
-from hil.runner import SIGNAL_COLUMNS, Scenario, run_scenario  # noqa: E402
+from hil.runner import run_scenario  # noqa: E402
+from hil.scenario import Scenario  # noqa: E402
 from suspension_core.config import load_config  # noqa: E402
 from synthesis.artifact import read_gain  # noqa: E402
 from vehicle.road import RandomRoad  # noqa: E402

@@ -47,7 +47,8 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from umlrun import runner as uml  # noqa: E402
-from hil.runner import Scenario, parse_delay, run_scenario  # noqa: E402
+from hil.runner import run_scenario  # noqa: E402
+from hil.scenario import Scenario, parse_delay  # noqa: E402
 from suspension_core.config import load_config  # noqa: E402
 
 log = logging.getLogger("bench_hil_modes")
@@ -57,7 +58,8 @@ DEFAULT_GAIN = ROOT / "tests" / "data" / "gain_pang2019_I.json"
 _INNER = r"""
 import json, sys, tempfile
 sys.path.insert(0, {root!r})
-from hil.runner import Scenario, parse_delay, run_scenario
+from hil.runner import run_scenario
+from hil.scenario import Scenario, parse_delay
 from suspension_core.config import load_config
 cfg = load_config()
 out = {{}}

@@ -61,7 +61,8 @@ def _design(repeat: int, build: Path) -> list[dict]:
 
 
 def _hil(gain: Path, duration: float, runs: Path) -> dict:
-    from hil.runner import UNCONTROLLED, Scenario, parse_delay, run_scenario
+    from hil.runner import run_scenario
+    from hil.scenario import UNCONTROLLED, Scenario, parse_delay
     from suspension_core.config import load_config
 
     cfg = load_config()
@@ -93,7 +94,8 @@ def _hil(gain: Path, duration: float, runs: Path) -> dict:
 def _frontier(duration: float, runs: Path) -> tuple[list, list[dict]]:
     from dataclasses import asdict
 
-    from hil.runner import UNCONTROLLED, Scenario, parse_delay, run_scenario
+    from hil.runner import run_scenario
+    from hil.scenario import UNCONTROLLED, Scenario, parse_delay
     from suspension_core.config import load_config
     from synthesis.artifact import GainArtifact, package_versions, write_gain
     from synthesis.certificate import certify

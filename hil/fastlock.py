@@ -71,19 +71,11 @@ from hil.engine import (
 )
 from hil.fates import FateTable, pack_fates, precompute_fates
 from hil.faults import BABBLE_ID, BABBLE_LENGTH, FAULT_KINDS, OOR_RAW, OOR_SIGNAL, FaultPlan
-from hil.outputs import CanLog
+from hil.nodes import PLANT_STATUS_PERIOD
+from hil.outputs import INT_COLUMNS, SIGNAL_COLUMNS, CanLog, write_outputs
 from hil.plant import DelaySchedule
-from hil.runner import (
-    INT_COLUMNS,
-    MODES,
-    PLANT_STATUS_PERIOD,
-    SIGNAL_COLUMNS,
-    RunResult,
-    Scenario,
-    open_run_dir,
-    resolve_bus,
-    write_outputs,
-)
+from hil.runner import MODES, open_run_dir, resolve_bus
+from hil.scenario import RunResult, Scenario
 from suspension_core.errors import (
     BusError,
     BusTimeoutError,
@@ -296,7 +288,7 @@ def run_compiled(scenario: Scenario, *, config: Any = None, runs_dir: str | Path
     if isinstance(sample_every, bool) or not isinstance(sample_every, int) or sample_every < 1:
         raise ConfigError(f"compiled engine: sample_every = {sample_every!r}: expected an integer >= 1")
     if not isinstance(scenario, Scenario):
-        raise ConfigError(f"scenario = {scenario!r}: expected a hil.runner.Scenario")
+        raise ConfigError(f"scenario = {scenario!r}: expected a hil.scenario.Scenario")
     if scenario.controlled and not scenario.gain_path.is_file():
         raise ConfigError(f"gain file {str(scenario.gain_path)!r} not found")
     if faults is not None:
@@ -358,7 +350,7 @@ def _run_split(scenario, config, codec, plant, road, limits, files, n, Ts, lib, 
 
     from can_bus.factory import open_bus
     from hil.fastnode import CompiledFirmwareProcess, socket_fd
-    from hil.runner import LOCKSTEP_TIMEOUT_S
+    from hil.nodes import LOCKSTEP_TIMEOUT_S
 
     with tempfile.TemporaryDirectory(prefix="hil-node-") as node_dir:
         proc = None
@@ -390,7 +382,7 @@ def _run(scenario, config, codec, plant, fw, road, limits, table, faults, files,
         return a.ctypes.data
 
     cfg.n, cfg.Ts, cfg.controlled, cfg.status_period = n, Ts, int(controlled), PLANT_STATUS_PERIOD
-    cfg.max_delta_counter = 3      # the plant's E2EMonitor default (hil.runner._PlantNode)
+    cfg.max_delta_counter = 3      # the plant's E2EMonitor default (hil.nodes.PlantNode)
     if COUNTER_MODULO != 16:       # pragma: no cover
         raise ConfigError(f"E2E counter modulo {COUNTER_MODULO}: the compiled engine implements 16")
     cfg.crc_poly, cfg.crc_init, cfg.crc_xor = CRC8_POLY, CRC8_INIT, CRC8_XOR_OUT

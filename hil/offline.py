@@ -25,8 +25,10 @@ from typing import Any
 
 import numpy as np
 
+from hil.outputs import ride_metrics
 from hil.plant import PlantEmulator
-from hil.runner import Scenario, build_world, ride_metrics
+from hil.runner import build_world
+from hil.scenario import Scenario
 from suspension_core.errors import ConfigError
 
 __all__ = ["OfflineResult", "simulate_float"]

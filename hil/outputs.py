@@ -4,6 +4,10 @@ Run folders are never overwritten: an automatic id gets a ``-2``, ``-3`` ... suf
 user-given name that is taken is refused.  ``signals.csv`` and ``metrics.json`` are written
 atomically (temporary file in the same folder, then :func:`os.replace`); the CAN log is written as
 the frames pass and closed (flushed) even when the run is interrupted.
+
+:func:`write_outputs` makes ``signals.csv`` (:data:`SIGNAL_COLUMNS`) and ``metrics.json`` of a finished (or
+interrupted) run from the rows its drive loop recorded (:class:`hil.drive.Rows`); :func:`ride_metrics` is
+the ride part of ``metrics.json``.
 """
 
 from __future__ import annotations
@@ -12,23 +16,35 @@ import json
 import logging
 import os
 import re
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
 import can
 import numpy as np
 
+from hil.scenario import Scenario
 from suspension_core.errors import ConfigError
+from vehicle.metrics import ConstraintLimits, RideMetrics
 
-__all__ = ["SIGNALS_FILE", "CAN_LOG_FILE", "METRICS_FILE", "make_run_dir", "atomic_write_text", "write_json",
-           "write_signals_csv", "CanLog"]
+__all__ = ["SIGNALS_FILE", "CAN_LOG_FILE", "METRICS_FILE", "SIGNAL_COLUMNS", "INT_COLUMNS", "make_run_dir",
+           "atomic_write_text", "write_json", "write_signals_csv", "CanLog", "ride_metrics", "write_outputs"]
 
 log = logging.getLogger(__name__)
 
 SIGNALS_FILE = "signals.csv"
 CAN_LOG_FILE = "can.asc"
 METRICS_FILE = "metrics.json"
+
+#: ``signals.csv`` columns (``mode``: -1 no controller, else the ActuatorCmd mode 0 INIT, 1 ACTIVE, 2 FAIL_SAFE)
+SIGNAL_COLUMNS = (
+    "t", "zsf_zuf", "zsr_zur", "dzsf", "dzsr", "zuf_zrf", "zur_zrr", "dzuf", "dzur",
+    "road_vel_f", "road_vel_r", "u_cmd_f", "u_cmd_r", "u_applied_f", "u_applied_r", "tau",
+    "d2zc", "d2phi", "defl_f", "defl_r", "tyre_defl_f", "tyre_defl_r", "tyre_load_f", "tyre_load_r",
+    "sat_f", "sat_r", "mode",
+)
+#: the integer columns of signals.csv
+INT_COLUMNS = ("sat_f", "sat_r", "mode")
 
 _NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.\-]{0,99}$")
 
@@ -208,3 +224,72 @@ class CanLog:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+
+def ride_metrics(t: np.ndarray, X: np.ndarray, u_applied: np.ndarray, acc: np.ndarray,
+                 limits: ConstraintLimits) -> dict[str, Any]:
+    """:class:`~vehicle.metrics.RideMetrics` of sampled signals, as a dict (what ``metrics.json`` holds)."""
+    return RideMetrics.from_signals(t, {"d2zc": acc[:, 0], "d2phi": acc[:, 1], "deflection": X[:, 0:2],
+                                        "tyre_deflection": X[:, 4:6], "force": u_applied}, limits).to_dict()
+
+
+def write_outputs(scenario: Scenario, rows: np.ndarray, plant: Any, road: Any, limits: ConstraintLimits,
+                  files: dict[str, Path], n: int, interrupted: bool, e2e: dict[str, Any], can_frames: int,
+                  timing: dict[str, Any], spec: str, Ts: float, faults_summary: dict[str, Any] | None = None,
+                  write_csv: Callable[[Path, np.ndarray], None] | None = None) -> tuple[dict[str, Any], np.ndarray]:
+    """``signals.csv`` and ``metrics.json`` of a finished (or interrupted) run; returns the metrics and the
+    signal array as written (:data:`SIGNAL_COLUMNS`).
+
+    Parameters
+    ----------
+    rows : ndarray
+        the recorded rows (one per step: t, the 8 states, front road velocity, commanded and applied
+        forces, tau, saturation flags, mode).
+    plant : PlantEmulator or CPlantEmulator
+        for the wheelbase delay and the body accelerations.
+    e2e : dict
+        the run's E2E counters (``metrics.json`` -> ``e2e``).
+    timing : dict
+        ``wall_time_s``, ``plant_node_s``, ``firmware_node_s`` and what else the driver recorded; the
+        per-step figures are added.
+    faults_summary : dict, optional
+        ``metrics.json`` -> ``faults_injected``.
+    write_csv : callable, optional
+        ``write_csv(path, data)``, byte for byte :func:`hil.outputs.write_signals_csv` (default: that);
+        the compiled engine passes its C formatter.
+    """
+    arr = rows
+    steps = len(arr)
+    t = arr[:, 0]
+    X = arr[:, 1:9]
+    road_f = arr[:, 9]
+    road_r = np.asarray(road.velocity(t - plant.d), dtype=float).reshape(-1) if steps else np.zeros(0)
+    ucmd, uapp, tau = arr[:, 10:12], arr[:, 12:14], arr[:, 14]
+    sat, mode = arr[:, 15:17], arr[:, 17]
+    acc = plant.body_accelerations(X, uapp)
+    defl, tyre = X[:, 0:2], X[:, 4:6]
+    kt = np.asarray(limits.kt)
+    load = np.asarray(limits.static_tyre_loads) - kt * tyre
+    data = np.column_stack([t, X, road_f, road_r, ucmd, uapp, tau, acc, defl, tyre, load, sat, mode]) if steps \
+        else np.zeros((0, len(SIGNAL_COLUMNS)))
+    if write_csv is None:
+        write_signals_csv(files["signals"], SIGNAL_COLUMNS, data, INT_COLUMNS)
+    else:
+        write_csv(files["signals"], data)
+    ride = ride_metrics(t, X, uapp, acc, limits) if steps >= 2 else None
+    wall = timing["wall_time_s"]
+    sim = steps * Ts
+    timing.update(steps=steps, simulated_s=sim, steps_per_s=steps / wall if wall > 0 else None,
+                  real_time_factor=sim / wall if wall > 0 else None,
+                  us_per_step=1e6 * wall / steps if steps else None,
+                  # plant node: emulator + its encodes/decodes + bus + CAN log; firmware node: tick + its bus I/O
+                  plant_node_us_per_step=1e6 * timing["plant_node_s"] / steps if steps else None,
+                  firmware_node_us_per_step=1e6 * timing["firmware_node_s"] / steps if steps else None)
+    metrics = {"format": "suspension-hil-metrics/1", "run_id": files["metrics"].parent.name,
+               "partial": interrupted, "steps": steps, "steps_planned": n, "bus": spec.split(":")[0],
+               "scenario": scenario.to_dict(), "ride": ride, "e2e": e2e, "can_frames": can_frames,
+               "timing": timing}
+    if faults_summary is not None:
+        metrics["faults_injected"] = faults_summary
+    write_json(files["metrics"], metrics)
+    return metrics, data

@@ -58,8 +58,9 @@ from firmware_model.loop import (
 )
 from hil.fates import expected_e2e, unpack_fates
 from hil.faults import FaultPlan, parse_faults
-from hil.outputs import atomic_write_text, write_json
-from hil.runner import SIGNAL_COLUMNS, RunResult, Scenario, parse_delay, run_scenario
+from hil.outputs import SIGNAL_COLUMNS, atomic_write_text, write_json
+from hil.runner import run_scenario
+from hil.scenario import RunResult, Scenario, parse_delay
 from suspension_core.errors import ConfigError
 
 __all__ = [
@@ -102,7 +103,7 @@ class FaultCase:
     faults : str or None
         a :func:`hil.faults.parse_faults` spec (times relative to the run; None: no frame fault).
     delay : str
-        the actuator delay (:func:`hil.runner.parse_delay`).
+        the actuator delay (:func:`hil.scenario.parse_delay`).
     design_expected : bool
         whether the design requirements are expected to hold (False for a delay beyond the range the
         controller is certified for).

@@ -78,7 +78,7 @@ PAPER_TABLE3: dict[str, tuple[float, float, float | None, float | None]] = {
     "I": (0.2685, 0.0469, 30.66, 50.37),
     "III": (0.3521, 0.0754, 9.06, 20.21),
 }
-#: delay kind (:func:`hil.runner.parse_delay`) -> how the report names it
+#: delay kind (:func:`hil.scenario.parse_delay`) -> how the report names it
 DELAYS = {"zero": "τ = 0", "sine": "τ(t) = 7.5 + 2.5 sin(t/25) ms"}
 _DELAY_SHORT = {"zero": "τ = 0", "sine": "τ(t)"}
 #: a bump run's accelerations have "converged" when their largest magnitude over the last
@@ -150,7 +150,7 @@ def _methods() -> dict[str, str]:
 
 
 def _check_duration(name: str, v: Any) -> float:
-    from hil.runner import MAX_DURATION_S
+    from hil.scenario import MAX_DURATION_S
 
     if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or not 0 < v <= MAX_DURATION_S:
         raise ConfigError(f"{name} = {v!r}: expected a duration in (0, {MAX_DURATION_S:g}] s")
@@ -391,7 +391,8 @@ def _build(cfg, staging: Path, out_dir: Path, gains: dict[str, Path], runs_dir: 
            skipped: dict[str, str] | None = None) -> Path:
     from studies import figures
     from studies.paper_gains import PAPER_GAMMA_I, evaluate_paper_gains, paper_gain_artifact
-    from hil.runner import UNCONTROLLED, Scenario, parse_delay, run_scenario
+    from hil.runner import run_scenario
+    from hil.scenario import UNCONTROLLED, Scenario, parse_delay
     from synthesis.artifact import read_gain, write_gain
     from synthesis.certificate import certify
 

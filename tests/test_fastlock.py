@@ -16,9 +16,10 @@ from hil.fastlock import delay_arrays, run_compiled
 from hil.fates import precompute_fates
 from hil.faults import parse_faults
 from hil.injector import FaultInjector
-from hil.outputs import write_signals_csv
+from hil.outputs import INT_COLUMNS, SIGNAL_COLUMNS, write_signals_csv
 from hil.plant import DelaySchedule
-from hil.runner import INT_COLUMNS, SIGNAL_COLUMNS, Scenario, parse_delay, run_scenario
+from hil.runner import run_scenario
+from hil.scenario import Scenario, parse_delay
 from studies.campaign import run_soak
 from suspension_core.errors import ConfigError
 

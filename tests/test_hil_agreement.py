@@ -26,7 +26,9 @@ import pytest
 from codegen.fixedpoint import design_from_artifact, l1_impulse, output_error_bound
 from firmware_model.float_ref import FloatController
 from hil.offline import simulate_float
-from hil.runner import SIGNAL_COLUMNS, Scenario, run_scenario
+from hil.outputs import SIGNAL_COLUMNS
+from hil.runner import run_scenario
+from hil.scenario import Scenario
 from synthesis.artifact import read_gain
 
 log = logging.getLogger(__name__)

@@ -10,7 +10,8 @@ from pathlib import Path
 import pytest
 
 from hil.faults import parse_faults
-from hil.runner import Scenario, parse_delay, run_scenario
+from hil.runner import run_scenario
+from hil.scenario import Scenario, parse_delay
 from suspension_core.errors import ConfigError
 
 GAIN = Path(__file__).parent / "data" / "gain_pang2019_I.json"

@@ -33,7 +33,8 @@ from hil.fates import (
     unpack_fates,
 )
 from hil.faults import BABBLE_ID, parse_faults
-from hil.runner import Scenario, run_scenario
+from hil.runner import run_scenario
+from hil.scenario import Scenario
 from suspension_core.errors import ConfigError
 
 DATA = Path(__file__).parent / "data"
@@ -203,7 +204,7 @@ def test_babbling_frames_reach_both_nodes_and_the_can_log(cfg, tmp_path):
 
 
 def test_lost_commands_leave_the_actuator_on_its_last_setpoint(cfg, tmp_path):
-    from hil.runner import SIGNAL_COLUMNS
+    from hil.outputs import SIGNAL_COLUMNS
 
     sc = Scenario(controller=GAIN_I, road="random", road_class="D", duration=0.3, label="I")
     res = run_scenario(sc, config=cfg, runs_dir=tmp_path, faults=parse_faults("cmdloss:0.2", seed=3))

@@ -12,7 +12,9 @@ import pytest
 from can_bus.factory import open_buses
 from firmware_model.loop import RECOVERY_GOOD_FRAMES, SENSOR_TIMEOUT_TICKS
 from hil.faults import FaultPlan, parse_faults
-from hil.runner import SIGNAL_COLUMNS, UNCONTROLLED, Scenario, run_scenario
+from hil.outputs import SIGNAL_COLUMNS
+from hil.runner import run_scenario
+from hil.scenario import UNCONTROLLED, Scenario
 from suspension_core.errors import ConfigError
 
 DATA = Path(__file__).parent / "data"

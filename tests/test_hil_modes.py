@@ -13,8 +13,10 @@ import pytest
 
 from umlrun import runner as uml
 from can_bus.factory import open_buses
+from hil.drive import pipeline_depth
 from hil.firmware_node import FirmwareProcess
-from hil.runner import Scenario, parse_delay, pipeline_depth, run_scenario
+from hil.runner import run_scenario
+from hil.scenario import Scenario, parse_delay
 from suspension.cli import main
 from suspension_core.errors import BusError, ConfigError
 

@@ -13,8 +13,10 @@ import pytest
 
 from can_bus.codec import Codec
 from can_bus.factory import open_buses
+from hil.outputs import SIGNAL_COLUMNS
 from hil.plant import DelaySchedule
-from hil.runner import SIGNAL_COLUMNS, UNCONTROLLED, Scenario, parse_delay, run_scenario
+from hil.runner import run_scenario
+from hil.scenario import UNCONTROLLED, Scenario, parse_delay
 from suspension_core.errors import ConfigError
 
 DATA = Path(__file__).parent / "data"

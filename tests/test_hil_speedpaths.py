@@ -527,7 +527,8 @@ def test_commands_keep_the_arrival_order_of_a_stable_sort(cfg):
 def test_runner_lean_paths_equal_the_typed_calls(tmp_path, plant_impl):
     """The plant node's lean encode/decode (no frame dataclasses) and the plain lockstep loop write the
     same files as a run whose codec overrides encode() and decode() (which the node then calls)."""
-    from hil.runner import Scenario, run_scenario
+    from hil.runner import run_scenario
+    from hil.scenario import Scenario
 
     calls = {"encode": 0, "decode": 0}
 

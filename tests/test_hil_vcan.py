@@ -13,7 +13,8 @@ from pathlib import Path
 
 import pytest
 
-from hil.runner import Scenario, parse_delay, run_scenario
+from hil.runner import run_scenario
+from hil.scenario import Scenario, parse_delay
 
 IFACE = "vcan0"
 SYS_NET = Path("/sys/class/net") / IFACE

@@ -23,7 +23,8 @@ from studies.paper_gains import (
     in_project_order,
 )
 from studies.report import PAPER_TABLE2, PAPER_TABLE3, make_report, write_run_report
-from hil.runner import UNCONTROLLED, Scenario, parse_delay, run_scenario
+from hil.runner import run_scenario
+from hil.scenario import UNCONTROLLED, Scenario, parse_delay
 from suspension_core.errors import ArtifactError, ConfigError
 
 DATA = Path(__file__).parent / "data"

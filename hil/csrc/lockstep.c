@@ -1,8 +1,8 @@
 /*
  * lockstep.c -- the compiled lockstep HIL engine (loaded with ctypes by hil/fastlock.py).
  *
- * The step loop of hil.runner's lockstep mode (_lockstep, _PlantNode.emit/receive/_handle, the
- * firmware node's step, hil.injector.FaultInjector's frame faults) for n steps, in C:
+ * The step loop of hil.runner's lockstep mode (hil.drive.lockstep, hil.nodes.PlantNode.emit/receive/_handle,
+ * the firmware node's step, hil.injector.FaultInjector's frame faults) for n steps, in C:
  *
  *   per step k (t = k Ts):
  *     1. plant sample (plant_core_sample through a function pointer, on the CPlantEmulator's handle);

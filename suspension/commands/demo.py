@@ -52,7 +52,8 @@ def run(args: argparse.Namespace) -> int:
     from can_bus.factory import interface_up, resolve_spec
     from hil.plots import plot_run
     from studies.report import make_report, write_run_report
-    from hil.runner import UNCONTROLLED, Scenario, parse_delay, resolve_bus, run_scenario
+    from hil.runner import resolve_bus, run_scenario
+    from hil.scenario import UNCONTROLLED, Scenario, parse_delay
     from codegen.export import export_gain
     from suspension.loading import load_project
     from suspension_core.errors import BusError, ConfigError, ToolchainError

@@ -60,7 +60,8 @@ def register(sub) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from hil.faults import parse_faults
-    from hil.runner import UNCONTROLLED, Scenario, parse_delay, run_scenario
+    from hil.runner import run_scenario
+    from hil.scenario import UNCONTROLLED, Scenario, parse_delay
     from suspension.loading import load_project
     from suspension_core.paths import check_output_dir
     from synthesis.artifact import checked_gain

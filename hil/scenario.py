@@ -1,0 +1,184 @@
+"""What a HIL run is asked to do, and what it gave.
+
+:class:`Scenario` -- the controller (a ``gain.json``, or none), the road, speed, body mass, actuator delay
+and duration, validated on construction and hashed into the run id; :func:`parse_delay` -- the ``--delay``
+strings; :class:`RunResult` -- what :func:`hil.runner.run_scenario` (or the compiled engine,
+:func:`hil.fastlock.run_compiled`) produced.
+
+Examples
+--------
+>>> sc = Scenario(road="random", road_class="b", seed=2, duration=1.0)
+>>> sc.name, sc.road_class, sc.controlled
+('none-random-B2', 'B', False)
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import os
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from hil.plant import DelaySchedule
+from suspension_core.errors import ConfigError
+
+__all__ = ["MAX_DURATION_S", "ROADS", "ROAD_CLASSES", "UNCONTROLLED", "RunResult", "Scenario", "parse_delay"]
+
+#: the ``controller`` value of a run without firmware (zero force)
+UNCONTROLLED = "uncontrolled"
+ROADS = ("bump", "random")
+ROAD_CLASSES = tuple("ABCDEFGH")
+#: longest scenario accepted (s)
+MAX_DURATION_S = 3600.0
+
+
+def _finite_positive(name: str, v: Any, unit: str, hi: float = math.inf) -> None:
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or not 0 < v <= hi:
+        lim = f"in (0, {hi:g}]" if math.isfinite(hi) else "> 0"
+        raise ConfigError(f"scenario {name} = {v!r}: expected a finite number {lim} {unit}".rstrip())
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """One HIL run.
+
+    Parameters
+    ----------
+    controller : str or path
+        a ``gain.json`` path, or ``"uncontrolled"`` (no firmware, zero force).
+    road : {"bump", "random"}
+        the bump of eq. 63 (front wheel at 1 s) or an ISO 8608 random road (eq. 64).
+    road_class : str
+        ISO 8608 class A-H (random road only).
+    seed : int
+        random-road seed (and the ``random`` delay's).
+    speed : float, optional
+        forward speed, m/s (default: the configuration's).  The firmware keeps the preview delay it
+        was exported for (nominal speed).
+    mass : float, optional
+        actual body mass, kg (default: the nominal one).
+    delay : DelaySchedule
+        actuator delay (default: 7.5 + 2.5 sin(t/25) ms).
+    duration : float
+        simulated time, s.
+    label : str, optional
+        controller label used in the run id (default: from the gain's folder, e.g. ``I``).
+    """
+
+    controller: str | os.PathLike = UNCONTROLLED
+    road: str = "bump"
+    road_class: str = "B"
+    seed: int = 1
+    speed: float | None = None
+    mass: float | None = None
+    delay: DelaySchedule = field(default_factory=DelaySchedule)
+    duration: float = 20.0
+    label: str | None = None
+
+    def __post_init__(self) -> None:
+        c = self.controller
+        if not isinstance(c, (str, os.PathLike)) or (isinstance(c, str) and not c.strip()):
+            raise ConfigError(f"scenario controller = {c!r}: expected a gain.json path or {UNCONTROLLED!r}")
+        if self.road not in ROADS:
+            raise ConfigError(f"scenario road = {self.road!r}: expected one of {', '.join(ROADS)}")
+        if not isinstance(self.road_class, str) or self.road_class.upper() not in ROAD_CLASSES:
+            raise ConfigError(f"scenario road class = {self.road_class!r}: expected one of A-H")
+        object.__setattr__(self, "road_class", self.road_class.upper())
+        if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
+            raise ConfigError(f"scenario seed = {self.seed!r}: expected an integer >= 0")
+        if self.speed is not None:
+            _finite_positive("speed", self.speed, "m/s", 100.0)
+        if self.mass is not None:
+            _finite_positive("mass", self.mass, "kg", 1e5)
+        _finite_positive("duration", self.duration, "s", MAX_DURATION_S)
+        if not isinstance(self.delay, DelaySchedule):
+            raise ConfigError(f"scenario delay = {self.delay!r}: expected a DelaySchedule")
+
+    @property
+    def controlled(self) -> bool:
+        """False for the uncontrolled reference run."""
+        return not (isinstance(self.controller, str) and self.controller == UNCONTROLLED)
+
+    @property
+    def gain_path(self) -> Path | None:
+        return Path(self.controller) if self.controlled else None
+
+    @property
+    def controller_label(self) -> str:
+        if self.label:
+            return self.label
+        if not self.controlled:
+            return "none"
+        parent = Path(self.controller).resolve().parent.name   # build/pang2019_I/gain.json -> I
+        return parent.rsplit("_", 1)[-1] if "_" in parent else (parent or "gain")
+
+    @property
+    def name(self) -> str:
+        """Human part of the run id, e.g. ``I-random-B1`` or ``none-bump``."""
+        road = "bump" if self.road == "bump" else f"random-{self.road_class}{self.seed}"
+        return f"{self.controller_label}-{road}"
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready description (what ``metrics.json`` records and the run id hashes)."""
+        d = asdict(self)
+        d["controller"] = str(self.controller)
+        d["delay"] = asdict(self.delay)
+        return d
+
+    def digest(self) -> str:
+        """Short hash of the scenario and of the gain file's content."""
+        h = hashlib.sha256(json.dumps(self.to_dict(), sort_keys=True).encode())
+        if self.controlled:
+            try:
+                h.update(Path(self.controller).read_bytes())
+            except OSError:
+                pass
+        return h.hexdigest()[:8]
+
+
+def parse_delay(spec: str, seed: int = 0) -> DelaySchedule:
+    """``sine`` | ``zero`` | ``constant:<ms>`` | ``random[:<lo ms>:<hi ms>]`` -> :class:`DelaySchedule`.
+
+    Examples
+    --------
+    >>> parse_delay("constant:7.5").mean
+    0.0075
+    >>> parse_delay("random:5:10", seed=3).hi
+    0.01
+    """
+    parts = str(spec).strip().lower().split(":")
+    kind, args = parts[0], parts[1:]
+    try:
+        vals = [float(a) * 1e-3 for a in args]
+    except ValueError:
+        raise ConfigError(f"delay {spec!r}: values must be numbers of milliseconds") from None
+    if kind in ("sine", "zero") and not vals:
+        return DelaySchedule(kind=kind)
+    if kind == "constant" and len(vals) == 1:
+        return DelaySchedule(kind="constant", mean=vals[0])
+    if kind == "random" and len(vals) in (0, 2):
+        return DelaySchedule(kind="random", seed=seed, **({"lo": vals[0], "hi": vals[1]} if vals else {}))
+    raise ConfigError(f"delay {spec!r}: expected sine, zero, constant:<ms> or random[:<lo ms>:<hi ms>]")
+
+
+@dataclass(frozen=True)
+class RunResult:
+    """What :func:`hil.runner.run_scenario` produced."""
+
+    run_dir: Path
+    steps: int
+    partial: bool
+    metrics: dict[str, Any]
+    files: dict[str, Path]
+    #: the signals as written to ``signals.csv`` (columns :data:`hil.outputs.SIGNAL_COLUMNS`), kept so that a caller
+    #: need not read the file back
+    signals: np.ndarray | None = field(default=None, repr=False, compare=False)
+
+    @property
+    def ride(self) -> dict[str, Any] | None:
+        return self.metrics.get("ride")
