@@ -59,7 +59,7 @@ from pathlib import Path
 import numpy as np
 
 from codegen import build, render
-from codegen.fixedpoint import INT32_MAX, INT32_MIN, FixedPointDesign, ramp_to_zero, reference_step
+from codegen.fixedpoint import INT32_MAX, INT32_MIN, BatchStep, FixedPointDesign, ramp_to_zero, reference_step
 from suspension_core.errors import ToolchainError
 
 __all__ = [
@@ -383,31 +383,19 @@ def perturb(design: FixedPointDesign, table: str, row: int, col: int, delta: int
     return dataclasses.replace(design, **{attr: tuple(rows)})
 
 
-def _rs(acc: np.ndarray, s: int) -> np.ndarray:
-    """:func:`codegen.fixedpoint.round_shift` on int64 arrays (exact: the accumulators fit int64)."""
-    half = np.int64(1) << np.int64(s - 1)
-    neg = acc < 0
-    r = (np.where(neg, -acc, acc) + half) >> np.int64(s)
-    return np.where(neg, -r, r)
-
-
 def _simulate(K: np.ndarray, ks: Sequence[int], F: np.ndarray, fs: Sequence[int], umax: int,
               X: np.ndarray, eta0: np.ndarray | None = None) -> np.ndarray:
     """Batch of blocks ``step(X[:, 0]); ...; step(X[:, L-1])`` from eta ``eta0`` (default 0, after init):
-    the saturated forces and the new eta after every step, shape ``(N, L, 2 + n_eta)`` (exact int64
-    model of the C)."""
+    the saturated forces and the new eta after every step, shape ``(N, L, 2 + n_eta)``
+    (:class:`codegen.fixedpoint.BatchStep` with these coefficients: the exact int64 model of the C)."""
     N, L, m = X.shape
     n = F.shape[0]
-    eta = [np.zeros(N, np.int64) if eta0 is None else eta0[:, i].astype(np.int64) for i in range(n)]
+    step = BatchStep(K, ks, F, fs, umax, road_index=m - 1)
+    eta = np.zeros((N, n), np.int64) if eta0 is None else eta0.astype(np.int64)
     out = np.empty((N, L, 2 + n), np.int64)
     for k in range(L):
-        x = X[:, k]
-        for r in range(2):
-            acc = (K[r, :8] * x[:, :8]).sum(axis=1) + sum(K[r, 8 + l] * eta[l] for l in range(n))
-            out[:, k, r] = np.clip(_rs(acc, ks[r]), -umax, umax)
-        eta = [_rs(sum(F[i, l] * eta[l] for l in range(n)) + F[i, n] * x[:, m - 1], fs[i]) for i in range(n)]
-        for i in range(n):
-            out[:, k, 2 + i] = eta[i]
+        _, out[:, k, :2], eta = step(eta, X[:, k])
+        out[:, k, 2:] = eta
     return out
 
 

@@ -15,8 +15,9 @@ and its state struct ``{int32 eta[N_ETA]; int16 force[2]; uint8 mode}`` is reada
 (:attr:`Replica.eta`, :attr:`Replica.force`, :attr:`Replica.mode`, or a frozen snapshot
 :attr:`Replica.state`).
 
-Arithmetic (the same integers as the C; see :mod:`codegen.fixedpoint` for the formats and the
-overflow proofs, which make Python's unbounded integers and C's ``int64_t`` agree):
+Arithmetic: :func:`codegen.fixedpoint.reference_step`, the one Python copy of the C step (the same
+integers as the C; see :mod:`codegen.fixedpoint` for the formats and the overflow proofs, which make
+Python's unbounded integers and C's ``int64_t`` agree); this module adds the state and the modes:
 
 * ``u_r = clamp(round_shift(sum_j K_rj in_j + sum_l K_r(8+l) eta_l, K_SHIFT_r), -UMAX_RAW, UMAX_RAW)``
 * then ``eta_i' = round_shift(sum_l AD_il eta_l + BD_i in[ROAD_VEL_F], ETA_SHIFT_i)`` from the *old* eta
@@ -25,11 +26,11 @@ overflow proofs, which make Python's unbounded integers and C's ``int64_t`` agre
   force towards 0 by ``RAMP_RAW`` (:func:`codegen.fixedpoint.ramp_to_zero`), ignores the inputs and
   freezes eta; only :meth:`~Replica.init` leaves FAIL_SAFE.
 
-The coefficients are read once from the :class:`~codegen.fixedpoint.FixedPointDesign` (the same
-integers the C header is rendered from) into plain Python ints, and the scalar hot path uses no numpy.
-:class:`BatchReplica` runs many independent controllers at once in numpy ``int64``: the accumulator
-bound of every row (``sum_j |C_j| 2^31 + 2^(s-1) <= 2^63 - 1``) makes every partial sum exact in
-``int64`` as well, so the batch is bit-exact with the scalar replica.
+The coefficients are those of the :class:`~codegen.fixedpoint.FixedPointDesign` (the same integers the
+C header is rendered from), and the scalar hot path uses no numpy.  :class:`BatchReplica` runs many
+independent controllers at once with :class:`codegen.fixedpoint.BatchStep` (numpy ``int64``): the
+accumulator bound of every row (``sum_j |C_j| 2^31 + 2^(s-1) <= 2^63 - 1``) makes every partial sum
+exact in ``int64`` as well, so the batch is bit-exact with the scalar replica.
 
 Examples
 --------
@@ -47,22 +48,18 @@ Examples
 from __future__ import annotations
 
 import logging
-import operator
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
 
 from can_bus.codec import CtrlMode
-from codegen.fixedpoint import INT32_MAX, INT32_MIN, FixedPointDesign, ramp_to_zero, round_shift, saturate
+from codegen.fixedpoint import (INT32_MAX, INT32_MIN, BatchStep, FixedPointDesign, RoundingRule, ramp_to_zero,
+                                ramp_to_zero_array, reference_step, round_shift)
 
-__all__ = ["ReplicaState", "Replica", "BatchReplica", "RoundingRule", "floor_shift", "truncate_shift",
-           "round_shift_array"]
+__all__ = ["ReplicaState", "Replica", "BatchReplica", "floor_shift", "truncate_shift"]
 
 log = logging.getLogger(__name__)
-
-#: a rounding rule ``(acc, shift) -> int``; the C uses :func:`codegen.fixedpoint.round_shift`
-RoundingRule = Callable[[int, int], int]
 
 _INT16_MIN, _INT16_MAX = -(1 << 15), (1 << 15) - 1
 
@@ -112,18 +109,9 @@ class Replica:
         self.rounding = rounding
         self.n_eta = design.n_eta
         self.n_in = design.n_in
-        n = self.n_eta
-        self._kx = tuple(tuple(int(c) for c in row.coeffs[:8]) for row in design.gain_rows)
-        self._ke = tuple(tuple(int(c) for c in row.coeffs[8:8 + n]) for row in design.gain_rows)
-        self._ks = tuple(int(row.shift) for row in design.gain_rows)
-        self._ad = tuple(tuple(int(c) for c in row.coeffs[:n]) for row in design.filter_rows)
-        self._bd = tuple(int(row.coeffs[n]) for row in design.filter_rows)
-        self._es = tuple(int(row.shift) for row in design.filter_rows)
-        self._umax = int(design.umax_raw)
         self._ramp = int(design.ramp_raw)
-        self._road = design.road_index
-        if len(self._kx) != 2:
-            raise ValueError(f"expected 2 force rows, got {len(self._kx)}")
+        if len(design.gain_rows) != 2:
+            raise ValueError(f"expected 2 force rows, got {len(design.gain_rows)}")
         self.init()
 
     # -- state ---------------------------------------------------------------------------------
@@ -183,7 +171,7 @@ class Replica:
         return CtrlMode.FAIL_SAFE, self._force
 
     def step(self, inputs: Sequence[int]) -> tuple[CtrlMode, tuple[int, int]]:
-        """``suspension_ctrl_step``: one control period.
+        """``suspension_ctrl_step``: one control period (:func:`codegen.fixedpoint.reference_step` on the state).
 
         Parameters
         ----------
@@ -195,73 +183,25 @@ class Replica:
         -------
         (mode, force)
             the mode after the step and ``(ForceF, ForceR)`` raw.
+
+        Raises
+        ------
+        ValueError
+            ``inputs`` not of length nine (the state is left as it was).
         """
         if self._mode == 2:
             return self.fail_safe()
+        _, self._force, self._eta = reference_step(self.design, self._eta, inputs, self.rounding)
         self._mode = 1
-        rs = self.rounding
-        umax = self._umax
-        eta = self._eta
-        mul = operator.mul
-        x = inputs[:8]
-        kx0, kx1 = self._kx
-        ke0, ke1 = self._ke
-        a0 = sum(map(mul, kx0, x)) + sum(map(mul, ke0, eta))
-        a1 = sum(map(mul, kx1, x)) + sum(map(mul, ke1, eta))
-        s0, s1 = self._ks
-        u0 = rs(a0, s0)
-        u1 = rs(a1, s1)
-        u0 = umax if u0 > umax else (-umax if u0 < -umax else u0)
-        u1 = umax if u1 > umax else (-umax if u1 < -umax else u1)
-        self._force = (u0, u1)
-        if self.n_eta:
-            r = inputs[self._road]
-            self._eta = [rs(sum(map(mul, ad, eta)) + b * r, s) for ad, b, s in zip(self._ad, self._bd, self._es)]
         return CtrlMode.ACTIVE, self._force
-
-    def step_reference(self, inputs: Sequence[int]) -> tuple[CtrlMode, tuple[int, int]]:
-        """:meth:`step` written with :meth:`codegen.fixedpoint.QRow.evaluate` and
-        :func:`codegen.fixedpoint.saturate` only (slower; the cross-check of the fast path)."""
-        if self._mode == 2:
-            return self.fail_safe()
-        self._mode = 1
-        d = self.design
-        x = [int(v) for v in inputs[:8]]
-        e = list(self._eta)
-        if self.rounding is round_shift:
-            u = [row.evaluate(x + e) for row in d.gain_rows]
-            eta = [row.evaluate(e + [int(inputs[self._road])]) for row in d.filter_rows]
-        else:
-            u = [self.rounding(sum(c * v for c, v in zip(row.coeffs, x + e)), row.shift) for row in d.gain_rows]
-            eta = [self.rounding(sum(c * v for c, v in zip(row.coeffs, e + [int(inputs[self._road])])), row.shift)
-                   for row in d.filter_rows]
-        self._force = (saturate(u[0], self._umax), saturate(u[1], self._umax))
-        self._eta = eta
-        return CtrlMode.ACTIVE, self._force
-
-
-def round_shift_array(acc: np.ndarray, s: np.ndarray | int) -> np.ndarray:
-    """:func:`codegen.fixedpoint.round_shift` elementwise on ``int64`` arrays (round half away from zero).
-
-    Only magnitudes are shifted, as in the C; ``|acc| <= 2^63 - 1 - 2^(s-1)`` (the rows' accumulator
-    bound) keeps ``|acc| + 2^(s-1)`` inside ``int64``.
-    """
-    s = np.asarray(s, dtype=np.int64)
-    half = np.left_shift(np.int64(1), s - 1)
-    mag = (np.abs(acc) + half) >> s
-    return np.where(acc < 0, -mag, mag)
-
-
-def _ramp_array(u: np.ndarray, step: int) -> np.ndarray:
-    return np.where(u > step, u - step, np.where(u < -step, u + step, 0))
 
 
 class BatchReplica:
     """``n`` independent copies of the C controller, stepped together in numpy ``int64``.
 
-    Bit-exact with :class:`Replica` (and the C): every product ``C_j in_j`` fits in 62 bits and every
-    partial sum is bounded by the row's accumulator bound ``<= 2^63 - 1`` (the overflow proof of
-    :mod:`codegen.fixedpoint`, valid for any int32 inputs and filter states), so ``int64`` never wraps.
+    The step is :class:`codegen.fixedpoint.BatchStep` (bit-exact with
+    :func:`codegen.fixedpoint.reference_step`, hence with :class:`Replica` and the C); this class adds
+    the state and the modes (init, fail-safe ramp, ACTIVE) as :class:`Replica` does.
 
     Parameters
     ----------
@@ -283,17 +223,8 @@ class BatchReplica:
         self.design = design
         self.n = int(n)
         self.n_eta = design.n_eta
-        ne = self.n_eta
-        self._kx = np.array([row.coeffs[:8] for row in design.gain_rows], dtype=np.int64).T.copy()   # (8, 2)
-        self._ke = np.array([row.coeffs[8:8 + ne] for row in design.gain_rows],
-                            dtype=np.int64).reshape(2, ne).T.copy()                                  # (ne, 2)
-        self._ks = np.array([row.shift for row in design.gain_rows], dtype=np.int64)
-        self._ad = np.array([row.coeffs[:ne] for row in design.filter_rows], dtype=np.int64).reshape(ne, ne).T.copy()
-        self._bd = np.array([row.coeffs[ne] for row in design.filter_rows], dtype=np.int64)
-        self._es = np.array([row.shift for row in design.filter_rows], dtype=np.int64)
-        self._umax = int(design.umax_raw)
+        self._step = BatchStep.from_design(design)
         self._ramp = int(design.ramp_raw)
-        self._road = design.road_index
         self.init()
 
     def init(self, mask: np.ndarray | None = None) -> None:
@@ -313,7 +244,7 @@ class BatchReplica:
         returns the forces of all."""
         m = np.ones(self.n, dtype=bool) if mask is None else np.asarray(mask, dtype=bool)
         self.mode[m] = int(CtrlMode.FAIL_SAFE)
-        self.force[m] = _ramp_array(self.force[m], self._ramp)
+        self.force[m] = ramp_to_zero_array(self.force[m], self._ramp)
         return self.force.copy()
 
     def step(self, inputs: np.ndarray) -> np.ndarray:
@@ -332,17 +263,10 @@ class BatchReplica:
         x = np.asarray(inputs)
         if x.shape != (self.n, self.design.n_in):
             raise ValueError(f"inputs of shape {x.shape}: expected ({self.n}, {self.design.n_in})")
-        x = x.astype(np.int64, copy=False)
         fs = self.mode == int(CtrlMode.FAIL_SAFE)
-        acc = x[:, :8] @ self._kx
-        if self.n_eta:
-            acc += self.eta @ self._ke
-        u = np.clip(round_shift_array(acc, self._ks), -self._umax, self._umax)
-        if self.n_eta:
-            acc_e = self.eta @ self._ad + x[:, self._road:self._road + 1] * self._bd
-            eta_next = round_shift_array(acc_e, self._es)
+        _, u, eta_next = self._step(self.eta, x)
         if fs.any():
-            u[fs] = _ramp_array(self.force[fs], self._ramp)
+            u[fs] = ramp_to_zero_array(self.force[fs], self._ramp)
             if self.n_eta:
                 eta_next[fs] = self.eta[fs]
             self.mode = np.where(fs, int(CtrlMode.FAIL_SAFE), int(CtrlMode.ACTIVE))

@@ -349,16 +349,16 @@ def mismatches(a, b) -> int:
 
 # ---- (a) C vs replica ----------------------------------------------------------------------------
 
-def test_replica_fast_path_equals_reference_arithmetic(design):
-    """The unrolled step equals QRow.evaluate / saturate (codegen.fixedpoint's arithmetic) and reference_step."""
+def test_replica_step_is_reference_step_on_its_state(design):
+    """Replica.step carries eta and force exactly as codegen.fixedpoint.reference_step computes them."""
     from codegen.fixedpoint import reference_step
     rng = np.random.default_rng(1)
-    a, b = Replica(design), Replica(design)
+    a = Replica(design)
     eta = [0] * design.n_eta
     for v in make_inputs(design, 5000, rng).tolist():
         _, us, eta = reference_step(design, eta, v)
-        assert a.step(v) == b.step_reference(v) == (CtrlMode.ACTIVE, us)
-        assert a.eta == b.eta == tuple(eta)
+        assert a.step(v) == (CtrlMode.ACTIVE, us)
+        assert a.eta == tuple(eta) and a.force == us
 
 
 def test_c_and_replica_agree_on_independent_vectors(design, harness):

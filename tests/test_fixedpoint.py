@@ -3,7 +3,6 @@ gains that do not fit, and the |u_fixed - u_float| bound."""
 
 from __future__ import annotations
 
-import json
 from fractions import Fraction
 from pathlib import Path
 
@@ -11,9 +10,9 @@ import numpy as np
 import pytest
 
 from codegen.fixedpoint import (
-    INPUT_ABS_MAX, INT32_MAX, INT32_MIN, INT64_MAX, MIN_FRAC_BITS, design_fixed_point, design_from_artifact,
-    filter_bound_check, l1_impulse, output_error_bound, quantize_row, ramp_to_zero, reference_step,
-    round_half_away, round_shift,
+    INPUT_ABS_MAX, INT32_MAX, INT32_MIN, INT64_MAX, MIN_FRAC_BITS, BatchStep, design_fixed_point,
+    design_from_artifact, filter_bound_check, l1_impulse, output_error_bound, quantize_row, ramp_to_zero,
+    ramp_to_zero_array, reference_step, round_half_away, round_shift, round_shift_array,
 )
 from suspension_core.errors import FixedPointError, GainOverflowError
 from synthesis.artifact import read_gain
@@ -128,6 +127,47 @@ def test_force_limit_and_ramp(design):
     assert ramp_to_zero(15000, 150) == 14850 and ramp_to_zero(-100, 150) == 0 and ramp_to_zero(-151, 150) == -1
     with pytest.raises(FixedPointError, match="umax"):
         design_fixed_point(np.zeros((2, 8)), ["x"] * 8, Ts=TS, preview_delay=D, umax=4000.0, preview=False)
+
+
+def test_round_shift_array_matches_round_shift():
+    rng = np.random.default_rng(0)
+    s = rng.integers(1, 63, 20000)
+    a = rng.integers(-(1 << 62), 1 << 62, 20000)
+    got = round_shift_array(a, s)
+    assert got.tolist() == [round_shift(int(x), int(k)) for x, k in zip(a, s)]
+    ties = np.array([-5, -3, -1, 1, 3, 5], dtype=np.int64)
+    assert round_shift_array(ties, 1).tolist() == [round_shift(int(t), 1) for t in ties]
+
+
+def test_ramp_to_zero_array_matches_ramp_to_zero():
+    u = np.arange(-400, 401, dtype=np.int64)
+    assert ramp_to_zero_array(u, 150).tolist() == [ramp_to_zero(int(v), 150) for v in u]
+
+
+@pytest.mark.parametrize("case", ["pang2019_I", "pang2019_II"])
+def test_batch_step_equals_reference_step(case):
+    """BatchStep (numpy int64) gives reference_step's forces before and after saturation and its eta[k+1]
+    bit for bit: full-range, edge and small inputs, filter states up to their proven bounds, and the
+    inputs that drive each gain row's accumulator to its extremes."""
+    d = design_from_artifact(read_gain(DATA / f"gain_{case}.json"), TS, D, UMAX)
+    rng = np.random.default_rng(11)
+    n = 6000
+    kind = rng.integers(0, 3, (n, 1))
+    x = np.where(kind == 0, rng.integers(INT32_MIN, INT32_MAX, (n, d.n_in), endpoint=True),
+                 np.where(kind == 1, rng.integers(-10**6, 10**6, (n, d.n_in)),
+                          rng.choice(np.array([INT32_MIN, -1, 0, 1, INT32_MAX]), (n, d.n_in))))
+    bound = np.array(d.eta_bound, dtype=np.int64).reshape(1, d.n_eta)
+    eta = rng.integers(-bound, bound, (n, d.n_eta), endpoint=True) if d.n_eta else np.zeros((n, 0), np.int64)
+    for r, row in enumerate(d.gain_rows):   # |acc| at its proven extreme, both signs
+        for sign, k in ((1, 2 * r), (-1, 2 * r + 1)):
+            x[k, :8] = [INT32_MAX if sign * c >= 0 else INT32_MIN for c in row.coeffs[:8]]
+            eta[k] = [sign * b if c >= 0 else -sign * b for c, b in zip(row.coeffs[8:], d.eta_bound)]
+    u, us, eta_next = BatchStep.from_design(d)(eta, x)
+    assert u.dtype == us.dtype == eta_next.dtype == np.int64 and eta_next.shape == (n, d.n_eta)
+    for i in range(n):
+        ru, rus, reta = reference_step(d, eta[i].tolist(), x[i].tolist())
+        assert (tuple(u[i].tolist()), tuple(us[i].tolist()), tuple(eta_next[i].tolist())) == (ru, rus, reta), i
+    assert (np.abs(us) == d.umax_raw).any() and (np.abs(us) < d.umax_raw).any()
 
 
 def test_no_preview_design():

@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from can_bus.codec import CtrlMode
-from codegen.fixedpoint import INT32_MAX, INT32_MIN, design_from_artifact, round_shift
-from firmware_model.replica import BatchReplica, Replica, ReplicaState, round_shift_array
+from codegen.fixedpoint import INT32_MAX, INT32_MIN, design_from_artifact
+from firmware_model.replica import BatchReplica, Replica, ReplicaState
 from suspension_core.config import load_config
 from synthesis.artifact import read_gain
 
@@ -29,16 +29,6 @@ def _inputs(d, rng, n):
     small = rng.integers(-10**7, 10**7, (n, d.n_in))
     edge = rng.choice(np.array([INT32_MIN, -1, 0, 1, INT32_MAX]), (n, d.n_in))
     return np.where(kind == 0, full, np.where(kind == 1, small, edge))
-
-
-def test_round_shift_array_matches_round_shift():
-    rng = np.random.default_rng(0)
-    s = rng.integers(1, 63, 20000)
-    a = rng.integers(-(1 << 62), 1 << 62, 20000)
-    got = round_shift_array(a, s)
-    assert got.tolist() == [round_shift(int(x), int(k)) for x, k in zip(a, s)]
-    ties = np.array([-5, -3, -1, 1, 3, 5], dtype=np.int64)
-    assert round_shift_array(ties, 1).tolist() == [round_shift(int(t), 1) for t in ties]
 
 
 def test_batch_equals_scalar_on_random_batches(design):
