@@ -54,13 +54,12 @@ sys.path.insert(0, str(ROOT))
 from can_bus.codec import Codec, PlantSensors, PlantStatus  # noqa: E402
 from can_bus.e2e import E2EMonitor  # noqa: E402
 from can_bus.factory import open_bus  # noqa: E402
-from codegen.fixedpoint import design_from_artifact  # noqa: E402
+from codegen.export import load_design  # noqa: E402
 from firmware_model.loop import FirmwareLoop  # noqa: E402
 from hil.outputs import CanLog, write_signals_csv  # noqa: E402
 from hil.plant import DelaySchedule, PlantEmulator  # noqa: E402
 from hil.runner import SIGNAL_COLUMNS, Scenario, run_scenario  # noqa: E402
 from suspension_core.config import load_config  # noqa: E402
-from synthesis.artifact import read_gain  # noqa: E402
 from vehicle.road import RandomRoad  # noqa: E402
 
 log = logging.getLogger("bench_hil")
@@ -139,7 +138,7 @@ def bench_components(gain: Path, steps: int) -> dict:
     v = cfg.vehicle
     Ts = float(cfg.controller.Ts)
     road = RandomRoad.generate("B", speed=v.speed, duration=steps * Ts + 1.0, seed=1)
-    design = design_from_artifact(read_gain(gain), Ts, v.preview_delay, cfg.design.umax)
+    design = load_design(gain, cfg).design
     plant = PlantEmulator(v, road, DelaySchedule(), Ts, float(cfg.design.umax))
     pc, fw = Codec(), FirmwareLoop(design, codec=Codec())
     monitor = E2EMonitor(pc.profiles["ActuatorCmd"], timeout_s=math.inf)

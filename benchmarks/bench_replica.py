@@ -45,12 +45,11 @@ sys.path.insert(0, str(ROOT))
 from can_bus.codec import Codec
 from codegen.sizing import SENSOR_SIGNALS
 from codegen.build import HOST_CC, HOST_FLAGS, find_tool  # noqa: E402
-from codegen.fixedpoint import design_from_artifact  # noqa: E402
+from codegen.export import load_design  # noqa: E402
 from firmware_model.c_core import CCore, render_and_build  # noqa: E402
 from firmware_model.loop import FirmwareLoop  # noqa: E402
 from firmware_model.replica import BatchReplica, Replica  # noqa: E402
 from suspension_core.config import load_config  # noqa: E402
-from synthesis.artifact import read_gain  # noqa: E402
 
 log = logging.getLogger("bench_replica")
 
@@ -97,7 +96,7 @@ int main(int argc, char **argv)
 
 def _design(gain: Path):
     cfg = load_config()
-    return design_from_artifact(read_gain(gain), cfg.controller.Ts, cfg.vehicle.preview_delay, cfg.design.umax)
+    return load_design(gain, cfg).design
 
 
 def _physical_inputs(d, n: int, seed: int = 0) -> list[list[int]]:

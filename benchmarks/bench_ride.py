@@ -95,6 +95,7 @@ def _frontier(duration: float, runs: Path) -> tuple[list, list[dict]]:
 
     from hil.runner import UNCONTROLLED, Scenario, parse_delay, run_scenario
     from suspension_core.config import load_config
+    from can_bus.fingerprint import dbc_record
     from synthesis.artifact import GainArtifact, package_versions, write_gain
     from synthesis.certificate import certify
     from synthesis.pipeline import certificate_summary
@@ -114,7 +115,7 @@ def _frontier(duration: float, runs: Path) -> tuple[list, list[dict]]:
                            tau_certified_s=tuple(d.delay_certified), masses_kg=tuple(d.masses), w_l2_bound=None,
                            solver=asdict(d.solve), lmi_margins=d.lmi_margins, certificate=certificate_summary(cert),
                            spec={"vehicle": asdict(cfg.vehicle), "design": asdict(cfg.design)},
-                           versions=package_versions(), method="ride", design_extra=d.extra)
+                           versions=package_versions(), method="ride", design_extra=d.extra, dbc=dbc_record())
         write_gain(gpath, art)
         m = run_scenario(Scenario(controller=str(gpath), road="random", duration=duration, delay=parse_delay("sine"),
                                   label="frontier"), config=cfg, bus="virtual", runs_dir=runs).metrics["ride"]

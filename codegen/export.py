@@ -1,24 +1,32 @@
-"""The export stage: ``gain.json`` -> the fixed-point design, the ECU C and its built objects, as one folder.
+"""The export stage: ``gain.json`` -> the fixed-point design, the ECU C and its built objects, as one folder;
+and :func:`load_design`, the one loader of the firmware's design for every later stage.
 
-:func:`export_gain` reads the gain and checks it against the configuration (spec hash, DBC fingerprint: see
-:func:`synthesis.artifact.check_gain_matches`), chooses the fixed-point formats (refusing a gain that does not
-fit), runs the sampled-data check at Ts (both mass vertices and the nominal mass, every delay on a grid over
-``[tau_min, tau_max]``), renders the C and the cantools pack/unpack code, compiles it with the host compiler
-(objects + ctypes shared library) and arm-none-eabi-gcc for Cortex-M4.  Everything is staged in a temporary
-directory next to the output and renamed into place only when every step passed, so a refused gain leaves
-nothing half-written; an output folder that holds anything but a previous export's files is refused before
-any work is done.
+:func:`export_gain` reads the gain and checks it against the configuration (spec hash) and the DBC (the
+fingerprint of the frames the gain's inputs and outputs travel in: :func:`can_bus.fingerprint.dbc_record`),
+chooses the fixed-point formats (refusing a gain that does not fit), runs the sampled-data check at Ts (both
+mass vertices and the nominal mass, every delay on a grid over ``[tau_min, tau_max]``), renders the C and the
+cantools pack/unpack code, compiles it with the host compiler (objects + ctypes shared library) and
+arm-none-eabi-gcc for Cortex-M4.  Everything is staged in a temporary directory next to the output and
+renamed into place only when every step passed, so a refused gain leaves nothing half-written; an output
+folder that holds anything but a previous export's files is refused before any work is done.
 
-The folder (default: beside the gain)::
+The folder (default: the gain's own, ``build/<name>/``)::
 
-    c/               the generated C (what the ECU integrates)
+    c/                 the generated C (what the ECU integrates)
     obj/host, obj/arm  the built objects
-    fixedpoint.json  the fixed-point design (formats, shifts, coefficients, proven bounds): the stage's
-                     artifact, loaded by :func:`load_fixed_point`
+    fixedpoint.json    the stage's artifact: the fixed-point design (formats, shifts, coefficients, proven
+                       bounds), the gain it was made from and the DBC record, loaded by :func:`load_export`
 
-``fixedpoint.json`` (format ``suspension-fixedpoint/1``) holds every field of
+``fixedpoint.json`` (format ``suspension-fixedpoint/2``) is ``{"format", "gain": {"file", "name",
+"checksum"}, "dbc": {"file", "frames", "sha256"}, "design": {...}}``; ``design`` holds every field of
 :class:`~codegen.fixedpoint.FixedPointDesign`, integers exactly and floats as their shortest round-trip
 decimal, so that loading it gives the design the C was rendered from, equal field by field.
+
+The replica, the HIL, the fault campaign, the fuzzer and the qemu harness get the firmware's design from
+:func:`load_design`: the export of the gain when there is one (refused when it is stale: made from another
+gain, another DBC or another Ts / preview delay / force limit), otherwise the same design derived in memory
+by :func:`~codegen.fixedpoint.design_from_artifact`, the function the export itself uses (tests and studies
+run gains they never export).
 """
 
 from __future__ import annotations
@@ -40,17 +48,19 @@ from suspension_core.config import ProjectConfig
 from suspension_core.errors import ArtifactError, ConfigError
 from suspension_core.paths import check_replaceable_dir
 
-__all__ = ["FIXEDPOINT_FORMAT", "FIXEDPOINT_FILE", "ExportResult", "export_gain", "fixed_point_to_json",
-           "fixed_point_from_json", "write_fixed_point", "load_fixed_point"]
+__all__ = ["FIXEDPOINT_FORMAT", "FIXEDPOINT_FILE", "ExportResult", "ExportRecord", "LoadedDesign", "export_gain",
+           "fixed_point_to_json", "fixed_point_from_json", "write_export", "load_export", "load_fixed_point",
+           "load_design"]
 
 log = logging.getLogger(__name__)
 
-FIXEDPOINT_FORMAT = "suspension-fixedpoint/1"
+FIXEDPOINT_FORMAT = "suspension-fixedpoint/2"
 #: the fixed-point design's file in an export folder
 FIXEDPOINT_FILE = "fixedpoint.json"
 
 _ARRAYS = ("K", "Ad", "Bd")
 _ROWS = ("gain_rows", "filter_rows")
+_PROVENANCE = {"gain": ("file", "name", "checksum"), "dbc": ("file", "frames", "sha256")}
 
 
 @dataclass(frozen=True)
@@ -67,9 +77,58 @@ class ExportResult:
     arm: ArmBuild | None
 
 
+@dataclass(frozen=True)
+class ExportRecord:
+    """An export's ``fixedpoint.json``: the design and what it was made from.
+
+    Attributes
+    ----------
+    design : FixedPointDesign
+    gain : dict
+        ``{"file", "name", "checksum"}`` of the ``gain.json`` exported (its checksum:
+        :meth:`synthesis.artifact.GainArtifact.checksum`).
+    dbc : dict
+        the DBC record the design's formats were chosen for (:func:`can_bus.fingerprint.dbc_record`).
+    path : Path
+        the file.
+    """
+
+    design: FixedPointDesign
+    gain: dict
+    dbc: dict
+    path: Path
+
+
+@dataclass(frozen=True)
+class LoadedDesign:
+    """What :func:`load_design` gives: the firmware's design, the gain and where the design came from.
+
+    Attributes
+    ----------
+    design : FixedPointDesign
+    gain : GainArtifact
+    export : ExportRecord or None
+        the export it was loaded from; None: no export of this gain, derived in memory.
+    """
+
+    design: FixedPointDesign
+    gain: Any
+    export: ExportRecord | None
+
+    def design_file(self, folder: str | Path) -> Path:
+        """A ``fixedpoint.json`` of this design for another process to load (:func:`load_export`): the export's
+        own file, or (derived in memory) one written into ``folder`` with the gain's and the DBC's record."""
+        if self.export is not None:
+            return self.export.path
+        from can_bus.fingerprint import dbc_record
+
+        return write_export(Path(folder) / FIXEDPOINT_FILE, self.design,
+                            {"file": "gain.json", "name": self.gain.name, "checksum": self.gain.checksum()}, dbc_record())
+
+
 def fixed_point_to_json(d: FixedPointDesign) -> dict[str, Any]:
-    """The JSON document of ``d`` (deterministic: fields in declaration order, exact integers)."""
-    out: dict[str, Any] = {"format": FIXEDPOINT_FORMAT}
+    """The JSON object of ``d``'s fields (deterministic: declaration order, exact integers)."""
+    out: dict[str, Any] = {}
     for f in fields(d):
         v = getattr(d, f.name)
         if f.name in _ARRAYS:
@@ -84,21 +143,20 @@ def fixed_point_to_json(d: FixedPointDesign) -> dict[str, Any]:
 
 
 def fixed_point_from_json(doc: Any, source: str = "<fixedpoint>") -> FixedPointDesign:
-    """The :class:`FixedPointDesign` of a :func:`fixed_point_to_json` document.
+    """The :class:`FixedPointDesign` of a :func:`fixed_point_to_json` object.
 
     Raises
     ------
     ArtifactError
-        another format, a missing or unknown field, a value of the wrong shape (one line naming it).
+        not an object, a missing or unknown field, a value of the wrong shape (one line naming it).
     """
-    if not isinstance(doc, dict) or doc.get("format") != FIXEDPOINT_FORMAT:
-        got = doc.get("format") if isinstance(doc, dict) else type(doc).__name__
-        raise ArtifactError(f"{source}: format {got!r}, expected {FIXEDPOINT_FORMAT!r}: run `suspension export` again")
+    if not isinstance(doc, dict):
+        raise ArtifactError(f"{source}: design is {type(doc).__name__}, expected an object")
     names = [f.name for f in fields(FixedPointDesign)]
-    extra = sorted(set(doc) - set(names) - {"format"})
+    extra = sorted(set(doc) - set(names))
     missing = [n for n in names if n not in doc]
     if extra or missing:
-        raise ArtifactError(f"{source}: fields {'missing ' + ', '.join(missing) if missing else ''}"
+        raise ArtifactError(f"{source}: design fields {'missing ' + ', '.join(missing) if missing else ''}"
                             f"{'; ' if extra and missing else ''}{'unknown ' + ', '.join(extra) if extra else ''}")
     kw: dict[str, Any] = {}
     try:
@@ -117,10 +175,13 @@ def fixed_point_from_json(doc: Any, source: str = "<fixedpoint>") -> FixedPointD
     return FixedPointDesign(**kw)
 
 
-def write_fixed_point(path: Path, d: FixedPointDesign) -> Path:
-    """Write ``fixedpoint.json`` atomically (a temporary file in the same folder, then renamed)."""
+def write_export(path: Path, d: FixedPointDesign, gain: dict, dbc: dict) -> Path:
+    """Write ``fixedpoint.json`` (format in the module docstring) atomically: a temporary file in the same
+    folder, then renamed."""
     path = Path(path)
-    text = json.dumps(fixed_point_to_json(d), indent=1, allow_nan=False) + "\n"
+    doc = {"format": FIXEDPOINT_FORMAT, "gain": {k: gain[k] for k in _PROVENANCE["gain"]},
+           "dbc": {k: dbc[k] for k in _PROVENANCE["dbc"]}, "design": fixed_point_to_json(d)}
+    text = json.dumps(doc, indent=1, allow_nan=False) + "\n"
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
     with os.fdopen(fd, "w", encoding="utf-8") as fh:
         fh.write(text)
@@ -128,13 +189,13 @@ def write_fixed_point(path: Path, d: FixedPointDesign) -> Path:
     return path
 
 
-def load_fixed_point(path: str | Path) -> FixedPointDesign:
-    """The fixed-point design of an export: ``path`` is the export folder or its ``fixedpoint.json``.
+def load_export(path: str | Path) -> ExportRecord:
+    """An export's ``fixedpoint.json``: ``path`` is the export folder or the file.
 
     Raises
     ------
     ArtifactError
-        missing, unreadable, not JSON, or not this format.
+        missing, unreadable, not JSON, another format, or a field missing or of the wrong shape.
     """
     p = Path(path)
     if p.is_dir():
@@ -147,7 +208,71 @@ def load_fixed_point(path: str | Path) -> FixedPointDesign:
         doc = json.loads(text)
     except ValueError as exc:
         raise ArtifactError(f"{p}: not JSON ({exc})") from None
-    return fixed_point_from_json(doc, str(p))
+    if not isinstance(doc, dict) or doc.get("format") != FIXEDPOINT_FORMAT:
+        got = doc.get("format") if isinstance(doc, dict) else type(doc).__name__
+        raise ArtifactError(f"{p}: format {got!r}, expected {FIXEDPOINT_FORMAT!r}: run `suspension export` again")
+    extra = sorted(set(doc) - {"format", "design", *_PROVENANCE})
+    if extra:
+        raise ArtifactError(f"{p}: unknown fields {', '.join(extra)}")
+    for key, keys in _PROVENANCE.items():
+        rec = doc.get(key)
+        if not isinstance(rec, dict) or set(rec) != set(keys):
+            raise ArtifactError(f"{p}: {key} = {json.dumps(rec)[:60]}: expected an object with {', '.join(keys)}")
+    return ExportRecord(design=fixed_point_from_json(doc.get("design"), str(p)), gain=doc["gain"], dbc=doc["dbc"],
+                        path=p)
+
+
+def load_fixed_point(path: str | Path) -> FixedPointDesign:
+    """The fixed-point design of an export (:func:`load_export`'s ``design``)."""
+    return load_export(path).design
+
+
+def load_design(gain_path: str | Path, cfg: ProjectConfig, *, export: str | Path | None = None,
+                config_label: str | Path = "the configuration") -> LoadedDesign:
+    """The firmware's fixed-point design for ``gain_path`` under ``cfg``: the one loader of every later stage.
+
+    The gain is read and checked (spec hash, DBC: :func:`synthesis.artifact.check_gain_matches`).  When the
+    export folder (``export``, default the gain's folder) holds a ``fixedpoint.json``, the design is loaded
+    from it -- after checking that it was exported from this very gain (checksum), for the current DBC and
+    at the configuration's Ts, preview delay and force limit; otherwise the design is derived in memory by
+    :func:`~codegen.fixedpoint.design_from_artifact`, as the export would.
+
+    Raises
+    ------
+    ArtifactError
+        a corrupt gain, a spec-hash or DBC mismatch, an unreadable export, a stale export (one line saying
+        to run ``suspension export`` again).
+    """
+    from can_bus.fingerprint import dbc_record
+    from codegen.fixedpoint import design_from_artifact
+    from synthesis.artifact import check_gain_matches, read_gain
+
+    gain_path = Path(gain_path)
+    art = read_gain(gain_path)
+    dbc = dbc_record()
+    check_gain_matches(art, gain_path, spec_hash=cfg.spec_hash(), config=config_label, dbc=dbc)
+    folder = Path(export) if export is not None else gain_path.parent
+    if export is None and not (folder / FIXEDPOINT_FILE).exists():
+        log.info("%s: no export beside it: fixed-point design derived in memory", gain_path)
+        return LoadedDesign(design_from_artifact(art, cfg.controller.Ts, cfg.vehicle.preview_delay,
+                                                 cfg.design.umax), art, None)
+    rec = load_export(folder)
+    d = rec.design
+    again = f": run `suspension export --gain {gain_path}` again"
+    if rec.gain["checksum"] != art.checksum():
+        raise ArtifactError(f"{rec.path}: exported from gain {rec.gain['name']!r} checksum "
+                            f"{str(rec.gain['checksum'])[:12]}..., not from {gain_path} ({art.checksum()[:12]}...)"
+                            + again)
+    if rec.dbc["sha256"] != dbc["sha256"]:
+        raise ArtifactError(f"{rec.path}: exported for DBC sha256 {str(rec.dbc['sha256'])[:12]}..., but "
+                            f"{dbc['file']!r} is sha256 {dbc['sha256'][:12]}..." + again)
+    for name, have, want in (("Ts", d.Ts, cfg.controller.Ts), ("preview_delay", d.preview_delay,
+                                                                cfg.vehicle.preview_delay),
+                             ("umax", d.umax, cfg.design.umax)):
+        if have != want:
+            raise ArtifactError(f"{rec.path}: exported at {name} = {have!r}, but {config_label} has {want!r}" + again)
+    log.info("%s: fixed-point design loaded from the export %s", gain_path, rec.path)
+    return LoadedDesign(d, art, rec)
 
 
 def _replace_dir(src: Path, dst: Path) -> None:
@@ -170,15 +295,17 @@ def _remove_empty(dirs: list[Path]) -> None:
 
 
 def _check_fixed_point_slot(path: Path) -> None:
-    """Refuse to overwrite a ``fixedpoint.json`` that a previous export did not write."""
+    """Refuse to overwrite a ``fixedpoint.json`` that no export (of this or an earlier format) wrote."""
     if path.is_symlink() or (path.exists() and not path.is_file()):
         raise ConfigError(f"{str(path)!r}: exists and is not a previous export's {FIXEDPOINT_FILE}")
     if path.exists():
         try:
-            load_fixed_point(path)
-        except ArtifactError:
+            fmt = json.loads(path.read_text(encoding="utf-8")).get("format")
+        except (OSError, ValueError, AttributeError):
+            fmt = None
+        if not (isinstance(fmt, str) and fmt.startswith(FIXEDPOINT_FORMAT.split("/")[0] + "/")):
             raise ConfigError(f"{str(path)!r}: holds a file this command did not write: choose a new or empty "
-                              "directory") from None
+                              "directory")
 
 
 def export_gain(gain_path: str | Path, cfg: ProjectConfig, out: str | Path | None = None, *, arm: bool = True,
@@ -208,6 +335,7 @@ def export_gain(gain_path: str | Path, cfg: ProjectConfig, out: str | Path | Non
     ToolchainError
         a compiler is missing or refused the code.
     """
+    from can_bus.fingerprint import dbc_record
     from codegen.build import build_arm, build_host
     from codegen.fixedpoint import design_from_artifact
     from codegen.render import render_all
@@ -215,7 +343,8 @@ def export_gain(gain_path: str | Path, cfg: ProjectConfig, out: str | Path | Non
     from synthesis.discretize import check_gain_sampled
 
     art = read_gain(gain_path)
-    check_gain_matches(art, gain_path, spec_hash=cfg.spec_hash(), config=config_label)
+    dbc = dbc_record()
+    check_gain_matches(art, gain_path, spec_hash=cfg.spec_hash(), config=config_label, dbc=dbc)
     c_dir = Path(out) if out is not None else Path(gain_path).resolve().parent / "c"
     obj_dir = c_dir.with_name("obj")
     fp_path = c_dir.with_name(FIXEDPOINT_FILE)
@@ -246,7 +375,8 @@ def export_gain(gain_path: str | Path, cfg: ProjectConfig, out: str | Path | Non
             (s_c / name).write_text(text, encoding="utf-8")
         host = build_host(s_c, s_obj / "host")
         arm_build = build_arm(s_c, s_obj / "arm") if arm else None
-        write_fixed_point(stage / FIXEDPOINT_FILE, design)
+        write_export(stage / FIXEDPOINT_FILE, design, {"file": Path(gain_path).name, "name": art.name,
+                                                      "checksum": art.checksum()}, dbc)
         _replace_dir(s_c, c_dir)
         _replace_dir(s_obj, obj_dir)
         os.replace(stage / FIXEDPOINT_FILE, fp_path)

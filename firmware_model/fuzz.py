@@ -432,12 +432,11 @@ def _default_design() -> FixedPointDesign:
 
 
 def _design_from_gain(path: Path, config: Path | None) -> FixedPointDesign:
-    from codegen.fixedpoint import design_from_artifact
+    from codegen.export import load_design
     from suspension_core.config import DEFAULT_CONFIG, load_config
-    from synthesis.artifact import read_gain
 
     cfg = load_config(config or DEFAULT_CONFIG)
-    return design_from_artifact(read_gain(path), cfg.controller.Ts, cfg.vehicle.preview_delay, cfg.design.umax)
+    return load_design(path, cfg, config_label=config or DEFAULT_CONFIG).design
 
 
 def main(argv: Sequence[str] | None = None) -> int:

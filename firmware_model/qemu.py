@@ -711,12 +711,11 @@ def qemu_instructions_per_step(design: FixedPointDesign, n1: int = 200, n2: int 
 # ---- command line ----------------------------------------------------------------------------------
 
 def _design(gain: str, config: str | None) -> FixedPointDesign:
-    from codegen.fixedpoint import design_from_artifact
-    from suspension_core.config import load_config
-    from synthesis.artifact import read_gain
+    from codegen.export import load_design
+    from suspension_core.config import DEFAULT_CONFIG, load_config
 
     cfg = load_config(config) if config else load_config()
-    return design_from_artifact(read_gain(gain), cfg.controller.Ts, cfg.vehicle.preview_delay, cfg.design.umax)
+    return load_design(gain, cfg, config_label=config or DEFAULT_CONFIG).design
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -334,34 +334,34 @@ def run_compiled(scenario: Scenario, *, config: Any = None, runs_dir: str | Path
         status_len = db.get_message_by_name("PlantStatus").length
         table = precompute_fates(faults, Ts, n, config.can, sensor_length=sensors_len, status_length=status_len,
                                  status_period=PLANT_STATUS_PERIOD)
-    vehicle, road, design, limits = build_world(scenario, config)
+    vehicle, road, firmware, limits = build_world(scenario, config)
     plant = CPlantEmulator(vehicle, road, scenario.delay, Ts, float(config.design.umax), ms=scenario.mass)
     lib = load_library()
     fw = None
     if scenario.controlled and not split:
         from hil.firmware_node import make_firmware
 
-        fw = make_firmware(design, "c", codec=Codec())
+        fw = make_firmware(firmware.design, "c", codec=Codec())
     elif scenario.controlled:
         from firmware_model.c_core import cached_library
 
-        cached_library(design)      # built here, once: the node process finds it in the cache
+        cached_library(firmware.design)      # built here, once: the node process finds it in the cache
     run_dir, files = open_run_dir(scenario, runs_dir, name, faults)
     progress = [0]     # steps run so far (as run_scenario: a run that failed before its first step leaves nothing)
     try:
         if not split:
             return _run(scenario, config, codec, plant, fw, road, limits, table, faults, files, n, Ts, lib, on_sample,
                         sample_every, can_log, spec, fd, progress, None)
-        return _run_split(scenario, config, codec, plant, road, limits, files, n, Ts, lib, on_sample, sample_every,
-                          can_log, spec, fd, progress)
+        return _run_split(scenario, config, codec, plant, firmware, road, limits, files, n, Ts, lib, on_sample,
+                          sample_every, can_log, spec, fd, progress)
     except Exception:
         if not progress[0]:
             shutil.rmtree(run_dir, ignore_errors=True)
         raise
 
 
-def _run_split(scenario, config, codec, plant, road, limits, files, n, Ts, lib, on_sample, sample_every, can_log,
-               spec, fd, progress) -> RunResult:
+def _run_split(scenario, config, codec, plant, firmware, road, limits, files, n, Ts, lib, on_sample, sample_every,
+               can_log, spec, fd, progress) -> RunResult:
     """:func:`_run` with the firmware in its own process (:mod:`hil.fastnode`) over SocketCAN ``spec``."""
     import tempfile
 
@@ -372,8 +372,8 @@ def _run_split(scenario, config, codec, plant, road, limits, files, n, Ts, lib, 
     with tempfile.TemporaryDirectory(prefix="hil-node-") as node_dir:
         proc = None
         if scenario.controlled:
-            proc = CompiledFirmwareProcess(scenario.gain_path, spec, n, Ts, config.vehicle.preview_delay,
-                                           float(config.design.umax), node_dir, lockstep_timeout_s=LOCKSTEP_TIMEOUT_S)
+            proc = CompiledFirmwareProcess(firmware.design_file(node_dir), spec, n, node_dir,
+                                           lockstep_timeout_s=LOCKSTEP_TIMEOUT_S)
             proc.start()
         try:
             with open_bus(spec) as bus:

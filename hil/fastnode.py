@@ -20,8 +20,8 @@ Examples
 --------
 ::
 
-    python -m hil.fastnode --gain build/pang2019_I/gain.json --bus socketcan:vcan0 --steps 3000 \\
-        --Ts 0.001 --preview-delay 0.2304 --umax 1500 --status /tmp/fw.json
+    suspension export --gain build/pang2019_I/gain.json --no-arm
+    python -m hil.fastnode --design build/pang2019_I --bus socketcan:vcan0 --steps 3000 --status /tmp/fw.json
 """
 
 from __future__ import annotations
@@ -134,12 +134,11 @@ def serve_compiled(fw: Any, bus: Any, steps: int, *, timeout_s: float = 2.0,
 class CompiledFirmwareProcess(FirmwareProcess):
     """:class:`~hil.firmware_node.FirmwareProcess` for this node (``python -m hil.fastnode``, lockstep, the C loop)."""
 
-    def __init__(self, gain: str | Path, bus: str, steps: int, Ts: float, preview_delay: float, umax: float,
-                 workdir: str | Path, lockstep_timeout_s: float = 2.0) -> None:
-        super().__init__(gain, bus, "lockstep", steps, Ts, preview_delay, umax, workdir, lockstep_timeout_s, "c")
-        self.argv = [sys.executable, "-m", "hil.fastnode", "--gain", str(Path(gain).resolve()), "--bus", bus,
-                     "--steps", str(int(steps)), "--Ts", repr(float(Ts)), "--preview-delay", repr(float(preview_delay)),
-                     "--umax", repr(float(umax)), "--timeout", repr(float(lockstep_timeout_s)),
+    def __init__(self, design: str | Path, bus: str, steps: int, workdir: str | Path,
+                 lockstep_timeout_s: float = 2.0) -> None:
+        super().__init__(design, bus, "lockstep", steps, workdir, lockstep_timeout_s, "c")
+        self.argv = [sys.executable, "-m", "hil.fastnode", "--design", str(Path(design).resolve()), "--bus", bus,
+                     "--steps", str(int(steps)), "--timeout", repr(float(lockstep_timeout_s)),
                      "--status", str(self.status_path)]
 
 
@@ -164,7 +163,7 @@ def main(argv: list[str] | None = None) -> int:
 
         if not args.bus.startswith("socketcan:"):
             raise ConfigError(f"--bus {args.bus!r}: expected socketcan:<if> (the node serves a raw CAN socket)")
-        fw = held["fw"] = load_firmware(args.gain, args.Ts, args.preview_delay, args.umax, "c")
+        fw = held["fw"] = load_firmware(args.design, "c")
         with open_bus(args.bus) as bus:
             socket_fd(bus, args.timeout)
             print(READY_LINE, flush=True)

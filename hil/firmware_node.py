@@ -22,7 +22,8 @@ Examples
 --------
 ::
 
-    python -m hil.firmware_node --gain build/pang2019_II/gain.json --bus socketcan:vcan0 \\
+    suspension export --gain build/pang2019_II/gain.json --no-arm
+    python -m hil.firmware_node --design build/pang2019_II --bus socketcan:vcan0 \\
         --mode lockstep --steps 3000 --status /tmp/fw.json
 """
 
@@ -68,10 +69,10 @@ def status_dict(fw: Any) -> dict[str, Any]:
     return st
 
 
-def load_firmware(gain: str | Path, Ts: float, preview_delay: float, umax: float, impl: str = "replica",
-                  build_dir: str | Path | None = None) -> Any:
-    """The firmware for ``gain`` as exported (period ``Ts``, the preview delay of the configuration's
-    nominal speed, force limit ``umax``).
+def load_firmware(design: str | Path, impl: str = "replica", build_dir: str | Path | None = None) -> Any:
+    """The firmware of an export: ``design`` is the export folder or its ``fixedpoint.json``
+    (:func:`codegen.export.load_export`; the HIL runner hands its node the one it loaded, see
+    :meth:`codegen.export.LoadedDesign.design_file`).
 
     Parameters
     ----------
@@ -82,11 +83,9 @@ def load_firmware(gain: str | Path, Ts: float, preview_delay: float, umax: float
         where the C is rendered and built (``impl="c"`` only); default: the per-user build cache
         (:func:`firmware_model.c_core.cached_library`), so that it is compiled once per design.
     """
-    from codegen.fixedpoint import design_from_artifact
-    from synthesis.artifact import read_gain
+    from codegen.export import load_fixed_point
 
-    art = read_gain(Path(gain))
-    return make_firmware(design_from_artifact(art, Ts, preview_delay, umax), impl, build_dir)
+    return make_firmware(load_fixed_point(design), impl, build_dir)
 
 
 def make_firmware(design: Any, impl: str = "replica", build_dir: str | Path | None = None,
@@ -230,15 +229,13 @@ class FirmwareProcess:
 
     Parameters
     ----------
-    gain : path
-        the controller's gain.json.
+    design : path
+        the firmware's ``fixedpoint.json`` (or its export folder): :func:`load_firmware`.
     bus : str
         the bus specification the node opens (``socketcan:<if>``).
     mode : {"lockstep", "realtime"}
     steps : int
         sensor frames to serve.
-    Ts, preview_delay, umax : float
-        what the firmware was exported for.
     workdir : path
         where the node writes its status (``firmware_status.json``) and its stderr.
     lockstep_timeout_s : float
@@ -247,16 +244,14 @@ class FirmwareProcess:
         the firmware the node runs (:data:`FIRMWARE_IMPLS`).
     """
 
-    def __init__(self, gain: str | Path, bus: str, mode: str, steps: int, Ts: float, preview_delay: float,
-                 umax: float, workdir: str | Path, lockstep_timeout_s: float = 2.0, impl: str = "replica") -> None:
+    def __init__(self, design: str | Path, bus: str, mode: str, steps: int, workdir: str | Path,
+                 lockstep_timeout_s: float = 2.0, impl: str = "replica") -> None:
         self.workdir = Path(workdir)
         self.status_path = self.workdir / "firmware_status.json"
         self.stderr_path = self.workdir / "firmware_stderr.txt"
-        self.argv = [sys.executable, "-m", "hil.firmware_node", "--gain", str(Path(gain).resolve()), "--bus", bus,
-                     "--mode", mode, "--steps", str(int(steps)), "--Ts", repr(float(Ts)),
-                     "--preview-delay", repr(float(preview_delay)), "--umax", repr(float(umax)),
-                     "--timeout", repr(float(lockstep_timeout_s)), "--status", str(self.status_path),
-                     "--impl", impl]
+        self.argv = [sys.executable, "-m", "hil.firmware_node", "--design", str(Path(design).resolve()), "--bus", bus,
+                     "--mode", mode, "--steps", str(int(steps)), "--timeout", repr(float(lockstep_timeout_s)),
+                     "--status", str(self.status_path), "--impl", impl]
         self.proc: subprocess.Popen[str] | None = None
         self._err: Any = None
 
@@ -348,10 +343,8 @@ class FirmwareProcess:
 def node_parser(prog: str, description: str, bus_help: str, timeout_help: str) -> argparse.ArgumentParser:
     """The arguments every node process takes (:class:`FirmwareProcess`'s command line)."""
     p = argparse.ArgumentParser(prog=prog, description=description)
-    p.add_argument("--gain", type=Path, required=True, help="gain.json of the controller")
-    p.add_argument("--Ts", type=float, required=True, help="sample period, s")
-    p.add_argument("--preview-delay", type=float, required=True, help="wheelbase preview delay exported, s")
-    p.add_argument("--umax", type=float, required=True, help="force limit, N")
+    p.add_argument("--design", type=Path, required=True,
+                   help="the firmware's export: its folder or fixedpoint.json (`suspension export`)")
     p.add_argument("--bus", required=True, help=bus_help)
     p.add_argument("--steps", type=int, required=True, help="sensor frames to serve")
     p.add_argument("--timeout", type=float, default=2.0, help=timeout_help)
@@ -430,7 +423,7 @@ def main(argv: list[str] | None = None) -> int:
     def serve(stop: threading.Event, held: dict[str, Any]) -> int:
         from can_bus.factory import open_bus
 
-        fw = held["fw"] = load_firmware(args.gain, args.Ts, args.preview_delay, args.umax, args.impl)
+        fw = held["fw"] = load_firmware(args.design, args.impl)
         with open_bus(args.bus) as bus:
             print(READY_LINE, flush=True)
             if args.mode == "lockstep":

@@ -69,13 +69,13 @@ def simulate_float(scenario: Scenario, config: Any = None) -> OfflineResult:
         raise ConfigError(f"gain file {str(scenario.gain_path)!r} not found")
     Ts = float(config.controller.Ts)
     n = int(round(scenario.duration / Ts))
-    vehicle, road, design, limits = build_world(scenario, config)
+    vehicle, road, firmware, limits = build_world(scenario, config)
     plant = PlantEmulator(vehicle, road, scenario.delay, Ts, float(config.design.umax), ms=scenario.mass)
     ctrl = None
-    if design is not None:
+    if firmware is not None:
         from firmware_model.float_ref import FloatController
 
-        ctrl = FloatController.from_design(design)
+        ctrl = FloatController.from_design(firmware.design)
     X = np.empty((n, 8))
     vf = np.empty(n)
     ucmd = np.zeros((n, 2))

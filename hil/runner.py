@@ -559,9 +559,10 @@ def open_run_dir(scenario: Scenario, runs_dir: str | Path, name: str | None,
 
 
 def build_world(scenario: Scenario, cfg: Any) -> tuple[Any, Any, Any, ConstraintLimits]:
-    """What a run of ``scenario`` under configuration ``cfg`` is made of: ``(vehicle, road, design, limits)``
-    -- the vehicle at the scenario's speed, its road, the firmware's fixed-point design as exported (None
-    uncontrolled) and the constraint limits at the scenario's mass."""
+    """What a run of ``scenario`` under configuration ``cfg`` is made of: ``(vehicle, road, firmware, limits)``
+    -- the vehicle at the scenario's speed, its road, the firmware's design as exported
+    (:class:`codegen.export.LoadedDesign` from :func:`codegen.export.load_design`; None uncontrolled) and the
+    constraint limits at the scenario's mass."""
     from vehicle.road import Bump, RandomRoad
 
     vehicle = cfg.vehicle
@@ -572,16 +573,14 @@ def build_world(scenario: Scenario, cfg: Any) -> tuple[Any, Any, Any, Constraint
         road = Bump(speed=v)
     else:
         road = RandomRoad.generate(scenario.road_class, speed=v, duration=scenario.duration + 1.0, seed=scenario.seed)
-    design = None
+    firmware = None
     if scenario.controlled:
-        from codegen.fixedpoint import design_from_artifact
-        from synthesis.artifact import read_gain
+        from codegen.export import load_design
 
-        art = read_gain(scenario.gain_path)
         # the firmware as exported: preview delay of the configuration's (nominal) speed
-        design = design_from_artifact(art, cfg.controller.Ts, cfg.vehicle.preview_delay, cfg.design.umax)
+        firmware = load_design(scenario.gain_path, cfg)
     limits = ConstraintLimits.from_params(vehicle, scenario.mass, zmax=cfg.design.zmax, umax=cfg.design.umax)
-    return vehicle, road, design, limits
+    return vehicle, road, firmware, limits
 
 
 def run_scenario(scenario: Scenario, *, config: Any = None, bus: str | None = "virtual",
@@ -673,7 +672,7 @@ def run_scenario(scenario: Scenario, *, config: Any = None, bus: str | None = "v
     injector = None
     if faults is not None:
         injector = FaultInjector(faults, codec_factory(), Ts, n, config.can)   # validates the plan against the run
-    vehicle, road, design, limits = build_world(scenario, config)
+    vehicle, road, firmware_design, limits = build_world(scenario, config)
     if plant_impl == "c":
         from hil.cplant import CPlantEmulator
 
@@ -690,7 +689,7 @@ def run_scenario(scenario: Scenario, *, config: Any = None, bus: str | None = "v
         if scenario.controlled and firmware == "inprocess":
             # set-up, as the plant's above, before the timed run: the C firmware is rendered and loaded from
             # the build cache (tens of ms), the replica built
-            fw = make_firmware(design, firmware_impl, codec=codec_factory())
+            fw = make_firmware(firmware_design.design, firmware_impl, codec=codec_factory())
     except Exception:
         shutil.rmtree(run_dir, ignore_errors=True)   # leave no empty run folder behind
         raise
@@ -707,9 +706,8 @@ def run_scenario(scenario: Scenario, *, config: Any = None, bus: str | None = "v
                 elif scenario.controlled:
                     from hil.firmware_node import FirmwareProcess
 
-                    proc = FirmwareProcess(scenario.gain_path, spec, mode, n, Ts, config.vehicle.preview_delay,
-                                           float(config.design.umax), node_dir, lockstep_timeout_s=LOCKSTEP_TIMEOUT_S,
-                                           impl=firmware_impl)
+                    proc = FirmwareProcess(firmware_design.design_file(node_dir), spec, mode, n, node_dir,
+                                           lockstep_timeout_s=LOCKSTEP_TIMEOUT_S, impl=firmware_impl)
                     proc.start()
                 try:
                     if mode == "lockstep":

@@ -384,8 +384,7 @@ def run_campaign(config: Any, gain: str | Path, *, label: str = "I", duration: f
     ConfigError
         a case's faults do not fit the run (e.g. ``duration`` too short for its windows).
     """
-    from codegen.fixedpoint import design_from_artifact
-    from synthesis.artifact import read_gain
+    from codegen.export import load_design
 
     if not (isinstance(duration, (int, float)) and math.isfinite(duration) and duration >= 1.6):
         raise ConfigError(f"campaign duration = {duration!r}: expected >= 1.6 s (the fault windows start at 0.5-1.5 s)")
@@ -396,8 +395,7 @@ def run_campaign(config: Any, gain: str | Path, *, label: str = "I", duration: f
     impl = firmware_impl or ("c" if engine == "compiled" else "replica")
     if engine == "compiled" and impl != "c":
         raise ConfigError(f"campaign firmware {impl!r} with the compiled engine: it runs the C firmware only")
-    design = design_from_artifact(read_gain(Path(gain)), float(config.controller.Ts), config.vehicle.preview_delay,
-                                  float(config.design.umax))
+    design = load_design(gain, config).design
     out = []
     for i, case in enumerate(cases, 1):
         if on_progress is not None:
@@ -538,9 +536,8 @@ def run_soak(config: Any, gain: str | Path, *, duration: float = 600.0, seed: in
         the samples; ``nodes``: :func:`hil.runner.run_scenario` (the Python plant and replica
         nodes over python-can's virtual bus), sampled from its per-step callback.
     """
-    from codegen.fixedpoint import design_from_artifact
+    from codegen.export import load_design
     from hil.fastlock import ENGINES
-    from synthesis.artifact import read_gain
 
     if engine not in ENGINES:
         raise ConfigError(f"soak engine {engine!r}: expected one of {', '.join(ENGINES)}")
@@ -548,8 +545,7 @@ def run_soak(config: Any, gain: str | Path, *, duration: float = 600.0, seed: in
         raise ConfigError(f"soak duration = {duration!r}: expected >= 10 s")
     if not (isinstance(sample_s, (int, float)) and math.isfinite(sample_s) and sample_s > 0):
         raise ConfigError(f"soak sample_s = {sample_s!r}: expected a time > 0 s")
-    design = design_from_artifact(read_gain(Path(gain)), float(config.controller.Ts), config.vehicle.preview_delay,
-                                  float(config.design.umax))
+    design = load_design(gain, config).design
     Ts = float(config.controller.Ts)
     plan = soak_plan(float(duration), seed)
     every = max(1, round(sample_s / Ts))

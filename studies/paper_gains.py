@@ -235,6 +235,7 @@ def paper_gain_artifact(cfg, ev: PaperGainEvaluation):
     Its ``gamma`` is the paper's 8.5394 (a reference, not a certificate of this model); its
     ``certificate`` section is the evaluation above (``passed`` false unless it really holds).
     """
+    from can_bus.fingerprint import dbc_record
     from synthesis.artifact import GainArtifact, package_versions
 
     preview = ev.K.shape[1] == 10
@@ -249,4 +250,5 @@ def paper_gain_artifact(cfg, ev: PaperGainEvaluation):
         tau_certified_s=(0.0, 0.0), masses_kg=(cfg.design.ms_min, cfg.design.ms_max), w_l2_bound=None,
         solver={"solver": "none: printed in Pang et al. (2019), Section 4"}, lmi_margins={},
         certificate=_summary(ev.delay) or {"passed": False, "error": ev.error},
-        spec={"vehicle": asdict(cfg.vehicle), "design": asdict(cfg.design)}, versions=package_versions())
+        spec={"vehicle": asdict(cfg.vehicle), "design": asdict(cfg.design)}, versions=package_versions(),
+        dbc=dbc_record())

@@ -226,6 +226,7 @@ def _synth_command(label: str, force: bool = False) -> str:
 
 def _check_design(cfg, label: str, path: Path) -> None:
     """Refuse ``path`` unless it holds ``label``'s design for ``cfg`` (spec hash, controller, method, DBC)."""
+    from can_bus.fingerprint import dbc_record
     from synthesis.artifact import check_gain_matches, read_gain
 
     c, m = split_label(label)
@@ -237,7 +238,7 @@ def _check_design(cfg, label: str, path: Path) -> None:
         raise ArtifactError(f"{path}: holds controller {art.controller!r}, expected {c!r}")
     if art.method != m:
         raise ArtifactError(f"{path}: holds a design of method {art.method!r}, expected {m!r}")
-    check_gain_matches(art, path, spec_hash=cfg.spec_hash(), config=cfg.name)   # and the DBC it was made for
+    check_gain_matches(art, path, spec_hash=cfg.spec_hash(), config=cfg.name, dbc=dbc_record())   # and the DBC
 
 
 def find_designs(cfg, build_dir: Path, controllers: Sequence[str] = CONTROLLERS) -> tuple[list[str], dict[str, str]]:

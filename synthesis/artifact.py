@@ -4,7 +4,8 @@ certificate, spec hash, DBC fingerprint, package versions, checksum).  Written a
 Format ``suspension-gain/2`` adds to ``/1``:
 
 * ``dbc``: ``{"file", "frames", "sha256"}`` of the frames the gain's inputs and outputs travel in
-  (:func:`can_bus.fingerprint.dbc_record`), so a gain made for another DBC is refused;
+  (:func:`can_bus.fingerprint.dbc_record`, computed by the caller: synthesis does not read the DBC), so a
+  gain made for another DBC is refused;
 * ``checksum``: SHA-256 of the canonical JSON (sorted keys, no spaces) of every other field, so a
   hand-edited or corrupted file is refused.
 
@@ -88,19 +89,20 @@ class GainArtifact:
     method: str = "paper"
     #: method-specific record (gamma of the criterion, H2 bound, what each bound covers)
     design_extra: dict = field(default_factory=dict)
-    #: the DBC fingerprint (:func:`can_bus.fingerprint.dbc_record`); None: :func:`write_gain` stamps the
-    #: packaged DBC's
-    dbc: dict | None = None
+    #: the fingerprint of the frames the gain's inputs and outputs travel in
+    #: (:func:`can_bus.fingerprint.dbc_record`, given by the caller: synthesis does not read the DBC)
+    dbc: dict = field(default_factory=dict)
 
     def to_json(self) -> dict[str, Any]:
         """The file's fields without ``checksum`` (see :func:`write_gain`)."""
         d = asdict(self)
         d["K"] = [[float(x) for x in row] for row in self.K]
-        if d["dbc"] is None:
-            from can_bus.fingerprint import dbc_record
-
-            d["dbc"] = dbc_record()
         return {"format": FORMAT, **d}
+
+    def checksum(self) -> str:
+        """The ``checksum`` its file has (:func:`canonical_checksum` of the fields as a reader parses them back):
+        what a later stage records to name the gain it was made from."""
+        return canonical_checksum(json.loads(json.dumps(self.to_json(), allow_nan=False)))
 
 
 def canonical_checksum(fields: dict[str, Any]) -> str:
@@ -112,8 +114,8 @@ def canonical_checksum(fields: dict[str, Any]) -> str:
 def write_gain(path: Path, art: GainArtifact) -> Path:
     """Write atomically (temp file + rename): a reader never sees half a file.
 
-    The artifact is checked as :func:`read_gain` would check it before anything is written, the DBC
-    fingerprint of the packaged DBC is stamped when ``art.dbc`` is None, and ``checksum`` is added.
+    The artifact is checked as :func:`read_gain` would check it before anything is written (so it must carry
+    its DBC record, ``art.dbc``), and ``checksum`` is added.
     """
     path = Path(path)
     d = art.to_json()
@@ -290,7 +292,7 @@ def read_gain(path: str | Path) -> GainArtifact:
 
 
 def check_gain_matches(art: GainArtifact, path: str | Path, *, spec_hash: str, config: str | Path,
-                       dbc: dict | None = None) -> None:
+                       dbc: dict) -> None:
     """Refuse a gain made for another specification or another DBC than the ones it is about to be used with.
 
     Parameters
@@ -300,7 +302,7 @@ def check_gain_matches(art: GainArtifact, path: str | Path, *, spec_hash: str, c
     spec_hash, config
         the current configuration's :meth:`~suspension_core.config.ProjectConfig.spec_hash` and its file.
     dbc
-        the current DBC record (default: :func:`can_bus.fingerprint.dbc_record` of the packaged DBC).
+        the DBC record of the frames it is about to be used with (:func:`can_bus.fingerprint.dbc_record`).
 
     Raises
     ------
@@ -311,10 +313,6 @@ def check_gain_matches(art: GainArtifact, path: str | Path, *, spec_hash: str, c
         raise ArtifactError(f"{path}: spec_hash {art.spec_hash[:12]}... differs from {config} "
                             f"({spec_hash[:12]}...): the gain was designed for another vehicle/design; "
                             f"run `suspension synth --config {config}` again")
-    if dbc is None:
-        from can_bus.fingerprint import dbc_record
-
-        dbc = dbc_record()
     have = (art.dbc or {}).get("sha256")
     if have != dbc["sha256"]:
         raise ArtifactError(f"{path}: made for DBC {(art.dbc or {}).get('file')!r} sha256 {str(have)[:12]}..., "
@@ -323,10 +321,11 @@ def check_gain_matches(art: GainArtifact, path: str | Path, *, spec_hash: str, c
 
 
 def checked_gain(cfg: Any, config: str | Path, controller: str, gain: str | Path | None = None,
-                 build_dir: str | Path = "build") -> Path:
+                 build_dir: str | Path = "build", *, dbc: dict) -> Path:
     """The gain.json a command is about to use -- ``gain``, or ``build_dir``'s one of ``controller`` --
     refused before anything is written when it is absent, corrupt, of an old format, edited, or made
-    for another specification (``cfg``, read from ``config``) or DBC (:func:`check_gain_matches`).
+    for another specification (``cfg``, read from ``config``) or DBC (``dbc``, the current record: see
+    :func:`check_gain_matches`).
 
     Raises
     ------
@@ -336,5 +335,5 @@ def checked_gain(cfg: Any, config: str | Path, controller: str, gain: str | Path
     path = Path(gain) if gain is not None else gain_path(Path(build_dir), cfg.name, controller)
     if not path.exists():
         raise ArtifactError(f"{path} not found: run `suspension synth --controller {controller}` first")
-    check_gain_matches(read_gain(path), path, spec_hash=cfg.spec_hash(), config=config)
+    check_gain_matches(read_gain(path), path, spec_hash=cfg.spec_hash(), config=config, dbc=dbc)
     return path

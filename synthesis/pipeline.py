@@ -73,8 +73,12 @@ DEFAULT_SOLVER = {"paper": "SUSPENSION_IPM", "rcc": "CLARABEL", "ride": "CLARABE
 
 def synthesize(cfg, controller: str, build_dir: Path = Path("build"), *, force: bool = False,
                solver: str | None = None, form: str = "reduced", verbose: bool = False,
-               method: str | None = None) -> tuple[GainArtifact, Path, bool]:
+               method: str | None = None, dbc: dict) -> tuple[GainArtifact, Path, bool]:
     """Design, certify and write the gain; returns ``(artifact, path, reused)``.
+
+    ``dbc`` is the record of the frames the gain's inputs and outputs travel in
+    (:func:`can_bus.fingerprint.dbc_record`): the caller computes it (synthesis does not read the DBC) and it is
+    stored in the gain, so that the export refuses the gain for another frame layout.
 
     ``method``: ``"paper"`` (Theorem 2 / the BRL, default solver SUSPENSION_IPM, written to
     ``build/<name>_<controller>/``), ``"rcc"`` or ``"ride"`` (default solver CLARABEL, written to
@@ -91,11 +95,8 @@ def synthesize(cfg, controller: str, build_dir: Path = Path("build"), *, force: 
         raise ConfigError(f"method = {method!r}: expected one of {', '.join(METHODS)}")
     if solver is None:
         solver = DEFAULT_SOLVER[method]
-    from can_bus.fingerprint import dbc_record
-
     path = gain_path(build_dir, cfg.name, controller, method)
     spec_hash = cfg.spec_hash()
-    dbc = dbc_record()
     if path.exists() and not force:
         try:
             old = read_gain(path)

@@ -8,6 +8,7 @@ import tempfile
 
 import pytest
 
+from can_bus.fingerprint import dbc_record
 from suspension_core.config import load_config
 from synthesis.pipeline import synthesize
 
@@ -40,7 +41,26 @@ def built(tmp_path_factory, cfg):
     root = tmp_path_factory.mktemp("build")
     out = {}
     for c in ("III", "II", "I"):
-        art, path, reused = synthesize(cfg, c, root, method="paper")
+        art, path, reused = synthesize(cfg, c, root, method="paper", dbc=dbc_record())
         assert not reused
         out[c] = (art, path)
     return root, out
+
+
+@pytest.fixture(scope="session")
+def design_file(tmp_path_factory, cfg):
+    """``design_file(name)``: a ``fixedpoint.json`` of ``tests/data/gain_<name>.json`` under the packaged
+    configuration, as the HIL runner hands it to a firmware node (:meth:`codegen.export.LoadedDesign.design_file`)."""
+    from pathlib import Path
+
+    from codegen.export import load_design
+
+    made: dict[str, Path] = {}
+
+    def get(name: str = "pang2019_I") -> Path:
+        if name not in made:
+            folder = tmp_path_factory.mktemp(f"design-{name}")
+            made[name] = load_design(Path(__file__).parent / "data" / f"gain_{name}.json", cfg).design_file(folder)
+        return made[name]
+
+    return get

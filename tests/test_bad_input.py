@@ -25,6 +25,7 @@ import numpy as np
 import pytest
 from tomlcases import DROP, dumps, mutate, set_dotted
 
+from can_bus.fingerprint import dbc_record
 from suspension.cli import EXIT_CODES, main
 from suspension_core.config import DEFAULT_CONFIG, ProjectConfig, load_config
 from suspension_core.errors import ArtifactError
@@ -450,19 +451,19 @@ def test_synth_solves_again_over_a_stale_gain(tmp_path, cfg):
     """The demo's `synthesise or reuse` step: a refused build/<name>/gain.json is replaced, not an error."""
     from synthesis.pipeline import synthesize
 
-    art, path, reused = synthesize(cfg, "III", tmp_path)
+    art, path, reused = synthesize(cfg, "III", tmp_path, dbc=dbc_record())
     assert not reused
     d = _load(path)
     d["format"] = "suspension-gain/1"
     del d["checksum"], d["dbc"]
     path.write_text(json.dumps(d))
-    _, path2, reused2 = synthesize(cfg, "III", tmp_path)
+    _, path2, reused2 = synthesize(cfg, "III", tmp_path, dbc=dbc_record())
     assert path2 == path and not reused2 and read_gain(path).dbc == art.dbc
     d = _load(path)
     d["gamma"] *= 0.5                                     # hand-edited: checksum mismatch -> solved again
     path.write_text(json.dumps(d))
-    assert synthesize(cfg, "III", tmp_path)[2] is False
-    assert synthesize(cfg, "III", tmp_path)[2] is True     # and now reused
+    assert synthesize(cfg, "III", tmp_path, dbc=dbc_record())[2] is False
+    assert synthesize(cfg, "III", tmp_path, dbc=dbc_record())[2] is True     # and now reused
 
 
 # ---------------------------------------------------------------------------------------------------------

@@ -8,6 +8,7 @@ Regenerate the golden files (after an intended change) with
 from __future__ import annotations
 
 import ctypes
+import dataclasses
 import json
 import os
 import re
@@ -19,6 +20,7 @@ import cantools
 import numpy as np
 import pytest
 
+from can_bus.fingerprint import dbc_record
 from codegen import build, render
 from codegen.fixedpoint import INT32_MAX, INT32_MIN, design_from_artifact, ramp_to_zero, reference_step
 from suspension.cli import main
@@ -308,14 +310,20 @@ def test_export_writes_the_fixed_point_design_it_rendered(tmp_path):
 def test_fixed_point_artifact_refuses_what_it_did_not_write(tmp_path):
     """A missing, non-JSON, other-format or edited-shape ``fixedpoint.json`` is refused in one line; an export
     does not overwrite a ``fixedpoint.json`` it did not write (and writes nothing)."""
-    from codegen.export import FIXEDPOINT_FILE, export_gain, fixed_point_to_json, load_fixed_point
+    from codegen.export import FIXEDPOINT_FILE, FIXEDPOINT_FORMAT, export_gain, fixed_point_to_json, load_fixed_point
     from suspension_core.errors import ArtifactError, ConfigError
 
     with pytest.raises(ArtifactError, match="cannot read.*suspension export"):
         load_fixed_point(tmp_path)
     f = tmp_path / FIXEDPOINT_FILE
+    good = {"format": FIXEDPOINT_FORMAT, "gain": {"file": "gain.json", "name": "x", "checksum": "0" * 64},
+            "dbc": dbc_record(), "design": fixed_point_to_json(_design("pang2019_I"))}
+    f.write_text(json.dumps(good))
+    _same_design(load_fixed_point(f), _design("pang2019_I"))
     for text, needle in (("{", "not JSON"), ('{"format": "other/9"}', "format 'other/9'"),
-                         (json.dumps({**fixed_point_to_json(_design("pang2019_I")), "extra": 1}), "unknown extra")):
+                         (json.dumps({**good, "extra": 1}), "unknown fields extra"),
+                         (json.dumps({**good, "design": {**good["design"], "extra": 1}}), "unknown extra"),
+                         (json.dumps({**good, "gain": {"file": "gain.json"}}), "gain = .*expected an object with")):
         f.write_text(text)
         with pytest.raises(ArtifactError, match=needle) as ei:
             load_fixed_point(f)
@@ -326,6 +334,44 @@ def test_fixed_point_artifact_refuses_what_it_did_not_write(tmp_path):
     with pytest.raises(ConfigError, match="did not write"):
         export_gain(gain, load_config(), arm=False)
     assert mine.read_text() == "my notes" and not (gain.parent / "c").exists()
+
+
+def test_load_design_loads_the_export_and_refuses_a_stale_one(tmp_path, caplog):
+    """:func:`codegen.export.load_design`, the one loader of the later stages: without an export the design is
+    the export's function of the gain (derived in memory); with one it is the exported file's (proven by
+    editing a coefficient in it); an export made from another gain or at another Ts is refused in one line
+    naming the command; a gain made for another configuration is refused before that."""
+    from codegen.export import FIXEDPOINT_FILE, export_gain, load_design
+    from suspension_core.errors import ArtifactError
+
+    gain, cfg = _gain_for_default_config(tmp_path), load_config()
+    got = load_design(gain, cfg)
+    assert got.export is None
+    _same_design(got.design, design_from_artifact(read_gain(gain), cfg.controller.Ts, cfg.vehicle.preview_delay,
+                                                  cfg.design.umax))
+    export_gain(gain, cfg, arm=False)
+    got = load_design(gain, cfg)
+    assert got.export is not None and got.export.path == gain.parent / FIXEDPOINT_FILE
+    assert got.export.gain["checksum"] == read_gain(gain).checksum() and got.export.dbc == dbc_record()
+    _same_design(got.design, design_from_artifact(read_gain(gain), cfg.controller.Ts, cfg.vehicle.preview_delay,
+                                                  cfg.design.umax))
+    f = gain.parent / FIXEDPOINT_FILE
+    doc = json.loads(f.read_text())
+    doc["design"]["umax_raw"] -= 1                       # the loader reads the file, it does not re-derive
+    f.write_text(json.dumps(doc))
+    assert load_design(gain, cfg).design.umax_raw == got.design.umax_raw - 1
+    with pytest.raises(ArtifactError, match=r"exported at Ts = 0.001, but .* has 0.002: run `suspension export"):
+        load_design(gain, dataclasses.replace(cfg, controller=dataclasses.replace(cfg.controller, Ts_ms=2.0)))
+    other = json.loads(gain.read_text())
+    other["gamma"] = other["gamma"] * 1.01
+    _write_resealed(gain, other)
+    with pytest.raises(ArtifactError, match=r"exported from gain .* not from .*gain.json.*suspension export --gain") as ei:
+        load_design(gain, cfg)
+    assert "\n" not in str(ei.value)
+    other["spec_hash"] = "f" * 64
+    _write_resealed(gain, other)
+    with pytest.raises(ArtifactError, match="spec_hash"):
+        load_design(gain, cfg)
 
 
 def _refused(capsys, argv, tmp_dir: Path, pattern: str):

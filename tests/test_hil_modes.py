@@ -87,8 +87,8 @@ def test_cli_realtime_prints_jitter(tmp_path, capsys):
     assert rc == 0 and "realtime:" in out and "cycle jitter p50" in out and "deadline misses" in out
 
 
-def test_firmware_process_that_cannot_open_its_bus_is_one_line(tmp_path):
-    p = FirmwareProcess(GAIN_I, "socketcan:nosuchcan0", "lockstep", 10, 1e-3, 0.224, 1500.0, tmp_path)
+def test_firmware_process_that_cannot_open_its_bus_is_one_line(tmp_path, design_file):
+    p = FirmwareProcess(design_file(), "socketcan:nosuchcan0", "lockstep", 10, tmp_path)
     with pytest.raises(BusError) as ei:
         p.start(timeout_s=60)
     msg = str(ei.value)
@@ -96,13 +96,12 @@ def test_firmware_process_that_cannot_open_its_bus_is_one_line(tmp_path):
     assert p.proc is not None and p.proc.returncode is not None      # reaped
 
 
-def test_firmware_process_refuses_a_bad_gain_in_one_line(tmp_path):
-    bad = tmp_path / "gain.json"
+def test_firmware_process_refuses_a_bad_design_in_one_line(tmp_path):
+    bad = tmp_path / "fixedpoint.json"
     bad.write_text("{not json")
-    proc = subprocess.run([sys.executable, "-m", "hil.firmware_node", "--gain", str(bad), "--bus", "virtual:x",
-                           "--steps", "1", "--Ts", "0.001", "--preview-delay", "0.224", "--umax", "1500",
-                           "--status", str(tmp_path / "s.json")], cwd=ROOT, capture_output=True, text=True,
-                          timeout=120)
+    proc = subprocess.run([sys.executable, "-m", "hil.firmware_node", "--design", str(bad), "--bus", "virtual:x",
+                           "--steps", "1", "--status", str(tmp_path / "s.json")], cwd=ROOT, capture_output=True,
+                          text=True, timeout=120)
     assert proc.returncode == 2
     assert proc.stderr.count("\n") == 1 and "firmware_node: error:" in proc.stderr and "Traceback" not in proc.stderr
 

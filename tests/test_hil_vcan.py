@@ -118,15 +118,14 @@ def test_compiled_engine_over_vcan0_uncontrolled_still_puts_its_frames_on_the_bu
     assert a.files["signals"].read_bytes() == b.files["signals"].read_bytes() and _log_lines(a) == _log_lines(b)
 
 
-def test_compiled_firmware_node_without_a_plant_times_out_with_one_line(tmp_path):
+def test_compiled_firmware_node_without_a_plant_times_out_with_one_line(tmp_path, design_file):
     """``python -m hil.fastnode`` with nobody sending: exit 1, one error line, its status still written."""
     import subprocess
     import sys
 
     status = tmp_path / "fw.json"
-    proc = subprocess.run([sys.executable, "-m", "hil.fastnode", "--gain", str(GAIN_I), "--bus", f"socketcan:{IFACE}",
-                           "--steps", "5", "--Ts", "0.001", "--preview-delay", "0.2304", "--umax", "1500",
-                           "--timeout", "0.3", "--status", str(status)], capture_output=True, text=True, timeout=120,
+    proc = subprocess.run([sys.executable, "-m", "hil.fastnode", "--design", str(design_file()),
+                           "--bus", f"socketcan:{IFACE}", "--steps", "5", "--timeout", "0.3", "--status", str(status)], capture_output=True, text=True, timeout=120,
                           stdin=subprocess.DEVNULL)
     assert proc.returncode == 1, proc.stderr
     assert proc.stderr.count("\n") == 1 and "fastnode: error: step 0:" in proc.stderr and "Traceback" not in proc.stderr

@@ -12,6 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from can_bus.fingerprint import dbc_record
 from suspension_core.config import DEFAULT_CONFIG, load_config
 from suspension_core.errors import ArtifactError, InfeasibleSpecError
 from synthesis.artifact import read_gain
@@ -107,7 +108,7 @@ def test_gain_json_contents_and_reuse(built, cfg):
     for key in ("numpy", "cvxpy", "clarabel", "python"):
         assert key in d["versions"]
     mtime = path.stat().st_mtime_ns
-    art2, path2, reused = synthesize(cfg, "I", root, method="paper")
+    art2, path2, reused = synthesize(cfg, "I", root, method="paper", dbc=dbc_record())
     assert reused and path2 == path and path.stat().st_mtime_ns == mtime
     np.testing.assert_array_equal(art2.K, art.K)
 
@@ -157,7 +158,7 @@ def test_corrupt_gain_json_is_refused(tmp_path, mutate, match, reseal):
     from synthesis.artifact import canonical_checksum
 
     out = tmp_path / "build"
-    art, path, _ = synthesize(load_config(), "III", out)
+    art, path, _ = synthesize(load_config(), "III", out, dbc=dbc_record())
     d = json.loads(path.read_text())
     mutate(d)
     if reseal:   # a fresh checksum, so that the field check (not the checksum) refuses it
@@ -180,7 +181,7 @@ def test_truncated_gain_json_is_refused(tmp_path):
 
 def test_gain_for_another_spec_is_refused_by_certify(tmp_path):
     out = tmp_path / "build"
-    _, path, _ = synthesize(load_config(), "III", out)
+    _, path, _ = synthesize(load_config(), "III", out, dbc=dbc_record())
     other = tmp_path / "other.toml"
     other.write_text(DEFAULT_CONFIG.read_text().replace("ms = 690.0", "ms = 700.0"))
     r = subprocess.run(CLI + ["certify", "--gain", str(path), "--config", str(other)], capture_output=True, text=True)

@@ -8,6 +8,7 @@ import json
 import numpy as np
 import pytest
 
+from can_bus.fingerprint import dbc_record
 from synthesis import wirtinger as W
 from synthesis.artifact import read_gain
 from synthesis.comfort import h2_norm, predicted_ride
@@ -89,7 +90,7 @@ def test_method_round_trips_and_is_required(tmp_path):
                        state_names=tuple(f"s{i}" for i in range(10)), state_units=("m",) * 10,
                        input_names=("uf [N]", "ur [N]"), gamma=1.0, preview=True, tau_certified_s=(0.005, 0.01),
                        masses_kg=(621.0, 759.0), w_l2_bound=0.05, solver={}, lmi_margins={}, certificate={},
-                       spec={}, versions={})
+                       spec={}, versions={}, dbc=dbc_record())
     p = write_gain(tmp_path / "g.json", art)
     back = read_gain(p)
     assert back.method == "paper" and back.design_extra == {}
@@ -104,7 +105,7 @@ def test_method_round_trips_and_is_required(tmp_path):
 def test_rcc_design_beats_theorem_1_and_passes_certificate(cfg, tmp_path):
     from synthesis.pipeline import synthesize
 
-    art, path, reused = synthesize(cfg, "I", tmp_path, method="rcc")
+    art, path, reused = synthesize(cfg, "I", tmp_path, method="rcc", dbc=dbc_record())
     assert not reused and path.parent.name == "pang2019_I-rcc"
     assert art.method == "rcc"
     assert art.gamma < 9.5                   # Theorem 1 (reduced form, same rows): 16.0

@@ -57,6 +57,7 @@ def run(args: argparse.Namespace) -> int:
     from suspension.loading import load_project
     from suspension_core.errors import BusError, ConfigError, ToolchainError
     from suspension_core.paths import check_output_dir
+    from can_bus.fingerprint import dbc_record
     from synthesis.pipeline import synthesize
 
     t_all = time.perf_counter()
@@ -84,7 +85,7 @@ def run(args: argparse.Namespace) -> int:
     t0 = _step("1/4 synthesis (reused when the spec is unchanged)")
     gains = {}
     for label, c, method in DEMO_DESIGNS:
-        art, path, reused = synthesize(cfg, c, args.build_dir, method=method)
+        art, path, reused = synthesize(cfg, c, args.build_dir, method=method, dbc=dbc_record())
         gains[label] = path
         cert = art.certificate
         took = f", designed in {art.solver['wall_time_s']:.1f} s" if not reused else ""

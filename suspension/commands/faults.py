@@ -45,9 +45,10 @@ def register(sub) -> None:
 
 
 def _gain(args: argparse.Namespace, cfg) -> Path:
+    from can_bus.fingerprint import dbc_record
     from synthesis.artifact import checked_gain
 
-    return checked_gain(cfg, args.config, args.controller, args.gain, args.build_dir)
+    return checked_gain(cfg, args.config, args.controller, args.gain, args.build_dir, dbc=dbc_record())
 
 
 def run_faults(args: argparse.Namespace) -> int:

@@ -63,6 +63,7 @@ def run(args: argparse.Namespace) -> int:
     from hil.runner import UNCONTROLLED, Scenario, parse_delay, run_scenario
     from suspension.loading import load_project
     from suspension_core.paths import check_output_dir
+    from can_bus.fingerprint import dbc_record
     from synthesis.artifact import checked_gain
 
     cfg = load_project(args.config)
@@ -73,7 +74,8 @@ def run(args: argparse.Namespace) -> int:
     else:
         # refused here, before anything is written: a corrupt, old-format or edited gain, or one made for
         # another configuration or DBC (the runner reads the file again to build the firmware)
-        gain = checked_gain(cfg, args.config, args.controller, args.gain, args.build_dir)
+        gain = checked_gain(cfg, args.config, args.controller, args.gain, args.build_dir,
+                            dbc=dbc_record())
         controller, label = gain, args.controller
     sc = Scenario(controller=controller, road=args.road, road_class=args.road_class, seed=args.seed,
                   speed=args.speed, mass=args.mass, delay=parse_delay(args.delay, seed=args.seed),

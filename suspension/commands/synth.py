@@ -39,6 +39,7 @@ def register(sub) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from can_bus.fingerprint import dbc_record
     from suspension_core.paths import check_output_dir
     from synthesis.pipeline import DEFAULT_METHOD, synthesize
 
@@ -61,7 +62,8 @@ def run(args: argparse.Namespace) -> int:
         method = args.method or DEFAULT_METHOD[c]
         with Ticker(f"synth: Controller {c} ({method}, {args.solver or 'default solver'})"):
             art, path, reused = synthesize(cfg, c, args.build_dir, force=args.force, solver=args.solver,
-                                           form=args.form, verbose=args.verbose_solver, method=method)
+                                           form=args.form, verbose=args.verbose_solver, method=method,
+                                           dbc=dbc_record())
         s, cert = art.solver, art.certificate
         what = "reused" if reused else "wrote"
         tag = c if method == "paper" else f"{c}-{method}"
