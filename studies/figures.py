@@ -7,39 +7,31 @@ The paper plots the maximum singular value of the body heave and pitch accelerat
 frequency.  Here the input is the front road velocity ``w = dzrf`` alone (one input, so the maximum
 singular value of each output is ``|H(j omega)|``), and the plant is the **true** one: the rear wheel
 sees ``dzrr = e^{-j omega d} dzrf`` with the exact wheelbase delay ``d = (a + b)/v``, while a preview
-controller runs its Pade filter ``eta`` on ``dzrf`` as the ECU does.  The actuator delay is the exact
-``e^{-j omega tau}`` (constant ``tau``):
-
-    (s I - A - e B2 Kx) x = B1 [1; e^{-s d}] w + e B2 Keta Heta w,   Heta = (s I - Aeta)^-1 Beta
-    [d2zc; d2phi] = (Cacc + e Dacc Kx) x + e Dacc Keta Heta w,      e = e^{-s tau}
-
-so every controller (II has no ``eta``) and the uncontrolled car (K = 0) see the same road.  With
-``wheelbase="pade"`` the rear input is the Pade model instead, and ``sqrt(q1^2 |H_zc|^2 + q2^2 |H_phi|^2)``
-is exactly the design model's :func:`synthesis.certificate.sigma_max_response`.
+controller runs its Pade filter ``eta`` on ``dzrf`` as the ECU does, and the actuator delay is the exact
+``e^{-j omega tau}`` (constant ``tau``): the ride kernel :func:`synthesis.comfort.ride_frequency_response`
+(its first two outputs), so every controller (II has no ``eta``) and the uncontrolled car (K = 0) see the
+same road.
 
 Examples
 --------
 >>> from suspension_core.config import load_config
 >>> cfg = load_config()
->>> H = accel_response(cfg.vehicle, np.zeros((2, 8)), 0.0, 690.0, np.array([2 * np.pi * 1.0]))
->>> H.shape
-(1, 2)
+>>> ss = sigma_set(cfg, {}, freq_hz=np.array([1.0]), taus=(0.0,), masses=(690.0,))
+>>> ss.labels, ss.curves[("uncontrolled", 690.0, 0.0)][0].shape
+(('uncontrolled',), (1,))
 """
 
 from __future__ import annotations
 
 import logging
-import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from vehicle.halfcar import half_car, pade_filter
-from suspension_core.params import VehicleParams
 
-__all__ = ["FIG2_FILE", "FIG3_FILE", "TIME_FIGURES", "COMFORT_BANDS_HZ", "accel_response", "SigmaSet",
+__all__ = ["FIG2_FILE", "FIG3_FILE", "TIME_FIGURES", "COMFORT_BANDS_HZ", "SigmaSet",
            "sigma_set", "band_peaks", "plot_sigma_controllers", "plot_sigma_mass", "plot_time_comparison",
            "plot_frontier"]
 
@@ -54,55 +46,6 @@ TIME_FIGURES = {("bump", "zero"): "fig4_bump_tau0.png", ("bump", "sine"): "fig5_
 COMFORT_BANDS_HZ = {"d2zc": (4.0, 8.0), "d2phi": (1.0, 2.0)}
 
 _COLORS = {"uncontrolled": "k", "I": "tab:red", "II": "tab:blue", "III": "tab:green"}
-
-
-def accel_response(vehicle: VehicleParams, K: np.ndarray, tau: float, ms: float, omega: np.ndarray, *,
-                   wheelbase: str = "exact") -> np.ndarray:
-    """``[d2zc, d2phi] / dzrf`` of the delayed closed loop on the true half-car.
-
-    Parameters
-    ----------
-    vehicle : VehicleParams
-    K : ndarray, shape (2, 10) or (2, 8)
-        gain in this project's state order (10 columns: with the preview filter states); zeros give
-        the uncontrolled car.
-    tau : float
-        constant actuator delay, s.
-    ms : float
-        body mass, kg.
-    omega : ndarray
-        frequencies, rad/s.
-    wheelbase : {"exact", "pade"}
-        the rear road input: the exact wheelbase delay (default) or the controller's Pade model.
-
-    Returns
-    -------
-    ndarray, shape (len(omega), 2), complex
-        heave (1/s) and pitch (rad/(m s)) acceleration per unit front road velocity.
-    """
-    K = np.asarray(K, dtype=float)
-    if K.ndim != 2 or K.shape[0] != 2 or K.shape[1] not in (8, 10):
-        raise ValueError(f"gain of shape {K.shape}: expected (2, 8) or (2, 10)")
-    if wheelbase not in ("exact", "pade"):
-        raise ValueError(f"wheelbase = {wheelbase!r}: expected 'exact' or 'pade'")
-    car = half_car(vehicle, ms)
-    w = np.atleast_1d(np.asarray(omega, dtype=float))
-    s = 1j * w
-    N = len(w)
-    d = vehicle.preview_delay
-    Ae, Be, Ce, De = pade_filter(d)
-    Re = s[:, None, None] * np.eye(2) - Ae[None]
-    He = np.linalg.solve(Re, np.broadcast_to(Be.astype(complex), (N, 2, 1)))          # (N, 2, 1)
-    rear = np.exp(-s * d) if wheelbase == "exact" else (Ce @ He)[:, 0, 0] + De
-    W = np.stack([np.ones(N, dtype=complex), rear], axis=1)[:, :, None]                 # (N, 2, 1)
-    Kx = K[:, :8]
-    Ke = K[:, 8:] if K.shape[1] == 10 else np.zeros((2, 2))
-    e = np.exp(-s * tau)[:, None, None]
-    M = s[:, None, None] * np.eye(8) - car.A[None] - e * (car.B2 @ Kx)[None]
-    u_eta = e * (Ke @ He)                                                                # (N, 2, 1)
-    x = np.linalg.solve(M, car.B1[None] @ W + car.B2[None] @ u_eta)
-    y = (car.Cacc[None] + e * (car.Dacc @ Kx)[None]) @ x + car.Dacc[None] @ u_eta
-    return y[:, :, 0]
 
 
 @dataclass(frozen=True)
@@ -147,10 +90,10 @@ def sigma_set(cfg, gains: Mapping[str, np.ndarray], *, freq_hz: np.ndarray | Non
         body masses, kg (default ms_min, nominal, ms_max).
     """
     from synthesis.certificate import delay_stability
+    from synthesis.comfort import ride_frequency_response
     from synthesis.polytope import model_at
 
     f = np.logspace(-1, 2, 600) if freq_hz is None else np.asarray(freq_hz, dtype=float)
-    omega = 2 * math.pi * f
     sp, v = cfg.design, cfg.vehicle
     if taus is None:
         taus = (0.0,) + tuple(float(t) for t in np.linspace(sp.tau_min, sp.tau_max, 6))
@@ -162,7 +105,7 @@ def sigma_set(cfg, gains: Mapping[str, np.ndarray], *, freq_hz: np.ndarray | Non
         for ms in masses:
             model = model_at(v, sp, ms, K.shape[1] == 10)
             for tau in taus:
-                H = accel_response(v, K, tau, ms, omega)
+                H = ride_frequency_response(v, sp, K, tau, ms, f)
                 curves[(label, ms, tau)] = (np.abs(H[:, 0]), np.abs(H[:, 1]))
                 stable[(label, ms, tau)] = bool(delay_stability(model, K, tau).stable)
     return SigmaSet(freq_hz=f, labels=tuple(allg), masses=tuple(masses), taus=tuple(taus), curves=curves,

@@ -66,21 +66,49 @@ def road_velocity_psd(f: np.ndarray, road_class: str = "B", speed: float = 12.5,
 
 def ride_frequency_response(vehicle: VehicleParams, spec: DesignSpec, K: np.ndarray | None, tau: float,
                             ms: float, f: np.ndarray, *, preview: bool | None = None,
-                            speed: float | None = None) -> np.ndarray:
-    """Response of :data:`RIDE_KEYS` to the front road velocity, exact wheelbase and actuator delays.
+                            speed: float | None = None, wheelbase: str = "exact") -> np.ndarray:
+    """Response of :data:`RIDE_KEYS` to the front road velocity on the true half-car, with the exact actuator
+    delay: the one closed-loop ride kernel (the ride prediction here, the report's Fig. 2-3 in
+    :mod:`studies.figures`).
+
+    With ``x`` the car's state, ``e = e^{-s tau}`` and the ECU's preview filter ``Heta = (s I - Aeta)^-1 Beta``
+    driven by the front road velocity ``w``::
+
+        (s I - A - e B2 Kx) x = B1 [1; r(s)] w + e B2 Keta Heta w,   u = e (Kx x + Keta Heta w)
+
+    where the rear input ``r(s)`` is the exact wheelbase delay ``e^{-s d}``, ``d = (a + b)/v``
+    (``wheelbase="exact"``, as the HIL plant), or its Pade model (``wheelbase="pade"``: then
+    ``sqrt(q1^2 |H_zc|^2 + q2^2 |H_phi|^2)`` is the design model's
+    :func:`synthesis.certificate.sigma_max_response`).
 
     Returns an array of shape ``(len(f), 8)``: body heave / pitch acceleration (SI, unweighted),
     deflections (m), tyre-load ratios ``kt (zu - zr)/Ft`` and forces (N), per unit front road velocity.
     ``K`` of 10 columns acts on ``[x, eta]`` (the ECU's Pade filter driven by the front road velocity),
-    8 columns on ``x``; ``None`` is the passive car.
+    8 columns on ``x``; ``None`` (or zeros) is the passive car.
+
+    Raises
+    ------
+    ValueError
+        ``K`` not of shape (2, 8) or (2, 10); ``wheelbase`` not ``"exact"`` or ``"pade"``.
     """
+    if K is not None:
+        K = np.asarray(K, dtype=float)
+        if K.ndim != 2 or K.shape[0] != 2 or K.shape[1] not in (8, 10):
+            raise ValueError(f"gain of shape {K.shape}: expected (2, 8) or (2, 10)")
+    if wheelbase not in ("exact", "pade"):
+        raise ValueError(f"wheelbase = {wheelbase!r}: expected 'exact' or 'pade'")
     v = vehicle.speed if speed is None else speed
     d = vehicle.wheelbase / v
     car = half_car(vehicle, ms, q1=1.0, q2=1.0, zmax=1.0, umax=1.0, static_mass=vehicle.ms)
     s = 2j * math.pi * np.asarray(f, dtype=float)
     N = len(s)
     n = 8
-    rear = np.exp(-s * d)
+    if wheelbase == "exact":
+        rear = np.exp(-s * d)
+    else:
+        Ad, Bd, Cd, Dd = pade_filter(d)
+        Hd = np.linalg.solve(s[:, None, None] * np.eye(2) - Ad[None], np.broadcast_to(Bd.astype(complex), (N, 2, 1)))
+        rear = (Cd @ Hd)[:, 0, 0] + Dd
     r = np.stack([np.ones(N, complex), rear], axis=-1)            # (N, 2) [dzrf, dzrr] per unit dzrf
     bw = (car.B1[None] @ r[..., None])[..., 0]                    # (N, 8)
     R = s[:, None, None] * np.eye(n) - car.A[None]

@@ -15,7 +15,6 @@ import pytest
 
 from can_bus.factory import open_buses
 from studies import report as rep
-from studies.figures import accel_response
 from studies.paper_gains import (
     ORDERINGS,
     PAPER_GAINS,
@@ -343,18 +342,19 @@ def test_true_plant_response_with_pade_is_the_design_models(cfg):
     """With the Pade rear input, sqrt((q1 H_zc)^2 + (q2 H_phi)^2) is the certificate's sigma_max."""
     from synthesis.artifact import read_gain
     from synthesis.certificate import sigma_max_response
+    from synthesis.comfort import ride_frequency_response
     from synthesis.polytope import model_at
 
     K = read_gain(GAIN["I"]).K
     w = np.logspace(-1, 3, 80)
     for Kx in (K, np.zeros_like(K)):
         for ms, tau in ((621.0, 0.0), (759.0, 0.0083)):
-            H = accel_response(cfg.vehicle, Kx, tau, ms, w, wheelbase="pade")
+            H = ride_frequency_response(cfg.vehicle, cfg.design, Kx, tau, ms, w / (2 * np.pi), wheelbase="pade")
             z = np.hypot(cfg.design.q1 * np.abs(H[:, 0]), cfg.design.q2 * np.abs(H[:, 1]))
             ref = sigma_max_response(model_at(cfg.vehicle, cfg.design, ms, True), Kx, tau, w)
             np.testing.assert_allclose(z, ref, rtol=1e-10)
-    exact = accel_response(cfg.vehicle, K, 0.0, 690.0, w)
-    pade = accel_response(cfg.vehicle, K, 0.0, 690.0, w, wheelbase="pade")
+    exact = ride_frequency_response(cfg.vehicle, cfg.design, K, 0.0, 690.0, w / (2 * np.pi))[:, :2]
+    pade = ride_frequency_response(cfg.vehicle, cfg.design, K, 0.0, 690.0, w / (2 * np.pi), wheelbase="pade")[:, :2]
     low = w < 1.0
     np.testing.assert_allclose(np.abs(exact[low]), np.abs(pade[low]), rtol=1e-2)
     assert np.max(np.abs(exact[~low] - pade[~low])) > 1e-2   # the Pade filter is not the delay at high omega
