@@ -30,7 +30,6 @@ from pathlib import Path
 
 import numpy as np
 
-
 __all__ = ["FIG2_FILE", "FIG3_FILE", "TIME_FIGURES", "COMFORT_BANDS_HZ", "SigmaSet",
            "sigma_set", "band_peaks", "plot_sigma_controllers", "plot_sigma_mass", "plot_time_comparison",
            "plot_frontier"]
