@@ -25,7 +25,7 @@ failed (with the figures) or not applicable:
 ``counted``
     the firmware's counters (CRC errors, repeated counters, counter jumps, lost frames, wrong
     sequences, out-of-range frames, timeout episodes, per segment between restarts) equal what
-    :func:`hil.faults.expected_e2e` predicts from the injected fates; the last CtrlStatus frame the
+    :func:`hil.fates.expected_e2e` predicts from the injected fates; the last CtrlStatus frame the
     plant received carries them; the plant's ActuatorCmd monitor counts the lost commands.
 ``design``
     the four design requirements (suspension deflection and tyre load below their limits, applied
@@ -56,9 +56,11 @@ from firmware_model.loop import (
     RECOVERY_GOOD_FRAMES,
     SENSOR_TIMEOUT_TICKS,
 )
-from hil.faults import FaultPlan, expected_e2e, parse_faults, unpack_fates
-from hil.outputs import atomic_write_text, write_json
-from hil.runner import SIGNAL_COLUMNS, RunResult, Scenario, parse_delay, run_scenario
+from hil.fates import expected_e2e, unpack_fates
+from hil.faults import FaultPlan, parse_faults
+from hil.outputs import SIGNAL_COLUMNS, atomic_write_text, write_json
+from hil.runner import run_scenario
+from hil.scenario import RunResult, Scenario, parse_delay
 from suspension_core.errors import ConfigError
 
 __all__ = [
@@ -101,7 +103,7 @@ class FaultCase:
     faults : str or None
         a :func:`hil.faults.parse_faults` spec (times relative to the run; None: no frame fault).
     delay : str
-        the actuator delay (:func:`hil.runner.parse_delay`).
+        the actuator delay (:func:`hil.scenario.parse_delay`).
     design_expected : bool
         whether the design requirements are expected to hold (False for a delay beyond the range the
         controller is certified for).

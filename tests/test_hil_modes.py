@@ -11,10 +11,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from umlrun import runner as uml
+from umlrun.host import UmlNotInstalled, discover
 from can_bus.factory import open_buses
+from hil.drive import pipeline_depth
 from hil.firmware_node import FirmwareProcess
-from hil.runner import Scenario, parse_delay, pipeline_depth, run_scenario
+from hil.runner import run_scenario
+from hil.scenario import Scenario, parse_delay
 from suspension.cli import main
 from suspension_core.errors import BusError, ConfigError
 
@@ -24,9 +26,9 @@ GAIN_I = DATA / "gain_pang2019_I.json"
 GAIN_II = DATA / "gain_pang2019_II.json"
 
 try:
-    uml.discover()
+    discover()
     _NO_UML = ""
-except uml.UmlNotInstalled as exc:
+except UmlNotInstalled as exc:
     _NO_UML = str(exc)
 
 

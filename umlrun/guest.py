@@ -1,0 +1,167 @@
+"""Compose what the UML guest runs: the ``/bin/sh`` init script that is PID 1 (mounts, CAN modules, ``vcan0``,
+the command with its output redirected to the host's work directory, the exit status, power-off) and the
+command's environment.
+
+The init script reports through files in the work directory, seen by the host through ``hostfs``:
+``ready`` (guest uptime once ``vcan0`` is up), ``stdout``, ``stderr``, ``status`` (the command's exit status,
+or :data:`EXIT_RUNNER_FAILED` when init itself failed) and ``init.log``; :func:`umlrun.runner.run` reads
+them back.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import shlex
+import sys
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+
+from umlrun.host import UmlSetup
+
+__all__ = ["EXIT_RUNNER_FAILED", "guest_env", "render_init"]
+
+#: Exit status reported when the UML kernel or its init failed before the
+#: command's status could be read back.
+EXIT_RUNNER_FAILED = 125
+
+#: Environment variables that are not passed into the UML guest.
+_ENV_SKIP = frozenset({"PWD", "OLDPWD", "SHLVL", "_", "LD_PRELOAD_UML"})
+_ENV_NAME = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
+
+# Loads kernel modules with finit_module(2) when kmod's insmod is absent.
+_FINIT_MODULE_PY = (
+    "import ctypes,os,sys\n"
+    "nr={'x86_64':313,'aarch64':273}[os.uname().machine]\n"
+    "libc=ctypes.CDLL(None,use_errno=True)\n"
+    "for p in sys.argv[1:]:\n"
+    "    fd=os.open(p,os.O_RDONLY)\n"
+    "    if libc.syscall(nr,fd,b'',0)!=0:\n"
+    "        e=ctypes.get_errno()\n"
+    "        if e!=17: sys.exit('finit_module %s: %s'%(p,os.strerror(e)))\n"
+    "    os.close(fd)\n"
+)
+
+# Powers the UML kernel off from PID 1 (reboot(2), LINUX_REBOOT_CMD_POWER_OFF).
+_POWEROFF_PY = "import ctypes,os;os.sync();ctypes.CDLL(None).reboot(0x4321FEDC)"
+
+
+def guest_env(env: Mapping[str, str] | None) -> dict[str, str]:
+    """The environment for the command inside the guest (the caller's, the running venv on PATH).
+
+    Parameters
+    ----------
+    env : mapping or None
+        The caller's environment (``None``: ``os.environ``).
+
+    Returns
+    -------
+    dict
+        Valid shell names only, without the shell's own variables; ``PATH`` with the running virtual
+        environment's ``bin`` first and the sbin directories last, ``HOME`` set, ``UML_RUN=1``.  The
+        runner writes it to ``env.sh``, which the init script sources.
+    """
+    out = dict(os.environ if env is None else env)
+    for key in list(out):
+        if key in _ENV_SKIP or not _ENV_NAME.match(key):
+            del out[key]
+    path = out.get("PATH") or "/usr/local/bin:/usr/bin:/bin"
+    # A venv python running this without activation: make the venv visible.
+    if sys.prefix != sys.base_prefix:
+        venv_bin = os.path.join(sys.prefix, "bin")
+        if venv_bin not in path.split(os.pathsep):
+            path = venv_bin + os.pathsep + path
+        out.setdefault("VIRTUAL_ENV", sys.prefix)
+    for extra in ("/usr/sbin", "/sbin"):
+        if extra not in path.split(os.pathsep):
+            path += os.pathsep + extra
+    out["PATH"] = path
+    out.setdefault("HOME", os.path.expanduser("~"))
+    out["UML_RUN"] = "1"
+    return out
+
+
+def render_init(
+    setup: UmlSetup,
+    workdir: Path,
+    command: Sequence[str],
+    *,
+    cwd: str,
+    iface: str = "vcan0",
+    fd: bool = False,
+) -> str:
+    """Return the ``/bin/sh`` init script run as PID 1 inside the UML guest.
+
+    Parameters
+    ----------
+    setup : UmlSetup
+        Host paths from :func:`discover`.
+    workdir : pathlib.Path
+        Private host directory (seen through hostfs) for ``env.sh``,
+        ``stdout``, ``stderr``, ``ready``, ``status`` and ``init.log``.
+    command : sequence of str
+        The command and its arguments.
+    cwd : str
+        Working directory for the command.
+    iface : str
+        Name of the vcan interface to create.
+    fd : bool
+        Set the interface's MTU to 72 (CAN FD) instead of 16 (classic CAN).
+
+    Returns
+    -------
+    str
+        The script text.
+    """
+    q = shlex.quote
+    w = q(str(workdir))
+    py = q(sys.executable)
+    if setup.insmod is not None:
+        load = "\n".join(
+            f"[ -d /sys/module/{m.stem.replace('-', '_')} ] || {q(str(setup.insmod))} {q(str(m))} "
+            f"|| fail 'insmod {m} failed'"
+            for m in setup.modules
+        )
+    else:
+        load = (f"{py} -I -S -c {q(_FINIT_MODULE_PY)} " + " ".join(q(str(m)) for m in setup.modules)
+                + " || fail 'finit_module failed'")
+    ip = q(str(setup.ip))
+    # vcan defaults to MTU 72; set it explicitly so classic-only buses reject FD frames.
+    mtu_value = 72 if fd else 16
+    mtu = f"{ip} link set dev {q(iface)} mtu {mtu_value} || fail 'cannot set {iface} mtu {mtu_value}'"
+    # the script's text is the one umlrun/runner.py rendered before the split, byte for byte (its header
+    # comment still names that file)
+    return f"""#!/bin/sh
+# PID 1 of a UML guest, generated by umlrun/runner.py. Results go to {workdir}.
+W={w}
+PATH=/usr/sbin:/usr/bin:/sbin:/bin
+export PATH
+poweroff() {{ sync; exec {py} -I -S -c {q(_POWEROFF_PY)}; }}
+fail() {{
+    echo "uml-run init: $*" >>"$W/init.log"
+    echo {EXIT_RUNNER_FAILED} >"$W/status.tmp" && mv "$W/status.tmp" "$W/status"
+    poweroff
+}}
+exec 2>>"$W/init.log"
+mount -t proc proc /proc || fail 'mount /proc failed'
+mount -t sysfs sysfs /sys || fail 'mount /sys failed'
+[ -e /dev/null ] && [ -d /dev/pts ] || mount -t devtmpfs devtmpfs /dev 2>/dev/null
+mkdir -p /dev/pts /dev/shm
+mount -t devpts -o newinstance,ptmxmode=0666 devpts /dev/pts || echo 'uml-run init: devpts not mounted' >&2
+mount -t tmpfs -o mode=1777 tmpfs /dev/shm || fail 'mount /dev/shm failed'
+mount -t tmpfs -o mode=0755 tmpfs /run || fail 'mount /run failed'
+{load}
+{ip} link set dev lo up || fail 'cannot bring lo up'
+{ip} link add dev {q(iface)} type vcan || fail 'ip link add dev {iface} type vcan failed'
+{mtu}
+{ip} link set dev {q(iface)} up || fail 'cannot bring {iface} up'
+set -a
+. "$W/env.sh" || fail 'cannot read env.sh'
+set +a
+cat /proc/uptime >"$W/ready.tmp" && mv "$W/ready.tmp" "$W/ready"
+cd {q(cwd)} || fail 'cannot cd to {cwd}'
+{" ".join(q(a) for a in command)} </dev/null >"$W/stdout" 2>"$W/stderr"
+echo $? >"$W/status.tmp" && mv "$W/status.tmp" "$W/status"
+poweroff
+"""
+
