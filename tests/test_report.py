@@ -14,7 +14,6 @@ import numpy as np
 import pytest
 
 from can_bus.factory import open_buses
-from studies import report as rep
 from studies.figures import accel_response
 from studies.paper_gains import (
     ORDERINGS,
@@ -22,7 +21,10 @@ from studies.paper_gains import (
     evaluate_paper_gain,
     in_project_order,
 )
-from studies.report import PAPER_TABLE2, PAPER_TABLE3, make_report, write_run_report
+from studies.report import make_report
+from studies.report_data import PAPER_TABLE2, PAPER_TABLE3, REPORT_FORMAT
+from studies.report_designs import find_designs
+from studies.run_report import write_run_report
 from hil.runner import UNCONTROLLED, Scenario, parse_delay, run_scenario
 from suspension_core.errors import ArtifactError, ConfigError
 
@@ -256,7 +258,7 @@ def test_a_folder_that_is_not_a_report_is_not_replaced(cfg, tmp_path):
 
 def _old_report(out: Path) -> dict[str, bytes]:
     out.mkdir(parents=True)
-    (out / "report.json").write_text(json.dumps({"format": rep.REPORT_FORMAT}))
+    (out / "report.json").write_text(json.dumps({"format": REPORT_FORMAT}))
     (out / "report.md").write_text("# the previous report\n")
     return {p.name: p.read_bytes() for p in out.iterdir()}
 
@@ -428,17 +430,17 @@ def _reseal(p: Path, **changes) -> None:
 
 def test_designs_beyond_the_paper_are_found_and_stale_ones_left_out(cfg, tmp_path):
     build = _build_dir(tmp_path / "build", cfg, ("I",))
-    assert rep.find_designs(cfg, build) == ([], {})
+    assert find_designs(cfg, build) == ([], {})
     _method_dir(build, cfg, "I-ride", GAIN_RIDE)
     stale = _method_dir(build, cfg, "I-rcc", GAIN_RIDE)
     _reseal(stale, method="rcc", spec_hash="1" * 64)
-    labels, skipped = rep.find_designs(cfg, build)
+    labels, skipped = find_designs(cfg, build)
     assert labels == ["I-ride"]
     assert list(skipped) == ["I-rcc"] and "spec_hash 111111111111" in skipped["I-rcc"]
     assert "suspension synth --controller I --method rcc --force" in skipped["I-rcc"]
     # a file in a method's folder must hold that method's design
     _reseal(stale, method="ride", spec_hash=json.loads(GAIN_RIDE.read_text())["spec_hash"])
-    labels, skipped = rep.find_designs(cfg, build)
+    labels, skipped = find_designs(cfg, build)
     assert labels == ["I-ride"] and "method 'ride', expected 'rcc'" in skipped["I-rcc"]
     _reseal(stale, method="rcc", spec_hash="1" * 64)
     # asked for by name, a stale or missing design is refused in one line

@@ -51,7 +51,8 @@ def _step(title: str) -> float:
 def run(args: argparse.Namespace) -> int:
     from can_bus.factory import interface_up, resolve_spec
     from hil.plots import plot_run
-    from studies.report import make_report, write_run_report
+    from studies.report import make_report
+    from studies.run_report import write_run_report
     from hil.runner import UNCONTROLLED, Scenario, parse_delay, resolve_bus, run_scenario
     from codegen.export import export_gain
     from suspension.loading import load_project

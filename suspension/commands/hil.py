@@ -102,7 +102,7 @@ def run(args: argparse.Namespace) -> int:
 
         print(f"  {plot_run(res.run_dir, cfg)}")
     if res.steps >= 2:
-        from studies.report import write_run_report
+        from studies.run_report import write_run_report
 
         print(f"  {write_run_report(res.run_dir)}")
     r = m["ride"]
