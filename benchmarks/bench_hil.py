@@ -51,9 +51,10 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from can_bus.codec import Codec, PlantSensors, PlantStatus  # noqa: E402
+from can_bus.codec import Codec  # noqa: E402
 from can_bus.e2e import E2EMonitor  # noqa: E402
 from can_bus.factory import open_bus  # noqa: E402
+from can_bus.frames import PlantSensors, PlantStatus  # noqa: E402
 from codegen.fixedpoint import design_from_artifact  # noqa: E402
 from firmware_model.loop import FirmwareLoop  # noqa: E402
 from hil.outputs import CanLog, write_signals_csv  # noqa: E402

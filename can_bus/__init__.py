@@ -3,7 +3,10 @@ and the bus factory.
 
 Modules
 -------
-codec    typed frames <-> raw integers <-> :class:`can.Message` (E2E included)
+frames   the typed frames (one dataclass per DBC frame), raw and decoded views, the codec's can.Message
+layout   the DBC: loading, raw <-> physical conversion of a signal, the public frame layout table
+specs    the codec's per-signal / per-message specs and generated payload pack / unpack
+codec    typed frames <-> raw integers <-> :class:`can.Message` (E2E included): :class:`Codec`
 e2e      AUTOSAR E2E profile 2: alive counter + CRC-8H2F, sender and monitor
 busload  worst-case bus load (classic CAN, CAN FD) of the DBC's frames
 factory  :func:`open_bus` -- socketcan:<if>, virtual:<name>, or python-can config / vcan0 / virtual
@@ -12,7 +15,8 @@ config   the ``[can]`` table of a configuration file
 This package knows nothing about control; see ``CAN.md`` for the frame design and bus choice.
 """
 
-from can_bus.codec import DBC_PATH, Codec, load_database
+from can_bus.codec import Codec
 from can_bus.factory import open_bus
+from can_bus.layout import DBC_PATH, load_database
 
 __all__ = ["DBC_PATH", "Codec", "load_database", "open_bus"]

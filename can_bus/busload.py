@@ -157,7 +157,7 @@ def _cycle_periods(msg: cantools.database.can.Message) -> int:
 
 def _db(db: cantools.database.can.Database | None) -> cantools.database.can.Database:
     if db is None:
-        from can_bus.codec import load_database
+        from can_bus.layout import load_database
         return load_database()
     return db
 

@@ -20,7 +20,7 @@ import json
 from pathlib import Path
 from typing import Any
 
-from can_bus.codec import DBC_PATH, load_database
+from can_bus.layout import DBC_PATH, load_database
 from suspension_core.errors import ArtifactError
 
 __all__ = ["GAIN_FRAMES", "dbc_description", "dbc_record"]

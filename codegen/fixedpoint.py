@@ -381,7 +381,7 @@ def check_force_limit(umax: float, db: Any = None) -> None:
     ConfigError
         ``design.umax = <value>: expected <= <max> N, ...``.
     """
-    from can_bus.codec import load_database
+    from can_bus.layout import load_database
     from suspension_core.schema import check
 
     force = (db or load_database()).get_message_by_name("ActuatorCmd").get_signal_by_name("ForceF")
@@ -477,7 +477,7 @@ def design_fixed_point(K: np.ndarray, state_names: Sequence[str], *, Ts: float, 
     FixedPointError
         the DBC formats or the force limit cannot be represented.
     """
-    from can_bus.codec import load_database
+    from can_bus.layout import load_database
     from codegen.sizing import GAIN_BOUND, lsb_force_sensitivity
     from synthesis.discretize import preview_filter_zoh
     from vehicle.halfcar import pade_filter

@@ -22,7 +22,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
-from can_bus.codec import load_database
+from can_bus.layout import load_database
 from codegen.sizing import ENVELOPE, SENSOR_SIGNALS
 
 __all__ = [

@@ -106,7 +106,7 @@ def _ns(seconds: float) -> int:
 
 def header_context(design: FixedPointDesign, db: Any = None, dbc_name: str = "suspension.dbc") -> dict[str, Any]:
     """Context of ``suspension_ctrl.h.j2``: every constant of the controller with its real value."""
-    from can_bus.codec import load_database
+    from can_bus.layout import load_database
 
     db = db if db is not None else load_database()
     d = design
@@ -197,7 +197,7 @@ def header_context(design: FixedPointDesign, db: Any = None, dbc_name: str = "su
 
 def source_context(design: FixedPointDesign, db: Any = None) -> dict[str, Any]:
     """Context of ``suspension_ctrl.c.j2``: the tables (by macro name), the frame checks, the input map."""
-    from can_bus.codec import load_database
+    from can_bus.layout import load_database
 
     db = db if db is not None else load_database()
     d = design
@@ -234,7 +234,7 @@ def cantools_sources(db: Any = None) -> dict[str, str]:
     """
     from cantools.database.can.c_source import generate
 
-    from can_bus.codec import load_database
+    from can_bus.layout import load_database
 
     db = db if db is not None else load_database()
     header, source, _, _ = generate(db, CAN_DATABASE_NAME, CAN_HEADER_NAME, CAN_SOURCE_NAME, "suspension_can_fuzzer.c",
@@ -275,7 +275,7 @@ def fw_header_context(design: FixedPointDesign, db: Any = None, rules: Any = Non
 
     ``rules`` is a :class:`codegen.loop_rules.LoopRules` (default: the module constants).
     """
-    from can_bus.codec import load_database
+    from can_bus.layout import load_database
     from codegen.sizing import SENSOR_SIGNALS
     from can_bus.e2e import (
         COUNTER_BYTE,
@@ -372,7 +372,7 @@ _FW_STATUS_FIELDS = ("ticks", "mode", "crc_errors", "counter_jumps", "repeated_c
 
 def fw_source_context(design: FixedPointDesign, db: Any = None, rules: Any = None) -> dict[str, Any]:
     """Context of ``suspension_fw.c.j2``: the CRC table, the DataIDLists, the input map and range checks."""
-    from can_bus.codec import load_database
+    from can_bus.layout import load_database
     from codegen.sizing import SENSOR_SIGNALS
     from can_bus.e2e import CRC8_TABLE
 

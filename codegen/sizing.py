@@ -23,7 +23,7 @@ import cantools
 import numpy as np
 
 from can_bus.busload import LOAD_LIMIT, bus_load, classic_frame_bits, classic_repack
-from can_bus.codec import load_database
+from can_bus.layout import load_database
 
 __all__ = ["GAIN_BOUND", "STATE_SIGNALS", "ROAD_SIGNAL", "SENSOR_SIGNALS", "ENVELOPE", "LsbSensitivity",
            "lsb_force_sensitivity", "BusOption", "BUS_OPTIONS", "INT16_VELOCITY_RANGE", "OptionResult", "compare",

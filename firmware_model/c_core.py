@@ -25,7 +25,7 @@ from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
-from can_bus.codec import CtrlMode
+from can_bus.frames import CtrlMode
 from codegen.fixedpoint import FixedPointDesign
 from firmware_model.replica import ReplicaState
 

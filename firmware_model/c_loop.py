@@ -13,7 +13,8 @@ a longer payload keeps its length, capped at 255, so the C refuses it exactly as
 Examples
 --------
 >>> import tempfile, numpy as np
->>> from can_bus.codec import Codec, PlantSensors
+>>> from can_bus.codec import Codec
+>>> from can_bus.frames import PlantSensors
 >>> from codegen.fixedpoint import design_fixed_point
 >>> d = design_fixed_point(np.full((2, 8), 1000.0), ["x"] * 8, Ts=1e-3, preview_delay=0.224,
 ...                        umax=1500.0, preview=False)
@@ -35,7 +36,8 @@ from typing import Any
 
 import can
 
-from can_bus.codec import Codec, CodecMessage, CtrlMode
+from can_bus.codec import Codec
+from can_bus.frames import CodecMessage, CtrlMode
 from codegen.fixedpoint import FixedPointDesign
 from codegen.loop_rules import LoopRules
 from firmware_model.c_core import render_and_build, state_struct

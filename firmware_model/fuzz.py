@@ -52,7 +52,8 @@ from typing import Any
 
 import can
 
-from can_bus.codec import Codec, CtrlMode
+from can_bus.codec import Codec
+from can_bus.frames import CtrlMode
 from codegen.sizing import SENSOR_SIGNALS
 from can_bus.e2e import COUNTER_BYTE, CRC_BYTE, crc8
 from codegen.fixedpoint import INT32_MAX, INT32_MIN, FixedPointDesign

@@ -57,7 +57,8 @@ Everything is deterministic: the tick outcome depends only on the frames and the
 Examples
 --------
 >>> import numpy as np
->>> from can_bus.codec import Codec, PlantSensors
+>>> from can_bus.codec import Codec
+>>> from can_bus.frames import PlantSensors
 >>> from codegen.fixedpoint import design_fixed_point
 >>> d = design_fixed_point(np.full((2, 8), 1000.0), ["x"] * 8, Ts=1e-3, preview_delay=0.224,
 ...                        umax=1500.0, preview=False)
@@ -84,7 +85,8 @@ from typing import Protocol
 
 import can
 
-from can_bus.codec import Codec, CtrlMode
+from can_bus.codec import Codec
+from can_bus.frames import CtrlMode
 from codegen.sizing import SENSOR_SIGNALS
 from can_bus.e2e import E2EMonitor, E2EStatus
 from codegen.fixedpoint import FixedPointDesign

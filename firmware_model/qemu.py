@@ -499,7 +499,7 @@ def sensitivity_vectors(design: FixedPointDesign, per_constant: int = 2, seed: i
 
 
 def _modes() -> dict[str, int]:
-    from can_bus.codec import load_database
+    from can_bus.layout import load_database
 
     sig = load_database().get_message_by_name("ActuatorCmd").get_signal_by_name("Mode")
     return {str(name): int(v) for v, name in sig.choices.items()}

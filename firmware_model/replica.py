@@ -53,7 +53,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from can_bus.codec import CtrlMode
+from can_bus.frames import CtrlMode
 from codegen.fixedpoint import INT32_MAX, INT32_MIN, FixedPointDesign, ramp_to_zero, round_shift, saturate
 
 __all__ = ["ReplicaState", "Replica", "BatchReplica", "RoundingRule", "floor_shift", "truncate_shift",

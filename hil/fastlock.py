@@ -10,7 +10,7 @@ for byte, the same fault injection -- is stepped by ``hil/csrc/lockstep.c``:
   (``plant_impl="c"``, ``firmware_impl="c"``); the loop calls their C functions through function
   pointers, on their own handles;
 * every frame layout number (start bit, length, scale, offset, DBC range, raw range, data IDs, the
-  CRC polynomial) is taken from :mod:`can_bus.codec` / :mod:`can_bus.e2e` (the DBC) and handed to C;
+  CRC polynomial) is taken from :mod:`can_bus.layout` / :mod:`can_bus.e2e` (the DBC) and handed to C;
 * the fault decisions are precomputed for all steps (:func:`hil.faults.precompute_fates`, the
   :class:`~hil.faults.FaultInjector`'s random streams and rules), the command path's rule is
   applied in C to what the firmware sends;
@@ -57,8 +57,9 @@ from typing import Any
 import can
 import numpy as np
 
-from can_bus.codec import Codec, CodecMessage
+from can_bus.codec import Codec
 from can_bus.e2e import COUNTER_MODULO, CRC8_INIT, CRC8_POLY, CRC8_XOR_OUT, E2ECounters
+from can_bus.frames import CodecMessage
 from hil.engine import (
     LS_ERR_BUS,
     MAXDATA,
@@ -176,7 +177,7 @@ def delay_arrays(delay: DelaySchedule, Ts: float, n: int, check_every: int = 97)
 # ------------------------------------------------------------------------------------------ frames
 def _msg_struct(codec: Codec, name: str, fields: tuple[str, ...]) -> CMsg:
     """The C layout of frame ``name``: the codec's signal specs of ``fields`` (dataclass order)."""
-    from can_bus.codec import SignalKind, frame_layout
+    from can_bus.layout import SignalKind, frame_layout
 
     lay = frame_layout(codec.db.get_message_by_name(name))
     if not lay.simple:
@@ -202,7 +203,7 @@ def _msg_struct(codec: Codec, name: str, fields: tuple[str, ...]) -> CMsg:
 
 def _status_struct(codec: Codec) -> CMsg:
     """CtrlStatus: only its checked fields matter to the plant (CRC check and range check)."""
-    from can_bus.codec import frame_layout
+    from can_bus.layout import frame_layout
 
     lay = frame_layout(codec.db.get_message_by_name("CtrlStatus"))
     return _msg_struct(codec, "CtrlStatus", tuple(s.field for s in lay.signals))
@@ -218,7 +219,7 @@ def _message(kind: int, data: bytes, ids: dict[int, tuple[int, bool, bool, bool]
 
 def _status_dict(words: Any) -> dict[str, Any]:
     """A ``suspension_fw_status_t`` (15 words) as :func:`hil.firmware_node.status_dict` gives it."""
-    from can_bus.codec import CtrlMode
+    from can_bus.frames import CtrlMode
     from firmware_model.c_loop import FAULT_CODES
     from firmware_model.loop import LoopStatus
 
@@ -585,14 +586,14 @@ def _run(scenario, config, codec, plant, fw, road, limits, table, faults, files,
 
 
 def _sensor_fields(codec: Codec) -> tuple:
-    from can_bus.codec import frame_layout
+    from can_bus.layout import frame_layout
 
     return frame_layout(codec.db.get_message_by_name("PlantSensors")).signals
 
 
 def _raise(rc: int, res: CResult, codec: Codec, plant: Any, cfg: CConfig, split: dict | None = None) -> None:
     """Turn an engine error into the exception the runner would have raised."""
-    from can_bus.codec import frame_layout, physical_to_raw
+    from can_bus.layout import frame_layout, physical_to_raw
 
     k = int(res.err_step)
     if rc == LS_ERR_BUS:

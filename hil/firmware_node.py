@@ -61,7 +61,7 @@ FIRMWARE_IMPLS = ("replica", "c")
 
 def status_dict(fw: Any) -> dict[str, Any]:
     """The firmware loop's counters, JSON-ready (``mode`` by name)."""
-    from can_bus.codec import CtrlMode
+    from can_bus.frames import CtrlMode
 
     st = asdict(fw.status)
     st["mode"] = CtrlMode(st["mode"]).name

@@ -52,9 +52,10 @@ from typing import Any
 import can
 import numpy as np
 
-from can_bus.codec import Codec, CtrlMode, PlantSensors, PlantStatus
+from can_bus.codec import Codec
 from can_bus.e2e import E2EMonitor
 from can_bus.factory import open_bus, resolve_spec
+from can_bus.frames import CtrlMode, PlantSensors, PlantStatus
 from hil.faults import FaultInjector, FaultPlan
 from hil.firmware_node import FIRMWARE_IMPLS, LockstepServer, make_firmware, status_dict
 from hil.outputs import (

@@ -23,7 +23,7 @@ import pytest
 from hypothesis import HealthCheck, given, seed, settings
 from hypothesis import strategies as st
 
-from can_bus.codec import CtrlMode
+from can_bus.frames import CtrlMode
 from codegen.fixedpoint import INT32_MAX, INT32_MIN, FixedPointDesign, design_from_artifact, output_error_bound
 from firmware_model.c_core import CCore, render_and_build
 from firmware_model.float_ref import FloatController

@@ -13,7 +13,8 @@ import can
 import numpy as np
 import pytest
 
-from can_bus.codec import Codec, CtrlMode, PlantSensors, PlantStatus
+from can_bus.codec import Codec
+from can_bus.frames import CtrlMode, PlantSensors, PlantStatus
 from codegen.sizing import SENSOR_SIGNALS
 from can_bus.e2e import PROFILES, crc8
 from codegen import build, render

@@ -11,7 +11,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from can_bus.codec import DBC_PATH, FORCE_LSB, FRAME_TYPES, ActuatorCmd, Codec, CtrlMode, CtrlStatus, PlantSensors, PlantStatus, from_raw, load_database, to_raw
+from can_bus.codec import Codec, from_raw, to_raw
+from can_bus.frames import FRAME_TYPES, ActuatorCmd, CtrlMode, CtrlStatus, PlantSensors, PlantStatus
+from can_bus.layout import DBC_PATH, FORCE_LSB, load_database
 from codegen.sizing import ENVELOPE, GAIN_BOUND, SENSOR_SIGNALS, STATE_SIGNALS, lsb_force_sensitivity
 from can_bus.e2e import PROFILES, crc8
 from suspension_core.errors import ArtifactError, SignalRangeError

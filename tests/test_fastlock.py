@@ -10,7 +10,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from can_bus.codec import Codec, PlantSensors, PlantStatus
+from can_bus.codec import Codec
+from can_bus.frames import PlantSensors, PlantStatus
 from hil.engine import format_g17, write_signals_csv_c
 from hil.fastlock import delay_arrays, run_compiled
 from hil.faults import FaultInjector, parse_faults, precompute_fates

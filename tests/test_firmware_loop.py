@@ -9,7 +9,8 @@ import can
 import numpy as np
 import pytest
 
-from can_bus.codec import Codec, CtrlMode
+from can_bus.codec import Codec
+from can_bus.frames import CtrlMode
 from codegen.sizing import SENSOR_SIGNALS
 from can_bus.e2e import E2EMonitor
 from can_bus.factory import open_bus, open_buses

@@ -18,20 +18,7 @@ import numpy as np
 import pytest
 from cantools.autosar.end_to_end import compute_profile2_crc
 
-from can_bus.codec import (
-    ActuatorCmd,
-    Codec,
-    CodecMessage,
-    CtrlMode,
-    CtrlStatus,
-    FRAME_TYPES,
-    Decoded,
-    PlantSensors,
-    PlantStatus,
-    RawFrame,
-    from_raw,
-    to_raw,
-)
+from can_bus.codec import Codec, from_raw, to_raw
 from can_bus.e2e import (
     CRC8_CHECK,
     CRC8_TABLE,
@@ -42,6 +29,17 @@ from can_bus.e2e import (
     E2ESender,
     crc8,
     crc8h2f,
+)
+from can_bus.frames import (
+    FRAME_TYPES,
+    ActuatorCmd,
+    CodecMessage,
+    CtrlMode,
+    CtrlStatus,
+    Decoded,
+    PlantSensors,
+    PlantStatus,
+    RawFrame,
 )
 from codegen.fixedpoint import design_from_artifact
 from firmware_model.loop import FirmwareLoop, TickReport

@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from can_bus.codec import CtrlMode
+from can_bus.frames import CtrlMode
 from codegen.fixedpoint import INT32_MAX, INT32_MIN, design_from_artifact, round_shift
 from firmware_model.replica import BatchReplica, Replica, ReplicaState, round_shift_array
 from suspension_core.config import load_config

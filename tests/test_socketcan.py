@@ -187,8 +187,9 @@ def test_fd_frames_round_trip() -> None:
 # monitor) and answer each with an encoded ActuatorCmd derived from it.
 CONTROLLER_SCRIPT = r"""
 import sys, time, can
-from can_bus.codec import ActuatorCmd, Codec, CtrlMode, PlantSensors
+from can_bus.codec import Codec
 from can_bus.e2e import PROFILES, E2EMonitor
+from can_bus.frames import ActuatorCmd, CtrlMode
 iface, stop = sys.argv[1], int(sys.argv[4])
 codec = Codec()
 monitor = E2EMonitor(PROFILES["PlantSensors"], timeout_s=30.0)
@@ -225,6 +226,7 @@ def test_project_frames_plant_controller_exchange() -> None:
     """The project's encoded frames (codec + E2E) between a plant and a controller process."""
     codec_mod = pytest.importorskip("can_bus.codec")
     e2e = pytest.importorskip("can_bus.e2e")
+    frames = pytest.importorskip("can_bus.frames")
     codec = codec_mod.Codec()
     monitor = e2e.E2EMonitor(e2e.PROFILES["ActuatorCmd"], timeout_s=30.0)
     cmd_id = codec.db.get_message_by_name("ActuatorCmd").frame_id
@@ -235,7 +237,7 @@ def test_project_frames_plant_controller_exchange() -> None:
     try:
         rtts = []
         for step in range(n):
-            x = codec_mod.PlantSensors.from_states(
+            x = frames.PlantSensors.from_states(
                 [step * 1e-5, -step * 1e-5, 0.01, -0.02, 0.001, 0.002, 0.3, -0.3], road_vel_f=0.5, sample_step=step)
             out = codec.encode(x)
             assert out.is_fd and len(out.data) == 48
@@ -247,7 +249,7 @@ def test_project_frames_plant_controller_exchange() -> None:
             assert d.name == "ActuatorCmd" and d.valid, f"step {step}: reply refused: {d.e2e}"
             assert d.value.uf == pytest.approx(round(step * 0.1, 1), abs=0.051), f"step {step}: uf {d.value.uf}"
             assert d.value.ur == pytest.approx((step - 15000) / 10, abs=0.051), f"step {step}: ur {d.value.ur}"
-            assert d.value.mode == codec_mod.CtrlMode.ACTIVE
+            assert d.value.mode == frames.CtrlMode.ACTIVE
         _report("project frames PlantSensors -> ActuatorCmd", rtts)
         c = monitor.counters
         assert (c.valid, c.crc_errors, c.counter_jumps, c.lost_frames) == (n, 0, 0, 0), c

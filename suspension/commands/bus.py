@@ -40,7 +40,7 @@ def _load(args: argparse.Namespace) -> int:
 
 
 def _frames(args: argparse.Namespace) -> int:
-    from can_bus.codec import load_database
+    from can_bus.layout import load_database
 
     db = load_database()
     print("| frame | id | bytes | cycle | signal | bits | type | scale | range | unit |")
