@@ -13,7 +13,8 @@ from hypothesis import strategies as st
 
 from can_bus.codec import Codec, from_raw, to_raw
 from can_bus.frames import FRAME_TYPES, ActuatorCmd, CtrlMode, CtrlStatus, PlantSensors, PlantStatus
-from can_bus.layout import DBC_PATH, FORCE_LSB, load_database
+from can_bus.layout import DBC_PATH, FORCE_LSB, SignalKind, frame_layout, load_database, raw_limits
+from can_bus.specs import message_spec
 from codegen.sizing import ENVELOPE, GAIN_BOUND, SENSOR_SIGNALS, STATE_SIGNALS, lsb_force_sensitivity
 from can_bus.e2e import PROFILES, crc8
 from suspension_core.errors import ArtifactError, SignalRangeError
@@ -207,6 +208,27 @@ def test_states_in_model_order():
     raw = codec.decode_raw(codec.encode(s))
     assert [raw[n] for n in STATE_SIGNALS] == [10_000_000, -20_000_000, 30_000_000, -40_000_000,
                                                5_000_000, -6_000_000, 70_000_000, -80_000_000]
+
+
+def test_frame_layout_is_the_table_the_codec_specs_are_built_on():
+    """can_bus.layout's public table (what the compiled engine reads) and the codec's specs agree field by field."""
+    kinds = {"float": SignalKind.FLOAT, "int": SignalKind.INT, "bool": SignalKind.BOOL, "CtrlMode": SignalKind.MODE}
+    for msg in load_database().messages:
+        lay, sp = frame_layout(msg), message_spec(msg)
+        cls = FRAME_TYPES[msg.name]
+        assert [(s.field, s.signal, s.kind) for s in lay.signals] == [
+            (f.name, f.metadata["signal"], kinds[f.type]) for f in dataclasses.fields(cls)]
+        assert (lay.name, lay.frame_id, lay.length, lay.simple) == (sp.name, sp.frame_id, sp.length, sp.simple)
+        assert (lay.extended, lay.fd, lay.brs) == (False, True, True) == tuple(bool(x) for x in sp.msg_args[1:])
+        for s, (fname, spec, kind) in zip(lay.signals, sp.fields, strict=True):
+            assert (s.field, s.signal, s.start, s.length, s.signed, s.identity, s.kind, s.lo, s.hi, s.div,
+                    s.range_text) == (fname, spec.name, spec.start, spec.length, spec.signed, spec.identity, kind,
+                                      spec.lo, spec.hi, spec.div, spec.rng)
+            assert s.range_checked == ((s.lo, s.hi) != raw_limits(spec.sig))
+    uf, _ur, mode = frame_layout(load_database().get_message_by_name("ActuatorCmd")).signals
+    assert (uf.start, uf.length, uf.div, uf.lo, uf.hi, uf.range_checked, uf.range_text) == (
+        16, 16, 10, -32768, 32767, False, "[-3276.8, 3276.7] N")
+    assert (mode.start, mode.length, mode.identity, mode.lo, mode.hi, mode.range_checked) == (12, 2, True, 0, 2, True)
 
 
 def test_generated_c_source_covers_the_fd_frames(tmp_path):
