@@ -82,7 +82,7 @@
 #define LS_ERR_ARGS (-5)     /* bad configuration */
 #define LS_ERR_BUS (-6)      /* SocketCAN: a read or write failed or timed out (err_rc = -errno) */
 
-/* kinds of a decoded field (can_bus.codec _K_*) */
+/* kinds of a decoded field (can_bus.layout.SignalKind) */
 #define LS_F_FLOAT 0
 #define LS_F_INT 1
 #define LS_F_BOOL 2
