@@ -26,7 +26,6 @@ bytearray(b'\\x01')
 from __future__ import annotations
 
 import logging
-import os
 import re
 from dataclasses import dataclass
 from pathlib import Path

@@ -53,7 +53,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from can_bus.codec import CtrlMode
+from can_bus.frames import CtrlMode
 from codegen.fixedpoint import (INT32_MAX, INT32_MIN, BatchStep, FixedPointDesign, RoundingRule, ramp_to_zero,
                                 ramp_to_zero_array, reference_step, round_shift)
 
