@@ -40,7 +40,7 @@ Examples
 --------
 ``python -m firmware_model.qemu count --gain tests/data/gain_pang2019_I.json`` prints the Cortex-M4
 instructions per controller step; ``python -m firmware_model.qemu compare --gain ... -n 100000``
-compares the qemu run with :func:`codegen.fixedpoint.reference_step`.
+compares the qemu run with :func:`codegen.fxstep.reference_step`.
 """
 
 from __future__ import annotations

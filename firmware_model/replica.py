@@ -15,7 +15,7 @@ and its state struct ``{int32 eta[N_ETA]; int16 force[2]; uint8 mode}`` is reada
 (:attr:`Replica.eta`, :attr:`Replica.force`, :attr:`Replica.mode`, or a frozen snapshot
 :attr:`Replica.state`).
 
-Arithmetic: :func:`codegen.fixedpoint.reference_step`, the one Python copy of the C step (the same
+Arithmetic: :func:`codegen.fxstep.reference_step`, the one Python copy of the C step (the same
 integers as the C; see :mod:`codegen.fixedpoint` for the formats and the overflow proofs, which make
 Python's unbounded integers and C's ``int64_t`` agree); this module adds the state and the modes:
 
@@ -23,12 +23,12 @@ Python's unbounded integers and C's ``int64_t`` agree); this module adds the sta
 * then ``eta_i' = round_shift(sum_l AD_il eta_l + BD_i in[ROAD_VEL_F], ETA_SHIFT_i)`` from the *old* eta
 * mode: INIT after :meth:`~Replica.init`; any :meth:`~Replica.step` outside FAIL_SAFE makes it
   ACTIVE; :meth:`~Replica.fail_safe` enters FAIL_SAFE, where every step or fail-safe call moves each
-  force towards 0 by ``RAMP_RAW`` (:func:`codegen.fixedpoint.ramp_to_zero`), ignores the inputs and
+  force towards 0 by ``RAMP_RAW`` (:func:`codegen.fxstep.ramp_to_zero`), ignores the inputs and
   freezes eta; only :meth:`~Replica.init` leaves FAIL_SAFE.
 
 The coefficients are those of the :class:`~codegen.fixedpoint.FixedPointDesign` (the same integers the
 C header is rendered from), and the scalar hot path uses no numpy.  :class:`BatchReplica` runs many
-independent controllers at once with :class:`codegen.fixedpoint.BatchStep` (numpy ``int64``): the
+independent controllers at once with :class:`codegen.fxstep.BatchStep` (numpy ``int64``): the
 accumulator bound of every row (``sum_j |C_j| 2^31 + 2^(s-1) <= 2^63 - 1``) makes every partial sum
 exact in ``int64`` as well, so the batch is bit-exact with the scalar replica.
 
@@ -54,8 +54,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from can_bus.frames import CtrlMode
-from codegen.fixedpoint import (INT32_MAX, INT32_MIN, BatchStep, FixedPointDesign, RoundingRule, ramp_to_zero,
-                                ramp_to_zero_array, reference_step, round_shift)
+from codegen.fixedpoint import INT32_MAX, INT32_MIN, FixedPointDesign, RoundingRule, round_shift
+from codegen.fxstep import BatchStep, ramp_to_zero, ramp_to_zero_array, reference_step
 
 __all__ = ["ReplicaState", "Replica", "BatchReplica", "floor_shift", "truncate_shift"]
 
@@ -171,7 +171,7 @@ class Replica:
         return CtrlMode.FAIL_SAFE, self._force
 
     def step(self, inputs: Sequence[int]) -> tuple[CtrlMode, tuple[int, int]]:
-        """``suspension_ctrl_step``: one control period (:func:`codegen.fixedpoint.reference_step` on the state).
+        """``suspension_ctrl_step``: one control period (:func:`codegen.fxstep.reference_step` on the state).
 
         Parameters
         ----------
@@ -199,8 +199,8 @@ class Replica:
 class BatchReplica:
     """``n`` independent copies of the C controller, stepped together in numpy ``int64``.
 
-    The step is :class:`codegen.fixedpoint.BatchStep` (bit-exact with
-    :func:`codegen.fixedpoint.reference_step`, hence with :class:`Replica` and the C); this class adds
+    The step is :class:`codegen.fxstep.BatchStep` (bit-exact with
+    :func:`codegen.fxstep.reference_step`, hence with :class:`Replica` and the C); this class adds
     the state and the modes (init, fail-safe ramp, ACTIVE) as :class:`Replica` does.
 
     Parameters

@@ -4,7 +4,7 @@ A vector is one harness operation (:data:`OP_STEP` on the running state, :data:`
 one, :data:`OP_FAIL_SAFE`) and the nine raw int32 sensor inputs; a result is one :data:`RESULT_DTYPE`
 record (the returned forces and mode and the whole state after the call).  The same records come from:
 
-* :func:`model_results`: the Python integer model (:func:`codegen.fixedpoint.reference_step`, the modes
+* :func:`model_results`: the Python integer model (:func:`codegen.fxstep.reference_step`, the modes
   and the fail-safe ramp as ``suspension_ctrl.c`` does them) -- the reference;
 * :func:`replica_results`: the firmware replica (:class:`firmware_model.replica.Replica`);
 * :func:`host_results`: the host gcc build of the generated C, through ctypes;
@@ -25,7 +25,8 @@ from pathlib import Path
 
 import numpy as np
 
-from codegen.fixedpoint import INT32_MAX, INT32_MIN, BatchStep, FixedPointDesign, ramp_to_zero, reference_step
+from codegen.fixedpoint import INT32_MAX, INT32_MIN, FixedPointDesign
+from codegen.fxstep import BatchStep, ramp_to_zero, reference_step
 
 __all__ = ["OP_STEP", "OP_INIT_STEP", "OP_FAIL_SAFE", "RESULT_DTYPE", "Mismatch", "vector_block", "make_vectors",
            "sensitivity_vectors", "perturb", "model_results", "replica_results", "host_results", "first_mismatch"]
@@ -148,7 +149,7 @@ def _simulate(K: np.ndarray, ks: Sequence[int], F: np.ndarray, fs: Sequence[int]
               X: np.ndarray, eta0: np.ndarray | None = None) -> np.ndarray:
     """Batch of blocks ``step(X[:, 0]); ...; step(X[:, L-1])`` from eta ``eta0`` (default 0, after init):
     the saturated forces and the new eta after every step, shape ``(N, L, 2 + n_eta)``
-    (:class:`codegen.fixedpoint.BatchStep` with these coefficients: the exact int64 model of the C)."""
+    (:class:`codegen.fxstep.BatchStep` with these coefficients: the exact int64 model of the C)."""
     N, L, m = X.shape
     n = F.shape[0]
     step = BatchStep(K, ks, F, fs, umax, road_index=m - 1)
@@ -262,8 +263,8 @@ def model_results(design: FixedPointDesign, ops: np.ndarray, inputs: np.ndarray,
                   step: StepFn = reference_step) -> np.ndarray:
     """What the harness must write, from the Python integer model of the C.
 
-    ``step`` (default :func:`codegen.fixedpoint.reference_step`) gives the ACTIVE step; init, the
-    mode transitions and the fail-safe ramp (:func:`codegen.fixedpoint.ramp_to_zero`) are modelled
+    ``step`` (default :func:`codegen.fxstep.reference_step`) gives the ACTIVE step; init, the
+    mode transitions and the fail-safe ramp (:func:`codegen.fxstep.ramp_to_zero`) are modelled
     here as ``suspension_ctrl.c`` does them.
     """
     modes = _modes()

@@ -350,8 +350,8 @@ def mismatches(a, b) -> int:
 # ---- (a) C vs replica ----------------------------------------------------------------------------
 
 def test_replica_step_is_reference_step_on_its_state(design):
-    """Replica.step carries eta and force exactly as codegen.fixedpoint.reference_step computes them."""
-    from codegen.fixedpoint import reference_step
+    """Replica.step carries eta and force exactly as codegen.fxstep.reference_step computes them."""
+    from codegen.fxstep import reference_step
     rng = np.random.default_rng(1)
     a = Replica(design)
     eta = [0] * design.n_eta
@@ -393,7 +393,7 @@ def test_c_and_replica_agree_on_a_carried_state_sequence(design, harness):
     cmd[r < 0.03] = 1
     cmd[r < 0.005] = 2
     # worst-case +-2^31 road sequences (sign of the filter's impulse response, as in
-    # codegen.fixedpoint.filter_bound_check) drive each filter state to near its proven bound
+    # codegen.fxstep.filter_bound_check) drive each filter state to near its proven bound
     for i, a in enumerate((10_000, 20_000)[:design.n_eta]):
         inputs[a:a + 4000, design.road_index] = _worst_road(design, i, 4000)
         cmd[a - 1] = 2  # init (leaves FAIL_SAFE), then 4000 steps

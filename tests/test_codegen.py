@@ -22,7 +22,8 @@ import pytest
 
 from can_bus.fingerprint import dbc_record
 from codegen import build, render
-from codegen.fixedpoint import INT32_MAX, INT32_MIN, design_from_artifact, ramp_to_zero, reference_step
+from codegen.fixedpoint import INT32_MAX, INT32_MIN, design_from_artifact
+from codegen.fxstep import ramp_to_zero, reference_step
 from suspension.cli import main
 from suspension_core.config import DEFAULT_CONFIG, load_config
 from synthesis.artifact import read_gain

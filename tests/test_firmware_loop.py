@@ -14,7 +14,8 @@ from can_bus.frames import CtrlMode
 from codegen.sizing import SENSOR_SIGNALS
 from can_bus.e2e import E2EMonitor
 from can_bus.factory import open_bus, open_buses
-from codegen.fixedpoint import design_from_artifact, ramp_to_zero
+from codegen.fixedpoint import design_from_artifact
+from codegen.fxstep import ramp_to_zero
 from firmware_model import loop as L
 from firmware_model.c_core import CCore
 from firmware_model.loop import FaultReason, FirmwareLoop, LoopRules

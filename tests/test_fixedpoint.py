@@ -9,11 +9,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from codegen.fixedpoint import (
-    INPUT_ABS_MAX, INT32_MAX, INT32_MIN, INT64_MAX, MIN_FRAC_BITS, BatchStep, design_fixed_point,
-    design_from_artifact, filter_bound_check, l1_impulse, output_error_bound, quantize_row, ramp_to_zero,
-    ramp_to_zero_array, reference_step, round_half_away, round_shift, round_shift_array,
-)
+from codegen.fixedpoint import (INPUT_ABS_MAX, INT32_MAX, INT32_MIN, INT64_MAX, MIN_FRAC_BITS, design_fixed_point,
+                                design_from_artifact, l1_impulse, output_error_bound, quantize_row, round_half_away,
+                                round_shift)
+from codegen.fxstep import (BatchStep, filter_bound_check, ramp_to_zero, ramp_to_zero_array, reference_step,
+                            round_shift_array)
 from suspension_core.errors import FixedPointError, GainOverflowError
 from synthesis.artifact import read_gain
 

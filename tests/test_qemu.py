@@ -3,7 +3,7 @@
 Issue 5, agreement test b: the same vectors (100 000 per gain: random int32, range edges, saturating,
 sign changes, sequences through one state, re-init between blocks, fail-safe, and the one-LSB
 sensitivity blocks) through the bare-metal image under qemu, through
-:func:`codegen.fixedpoint.reference_step` (:func:`firmware_model.vectors.model_results`) and through the
+:func:`codegen.fxstep.reference_step` (:func:`firmware_model.vectors.model_results`) and through the
 host gcc build: identical outputs and internal state.  A one-LSB change to one generated constant is
 caught, and the instruction count per step is measured.
 """
