@@ -1,5 +1,6 @@
-"""The compiled engine's shared library (``hil/csrc/lockstep.c``): its source and flags, the build
-(:func:`build_library`, cached per source, flags and compiler), the loader with typed functions
+"""The compiled engine's shared library (``hil/csrc/lockstep.c`` with cantools' pack/unpack C of the DBC for
+node ``Plant``, :func:`codegen.render.cantools_sources`): its sources and flags, the build
+(:func:`build_library`, cached per sources, flags and compiler), the loader with typed functions
 (:func:`load_library`), the C structures it exchanges (public: the lockstep engine, :mod:`hil.fastlock`, and
 the firmware process, :mod:`hil.fastnode`, both use them) and its C formatters for ``signals.csv``.
 
@@ -18,13 +19,16 @@ import numpy as np
 
 from suspension_core.errors import ToolchainError
 
-__all__ = ["SOURCE", "CFLAGS", "LS_ERR_BUS", "NSIG", "NLAYOUT", "MAXDATA", "CSig", "CMsg", "CConfig", "CResult",
-           "CServe", "CServeResult", "build_library", "load_library", "format_g17", "write_signals_csv_c"]
+__all__ = ["SOURCE", "CFLAGS", "CAN_NODE", "LS_ERR_BUS", "NSIG", "NLAYOUT", "MAXDATA", "CConv", "CMsg", "CConfig",
+           "CResult", "CServe", "CServeResult", "build_library", "load_library", "engine_fields", "format_g17",
+           "write_signals_csv_c"]
 
 #: the C source of the engine
 SOURCE: Path = Path(__file__).resolve().parent / "csrc" / "lockstep.c"
 #: gcc flags of the engine's shared library (part of its cache key)
 CFLAGS: tuple[str, ...] = ("-O2", "-shared", "-fPIC", "-std=c99", "-Wall", "-Wextra", "-Werror")
+#: the DBC node the engine is (the plant emulator): cantools packs the frames it sends, unpacks those it receives
+CAN_NODE = "Plant"
 #: C structure sizes: signals per frame, layout strings of the CAN log, largest frame payload
 NSIG, NLAYOUT, MAXDATA = 16, 5, 64
 #: ``ls_run`` / ``ls_serve``: a SocketCAN read or write failed or timed out (``err_rc`` = -errno)
@@ -35,15 +39,19 @@ c_i32, c_i64, c_u8, c_u32, c_d, c_vp = (ctypes.c_int32, ctypes.c_int64, ctypes.c
                                         ctypes.c_double, ctypes.c_void_p)
 
 
-class CSig(ctypes.Structure):
-    _fields_ = [("start", c_i32), ("length", c_i32), ("is_signed", c_i32), ("identity", c_i32), ("kind", c_i32),
-                ("check", c_i32), ("lo", c_i64), ("hi", c_i64), ("div", c_i64), ("scale", c_d), ("offset", c_d),
-                ("minimum", c_d), ("maximum", c_d)]
+class CConv(ctypes.Structure):
+    """``ls_conv_t``: the codec's physical <-> raw rule of one data signal (``identity``: scale 1, offset 0;
+    ``div``: a decimal scale 1/div, decoded as raw / div + offset)."""
+
+    _fields_ = [("identity", c_i32), ("pad", c_i32), ("div", c_i64), ("scale", c_d), ("offset", c_d)]
 
 
 class CMsg(ctypes.Structure):
+    """``ls_msg_t``: a frame as the engine's set-up takes it (the C checks ``id``, ``len`` and the extended
+    flag against the cantools code it was built with); ``conv`` in the codec dataclass's order."""
+
     _fields_ = [("id", c_u32), ("len", c_i32), ("flags", c_i32), ("nsig", c_i32), ("data_ids", c_u8 * 16),
-                ("sig", CSig * NSIG)]
+                ("conv", CConv * NSIG)]
 
 
 class CConfig(ctypes.Structure):
@@ -80,7 +88,9 @@ _lib: ctypes.CDLL | None = None
 
 
 def build_library() -> Path:
-    """Compile ``hil/csrc/lockstep.c`` (once per source, flags and compiler: :func:`codegen.cache.cached_build`).
+    """Compile ``hil/csrc/lockstep.c`` with cantools' ``suspension_can.c`` for node :data:`CAN_NODE`
+    (:func:`codegen.render.cantools_sources`), once per sources, flags and compiler
+    (:func:`codegen.cache.cached_build`).
 
     Returns
     -------
@@ -94,20 +104,22 @@ def build_library() -> Path:
     """
     from codegen.build import HOST_CC, find_tool
     from codegen.cache import cached_build, compiler_version
+    from codegen.render import CAN_SOURCE_NAME, cantools_sources
 
-    text = SOURCE.read_text(encoding="utf-8")
-    inputs = ["lockstep.c", text, "flags", *CFLAGS, "cc", compiler_version(HOST_CC)]
+    sources = {"lockstep.c": SOURCE.read_text(encoding="utf-8"), **cantools_sources(node_name=CAN_NODE)}
+    inputs = [part for name in sorted(sources) for part in (name, sources[name])]
+    inputs += ["flags", *CFLAGS, "cc", compiler_version(HOST_CC)]
 
     def build(d: Path) -> None:
         cc = find_tool(HOST_CC)
-        src = d / "lockstep.c"
-        src.write_text(text, encoding="utf-8")
-        proc = subprocess.run([cc, *CFLAGS, str(src), "-o", str(d / "liblockstep.so"), "-lm"], cwd=d,
-                              stdin=subprocess.DEVNULL, capture_output=True, text=True, check=False)
+        for name, text in sources.items():
+            (d / name).write_text(text, encoding="utf-8")
+        proc = subprocess.run([cc, *CFLAGS, "lockstep.c", CAN_SOURCE_NAME, "-o", str(d / "liblockstep.so"), "-lm"],
+                              cwd=d, stdin=subprocess.DEVNULL, capture_output=True, text=True, check=False)
         if proc.returncode != 0:
             lines = [ln for ln in (proc.stderr or proc.stdout).splitlines() if ln.strip()]
             first = next((ln for ln in lines if "error" in ln), lines[0] if lines else f"exit status {proc.returncode}")
-            raise ToolchainError(f"gcc failed on lockstep.c: {first.strip()}")
+            raise ToolchainError(f"gcc failed on lockstep.c / {CAN_SOURCE_NAME}: {first.strip()}")
 
     return cached_build("lockstep", inputs, build) / "liblockstep.so"
 
@@ -135,6 +147,8 @@ def load_library() -> ctypes.CDLL:
     lib.ls_result.argtypes = [c_vp, ctypes.POINTER(CResult)]
     lib.ls_log_taken.restype = None
     lib.ls_log_taken.argtypes = [c_vp]
+    lib.ls_fields.restype = ctypes.c_char_p
+    lib.ls_fields.argtypes = [ctypes.c_int]
     lib.ls_format_g17.restype = None
     lib.ls_format_g17.argtypes = [c_vp, c_i64, c_vp]
     lib.ls_write_csv.restype = ctypes.c_int
@@ -161,6 +175,14 @@ class CServe(ctypes.Structure):
 
 class CServeResult(ctypes.Structure):
     _fields_ = [(name, ctypes.c_int64) for name in ("served", "frames_in", "frames_out", "dropped", "err_rc")]
+
+
+def engine_fields(kind: int) -> tuple[str, ...]:
+    """The cantools field names (``susp_defl_f``, ...) of the data signals the engine's C fills or reads for
+    frame kind ``kind`` (``LS_K_*`` of ``lockstep.c``: 0 PlantStatus, 1 PlantSensors, 3 CtrlStatus,
+    4 ActuatorCmd), in the order it takes their values."""
+    text = load_library().ls_fields(kind).decode("ascii")
+    return tuple(text.split(",")) if text else ()
 
 
 def format_g17(values: np.ndarray) -> list[str]:

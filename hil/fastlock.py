@@ -9,8 +9,10 @@ for byte, the same fault injection -- is stepped by ``hil/csrc/lockstep.c``:
 * the plant and the firmware are the objects :func:`~hil.runner.run_scenario` would make
   (``plant_impl="c"``, ``firmware_impl="c"``); the loop calls their C functions through function
   pointers, on their own handles;
-* every frame layout number (start bit, length, scale, offset, DBC range, raw range, data IDs, the
-  CRC polynomial) is taken from :mod:`can_bus.codec` / :mod:`can_bus.e2e` (the DBC) and handed to C;
+* the frames are packed and unpacked, and their raw and DBC ranges checked, by cantools' C for the DBC
+  (node ``Plant``, compiled into the engine: :func:`hil.engine.build_library`); what cantools does not
+  do the codec's way -- the physical <-> raw rule (scale, offset, the rounding) -- and E2E (data IDs, the
+  CRC polynomial) are taken from :mod:`can_bus.codec` / :mod:`can_bus.e2e` (the DBC) and handed to C;
 * the fault decisions are precomputed for all steps (:func:`hil.faults.precompute_fates`, the
   :class:`~hil.faults.FaultInjector`'s random streams and rules), the command path's rule is
   applied in C to what the firmware sends;
@@ -66,6 +68,7 @@ from hil.engine import (
     CConfig,
     CMsg,
     CResult,
+    engine_fields,
     load_library,
     write_signals_csv_c,
 )
@@ -118,11 +121,6 @@ SAMPLE_EVERY = 10_000
 _NCOL, _MAXBABBLE = 18, 256
 _K_PSTATUS, _K_SENSORS, _K_BABBLE, _K_CSTATUS, _K_CMD = range(5)
 _ERR_PLANT, _ERR_ENCODE, _ERR_DECODE, _ERR_FRAME = -1, -2, -3, -4
-#: the codec dataclass fields the C fills, in order (PlantSensors: x[0..7], road velocity, step)
-_SENSOR_FIELDS = ("susp_defl_f", "susp_defl_r", "body_vel_f", "body_vel_r", "tyre_defl_f", "tyre_defl_r",
-                  "wheel_vel_f", "wheel_vel_r", "road_vel_f", "sample_step")
-_PSTATUS_FIELDS = ("step", "delay_us", "sat_front", "sat_rear")
-_CMD_FIELDS = ("uf", "ur", "mode")
 _STATUS_FIELDS = ("ticks", "mode", "crc_errors", "counter_jumps", "repeated_counters", "wrong_sequence",
                   "lost_frames", "timeouts", "out_of_range", "bad_frames", "foreign_frames", "fail_safe_entries",
                   "recoveries", "good_run", "last_fault")
@@ -174,38 +172,28 @@ def delay_arrays(delay: DelaySchedule, Ts: float, n: int, check_every: int = 97)
 
 
 # ------------------------------------------------------------------------------------------ frames
-def _msg_struct(codec: Codec, name: str, fields: tuple[str, ...]) -> CMsg:
-    """The C layout of frame ``name``: the codec's signal specs of ``fields`` (dataclass order)."""
-    from can_bus.codec import SignalKind, frame_layout
+def _msg_struct(codec: Codec, name: str, kind: int) -> CMsg:
+    """Frame ``name`` for the engine's set-up: its identifier, length and flags, its E2E data IDs and the
+    codec's conversion of each data signal (the frame dataclass's order, :func:`can_bus.codec.frame_layout`).
+    The C checks the frame against the cantools code it was built with; this checks that the C takes the
+    signals in that order (:func:`hil.engine.engine_fields`, cantools' names)."""
+    from cantools.database.can.c_source import camel_to_snake_case
+
+    from can_bus.codec import frame_layout
 
     lay = frame_layout(codec.db.get_message_by_name(name))
-    if not lay.simple:
-        raise ConfigError(f"DBC frame {name}: not plain little-endian integer signals (the compiled engine packs "
-                          "only those)")
-    got = tuple(s.field for s in lay.signals)
-    if got != fields:
-        raise ConfigError(f"DBC frame {name}: fields {got}, the compiled engine expects {fields}")
+    signals = tuple(camel_to_snake_case(s.signal) for s in lay.signals)
+    if signals != engine_fields(kind):
+        raise ConfigError(f"DBC frame {name}: signals {signals}, the compiled engine's C takes {engine_fields(kind)}")
     m = CMsg()
     m.id, m.len = lay.frame_id, lay.length
     m.flags = (_FLAG_EXTENDED if lay.extended else 0) | (_FLAG_FD if lay.fd else 0) | (_FLAG_BRS if lay.brs else 0)
     m.nsig = len(lay.signals)
     m.data_ids[:] = list(codec.profiles[name].data_ids)
-    kinds = {SignalKind.FLOAT: 0, SignalKind.INT: 1, SignalKind.BOOL: 2, SignalKind.MODE: 3}   # engine.c's codes
     for i, s in enumerate(lay.signals):
-        g = m.sig[i]
-        g.start, g.length, g.is_signed, g.identity = s.start, s.length, int(s.signed), int(s.identity)
-        g.kind, g.check = kinds[s.kind], int(s.range_checked)
-        g.lo, g.hi, g.div = s.lo, s.hi, (s.div or 0)
-        g.scale, g.offset, g.minimum, g.maximum = float(s.scale), float(s.offset), float(s.minimum), float(s.maximum)
+        g = m.conv[i]
+        g.identity, g.div, g.scale, g.offset = int(s.identity), (s.div or 0), float(s.scale), float(s.offset)
     return m
-
-
-def _status_struct(codec: Codec) -> CMsg:
-    """CtrlStatus: only its checked fields matter to the plant (CRC check and range check)."""
-    from can_bus.codec import frame_layout
-
-    lay = frame_layout(codec.db.get_message_by_name("CtrlStatus"))
-    return _msg_struct(codec, "CtrlStatus", tuple(s.field for s in lay.signals))
 
 
 def _message(kind: int, data: bytes, ids: dict[int, tuple[int, bool, bool, bool]], fd: bool) -> can.Message:
@@ -420,14 +408,13 @@ def _run(scenario, config, codec, plant, fw, road, limits, table, faults, files,
         cfg.tick, cfg.reset, cfg.status = (_fn(flib, f) for f in ("suspension_fw_tick", "suspension_fw_reset",
                                                                   "suspension_fw_status"))
     cfg.restart_status, cfg.status_words, cfg.restart_cap = ptr(restart_status), len(_STATUS_FIELDS), n_restarts
-    cfg.sensors = _msg_struct(codec, "PlantSensors", _SENSOR_FIELDS)
-    cfg.pstatus = _msg_struct(codec, "PlantStatus", _PSTATUS_FIELDS)
-    cfg.cmd = _msg_struct(codec, "ActuatorCmd", _CMD_FIELDS)
-    cfg.cstatus = _status_struct(codec)
+    cfg.sensors = _msg_struct(codec, "PlantSensors", _K_SENSORS)
+    cfg.pstatus = _msg_struct(codec, "PlantStatus", _K_PSTATUS)
+    cfg.cmd = _msg_struct(codec, "ActuatorCmd", _K_CMD)
+    cfg.cstatus = _msg_struct(codec, "CtrlStatus", _K_CSTATUS)
     cfg.babble_id, cfg.babble_len = BABBLE_ID, BABBLE_LENGTH
     cfg.babble_flags = (_FLAG_FD | _FLAG_BRS) if fd else 0
-    cfg.oor_sig = _SENSOR_FIELDS.index(next(s.field for s in _sensor_fields(codec) if s.signal == OOR_SIGNAL))
-    oor_spec = next(s for s in _sensor_fields(codec) if s.signal == OOR_SIGNAL)
+    cfg.oor_sig, oor_spec = next((i, s) for i, s in enumerate(_sensor_fields(codec)) if s.signal == OOR_SIGNAL)
     if not oor_spec.lo <= OOR_RAW <= oor_spec.hi:
         raise SignalRangeError(f"PlantSensors.{OOR_SIGNAL} = raw {OOR_RAW}: outside the signal range "
                                f"[{oor_spec.lo}, {oor_spec.hi}] raw")

@@ -158,6 +158,41 @@ def test_delay_arrays_equal_the_scalar_schedule(delay):
         assert np.array_equal(arr, [float(rng.uniform(d.lo, d.hi)) for _ in range(3000)])
 
 
+def test_engine_cantools_ranges_are_the_codecs():
+    """The engine packs and range-checks with cantools' C (node Plant): its *_is_in_phys_range is the codec's
+    [minimum, maximum] test (NaN and infinities refused) and its *_is_in_range the codec's raw range, for every
+    data signal of every frame; its field order is the frame dataclass's."""
+    import ctypes
+    import math
+
+    from cantools.database.can.c_source import camel_to_snake_case
+
+    from can_bus.codec import frame_layout
+    from hil.engine import engine_fields, load_library
+
+    lib, codec = load_library(), Codec()
+    kinds = {"PlantStatus": 0, "PlantSensors": 1, "CtrlStatus": 3, "ActuatorCmd": 4}
+    for name, kind in kinds.items():
+        msg = codec.db.get_message_by_name(name)
+        lay = frame_layout(msg)
+        assert engine_fields(kind) == tuple(camel_to_snake_case(s.signal) for s in lay.signals)
+        for s in lay.signals:
+            base = f"suspension_{camel_to_snake_case(name)}_{camel_to_snake_case(s.signal)}"
+            phys = getattr(lib, f"{base}_is_in_phys_range")
+            phys.restype, phys.argtypes = ctypes.c_bool, [ctypes.c_double]
+            for v, ok in ((s.minimum, True), (s.maximum, True), (math.nextafter(s.minimum, -math.inf), False),
+                          (math.nextafter(s.maximum, math.inf), False), (math.nan, False), (math.inf, False),
+                          (-math.inf, False), (0.5 * (s.minimum + s.maximum), True)):
+                assert phys(v) == ok, (name, s.signal, v)
+            bits = next(b for b in (8, 16, 32, 64) if s.length <= b)
+            ctype = getattr(ctypes, f"c_{'' if s.signed else 'u'}int{bits}")
+            tmin, tmax = (-(1 << (bits - 1)), (1 << (bits - 1)) - 1) if s.signed else (0, (1 << bits) - 1)
+            raw = getattr(lib, f"{base}_is_in_range")
+            raw.restype, raw.argtypes = ctypes.c_bool, [ctype]
+            for r in (r for r in {tmin, s.lo - 1, s.lo, s.hi, s.hi + 1, tmax} if tmin <= r <= tmax):
+                assert raw(r) == (s.lo <= r <= s.hi), (name, s.signal, r)
+
+
 def test_csv_writer_equals_write_signals_csv(tmp_path):
     rng = np.random.default_rng(1)
     data = rng.standard_normal((500, len(SIGNAL_COLUMNS))) * 10.0 ** rng.integers(-20, 20, (500, len(SIGNAL_COLUMNS)))

@@ -7,9 +7,10 @@
  *   per step k (t = k Ts):
  *     1. plant sample (plant_core_sample through a function pointer, on the CPlantEmulator's handle);
  *     2. PlantStatus (every status_period-th step) and PlantSensors encoded as can_bus.codec does:
- *        physical -> raw by round-half-even((v - offset) / scale), range-checked against the DBC
- *        [minimum, maximum], packed little-endian, E2E profile 2 (alive counter, CRC-8H2F over
- *        bytes 1 .. n-1 and DataIDList[counter]); every layout number comes from Python (the DBC);
+ *        range-checked against the DBC [minimum, maximum], physical -> raw by
+ *        round-half-even((v - offset) / scale), packed by cantools' generated code (suspension_can.c,
+ *        node Plant, compiled into this library), E2E profile 2 (alive counter, CRC-8H2F over
+ *        bytes 1 .. n-1 and DataIDList[counter]); scales, offsets and data IDs come from Python (the DBC);
  *     3. the precomputed fault fates (hil.faults.precompute_fates): frame dropped, one bit flipped
  *        (CRC error), the last clean sensor frame repeated, an out-of-range value re-protected with
  *        the same counter, babbling frames (ID babble_id) before the plant's own, PlantStatus lost;
@@ -17,7 +18,8 @@
  *        what the firmware's bus received this step (babble frames, PlantStatus, PlantSensors);
  *     5. FaultInjector.filter_commands' rule on the tick's frames (cmdloss draw, babble bus budget);
  *     6. the plant node's receive: babble frames counted foreign, CtrlStatus CRC-checked and kept,
- *        ActuatorCmd checked by the plant's own E2E monitor (profile 2, no timeout), decoded, and
+ *        ActuatorCmd checked by the plant's own E2E monitor (profile 2, no timeout), unpacked by
+ *        cantools' code, range-checked and converted as the codec does, and
  *        registered with plant_core_command at its arrival time (precomputed from the delay
  *        schedule); a bad or lost command keeps the last setpoint;
  *     7. plant_core_advance; the row of the signal buffer (t, x, road velocity, u_cmd, u_applied,
@@ -28,7 +30,7 @@
  *
  * ls_run() runs up to a given step and returns early when the log buffer could not take another
  * step; errors are negative return codes with the details in ls_result_t.  No allocation after
- * ls_new(), nothing printed.  C99, libc and the Linux SocketCAN headers only.
+ * ls_new(), nothing printed.  C99, libc, the Linux SocketCAN headers and the generated suspension_can.h.
  *
  * Split over SocketCAN (can_fd >= 0): step 4 is not a call but the bus.  The plant writes what the
  * firmware's bus holds (PlantStatus, PlantSensors) to its raw CAN socket and blocks until the
@@ -52,6 +54,8 @@
 #include <sys/time.h>
 #include <unistd.h>
 #include <linux/can.h>
+
+#include "suspension_can.h"   /* cantools' C of the DBC for node Plant (hil.engine.build_library) */
 
 #define LS_MAXSIG 16
 #define LS_MAXDATA 64
@@ -82,12 +86,6 @@
 #define LS_ERR_ARGS (-5)     /* bad configuration */
 #define LS_ERR_BUS (-6)      /* SocketCAN: a read or write failed or timed out (err_rc = -errno) */
 
-/* kinds of a decoded field (can_bus.codec _K_*) */
-#define LS_F_FLOAT 0
-#define LS_F_INT 1
-#define LS_F_BOOL 2
-#define LS_F_MODE 3
-
 typedef struct {
     uint32_t id;
     uint8_t flags;
@@ -102,20 +100,20 @@ typedef void (*ls_reset_fn)(void *);
 typedef uint8_t (*ls_tick_fn)(void *, const ls_frame_t *, uint32_t, ls_frame_t *);
 typedef void (*ls_status_fn)(const void *, void *);
 
+/* the codec's physical <-> raw rule of one data signal (can_bus.codec.frame_layout); the bit layout and the
+   ranges are cantools' (suspension_can.c) */
 typedef struct {
-    int32_t start, length, is_signed, identity;  /* identity: scale 1 and offset 0 (integer values) */
-    int32_t kind, check;                         /* decode: LS_F_*, raw range check needed */
-    int64_t lo, hi;                              /* raw range of [minimum, maximum] */
+    int32_t identity, pad;                       /* identity: scale 1 and offset 0 (integer values) */
     int64_t div;                                 /* decode: raw / div + offset when > 0 */
-    double scale, offset, minimum, maximum;
-} ls_sig_t;
+    double scale, offset;
+} ls_conv_t;
 
 typedef struct {
-    uint32_t id;
+    uint32_t id;                                 /* checked against cantools' FRAME_ID, LENGTH, IS_EXTENDED */
     int32_t len, flags;
     int32_t nsig;                                /* data fields, in the codec dataclass's order */
     uint8_t data_ids[16];
-    ls_sig_t sig[LS_MAXSIG];
+    ls_conv_t conv[LS_MAXSIG];
 } ls_msg_t;
 
 typedef struct {
@@ -208,134 +206,171 @@ static uint8_t crc_p2(const ls_t *s, const uint8_t *data, int len, uint8_t data_
     return (uint8_t)(s->table[crc ^ data_id] ^ (uint8_t)s->c.crc_xor);
 }
 
+/* the counter and the CRC into a packed frame (cantools packs Crc and Counter as given: E2E is not cantools') */
 static void protect(const ls_t *s, const ls_msg_t *m, uint8_t *data, uint8_t counter)
 {
     data[1] = (uint8_t)((data[1] & 0xF0u) | (counter & 0x0Fu));
     data[0] = crc_p2(s, data, m->len, m->data_ids[counter & 0x0Fu]);
 }
 
-/* ----------------------------------------------------------------------------------- bit layout */
-static uint64_t sig_mask(int32_t length)
-{
-    return length >= 64 ? ~(uint64_t)0 : (((uint64_t)1 << length) - 1u);
-}
+/* ------------------------------------------------------------------------------------ the frames */
+/*
+ * Bits and ranges are cantools' (suspension_can.h: the structures, *_pack for the frames the plant
+ * sends, *_unpack for those it receives, *_is_in_range on raw values, *_is_in_phys_range on physical
+ * ones).  What stays here is the codec's physical <-> raw rule, because cantools' own helpers give
+ * other bits (see the notes at to_raw and from_raw), and E2E profile 2 (protect, crc_p2).
+ *
+ * The data fields of each frame, in the codec dataclass's order (the order of ls_msg_t.conv and of
+ * the values ls_run hands over); hil.fastlock checks them against the DBC through ls_fields().
+ */
+#define LS_SENSOR_FIELDS(X) X(0, susp_defl_f) X(1, susp_defl_r) X(2, body_vel_f) X(3, body_vel_r) \
+    X(4, tyre_defl_f) X(5, tyre_defl_r) X(6, wheel_vel_f) X(7, wheel_vel_r) X(8, road_vel_f) X(9, sample_step)
+#define LS_PSTATUS_FIELDS(X) X(0, step) X(1, delay_us) X(2, sat_front) X(3, sat_rear)
+#define LS_CMD_FIELDS(X) X(0, force_f) X(1, force_r) X(2, mode)
+#define LS_CSTATUS_FIELDS(X) X(0, mode) X(1, crc_errors) X(2, counter_jumps) X(3, repeated_counters) \
+    X(4, timeouts) X(5, out_of_range)
 
-static void put_bits(uint8_t *data, int32_t start, int32_t length, int64_t raw)
+#define LS_COUNT(i, field) + 1
+#define LS_NAME(i, field) "," #field
+#define LS_NSENSOR (0 LS_SENSOR_FIELDS(LS_COUNT))
+#define LS_NPSTATUS (0 LS_PSTATUS_FIELDS(LS_COUNT))
+#define LS_NCMD (0 LS_CMD_FIELDS(LS_COUNT))
+#define LS_NCSTATUS (0 LS_CSTATUS_FIELDS(LS_COUNT))
+
+#if SUSPENSION_PLANT_SENSORS_LENGTH > LS_MAXDATA || SUSPENSION_PLANT_STATUS_LENGTH > LS_MAXDATA \
+    || SUSPENSION_ACTUATOR_CMD_LENGTH > LS_MAXDATA || SUSPENSION_CTRL_STATUS_LENGTH > LS_MAXDATA
+#error "a DBC frame is longer than LS_MAXDATA"
+#endif
+#if SUSPENSION_PLANT_SENSORS_LENGTH < 2 || SUSPENSION_PLANT_STATUS_LENGTH < 2 || SUSPENSION_ACTUATOR_CMD_LENGTH < 2 \
+    || SUSPENSION_CTRL_STATUS_LENGTH < 2
+#error "a DBC frame is too short for E2E profile 2 (CRC and counter)"
+#endif
+
+/* the cantools field names of frame kind LS_K_* (none for babble), comma-separated: for hil.fastlock's check */
+const char *ls_fields(int kind)
 {
-    uint64_t v = (uint64_t)raw & sig_mask(length);
-    int32_t bit = start, rem = length;
-    while (rem > 0) {
-        int32_t off = bit & 7, take = 8 - off;
-        uint8_t keep;
-        if (take > rem) {
-            take = rem;
-        }
-        keep = (uint8_t)(((1u << take) - 1u) << off);
-        data[bit >> 3] = (uint8_t)((data[bit >> 3] & (uint8_t)~keep) | (uint8_t)(((uint32_t)v << off) & keep));
-        v >>= take;
-        bit += take;
-        rem -= take;
+    switch (kind) {
+    case LS_K_SENSORS:
+        return &(LS_SENSOR_FIELDS(LS_NAME))[1];
+    case LS_K_PSTATUS:
+        return &(LS_PSTATUS_FIELDS(LS_NAME))[1];
+    case LS_K_CMD:
+        return &(LS_CMD_FIELDS(LS_NAME))[1];
+    case LS_K_CSTATUS:
+        return &(LS_CSTATUS_FIELDS(LS_NAME))[1];
+    default:
+        return "";
     }
 }
 
-static int64_t get_bits(const uint8_t *data, int32_t start, int32_t length, int32_t is_signed)
+/*
+ * The codec's physical -> raw rule (can_bus.codec.physical_to_raw), after the DBC range check: an
+ * identity signal takes integers only, a scaled one rounds (v - offset) / scale half to even, as
+ * Python's round().  Not cantools' *_encode: it truncates, or with use_round rounds half away from
+ * zero, and divides without the offset -- other raw values on ties.  0, or -1 when refused.
+ */
+static int to_raw(const ls_conv_t *g, double v, int64_t *raw)
 {
-    uint64_t v = 0;
-    int32_t bit = start, got = 0;
-    while (got < length) {
-        int32_t off = bit & 7, take = 8 - off;
-        if (take > length - got) {
-            take = length - got;
+    if (g->identity) {
+        if (v != trunc(v)) {
+            return -1;
         }
-        v |= (uint64_t)((data[bit >> 3] >> off) & ((1u << take) - 1u)) << got;
-        bit += take;
-        got += take;
-    }
-    if (is_signed && length < 64 && (v >> (length - 1)) & 1u) {
-        v |= ~sig_mask(length);
-    }
-    return (int64_t)v;
-}
-
-/* physical values -> payload (counter and CRC 0); LS_ERR_ENCODE on a value outside its range */
-static int encode(ls_t *s, int kind, const ls_msg_t *m, const double *vals, uint8_t *data)
-{
-    int i;
-    memset(data, 0, (size_t)m->len);
-    for (i = 0; i < m->nsig; i++) {
-        const ls_sig_t *g = &m->sig[i];
-        double v = vals[i];
-        int64_t raw;
-        if (!isfinite(v) || !(g->minimum <= v && v <= g->maximum)) {
-            s->r.err_kind = kind;
-            s->r.err_sig = i;
-            s->r.err_value = v;
-            return LS_ERR_ENCODE;
-        }
-        if (g->identity) {
-            if (v != trunc(v)) {
-                s->r.err_kind = kind;
-                s->r.err_sig = i;
-                s->r.err_value = v;
-                return LS_ERR_ENCODE;
-            }
-            raw = (int64_t)v;
-        } else {
-            raw = (int64_t)nearbyint((v - g->offset) / g->scale);   /* round half to even, as Python */
-        }
-        if (raw < g->lo || raw > g->hi) {
-            s->r.err_kind = kind;
-            s->r.err_sig = i;
-            s->r.err_value = v;
-            return LS_ERR_ENCODE;
-        }
-        put_bits(data, g->start, g->length, raw);
+        *raw = (int64_t)v;
+    } else {
+        *raw = (int64_t)nearbyint((v - g->offset) / g->scale);   /* round half to even, as Python */
     }
     return 0;
 }
 
-/* encode, then E2E-protect with the sender's counter and advance it (the plant codec's encode); on an
-   encoding error the step is recorded and the error returned */
-static int encode_protected(ls_t *s, int kind, const ls_msg_t *m, const double *vals, uint8_t *data,
-                            uint8_t *counter, int64_t k)
+/*
+ * The codec's raw -> physical rule of a float field (can_bus.codec's SignalLayout: raw / div + offset
+ * for a decimal scale 1/div, correctly rounded).  Not cantools' *_decode: raw * 0.1 is not raw / 10
+ * (3 * 0.1 = 0.30000000000000004), so the forces would differ in their last bit.
+ */
+static double from_raw(const ls_conv_t *g, int64_t raw)
 {
-    int rc = encode(s, kind, m, vals, data);
-    if (rc < 0) {
-        s->r.err_step = k;
-        s->r.k = k;
-        return rc;
-    }
-    protect(s, m, data, *counter);
-    *counter = (uint8_t)((*counter + 1u) & 0x0Fu);
-    return 0;
-}
-
-/* the raw range checks of a decoded E2E-valid frame (codec check_plan); 0 when every value is in range */
-static int check_ranges(const ls_msg_t *m, const uint8_t *data)
-{
-    int i;
-    for (i = 0; i < m->nsig; i++) {
-        const ls_sig_t *g = &m->sig[i];
-        if (g->check) {
-            int64_t raw = get_bits(data, g->start, g->length, g->is_signed);
-            if (raw < g->lo || raw > g->hi) {
-                return -1;
-            }
-        }
-    }
-    return 0;
-}
-
-static double field_value(const ls_sig_t *g, const uint8_t *data)
-{
-    int64_t raw = get_bits(data, g->start, g->length, g->is_signed);
-    if (g->kind != LS_F_FLOAT || g->identity) {
+    if (g->identity) {
         return (double)raw;
     }
     if (g->div > 0) {
         return (double)raw / (double)g->div + g->offset;
     }
     return (double)raw * g->scale + g->offset;
+}
+
+static int encode_error(ls_t *s, int kind, int i, double v)
+{
+    s->r.err_kind = kind;
+    s->r.err_sig = i;
+    s->r.err_value = v;
+    return LS_ERR_ENCODE;
+}
+
+/* vals[i] -> msg->field of cantools' frame `frame`, the codec's checks in its order: the DBC range
+   (*_is_in_phys_range: minimum <= v <= maximum, false for NaN and infinities), to_raw, then the raw
+   range (the field's C type, *_is_in_range); a refusal returns the error naming field i */
+#define LS_ENCODE(frame, i, field) \
+    if (!suspension_##frame##_##field##_is_in_phys_range(vals[i]) || to_raw(&m->conv[i], vals[i], &raw) != 0 \
+        || (msg->field = raw, (int64_t)msg->field != raw) || !suspension_##frame##_##field##_is_in_range(msg->field)) { \
+        return encode_error(s, kind, i, vals[i]); \
+    }
+#define LS_ENCODE_SENSOR(i, field) LS_ENCODE(plant_sensors, i, field)
+#define LS_ENCODE_PSTATUS(i, field) LS_ENCODE(plant_status, i, field)
+#define LS_SET_SENSOR(i, field) case i: msg->field = raw; break;
+#define LS_CMD_IN_RANGE(i, field) && suspension_actuator_cmd_##field##_is_in_range(p->field)
+#define LS_CSTATUS_IN_RANGE(i, field) && suspension_ctrl_status_##field##_is_in_range(msg.field)
+
+/* PlantSensors' physical values -> msg (Crc and Counter 0); LS_ERR_ENCODE on a value outside its range */
+static int encode_sensors(ls_t *s, const double *vals, struct suspension_plant_sensors_t *msg)
+{
+    const ls_msg_t *m = &s->c.sensors;
+    const int kind = LS_K_SENSORS;
+    int64_t raw;
+    (void)suspension_plant_sensors_init(msg);
+    LS_SENSOR_FIELDS(LS_ENCODE_SENSOR)
+    return 0;
+}
+
+static int encode_pstatus(ls_t *s, const double *vals, struct suspension_plant_status_t *msg)
+{
+    const ls_msg_t *m = &s->c.pstatus;
+    const int kind = LS_K_PSTATUS;
+    int64_t raw;
+    (void)suspension_plant_status_init(msg);
+    LS_PSTATUS_FIELDS(LS_ENCODE_PSTATUS)
+    return 0;
+}
+
+/* PlantSensors' data field i set to a raw value (the out-of-range fault; ls_new checked i) */
+static void set_sensor_raw(struct suspension_plant_sensors_t *msg, int32_t i, int64_t raw)
+{
+    switch (i) {
+    LS_SENSOR_FIELDS(LS_SET_SENSOR)
+    default:
+        break;
+    }
+}
+
+/* E2E-protect a packed frame with the sender's counter and advance it (the plant codec's encode) */
+static void protect_next(const ls_t *s, const ls_msg_t *m, uint8_t *data, uint8_t *counter)
+{
+    protect(s, m, data, *counter);
+    *counter = (uint8_t)((*counter + 1u) & 0x0Fu);
+}
+
+/* the raw range checks of an E2E-valid frame the plant received (the codec's decode); 1 when in range */
+static int cmd_in_range(const struct suspension_actuator_cmd_t *p)
+{
+    return 1 LS_CMD_FIELDS(LS_CMD_IN_RANGE);
+}
+
+static int cstatus_in_range(const uint8_t *data, int len)
+{
+    struct suspension_ctrl_status_t msg;
+    if (suspension_ctrl_status_unpack(&msg, data, (size_t)len) != 0) {
+        return 0;
+    }
+    return 1 LS_CSTATUS_FIELDS(LS_CSTATUS_IN_RANGE);
 }
 
 /* --------------------------------------------------------------------------------------- CAN log */
@@ -385,16 +420,34 @@ static void log_frame(ls_t *s, int kind, const uint8_t *data, int len, double t)
 }
 
 /* ------------------------------------------------------------------------------------------- API */
+#define LS_FLAG_EXTENDED 0x01u
+#define LS_FLAG_REMOTE 0x02u
+#define LS_FLAG_ERROR 0x04u
+#define LS_FLAG_FD 0x08u
+#define LS_FLAG_BRS 0x10u
+
+/* the frame Python describes is the one cantools' code was generated for */
+static int msg_is(const ls_msg_t *m, uint32_t id, uint32_t len, int extended)
+{
+    return m->id == id && m->len == (int32_t)len && ((m->flags & (int32_t)LS_FLAG_EXTENDED) != 0) == (extended != 0);
+}
+
 void *ls_new(const ls_config_t *cfg)
 {
     ls_t *s;
     int b, i;
     if (cfg == NULL || cfg->n < 0 || !(cfg->Ts > 0) || cfg->status_period < 1 || cfg->sample == NULL
         || cfg->advance == NULL || cfg->command == NULL || cfg->io == NULL || cfg->tau == NULL || cfg->rows == NULL
-        || cfg->sensors.nsig != 10 || cfg->pstatus.nsig != 4 || cfg->cmd.nsig != 3
-        || cfg->sensors.len > LS_MAXDATA || cfg->pstatus.len > LS_MAXDATA || cfg->cmd.len > LS_MAXDATA
-        || cfg->cstatus.len > LS_MAXDATA || cfg->babble_len > LS_MAXDATA || cfg->sensors.len < 2
-        || cfg->pstatus.len < 2 || cfg->cmd.len < 2 || cfg->cstatus.len < 2) {
+        || cfg->sensors.nsig != LS_NSENSOR || cfg->pstatus.nsig != LS_NPSTATUS || cfg->cmd.nsig != LS_NCMD
+        || cfg->cstatus.nsig != LS_NCSTATUS || cfg->babble_len > LS_MAXDATA
+        || !msg_is(&cfg->sensors, SUSPENSION_PLANT_SENSORS_FRAME_ID, SUSPENSION_PLANT_SENSORS_LENGTH,
+                   SUSPENSION_PLANT_SENSORS_IS_EXTENDED)
+        || !msg_is(&cfg->pstatus, SUSPENSION_PLANT_STATUS_FRAME_ID, SUSPENSION_PLANT_STATUS_LENGTH,
+                   SUSPENSION_PLANT_STATUS_IS_EXTENDED)
+        || !msg_is(&cfg->cmd, SUSPENSION_ACTUATOR_CMD_FRAME_ID, SUSPENSION_ACTUATOR_CMD_LENGTH,
+                   SUSPENSION_ACTUATOR_CMD_IS_EXTENDED)
+        || !msg_is(&cfg->cstatus, SUSPENSION_CTRL_STATUS_FRAME_ID, SUSPENSION_CTRL_STATUS_LENGTH,
+                   SUSPENSION_CTRL_STATUS_IS_EXTENDED)) {
         return NULL;
     }
     if (cfg->controlled && (cfg->arrival == NULL
@@ -459,11 +512,6 @@ void ls_log_taken(void *h)
 }
 
 /* ------------------------------------------------------------------------------------ SocketCAN */
-#define LS_FLAG_EXTENDED 0x01u
-#define LS_FLAG_REMOTE 0x02u
-#define LS_FLAG_ERROR 0x04u
-#define LS_FLAG_FD 0x08u
-#define LS_FLAG_BRS 0x10u
 
 /* a raw CAN socket for the engine: blocking, reads time out after timeout_ms; 0 or -errno */
 int ls_can_prepare(int fd, int timeout_ms)
@@ -642,6 +690,7 @@ static double now_s(void)
 static int plant_command(ls_t *s, const ls_frame_t *f, int64_t k, double t)
 {
     const ls_msg_t *m = &s->c.cmd;
+    struct suspension_actuator_cmd_t msg;
     int counter, delta, valid = 0;
     uint8_t crc;
     s->r.mon_received++;
@@ -674,16 +723,17 @@ static int plant_command(ls_t *s, const ls_frame_t *f, int64_t k, double t)
         return 0;
     }
     s->r.mon_valid++;
-    if (check_ranges(m, f->data) != 0) {
+    (void)suspension_actuator_cmd_unpack(&msg, f->data, (size_t)f->len);   /* f->len == m->len: checked above */
+    if (!cmd_in_range(&msg)) {
         memcpy(s->r.err_data, f->data, (size_t)f->len);
         s->r.err_len = f->len;
         s->r.err_kind = LS_K_CMD;
         return LS_ERR_DECODE;
     }
     {
-        double u0 = field_value(&m->sig[0], f->data);
-        double u1 = field_value(&m->sig[1], f->data);
-        int64_t mode = get_bits(f->data, m->sig[2].start, m->sig[2].length, m->sig[2].is_signed);
+        double u0 = from_raw(&m->conv[0], msg.force_f);
+        double u1 = from_raw(&m->conv[1], msg.force_r);
+        int64_t mode = msg.mode;
         double jd = nearbyint(t / s->c.Ts);    /* round(t / Ts) */
         int64_t j = (int64_t)jd;
         double a;
@@ -747,6 +797,8 @@ int64_t ls_run(void *h, int64_t k_end)
         ls_frame_t rx[LS_MAXBABBLE + 2];
         ls_frame_t tx[2];
         uint8_t st[LS_MAXDATA], se[LS_MAXDATA];
+        struct suspension_plant_status_t pstatus;
+        struct suspension_plant_sensors_t sensors;
         uint32_t nrx = 0;
         int rc, i, has_status, status_ok, sensor_ok = 1, fate = FATE_OK, nb = 0, sat0, sat1;
         double tau;
@@ -772,20 +824,28 @@ int64_t ls_run(void *h, int64_t k_end)
             vals[1] = d < 65535.0 ? d : 65535.0;
             vals[2] = (double)sat0;
             vals[3] = (double)sat1;
-            rc = encode_protected(s, LS_K_PSTATUS, &c->pstatus, vals, st, &s->tx_pstatus, k);
+            rc = encode_pstatus(s, vals, &pstatus);
             if (rc < 0) {
+                s->r.err_step = k;
+                s->r.k = k;
                 return rc;
             }
+            (void)suspension_plant_status_pack(st, &pstatus, (size_t)c->pstatus.len);
+            protect_next(s, &c->pstatus, st, &s->tx_pstatus);
         }
         for (i = 0; i < 8; i++) {
             vals[i] = io[i];
         }
         vals[8] = io[8];
         vals[9] = (double)k;
-        rc = encode_protected(s, LS_K_SENSORS, &c->sensors, vals, se, &s->tx_sensors, k);
+        rc = encode_sensors(s, vals, &sensors);
         if (rc < 0) {
+            s->r.err_step = k;
+            s->r.k = k;
             return rc;
         }
+        (void)suspension_plant_sensors_pack(se, &sensors, (size_t)c->sensors.len);
+        protect_next(s, &c->sensors, se, &s->tx_sensors);
         /* 3. faults */
         status_ok = has_status;
         if (c->faults) {
@@ -804,10 +864,11 @@ int64_t ls_run(void *h, int64_t k_end)
             case FATE_REPEATED:
                 memcpy(se, s->prev, (size_t)c->sensors.len);
                 break;
-            case FATE_OUT_OF_RANGE: {
-                const ls_sig_t *g = &c->sensors.sig[c->oor_sig];
-                put_bits(se, g->start, g->length, c->oor_raw);
-                protect(s, &c->sensors, se, (uint8_t)(se[1] & 0x0Fu));   /* same counter, valid CRC */
+            case FATE_OUT_OF_RANGE: {   /* the frame packed again with one raw value replaced */
+                uint8_t counter = (uint8_t)(se[1] & 0x0Fu);
+                set_sensor_raw(&sensors, c->oor_sig, c->oor_raw);
+                (void)suspension_plant_sensors_pack(se, &sensors, (size_t)c->sensors.len);
+                protect(s, &c->sensors, se, counter);   /* same counter, valid CRC */
                 break;
             }
             default:
@@ -939,7 +1000,7 @@ int64_t ls_run(void *h, int64_t k_end)
                 const ls_frame_t *f = &tx[1];
                 log_frame(s, LS_K_CSTATUS, f->data, f->len, t);
                 if (crc_p2(s, f->data, f->len, c->cstatus.data_ids[f->data[1] & 0x0F]) == f->data[0]) {
-                    if (check_ranges(&c->cstatus, f->data) != 0) {
+                    if (!cstatus_in_range(f->data, f->len)) {
                         memcpy(s->r.err_data, f->data, (size_t)f->len);
                         s->r.err_len = f->len;
                         s->r.err_kind = LS_K_CSTATUS;
