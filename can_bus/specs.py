@@ -4,8 +4,10 @@ payload pack/unpack written out per frame.
 A :class:`MsgSpec` is built once per cantools message (:func:`message_spec`) on the message's
 :func:`~can_bus.layout.frame_layout`: the frame dataclass's fields, their signals' raw ranges and scales,
 struct layouts for the payload, and ``pack_fields`` / ``unpack_fields`` generated (``exec``) for the frame's
-fields -- the same checks, formulas and errors as the plain loops kept beside them as references
-(``_pack_values_loop``, ``_field_values_loop``).  :class:`~can_bus.codec.Codec` is the public entry point.
+fields -- the same checks, formulas and errors as :meth:`SigSpec.to_raw` / :meth:`SigSpec.to_physical` and as
+the plain loop over the fields (``_field_values_loop``), which decodes the frames without a dataclass.  The tests
+hold both fast paths to cantools' own encode and decode (tests/test_hil_speedpaths.py).
+:class:`~can_bus.codec.Codec` is the public entry point.
 """
 
 from __future__ import annotations
@@ -288,30 +290,6 @@ class MsgSpec:
         if not self.simple:
             return self.pack_value(self.cls(*values))
         return self.pack_fields(values)
-
-    def _pack_values_loop(self, values: Sequence[Any]) -> bytes:
-        """:meth:`pack_values` of a simple frame as a loop over the fields (the reference of :meth:`_compile_pack`)."""
-        frame = self.name
-        raws = []
-        append = raws.append
-        for v, (s, scaled, mn, mx, off, sc, lo, hi) in zip(values, self.enc_fast):
-            t = type(v)
-            if scaled:
-                if t is float and mn <= v <= mx:
-                    r = round((v - off) / sc)
-                    if lo <= r <= hi:   # a value in [minimum, maximum] rounds into range
-                        append(r)
-                        continue
-            elif (t is int or t is bool) and mn <= v <= mx:
-                append(int(v))
-                continue
-            append(s.to_raw(frame, v))
-        if self.pack_struct is not None:   # in-range raw integers fit their struct fields
-            return self.pack_struct.pack(*self.pack_order(raws))
-        n = 0
-        for r, e in zip(raws, self.enc_plan):
-            n |= (r & e[9]) << e[10]
-        return n.to_bytes(self.length, "little")
 
     def unpack_values(self, data: bytes) -> tuple[int, ...]:
         """Payload -> raw integer of every signal, in :attr:`names` order (as ``msg.decode(scaling=False)``)."""
