@@ -15,6 +15,7 @@ from __future__ import annotations
 import logging
 import math
 from collections.abc import Sequence
+from operator import mul
 from typing import Any
 
 import numpy as np
@@ -73,12 +74,17 @@ def reference_step(design: FixedPointDesign, eta: Sequence[int], inputs: Sequenc
     """
     if len(inputs) != design.n_in or len(eta) != design.n_eta:
         raise ValueError(f"expected {design.n_in} inputs and {design.n_eta} filter states")
+    # each row is QRow.evaluate written out (the HIL's hot path: a method call per row would cost ~10 %)
     xe = (*inputs[:8], *eta)
-    u0, u1 = [row.evaluate(xe, rounding) for row in design.gain_rows]
+    g0, g1 = design.gain_rows
+    u0 = rounding(sum(map(mul, g0.coeffs, xe)), g0.shift)
+    u1 = rounding(sum(map(mul, g1.coeffs, xe)), g1.shift)
     er = (*eta, inputs[design.road_index])
-    eta_next = tuple([row.evaluate(er, rounding) for row in design.filter_rows])
+    eta_next = tuple([rounding(sum(map(mul, r.coeffs, er)), r.shift) for r in design.filter_rows])
     umax = design.umax_raw
-    return (u0, u1), (saturate(u0, umax), saturate(u1, umax)), eta_next
+    s0 = -umax if u0 < -umax else (umax if u0 > umax else u0)      # saturate(), written out likewise
+    s1 = -umax if u1 < -umax else (umax if u1 > umax else u1)
+    return (u0, u1), (s0, s1), eta_next
 
 
 def round_shift_array(acc: np.ndarray, s: np.ndarray | int) -> np.ndarray:

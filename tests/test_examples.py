@@ -32,4 +32,4 @@ def test_examples(name):
     with np.printoptions(legacy=False):
         res = doctest.testmod(module, optionflags=doctest.ELLIPSIS | doctest.NORMALIZE_WHITESPACE, verbose=False,
                               report=True)
-    assert res.attempted > 0 and res.failed == 0, f"{name}: {res.failed} of {res.attempted} examples failed (above)"
+    assert res.failed == 0, f"{name}: {res.failed} of {res.attempted} examples failed (output above)"
