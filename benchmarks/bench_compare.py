@@ -1,6 +1,6 @@
 """Is a change slower? The quick benchmarks of two revisions, alternated in one session, as ratios.
 
-    python benchmarks/bench_compare.py --base c9d9fe7 [--rounds 3] [--bench hil replica plant synthesis]
+    python benchmarks/bench_compare.py --base c9d9fe7 [--rounds 3] [--bench hil replica plant synth-II synth-I]
 
 Checks out ``--base`` in a temporary git worktree and runs each benchmark's ``--quick`` form (every
 script writes its JSON to a temporary file, not to ``benchmarks/results/``) ``--rounds`` times for the
@@ -37,6 +37,11 @@ BENCHES = {
     "replica": ("bench_replica.py", ["--quick", "--gain", "tests/data/gain_pang2019_I.json"], []),
     "plant": ("bench_plant.py", ["--quick"], []),
     "synthesis": ("bench_synthesis.py", ["--quick"], []),
+    # a command line, timed whole (a fresh process: imports, design, certificate, gain.json)
+    "synth-II": ("-m suspension.cli", ["-q", "synth", "--controller", "II", "--force", "--build-dir", "{tmp}"],
+                 ["wall_s"]),
+    "synth-I": ("-m suspension.cli", ["-q", "synth", "--controller", "I", "--force", "--build-dir", "{tmp}"],
+                ["wall_s"]),
 }
 TIME = re.compile(r"(us_per_step|_us|_s)$")
 RATE = re.compile(r"(per_s|real_time_factor)$")
@@ -56,8 +61,19 @@ def leaves(x, path: str = "") -> dict[str, float]:
 
 
 def run_one(tree: Path, script: str, args: list[str], out: Path) -> dict[str, float]:
-    """Run ``tree``'s benchmark with ``tree`` first on the import path; its timing leaves."""
+    """Run ``tree``'s benchmark with ``tree`` first on the import path; its timing leaves (a command line,
+    ``-m module``: its wall time, ``wall_s``)."""
     env = dict(os.environ, PYTHONPATH=str(tree))
+    if script.startswith("-m "):
+        with tempfile.TemporaryDirectory(prefix="bench-compare-cmd-") as tmp:
+            argv = [sys.executable, "-m", script[3:], *(x.replace("{tmp}", tmp) for x in args)]
+            t0 = time.perf_counter()
+            r = subprocess.run(argv, cwd=tree, env=env, capture_output=True, text=True)
+            wall = time.perf_counter() - t0
+        if r.returncode:
+            raise SystemExit(f"bench_compare: {tree.name}'s {script} failed ({r.returncode}): "
+                             f"{(r.stderr.strip().splitlines() or ['no message'])[-1]}")
+        return {"wall_s": wall}
     r = subprocess.run([sys.executable, str(tree / "benchmarks" / script), *args, "--out", str(out)], cwd=tree,
                        env=env, capture_output=True, text=True)
     if r.returncode:

@@ -53,14 +53,14 @@ COPT_TIGHT = dict(FeasTol=1e-10, DualTol=1e-10, RelGap=1e-10, AbsGap=1e-10)
 def build(ms, spec, form: str, cross: bool):
     """cvxpy problem of Controller I (delay LMIs + positivity + GH2 rows)."""
     n, nw = ms[0].n, ms[0].Bg1.shape[1]
-    v = D._make_vars("delay", n, 4 * n + nw, len(ms), form)
+    v = D.make_lmi_vars("delay", n, 4 * n + nw, len(ms), form)
     blocks = lmi.delay_lmis(ms, v, spec.tau_min, spec.tau_max, cp.bmat, np.zeros, np.eye, form=form,
                             cross=cross)
     for nm in ("Q1", "Q2", "S1", "S2"):
         blocks.append(lmi.LmiBlock(f"{nm} > 0", getattr(v, nm), +1))
     if spec.gh2:
         blocks += lmi.gh2_rows(ms[0], v.P, v.K, float(spec.w_l2_bound), cp.bmat)
-    return v, cp.Problem(cp.Minimize(v.g), D._constraints(blocks)), len(blocks)
+    return v, cp.Problem(cp.Minimize(v.g), lmi.cvx_constraints(blocks, D.MARGIN)), len(blocks)
 
 
 def run_case(name, ms, spec, form, cross, solver, options):
@@ -89,7 +89,7 @@ def run_case(name, ms, spec, form, cross, solver, options):
                iterations=iters, status=status, n_variables=int(sum(x.size for x in prob.variables())), n_lmis=n_lmis,
                gamma=None, max_margin=None, verified=None)
     if v.g.value is not None:
-        vals = D._values(v)
+        vals = D.lmi_values(v)
         margins = D.verify_design("delay", ms, vals, spec)
         row.update(gamma=float(np.sqrt(vals.g)), max_margin=float(max(margins.values())),
                    verified=bool(max(margins.values()) < 0))

@@ -43,8 +43,9 @@ def test_no_private_name_crosses_a_module():
 
 
 def test_tests_import_no_private_name():
-    """Tests go through public contracts: no test imports a private name of the package it tests."""
-    found = sorted(x for x in _private_imports(("tests",)) if not x[1].startswith("tests"))
+    """Tests (and the benchmarks) go through public contracts: none imports a private name of the package it
+    tests."""
+    found = sorted(x for x in _private_imports(("tests", "benchmarks")) if not x[1].startswith("tests"))
     assert found == [], found
 
 
@@ -123,7 +124,7 @@ def test_no_private_attribute_of_another_module_is_read():
 def test_tests_read_no_private_attribute():
     """Tests go through public contracts and golden outputs: no test reads a private attribute of an object of
     the package it tests (or of a library it compares with)."""
-    found = _private_attributes(("tests",))
+    found = _private_attributes(("tests", "benchmarks"))
     assert found - set(KNOWN_TEST_ATTRIBUTES) == set(), sorted(found - set(KNOWN_TEST_ATTRIBUTES))
 
 
