@@ -62,7 +62,7 @@ KNOWN_ATTRIBUTES: dict[tuple[str, str, str], str] = {
         "python-can has no public shut-down flag on a bus; open_buses() prunes the buses shut down",
 }
 
-#: the same for tests/: tests outside issue 15's public-tests change that still reach into a module
+#: the same for tests/ and benchmarks/: private attributes of the packages they test still read (none left)
 KNOWN_TEST_ATTRIBUTES: dict[tuple[str, str, str], str] = {
 }
 
