@@ -44,7 +44,7 @@ sys.path.insert(0, str(ROOT))
 
 from can_bus.codec import Codec
 from codegen.sizing import SENSOR_SIGNALS
-from codegen.build import HOST_CC, HOST_FLAGS, find_tool  # noqa: E402
+from codegen.build import HOST_FLAGS, host_cflags, host_compiler  # noqa: E402
 from codegen.export import load_design  # noqa: E402
 from firmware_model.c_core import CCore, render_and_build  # noqa: E402
 from firmware_model.loop import FirmwareLoop  # noqa: E402
@@ -205,14 +205,14 @@ def bench_callgrind(d, tmp: Path, n1: int, n2: int) -> dict:
     drv = tmp / "cg" / "driver" / "driver.c"
     drv.write_text(DRIVER)
     exe = tmp / "cg" / "driver" / "bench_step"
-    cc = find_tool(HOST_CC)
-    subprocess.run([cc, *HOST_FLAGS, "-I", str(c_dir), str(drv), str(c_dir / "suspension_ctrl.c"), "-o", str(exe)],
+    cc = host_compiler()
+    subprocess.run([*cc, *HOST_FLAGS, *host_cflags(), "-I", str(c_dir), str(drv), str(c_dir / "suspension_ctrl.c"), "-o", str(exe)],
                    check=True, capture_output=True, text=True)
     t1, s1 = _callgrind_total(valgrind, exe, n1, tmp / "cg" / "cg1.out")
     t2, s2 = _callgrind_total(valgrind, exe, n2, tmp / "cg" / "cg2.out")
     per = (t2 - t1) / (n2 - n1)
     own = (s2 - s1) / (n2 - n1) if (s1 is not None and s2 is not None) else None
-    return dict(compiler=cc, flags=list(HOST_FLAGS), n1=n1, n2=n2, total_ir_n1=t1, total_ir_n2=t2,
+    return dict(compiler=" ".join(cc), flags=[*HOST_FLAGS, *host_cflags()], n1=n1, n2=n2, total_ir_n1=t1, total_ir_n2=t2,
                 instructions_per_step=per, step_inclusive_ir_per_call=own,
                 inputs="physical range, no saturation", arch=platform.machine())
 

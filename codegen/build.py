@@ -13,6 +13,12 @@ Flags
 Every compiler runs as an argument list with ``check=True``; a missing compiler is a one-line
 :class:`ToolchainError`.
 
+The usual environment is honoured by every C build of the project (the generated C, the compiled plant
+and lockstep engine, the test harnesses): ``CC`` chooses the host compiler (``clang``, ``ccache gcc``;
+default ``gcc``) and ``CFLAGS`` adds host flags, ``ARM_CC`` / ``ARM_CFLAGS`` do the same for the Cortex-M4
+build (default ``arm-none-eabi-gcc``).  Added flags come after the project's, so the warnings stay errors;
+the build caches key on them.
+
 Examples
 --------
 >>> HOST_FLAGS[:2]
@@ -22,7 +28,9 @@ Examples
 from __future__ import annotations
 
 import logging
+import os
 import re
+import shlex
 import shutil
 import subprocess
 from dataclasses import dataclass
@@ -31,7 +39,8 @@ from pathlib import Path
 from suspension_core.errors import ToolchainError
 
 __all__ = ["WARNING_FLAGS", "HOST_FLAGS", "ARM_FLAGS", "HOST_CC", "ARM_CC", "ARM_SIZE", "ToolchainError",
-           "find_tool", "ObjectSize", "HostBuild", "ArmBuild", "build_host", "build_arm"]
+           "find_tool", "host_compiler", "host_cflags", "arm_compiler", "arm_cflags", "ObjectSize", "HostBuild",
+           "ArmBuild", "build_host", "build_arm"]
 
 log = logging.getLogger(__name__)
 
@@ -59,6 +68,50 @@ def find_tool(name: str) -> str:
     if path is None:
         raise ToolchainError(f"{name} not found on PATH (install: {_HINTS.get(name, name)})")
     return path
+
+
+def _env_words(name: str) -> tuple[str, ...]:
+    value = os.environ.get(name, "")
+    try:
+        return tuple(shlex.split(value))
+    except ValueError as exc:
+        raise ToolchainError(f"{name}={value!r}: {exc} (expected words as a shell splits them)") from None
+
+
+def _compiler(env: str, default: str) -> list[str]:
+    words = _env_words(env)
+    if not words:
+        return [find_tool(default)]
+    if shutil.which(words[0]) is None:
+        raise ToolchainError(f"{env}={os.environ[env]!r}: {words[0]} not found on PATH")
+    return [str(shutil.which(words[0])), *words[1:]]
+
+
+def host_compiler() -> list[str]:
+    """The host C compiler as an argument list: ``$CC`` (e.g. ``clang``, ``ccache gcc``) or :data:`HOST_CC`,
+    its program resolved on PATH.
+
+    Raises
+    ------
+    ToolchainError
+        the compiler is not on PATH (one line naming ``CC`` when it came from there).
+    """
+    return _compiler("CC", HOST_CC)
+
+
+def host_cflags() -> tuple[str, ...]:
+    """The host flags the user adds (``$CFLAGS``), passed after :data:`HOST_FLAGS` to every host build."""
+    return _env_words("CFLAGS")
+
+
+def arm_compiler() -> list[str]:
+    """The Cortex-M4 compiler: ``$ARM_CC`` or :data:`ARM_CC` (see :func:`host_compiler`)."""
+    return _compiler("ARM_CC", ARM_CC)
+
+
+def arm_cflags() -> tuple[str, ...]:
+    """The Cortex-M4 flags the user adds (``$ARM_CFLAGS``), passed after :data:`ARM_FLAGS`."""
+    return _env_words("ARM_CFLAGS")
 
 
 def _run(argv: list[str], cwd: Path) -> str:
@@ -148,23 +201,25 @@ def _sources(c_dir: Path) -> list[Path]:
 
 
 def build_host(c_dir: Path, out_dir: Path, shared: bool = True, extra_flags: tuple[str, ...] = ()) -> HostBuild:
-    """Compile every ``*.c`` in ``c_dir`` with gcc and :data:`HOST_FLAGS`; optionally link
-    ``libsuspension_ctrl.so`` (``-fPIC -shared``) from them."""
-    cc = find_tool(HOST_CC)
+    """Compile every ``*.c`` in ``c_dir`` with the host compiler (:func:`host_compiler`) and
+    :data:`HOST_FLAGS` (then ``extra_flags``, then ``$CFLAGS``); optionally link ``libsuspension_ctrl.so``
+    (``-fPIC -shared``) from them."""
+    cc = host_compiler()
     c_dir, out_dir = Path(c_dir).resolve(), Path(out_dir).resolve()
     out_dir.mkdir(parents=True, exist_ok=True)
-    flags = HOST_FLAGS + tuple(extra_flags)
+    flags = HOST_FLAGS + tuple(extra_flags) + host_cflags()
     objs = []
     for src in _sources(c_dir):
         obj = out_dir / (src.stem + ".o")
-        _run([cc, *flags, "-I", str(c_dir), "-c", str(src), "-o", str(obj)], out_dir)
+        _run([*cc, *flags, "-I", str(c_dir), "-c", str(src), "-o", str(obj)], out_dir)
         objs.append(obj)
     lib = None
     if shared:
         lib = out_dir / "libsuspension_ctrl.so"
-        _run([cc, *flags, "-fPIC", "-shared", "-I", str(c_dir), *map(str, _sources(c_dir)), "-o", str(lib)], out_dir)
+        _run([*cc, *flags, "-fPIC", "-shared", "-I", str(c_dir), *map(str, _sources(c_dir)), "-o", str(lib)],
+             out_dir)
     log.debug("host build: %d objects%s in %s", len(objs), " + shared library" if lib else "", out_dir)
-    return HostBuild(cc, flags, tuple(objs), lib)
+    return HostBuild(" ".join(cc), flags, tuple(objs), lib)
 
 
 _SIZE_LINE = re.compile(r"^\s*(\d+)\s+(\d+)\s+(\d+)\s+\d+\s+[0-9a-fA-F]+\s+(\S+)\s*$")
@@ -184,14 +239,14 @@ def _sizes(size_tool: str, objs: list[Path], cwd: Path) -> list[ObjectSize]:
 
 def build_arm(c_dir: Path, out_dir: Path, extra_flags: tuple[str, ...] = ()) -> ArmBuild:
     """Compile every ``*.c`` in ``c_dir`` for Cortex-M4 and measure flash, RAM, stack and state size."""
-    cc, size = find_tool(ARM_CC), find_tool(ARM_SIZE)
+    cc, size = arm_compiler(), find_tool(ARM_SIZE)
     c_dir, out_dir = Path(c_dir).resolve(), Path(out_dir).resolve()
     out_dir.mkdir(parents=True, exist_ok=True)
-    flags = ARM_FLAGS + tuple(extra_flags)
+    flags = ARM_FLAGS + tuple(extra_flags) + arm_cflags()
     objs = []
     for src in _sources(c_dir):
         obj = out_dir / (src.stem + ".o")
-        _run([cc, *flags, "-I", str(c_dir), "-c", str(src), "-o", str(obj)], out_dir)
+        _run([*cc, *flags, "-I", str(c_dir), "-c", str(src), "-o", str(obj)], out_dir)
         objs.append(obj)
     sizes = _sizes(size, objs, out_dir)
     stack = []
@@ -208,9 +263,9 @@ def build_arm(c_dir: Path, out_dir: Path, extra_flags: tuple[str, ...] = ()) -> 
         probe = probe_dir / "state_size_probe.c"
         probe.write_text('#include "suspension_ctrl.h"\nsuspension_ctrl_state_t suspension_ctrl_probe_state;\n')
         pobj = probe_dir / "state_size_probe.o"
-        _run([cc, *WARNING_FLAGS, "-mcpu=cortex-m4", "-mthumb", "-Os", "-fno-common", "-I", str(c_dir), "-c",
+        _run([*cc, *WARNING_FLAGS, "-mcpu=cortex-m4", "-mthumb", "-Os", "-fno-common", "-I", str(c_dir), "-c",
               str(probe), "-o", str(pobj)], probe_dir)
         state_bytes = _sizes(size, [pobj], probe_dir)[0].bss
     log.debug("arm build: flash %d B, static RAM %d B, state %d B", sum(s.flash for s in sizes),
              sum(s.ram for s in sizes), state_bytes)
-    return ArmBuild(cc, flags, tuple(objs), tuple(sizes), tuple(stack), state_bytes)
+    return ArmBuild(" ".join(cc), flags, tuple(objs), tuple(sizes), tuple(stack), state_bytes)

@@ -35,7 +35,7 @@ import os
 import shutil
 import subprocess
 import uuid
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Sequence
 from functools import lru_cache
 from pathlib import Path
 
@@ -54,11 +54,16 @@ def cache_root() -> Path:
     return (Path(xdg) if xdg else Path.home() / ".cache") / "suspension"
 
 
+def compiler_version(cc: str | Sequence[str]) -> str:
+    """``<cc> --version``'s first line ('' when it cannot be run: the build itself then reports why); ``cc`` is
+    a program or an argument list (:func:`codegen.build.host_compiler`).  Asked once per compiler."""
+    return _version((cc,) if isinstance(cc, str) else tuple(cc))
+
+
 @lru_cache(maxsize=8)
-def compiler_version(cc: str) -> str:
-    """``<cc> --version``'s first line ('' when it cannot be run: the build itself then reports why)."""
+def _version(argv: tuple[str, ...]) -> str:
     try:
-        out = subprocess.run([cc, "--version"], capture_output=True, text=True, timeout=30, check=False).stdout
+        out = subprocess.run([*argv, "--version"], capture_output=True, text=True, timeout=30, check=False).stdout
     except (OSError, subprocess.SubprocessError):
         return ""
     return out.splitlines()[0] if out else ""

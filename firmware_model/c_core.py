@@ -91,13 +91,14 @@ def cached_library(design: FixedPointDesign, rules: Any = None, extra_flags: Seq
     Path
         ``libsuspension_ctrl.so`` inside the cache.
     """
-    from codegen.build import HOST_CC, HOST_FLAGS
+    from codegen.build import HOST_FLAGS, host_cflags, host_compiler
     from codegen.cache import cached_build, compiler_version
     from codegen.render import render_all
 
     files = dict(render_all(design, rules=rules))
     inputs = [x for name in sorted(files) for x in (name, files[name])]
-    inputs += ["flags", *HOST_FLAGS, *extra_flags, "cc", compiler_version(HOST_CC)]
+    cc = host_compiler()
+    inputs += ["flags", *HOST_FLAGS, *extra_flags, *host_cflags(), "cc", *cc, compiler_version(cc)]
     names: list[str] = []
 
     def build(d: Path) -> None:

@@ -170,15 +170,15 @@ def build_image(c_dir: Path, out_dir: Path, design: FixedPointDesign, timeout: f
     """
     c_dir, out_dir = Path(c_dir).resolve(), Path(out_dir).resolve()
     arm = build.build_arm(c_dir, out_dir / "generated")
-    cc = build.find_tool(build.ARM_CC)
+    cc = build.arm_compiler()
     hobjs = []
     for src in HARNESS_SOURCES:
         obj = out_dir / (Path(src).stem + ".o")
-        _run([cc, *_HARNESS_FLAGS, "-I", str(HARNESS_DIR), "-I", str(c_dir), "-c", str(HARNESS_DIR / src),
+        _run([*cc, *_HARNESS_FLAGS, *build.arm_cflags(), "-I", str(HARNESS_DIR), "-I", str(c_dir), "-c", str(HARNESS_DIR / src),
               "-o", str(obj)], out_dir, timeout, f"{build.ARM_CC} {src}")
         hobjs.append(obj)
     elf = out_dir / "image.elf"
-    _run([cc, *_LINK_FLAGS, "-T", str(HARNESS_DIR / LINKER_SCRIPT), f"-Wl,-Map={out_dir / 'image.map'}",
+    _run([*cc, *_LINK_FLAGS, "-T", str(HARNESS_DIR / LINKER_SCRIPT), f"-Wl,-Map={out_dir / 'image.map'}",
           *map(str, hobjs), *map(str, arm.objects), "-lgcc", "-o", str(elf)], out_dir, timeout, "link")
     syms = _symbols(elf, out_dir, timeout)
     start, end = syms["_sctrl_text"], syms["_ectrl_text"]

@@ -108,15 +108,17 @@ def build_library(source: str | None = None, directory: str | os.PathLike[str] |
     ToolchainError
         gcc is not on PATH, or it refused the source (its first error line).
     """
-    from codegen.build import HOST_CC, find_tool
+    from codegen.build import host_cflags, host_compiler
+    from codegen.cache import compiler_version
 
     text = SOURCE.read_text(encoding="utf-8") if source is None else source
-    key = hashlib.sha256(text.encode("utf-8") + b"\0" + " ".join(CFLAGS).encode()).hexdigest()[:16]
+    cc = host_compiler()
+    flags = (*CFLAGS, *host_cflags())
+    key = hashlib.sha256("\0".join([text, *flags, *cc, compiler_version(cc)]).encode("utf-8")).hexdigest()[:16]
     out_dir = Path(directory) if directory is not None else cache_dir()
     target = out_dir / f"plant_core-{key}.so"
     if target.is_file():
         return target
-    cc = find_tool(HOST_CC)
     try:
         out_dir.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
@@ -125,12 +127,12 @@ def build_library(source: str | None = None, directory: str | os.PathLike[str] |
         src = Path(tmp) / "plant_core.c"
         src.write_text(text, encoding="utf-8")
         obj = Path(tmp) / target.name
-        proc = subprocess.run([cc, *CFLAGS, str(src), "-o", str(obj), "-lm"], cwd=tmp, stdin=subprocess.DEVNULL,
+        proc = subprocess.run([*cc, *flags, str(src), "-o", str(obj), "-lm"], cwd=tmp, stdin=subprocess.DEVNULL,
                               capture_output=True, text=True, check=False)
         if proc.returncode != 0:
             lines = [ln for ln in (proc.stderr or proc.stdout).splitlines() if ln.strip()]
             first = next((ln for ln in lines if "error" in ln), lines[0] if lines else f"exit status {proc.returncode}")
-            raise ToolchainError(f"gcc failed on plant_core.c: {first.strip()}")
+            raise ToolchainError(f"{Path(cc[0]).name} failed on plant_core.c: {first.strip()}")
         os.replace(obj, target)   # atomic: a parallel build of the same key writes the same bytes
     log.debug("built %s", target)
     return target

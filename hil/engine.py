@@ -102,24 +102,25 @@ def build_library() -> Path:
     ToolchainError
         no gcc, or gcc refused the source (its first error line).
     """
-    from codegen.build import HOST_CC, find_tool
+    from codegen.build import host_cflags, host_compiler
     from codegen.cache import cached_build, compiler_version
     from codegen.render import CAN_SOURCE_NAME, cantools_sources
 
     sources = {"lockstep.c": SOURCE.read_text(encoding="utf-8"), **cantools_sources(node_name=CAN_NODE)}
     inputs = [part for name in sorted(sources) for part in (name, sources[name])]
-    inputs += ["flags", *CFLAGS, "cc", compiler_version(HOST_CC)]
+    cc = host_compiler()
+    flags = (*CFLAGS, *host_cflags())
+    inputs += ["flags", *flags, "cc", *cc, compiler_version(cc)]
 
     def build(d: Path) -> None:
-        cc = find_tool(HOST_CC)
         for name, text in sources.items():
             (d / name).write_text(text, encoding="utf-8")
-        proc = subprocess.run([cc, *CFLAGS, "lockstep.c", CAN_SOURCE_NAME, "-o", str(d / "liblockstep.so"), "-lm"],
+        proc = subprocess.run([*cc, *flags, "lockstep.c", CAN_SOURCE_NAME, "-o", str(d / "liblockstep.so"), "-lm"],
                               cwd=d, stdin=subprocess.DEVNULL, capture_output=True, text=True, check=False)
         if proc.returncode != 0:
             lines = [ln for ln in (proc.stderr or proc.stdout).splitlines() if ln.strip()]
             first = next((ln for ln in lines if "error" in ln), lines[0] if lines else f"exit status {proc.returncode}")
-            raise ToolchainError(f"gcc failed on lockstep.c / {CAN_SOURCE_NAME}: {first.strip()}")
+            raise ToolchainError(f"{Path(cc[0]).name} failed on lockstep.c / {CAN_SOURCE_NAME}: {first.strip()}")
 
     return cached_build("lockstep", inputs, build) / "liblockstep.so"
 
