@@ -11,12 +11,13 @@ from __future__ import annotations
 import argparse
 import importlib
 import logging
+import re
 import sys
 
 from suspension import __version__
 from suspension_core.errors import SuspensionError
 
-__all__ = ["main", "COMMANDS", "EXIT_CODES"]
+__all__ = ["main", "COMMANDS", "EXIT_CODES", "plain_text"]
 
 #: subcommand modules, in the order of the pipeline
 COMMANDS = ["synth", "certify", "export", "hil", "faults", "report", "demo", "bus"]
@@ -31,6 +32,38 @@ EXIT_CODES = {
     5: "a bus / transport problem (CAN interface missing, timeout)",
     130: "interrupted (Ctrl-C)",
 }
+
+
+#: reST roles of the docstrings the help is made from: ``:func:`~a.b``` -> ``b``, ``:mod:`a.b``` -> ``a.b``
+_ROLE = re.compile(r":[a-z]+:`(~?)([^`<]*?)(?:\s*<[^`>]*>)?`")
+_LITERAL = re.compile(r"``([^`]+)``")
+
+
+def plain_text(text: str | None) -> str | None:
+    """``text`` (a docstring or a help string, reST) as a terminal shows it: roles and literals unmarked.
+
+    Examples
+    --------
+    >>> plain_text("``suspension synth``: see :func:`~synthesis.pipeline.synthesize` and :mod:`codegen.export`")
+    'suspension synth: see synthesize and codegen.export'
+    """
+    if not text:
+        return text
+    text = _ROLE.sub(lambda m: m.group(2).rsplit(".", 1)[-1] if m.group(1) else m.group(2), text)
+    return _LITERAL.sub(r"\1", text)
+
+
+def _plain_help(p: argparse.ArgumentParser) -> None:
+    """Every description, epilog and option help of ``p`` and its subcommands as plain text."""
+    p.description, p.epilog = plain_text(p.description), plain_text(p.epilog)
+    for a in p._actions:   # noqa: SLF001 - argparse exposes the actions of a parser only here
+        if a.help not in (None, argparse.SUPPRESS):
+            a.help = plain_text(a.help)
+        if isinstance(a, argparse._SubParsersAction):   # noqa: SLF001 - argparse's type for add_subparsers()
+            for choice in a._choices_actions:            # noqa: SLF001 - the subcommands' one-line help
+                choice.help = plain_text(choice.help)
+            for sp in a.choices.values():
+                _plain_help(sp)
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -49,6 +82,7 @@ def _parser() -> argparse.ArgumentParser:
                 continue  # not built yet
             raise
         mod.register(sub)
+    _plain_help(p)
     return p
 
 

@@ -60,6 +60,12 @@ def test_the_known_crossings_are_still_there():
 KNOWN_ATTRIBUTES: dict[tuple[str, str, str], str] = {
     ("can_bus.factory", "b", "_is_shutdown"):
         "python-can has no public shut-down flag on a bus; open_buses() prunes the buses shut down",
+    ("suspension.cli", "p", "_actions"):
+        "argparse has no public way to walk a parser's options (the help is made plain text after registration)",
+    ("suspension.cli", "argparse", "_SubParsersAction"):
+        "argparse gives the type of add_subparsers() no public name (to find the subcommands while walking)",
+    ("suspension.cli", "a", "_choices_actions"):
+        "argparse keeps the subcommands' one-line help only there",
 }
 
 #: the same for tests/ and benchmarks/: private attributes of the packages they test still read (none left)

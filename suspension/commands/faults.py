@@ -1,5 +1,6 @@
 """``suspension faults`` and ``suspension soak``: the fault campaign and the long run with random faults."""
 
+
 from __future__ import annotations
 
 import argparse
@@ -8,7 +9,18 @@ from pathlib import Path
 
 from suspension_core.config import DEFAULT_CONFIG
 
-__all__ = ["register", "run_faults", "run_soak_cmd"]
+__all__ = ["register", "run_faults", "run_soak_cmd", "FAULTS_DESCRIPTION", "SOAK_DESCRIPTION"]
+
+FAULTS_DESCRIPTION = """suspension faults: the fault campaign. Each fault kind (lost and burst-lost sensor frames, silences,
+corrupted CRCs, repeated counters, out-of-range values, lost status and commands, a babbling node,
+controller restarts, delays beyond the design range) in its own lockstep HIL run of the controller on an
+ISO 8608 class-B road, and the firmware's requirements checked against what was injected: run completed,
+force limit, fail-safe entry and ramp, recovery, E2E counters as predicted, design requirements.  The
+table goes to faults.md and faults.json."""
+
+SOAK_DESCRIPTION = """suspension soak: the long lockstep run with random faults (loss, CRC errors, repeats, command loss,
+and every 20 s a burst, a silence, a babble and every other time a restart) on an ISO 8608 class-B road,
+the process's memory and the stepping speed sampled as it goes, the E2E counters checked; soak.json."""
 
 
 def _common(p: argparse.ArgumentParser) -> None:
@@ -23,7 +35,7 @@ def _common(p: argparse.ArgumentParser) -> None:
 
 def register(sub) -> None:
     p = sub.add_parser("faults", help="fault campaign: every fault kind in the lockstep HIL, requirements checked",
-                       description=__doc__)
+                       description=FAULTS_DESCRIPTION)
     _common(p)
     p.add_argument("--duration", type=float, default=2.0, help="simulated time per case, s (>= 1.6; default: 2)")
     p.add_argument("--engine", choices=["nodes", "compiled"], default="nodes",
@@ -34,7 +46,7 @@ def register(sub) -> None:
     p.add_argument("--out", type=Path, help="where faults.md / faults.json go (default: reports/<config name>)")
     p.set_defaults(func=run_faults)
     s = sub.add_parser("soak", help="long lockstep run with random faults: memory, speed and E2E counters checked",
-                       description=__doc__)
+                       description=SOAK_DESCRIPTION)
     _common(s)
     s.add_argument("--minutes", type=float, default=10.0, help="simulated time, minutes (default: %(default)s)")
     s.add_argument("--out", type=Path, help="soak.json path (default: reports/<config name>/soak.json)")
