@@ -1,62 +1,99 @@
-"""The CLI's progress channels: an elapsed-time ticker for long library calls (:class:`Ticker`) and the
-step progress line of a HIL run (:class:`StepProgress`)."""
+"""The CLI's progress, drawn with rich (:mod:`rich.progress`) on a terminal and as plain lines in a log.
+
+* :class:`StageProgress` -- ``on_progress(i, n, what)`` of a staged library call (the report, the fault
+  campaign): the stage, ``i/n``, the time elapsed and an estimate of the time left;
+* :class:`StepProgress` -- ``on_step(k, n)`` of a HIL run: a bar over the steps with elapsed and estimate;
+* :class:`Ticker` -- a long call that reports no stages (one design): a spinner with the elapsed time.
+
+On a terminal the line is live (rich); in a log (stderr not a terminal) a line is printed per stage (per 5 s
+for a HIL run, at the start and end of a :class:`Ticker`), so that CI logs show where a run is.
+"""
 
 from __future__ import annotations
 
 import sys
-import threading
 import time
+from typing import IO, Any
 
-__all__ = ["Ticker", "StepProgress"]
+__all__ = ["StageProgress", "StepProgress", "Ticker"]
 
 
-class Ticker:
-    """Context manager printing ``<label>: 12 s`` on stderr every ``every`` seconds (1 s on a terminal, 5 s in a log).
+def _is_tty(stream: IO[str]) -> bool:
+    return bool(getattr(stream, "isatty", lambda: False)())
 
-    On a terminal the line is rewritten in place; in a log a new line is printed.
+
+def _rich(stream: IO[str], *, bar: bool, counts: bool) -> Any:
+    from rich.console import Console
+    from rich.progress import (
+        BarColumn,
+        MofNCompleteColumn,
+        Progress,
+        SpinnerColumn,
+        TextColumn,
+        TimeElapsedColumn,
+        TimeRemainingColumn,
+    )
+
+    cols: list[Any] = [SpinnerColumn(), TextColumn("{task.description}")]
+    if bar:
+        cols += [BarColumn(), MofNCompleteColumn() if counts else TextColumn("{task.percentage:>5.1f} %")]
+    cols += [TimeElapsedColumn()]
+    if bar:
+        cols += [TextColumn("eta"), TimeRemainingColumn()]
+    return Progress(*cols, console=Console(file=stream), transient=not counts)
+
+
+class StageProgress:
+    """``on_progress(i, n, what)`` (called before stage ``i`` of ``n``, from 1) as a live line
+    ``<prefix>: <what>  ━━━  i-1/n  elapsed  eta`` on a terminal, else one log line per stage.
+
+    Use it as a context manager around the call.
     """
 
-    def __init__(self, label: str, every: float | None = None, stream=None):
-        self.label = label
-        self.stream = stream or sys.stderr
-        self._stop = threading.Event()
-        self._t0 = 0.0
-        self._thread: threading.Thread | None = None
-        self._tty = bool(getattr(self.stream, "isatty", lambda: False)())
-        self.every = every if every is not None else (1.0 if self._tty else 5.0)
+    def __init__(self, prefix: str, stream: IO[str] | None = None) -> None:
+        self.prefix = prefix
+        self.stream = stream if stream is not None else sys.stderr
+        self.tty = _is_tty(self.stream)
+        self.t0 = time.perf_counter()
+        self._progress: Any = _rich(self.stream, bar=True, counts=True) if self.tty else None
+        self._task: Any = None
 
-    def _run(self) -> None:
-        while not self._stop.wait(self.every):
-            el = time.perf_counter() - self._t0
-            end = "\r" if self._tty else "\n"
-            print(f"{self.label}: {el:.0f} s elapsed", end=end, file=self.stream, flush=True)
-
-    def __enter__(self) -> "Ticker":
-        self._t0 = time.perf_counter()
-        self._thread = threading.Thread(target=self._run, daemon=True)
-        self._thread.start()
+    def __enter__(self) -> StageProgress:
+        self.t0 = time.perf_counter()
+        if self._progress is not None:
+            self._progress.start()
         return self
 
-    def __exit__(self, *exc) -> None:
-        self._stop.set()
-        if self._thread:
-            self._thread.join()
-        if self._tty:
-            print(" " * 60, end="\r", file=self.stream, flush=True)
+    def __exit__(self, *exc: object) -> None:
+        if self._progress is not None:
+            if self._task is not None and exc[0] is None:
+                self._progress.update(self._task, completed=self._progress.tasks[0].total)
+            self._progress.stop()
+
+    def __call__(self, i: int, n: int, what: str) -> None:
+        if self._progress is not None:
+            if self._task is None:
+                self._task = self._progress.add_task(f"{self.prefix}: {what}", total=n)
+            self._progress.update(self._task, completed=i - 1, total=n, description=f"{self.prefix}: {what}")
+            return
+        el = time.perf_counter() - self.t0
+        eta = f", ~{el / (i - 1) * (n - i + 1):.0f} s left" if i > 1 else ""
+        print(f"{self.prefix}: [{i:>2}/{n}] {what} ({el:.0f} s elapsed{eta})", file=self.stream, flush=True)
 
 
 class StepProgress:
-    """``on_step(k, n)`` of a HIL run: one stderr line with a bar, the percentage and the estimated time left,
-    rewritten at most every 0.5 s on a terminal (a new line every 5 s in a log), for runs longer than
-    ``after_s`` of wall time."""
+    """``on_step(k, n)`` of a HIL run: a live bar over the steps with elapsed time and estimate on a terminal
+    (shown once the run has taken ``after_s`` of wall time), a line every 5 s in a log; :meth:`close` ends it."""
 
-    def __init__(self, stream=None, after_s: float = 2.0) -> None:
+    def __init__(self, stream: IO[str] | None = None, after_s: float = 2.0, label: str = "hil") -> None:
         self.stream = stream if stream is not None else sys.stderr  # resolved now, not at import
         self.after = after_s
+        self.label = label
         self.t0: float | None = None   # set at the first step (setup, e.g. a node process starting, excluded)
         self.next = 0.0
-        self.shown = False
-        self.tty = bool(getattr(stream, "isatty", lambda: False)())
+        self.tty = _is_tty(self.stream)
+        self._progress: Any = None
+        self._task: Any = None
 
     def __call__(self, k: int, n: int) -> None:
         if k & 63:
@@ -67,14 +104,49 @@ class StepProgress:
             return
         if now < self.next:
             return
-        self.next = now + (0.5 if self.tty else 5.0)
+        if self.tty:
+            if self._progress is None:
+                self._progress = _rich(self.stream, bar=True, counts=False)
+                self._progress.start()
+                self._task = self._progress.add_task(f"{self.label}: steps", total=n)
+            self._progress.update(self._task, completed=k + 1)
+            self.next = now + 0.2
+            return
+        self.next = now + 5.0
         frac = (k + 1) / n
         eta = (now - self.t0) * (1 - frac) / frac
-        bar = "#" * int(30 * frac)
-        print(f"hil: [{bar:<30}] {100 * frac:5.1f} %  eta {eta:4.0f} s", end="\r" if self.tty else "\n",
+        print(f"{self.label}: step {k + 1}/{n} ({100 * frac:.1f} %), {now - self.t0:.0f} s elapsed, ~{eta:.0f} s left",
               file=self.stream, flush=True)
-        self.shown = True
 
     def close(self) -> None:
-        if self.shown and self.tty:
-            print(" " * 70, end="\r", file=self.stream, flush=True)
+        if self._progress is not None:
+            self._progress.stop()
+            self._progress = None
+
+
+class Ticker:
+    """Context manager for a long call without stages: a live spinner ``<label>  0:00:12`` on a terminal;
+    in a log, one line at the start and one with the time it took."""
+
+    def __init__(self, label: str, stream: IO[str] | None = None) -> None:
+        self.label = label
+        self.stream = stream if stream is not None else sys.stderr
+        self.tty = _is_tty(self.stream)
+        self._progress: Any = None
+        self._t0 = 0.0
+
+    def __enter__(self) -> Ticker:
+        self._t0 = time.perf_counter()
+        if self.tty:
+            self._progress = _rich(self.stream, bar=False, counts=False)
+            self._progress.start()
+            self._progress.add_task(self.label, total=None)
+        else:
+            print(f"{self.label} ...", file=self.stream, flush=True)
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        if self._progress is not None:
+            self._progress.stop()
+        elif exc[0] is None:
+            print(f"{self.label}: done in {time.perf_counter() - self._t0:.1f} s", file=self.stream, flush=True)

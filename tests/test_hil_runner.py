@@ -178,7 +178,7 @@ def test_progress_line_writes_to_the_current_stderr(capsys):
     p(0, 128)          # the first step starts the clock (setup such as a node process is not in the eta)
     p(64, 128)
     err = capsys.readouterr().err
-    assert "hil: [" in err and " 50.8 %" in err
+    assert "hil: step 65/128 (50.8 %)" in err and "s left" in err       # a log: plain lines
 
 
 def test_cli_writes_the_response_plot(tmp_path, capsys):

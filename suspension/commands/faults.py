@@ -7,6 +7,7 @@ import argparse
 import sys
 from pathlib import Path
 
+from suspension.progress import StageProgress
 from suspension_core.config import DEFAULT_CONFIG
 
 __all__ = ["register", "run_faults", "run_soak_cmd", "FAULTS_DESCRIPTION", "SOAK_DESCRIPTION"]
@@ -72,11 +73,10 @@ def run_faults(args: argparse.Namespace) -> int:
     check_output_dir(args.runs_dir, "--runs-dir")
     gain = _gain(args, cfg)
 
-    def progress(i: int, n: int, key: str) -> None:
-        print(f"faults: case {i}/{n} {key}", file=sys.stderr, flush=True)
-
-    res = run_campaign(cfg, gain, label=args.controller, duration=args.duration, runs_dir=args.runs_dir,
-                       seed=args.seed, on_progress=progress, engine=args.engine, firmware_impl=args.firmware_impl)
+    with StageProgress("faults") as progress:
+        res = run_campaign(cfg, gain, label=args.controller, duration=args.duration, runs_dir=args.runs_dir,
+                           seed=args.seed, on_progress=progress, engine=args.engine,
+                           firmware_impl=args.firmware_impl)
     files = write_campaign(res, args.out or Path("reports") / cfg.name)
     for c in res.cases:
         bad = [x.name for x in c.checks if x.ok is False]

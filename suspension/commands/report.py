@@ -6,10 +6,10 @@ reports/<config name>/."""
 from __future__ import annotations
 
 import argparse
-import sys
 import time
 from pathlib import Path
 
+from suspension.progress import StageProgress
 from suspension_core.config import DEFAULT_CONFIG
 
 __all__ = ["register", "run"]
@@ -40,14 +40,12 @@ def run(args: argparse.Namespace) -> int:
     from suspension.loading import load_project
 
     cfg = load_project(args.config)
-    def progress(i: int, n: int, what: str) -> None:
-        print(f"report: [{i:>2}/{n}] {what}", file=sys.stderr, flush=True)
-
     t0 = time.perf_counter()
-    path = make_report(cfg, build_dir=args.build_dir, runs_dir=args.runs_dir, out_dir=args.out, bus=args.bus,
-                       bump_duration=args.bump_duration, random_duration=args.random_duration,
-                       controllers=args.controllers, on_progress=progress,
-                       fault_duration=args.fault_duration or None)
+    with StageProgress("report") as progress:
+        path = make_report(cfg, build_dir=args.build_dir, runs_dir=args.runs_dir, out_dir=args.out, bus=args.bus,
+                           bump_duration=args.bump_duration, random_duration=args.random_duration,
+                           controllers=args.controllers, on_progress=progress,
+                           fault_duration=args.fault_duration or None)
     wall = time.perf_counter() - t0
     print(f"report written in {wall:.0f} s: {path}")
     for f in sorted(path.parent.iterdir()):
