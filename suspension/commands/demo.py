@@ -19,6 +19,7 @@ import sys
 import time
 from pathlib import Path
 
+from suspension.progress import StageProgress, Ticker
 from suspension_core.config import DEFAULT_CONFIG
 
 __all__ = ["register", "run"]
@@ -87,7 +88,8 @@ def run(args: argparse.Namespace) -> int:
     t0 = _step("1/4 synthesis (reused when the spec is unchanged)")
     gains = {}
     for label, c, method in DEMO_DESIGNS:
-        art, path, reused = synthesize(cfg, c, args.build_dir, method=method, dbc=dbc_record())
+        with Ticker(f"synth: Controller {label}"):
+            art, path, reused = synthesize(cfg, c, args.build_dir, method=method, dbc=dbc_record())
         gains[label] = path
         cert = art.certificate
         took = f", designed in {art.solver['wall_time_s']:.1f} s" if not reused else ""
@@ -131,8 +133,10 @@ def run(args: argparse.Namespace) -> int:
 
     t0 = _step("4/4 comparison report (paper Tables 2-3, requirements, certificates, Fig. 2-3)")
     out = args.reports_dir / cfg.name
-    report = make_report(cfg, build_dir=args.build_dir, runs_dir=args.runs_dir, out_dir=out, bus=bus_name,
-                         bump_duration=args.bump_duration, random_duration=args.random_duration)
+    with StageProgress("report") as progress:
+        report = make_report(cfg, build_dir=args.build_dir, runs_dir=args.runs_dir, out_dir=out, bus=bus_name,
+                             bump_duration=args.bump_duration, random_duration=args.random_duration,
+                             on_progress=progress)
     print(f"report: {report}")
     print(f"({time.perf_counter() - t0:.1f} s)")
     print(f"\ndemo complete in {time.perf_counter() - t_all:.1f} s: gains and C in {args.build_dir}/, HIL runs in "
