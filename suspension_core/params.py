@@ -120,7 +120,7 @@ class ControllerSpec:
 
 @dataclass(frozen=True)
 class CanConfig:
-    """Bus timing: bitrates, frame rate and the load limit (the ``[can]`` table).
+    """Bus timing: bitrates, frame rate and the load limit, and the hardware opt-in (the ``[can]`` table).
 
     The load limit is checked against the DBC's frames by :func:`can_bus.busload.check_bus_load`, which
     the CLI runs on every configuration it loads and the bus factory on every bus it opens.
@@ -132,3 +132,6 @@ class CanConfig:
     fd: bool = field(default=True, doc="CAN FD bus (the DBC's 48-byte sensor frame needs it)")
     data_bitrate_bps: int = field(unit="bit/s", gt=0, le=8_000_000, default=2_000_000,
                                   doc="CAN FD data-phase bitrate (bit-rate switch)")
+    allow_hardware: bool = field(default=False,
+                                 doc="a real CAN adapter (pcan, kvaser, can0, ...) may carry the firmware's actuator "
+                                     "commands (the CLI's --allow-hardware); network transports are refused anyway")

@@ -3,7 +3,9 @@
 ``bus_guard`` (autouse where imported) fails a test that leaves a bus opened by
 :func:`can_bus.factory.open_bus` open, and shuts the leaked buses down so later tests are unaffected.
 ``isolated_can_config`` removes every source of python-can configuration (environment, ``can.rc``,
-config files), so the automatic bus choice is deterministic.
+config files): ``HOME`` is a temporary folder and python-can's file list is ``<tmp>/can.conf`` and the
+user files under that HOME (``~/can.conf``, ``~/.can``, ``~/.canrc``) plus ``<tmp>/can.ini`` (the Windows
+file), so the automatic bus choice is deterministic and a test may write any of them.
 """
 
 from __future__ import annotations
@@ -29,11 +31,12 @@ def bus_guard():
 
 @pytest.fixture
 def isolated_can_config(monkeypatch, tmp_path):
-    for var in ("CAN_INTERFACE", "CAN_CHANNEL", "CAN_BITRATE", "CAN_CONFIG"):
+    for var in ("CAN_INTERFACE", "CAN_CHANNEL", "CAN_BITRATE", "CAN_CONFIG", factory.POLICY_ENV):
         monkeypatch.delenv(var, raising=False)
     monkeypatch.setenv("HOME", str(tmp_path))
     monkeypatch.setattr(can, "rc", {})
-    monkeypatch.setattr(can.util, "CONFIG_FILES", [str(tmp_path / "can.conf")])
+    monkeypatch.setattr(can.util, "CONFIG_FILES", [str(tmp_path / "can.conf"), "~/can.conf", "~/.can", "~/.canrc",
+                                                   str(tmp_path / "can.ini")])
     return tmp_path
 
 

@@ -130,7 +130,7 @@ BAD = [pytest.param(k, v, id=f"{k}-{why}") for k, v, why in bad_values()]
 
 def test_the_walk_covers_every_key():
     keys = {k for k, _, _ in leaves()}
-    assert len(keys) == 1 + 14 + 9 + 1 + 5          # name, vehicle, design, controller, can
+    assert len(keys) == 1 + 14 + 9 + 1 + 6          # name, vehicle, design, controller, can
     assert keys == {k for k, _, why in bad_values() if why.startswith(("string-for", "number-for-string",
                                                                        "integer-for-bool"))}
 

@@ -25,7 +25,7 @@ def test_parse_specs():
 
 
 @pytest.mark.parametrize("spec", ["vcan0", "socketcan:", "socketcan:this-name-is-far-too-long", "virtual:",
-                                  "pcan:PCAN_USBBUS1", "socketcan:vcan 0", ":x", "kvaser:0"])
+                                  "nonsense:x", "socketcan:vcan 0", ":x", "udp:thing", "PCAN:PCAN_USBBUS1"])
 def test_bad_specs_give_one_line_naming_value_and_forms(spec):
     with pytest.raises(ConfigError) as exc:
         resolve_spec(spec)
@@ -33,24 +33,31 @@ def test_bad_specs_give_one_line_naming_value_and_forms(spec):
     assert repr(spec) in msg and ACCEPTED_FORMS in msg and "\n" not in msg
 
 
-@pytest.mark.parametrize("spec", ["pcan:PCAN_USBBUS1", "remote:x", "kvaser:0"])
-def test_other_transport_in_a_spec_is_a_user_error(spec):
+@pytest.mark.parametrize("spec", ["remote:x", "udp:thing"])
+def test_unknown_transport_in_a_spec_is_a_user_error(spec):
     with pytest.raises(ConfigError, match="unknown kind"):
+        open_bus(spec)
+
+
+@pytest.mark.parametrize("spec", ["pcan:PCAN_USBBUS1", "kvaser:0"])
+def test_hardware_in_a_spec_needs_the_opt_in(spec):
+    """(tests/test_can_hardware.py covers the opt-in, the options and the network refusals in full.)"""
+    with pytest.raises(ConfigError, match=f"CAN adapter {spec} .*refused.*opt-in"):
         open_bus(spec)
 
 
 def test_other_interface_from_python_can_config_refused(isolated_can_config, monkeypatch):
     monkeypatch.setenv("CAN_INTERFACE", "remote")
     monkeypatch.setenv("CAN_CHANNEL", "somegroup")
-    with pytest.raises(ConfigError, match="only 'socketcan' and 'virtual' are opened"):
+    with pytest.raises(ConfigError, match="'remote'.*unknown"):
         resolve_spec(None)
     with pytest.raises(ConfigError, match="refused"):
         open_bus("virtual:x", interface="kvaser")
 
 
-def test_other_interface_in_config_file_refused(isolated_can_config):
+def test_hardware_interface_in_config_file_needs_the_opt_in(isolated_can_config):
     (isolated_can_config / "can.conf").write_text("[default]\ninterface = slcan\nchannel = /dev/ttyX\n")
-    with pytest.raises(ConfigError, match="'slcan'.*refused"):
+    with pytest.raises(ConfigError, match="slcan:/dev/ttyX .*python-can configuration.*refused.*opt-in"):
         resolve_spec(None)
 
 
