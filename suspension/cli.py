@@ -14,6 +14,7 @@ import logging
 import sys
 
 from suspension import __version__
+from suspension.busargs import bus_session
 from suspension_core.errors import SuspensionError
 
 __all__ = ["main", "COMMANDS", "EXIT_CODES"]
@@ -65,7 +66,8 @@ def main(argv: list[str] | None = None) -> int:
         parser.print_help()
         return 2
     try:
-        return int(args.func(args) or 0)
+        with bus_session(args):     # the bus options (-i/-c/-b, --allow-hardware) of the commands that have them
+            return int(args.func(args) or 0)
     except SuspensionError as exc:
         if args.debug:
             raise

@@ -2,13 +2,15 @@
 
 ``suspension bus load``    worst-case bus load of the configured bus, per frame, and the comparison table
 ``suspension bus frames``  the DBC's frames and signals (id, length, bits, scale, range, unit)
-``suspension bus which``   which bus ``open_bus`` would choose for a spec (nothing is opened)
+``suspension bus which``   which bus ``open_bus`` would choose for a spec or -i/-c (nothing is opened)
 """
 
 from __future__ import annotations
 
 import argparse
 import logging
+
+from suspension.busargs import add_bus_options
 
 __all__ = ["register"]
 
@@ -56,8 +58,12 @@ def _frames(args: argparse.Namespace) -> int:
 def _which(args: argparse.Namespace) -> int:
     from can_bus.factory import resolve_spec
 
-    bs = resolve_spec(args.spec)
-    print(f"{bs} ({bs.source})")
+    bs = resolve_spec(args.bus)     # args.bus: the spec from SPEC or -i/-c, resolved under --allow-hardware
+    if bs.hardware:
+        opts = ", ".join(f"{k}={v}" for k, v in bs.options) or "its driver's defaults"
+        print(f"{bs} ({bs.source}; hardware adapter, allowed: {opts})")
+    else:
+        print(f"{bs} ({bs.source})")
     return 0
 
 
@@ -73,7 +79,9 @@ def register(subparsers) -> None:
     pf = sub.add_parser("frames", help="the DBC's frames and signals")
     pf.set_defaults(func=_frames)
     pw = sub.add_parser("which", help="the bus open_bus would choose (nothing is opened)")
-    pw.add_argument("spec", nargs="?", default=None, help="socketcan:<if>, virtual:<name> or omitted (auto)")
+    pw.add_argument("--config", help="configuration file, for [can] allow_hardware and the bitrates "
+                                     "(default: configs/pang2019.toml)")
+    add_bus_options(pw, default="auto", positional=True)
     pw.set_defaults(func=_which)
 
     def _help(args: argparse.Namespace) -> int:

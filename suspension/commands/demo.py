@@ -19,6 +19,7 @@ import sys
 import time
 from pathlib import Path
 
+from suspension.busargs import add_bus_options
 from suspension_core.config import DEFAULT_CONFIG
 
 __all__ = ["register", "run"]
@@ -35,8 +36,7 @@ def register(sub) -> None:
     p.add_argument("--build-dir", type=Path, default=Path("build"), help="gains and C (default: %(default)s)")
     p.add_argument("--runs-dir", type=Path, default=Path("runs"), help="HIL runs (default: %(default)s)")
     p.add_argument("--reports-dir", type=Path, default=Path("reports"), help="reports (default: %(default)s)")
-    p.add_argument("--bus", default="auto",
-                   help="auto (vcan0 when up, else the virtual bus) | virtual | socketcan:<if> (default: %(default)s)")
+    add_bus_options(p, default="auto")
     p.add_argument("--random-duration", type=float, default=10.0, help="random-road runs, s (default: %(default)s)")
     p.add_argument("--bump-duration", type=float, default=3.0, help="bump runs, s (default: %(default)s)")
     p.add_argument("--no-arm", action="store_true", help="skip the Cortex-M4 build")

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from suspension.busargs import add_bus_options
 from suspension.progress import StepProgress
 from suspension_core.config import DEFAULT_CONFIG
 
@@ -27,8 +28,7 @@ def register(sub) -> None:
     p.add_argument("--speed", type=float, help="forward speed, m/s (default: the configuration's)")
     p.add_argument("--delay", default="sine",
                    help="sine | zero | constant:<ms> | random[:<lo>:<hi> ms] (default: %(default)s)")
-    p.add_argument("--bus", default="virtual",
-                   help="virtual | vcan0 (= socketcan:vcan0) | socketcan:<if> | virtual:<name> | auto (default: virtual)")
+    add_bus_options(p, default="virtual")
     p.add_argument("--mode", default="lockstep", choices=["lockstep", "realtime"],
                    help="lockstep: virtual time, deterministic, as fast as possible; realtime: wall clock at Ts, "
                         "jitter and deadline misses recorded (default: %(default)s)")

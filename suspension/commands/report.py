@@ -10,6 +10,7 @@ import sys
 import time
 from pathlib import Path
 
+from suspension.busargs import add_bus_options
 from suspension_core.config import DEFAULT_CONFIG
 
 __all__ = ["register", "run"]
@@ -23,7 +24,7 @@ def register(sub) -> None:
                    help="where synth wrote <name>_<C>/gain.json (default: %(default)s)")
     p.add_argument("--runs-dir", type=Path, default=Path("runs"), help="parent of the HIL run folders (default: %(default)s)")
     p.add_argument("--out", type=Path, help="report folder (default: reports/<config name>)")
-    p.add_argument("--bus", default="virtual", help="virtual | virtual:<name> | socketcan:vcan0 (default: virtual)")
+    add_bus_options(p, default="virtual")
     p.add_argument("--bump-duration", type=float, default=3.0, help="simulated time of the bump runs, s (default: %(default)s)")
     p.add_argument("--random-duration", type=float, default=10.0,
                    help="simulated time of the random-road runs, s (default: %(default)s)")
