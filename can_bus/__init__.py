@@ -9,7 +9,8 @@ specs    the codec's per-signal / per-message specs and generated payload pack /
 codec    typed frames <-> raw integers <-> :class:`can.Message` (E2E included): :class:`Codec`
 e2e      AUTOSAR E2E profile 2: alive counter + CRC-8H2F, sender and monitor
 busload  worst-case bus load (classic CAN, CAN FD) of the DBC's frames
-factory  :func:`open_bus` -- socketcan:<if>, virtual:<name>, or python-can config / vcan0 / virtual
+factory  :func:`open_bus` -- socketcan:<if>, virtual:<name>, <adapter>:<channel> (with the hardware opt-in),
+         or python-can config / vcan0 / virtual; network transports refused
 config   the ``[can]`` table of a configuration file
 
 This package knows nothing about control; see ``CAN.md`` for the frame design and bus choice.
