@@ -19,6 +19,7 @@ import sys
 import time
 from pathlib import Path
 
+from suspension.busargs import add_bus_options
 from suspension.progress import StageProgress, Ticker
 from suspension_core.config import DEFAULT_CONFIG
 
@@ -36,8 +37,7 @@ def register(sub) -> None:
     p.add_argument("--build-dir", type=Path, default=Path("build"), help="gains and C (default: %(default)s)")
     p.add_argument("--runs-dir", type=Path, default=Path("runs"), help="HIL runs (default: %(default)s)")
     p.add_argument("--reports-dir", type=Path, default=Path("reports"), help="reports (default: %(default)s)")
-    p.add_argument("--bus", default="auto",
-                   help="auto (vcan0 when up, else the virtual bus) | virtual | socketcan:<if> (default: %(default)s)")
+    add_bus_options(p, default="auto")
     p.add_argument("--random-duration", type=float, default=10.0, help="random-road runs, s (default: %(default)s)")
     p.add_argument("--bump-duration", type=float, default=3.0, help="bump runs, s (default: %(default)s)")
     p.add_argument("--no-arm", action="store_true", help="skip the Cortex-M4 build")
@@ -51,16 +51,16 @@ def _step(title: str) -> float:
 
 def run(args: argparse.Namespace) -> int:
     from can_bus.factory import interface_up, resolve_spec
+    from can_bus.fingerprint import dbc_record
+    from codegen.export import export_gain
     from hil.plots import plot_run
-    from studies.report import make_report
-    from studies.run_report import write_run_report
     from hil.runner import resolve_bus, run_scenario
     from hil.scenario import UNCONTROLLED, Scenario, parse_delay
-    from codegen.export import export_gain
+    from studies.report import make_report
+    from studies.run_report import write_run_report
     from suspension.loading import load_project
     from suspension_core.errors import BusError, ConfigError, ToolchainError
     from suspension_core.paths import check_output_dir
-    from can_bus.fingerprint import dbc_record
     from synthesis.pipeline import synthesize
 
     t_all = time.perf_counter()
