@@ -36,34 +36,9 @@
 #define BAD_CAP ((uint32_t)SUSPENSION_FW_E2E_MAX_BAD_FRAMES + 1u)
 #define REFUSED_FLAGS (SUSPENSION_FW_FLAG_EXTENDED | SUSPENSION_FW_FLAG_REMOTE | SUSPENSION_FW_FLAG_ERROR)
 
-/* CRC-8H2F, not reflected: k_crc8[b] = the register after shifting b through it (poly SUSPENSION_FW_E2E_CRC_POLY) */
-static const uint8_t k_crc8[256] = {
-    0x00u, 0x2Fu, 0x5Eu, 0x71u, 0xBCu, 0x93u, 0xE2u, 0xCDu, 0x57u, 0x78u, 0x09u, 0x26u, 0xEBu, 0xC4u, 0xB5u, 0x9Au,
-    0xAEu, 0x81u, 0xF0u, 0xDFu, 0x12u, 0x3Du, 0x4Cu, 0x63u, 0xF9u, 0xD6u, 0xA7u, 0x88u, 0x45u, 0x6Au, 0x1Bu, 0x34u,
-    0x73u, 0x5Cu, 0x2Du, 0x02u, 0xCFu, 0xE0u, 0x91u, 0xBEu, 0x24u, 0x0Bu, 0x7Au, 0x55u, 0x98u, 0xB7u, 0xC6u, 0xE9u,
-    0xDDu, 0xF2u, 0x83u, 0xACu, 0x61u, 0x4Eu, 0x3Fu, 0x10u, 0x8Au, 0xA5u, 0xD4u, 0xFBu, 0x36u, 0x19u, 0x68u, 0x47u,
-    0xE6u, 0xC9u, 0xB8u, 0x97u, 0x5Au, 0x75u, 0x04u, 0x2Bu, 0xB1u, 0x9Eu, 0xEFu, 0xC0u, 0x0Du, 0x22u, 0x53u, 0x7Cu,
-    0x48u, 0x67u, 0x16u, 0x39u, 0xF4u, 0xDBu, 0xAAu, 0x85u, 0x1Fu, 0x30u, 0x41u, 0x6Eu, 0xA3u, 0x8Cu, 0xFDu, 0xD2u,
-    0x95u, 0xBAu, 0xCBu, 0xE4u, 0x29u, 0x06u, 0x77u, 0x58u, 0xC2u, 0xEDu, 0x9Cu, 0xB3u, 0x7Eu, 0x51u, 0x20u, 0x0Fu,
-    0x3Bu, 0x14u, 0x65u, 0x4Au, 0x87u, 0xA8u, 0xD9u, 0xF6u, 0x6Cu, 0x43u, 0x32u, 0x1Du, 0xD0u, 0xFFu, 0x8Eu, 0xA1u,
-    0xE3u, 0xCCu, 0xBDu, 0x92u, 0x5Fu, 0x70u, 0x01u, 0x2Eu, 0xB4u, 0x9Bu, 0xEAu, 0xC5u, 0x08u, 0x27u, 0x56u, 0x79u,
-    0x4Du, 0x62u, 0x13u, 0x3Cu, 0xF1u, 0xDEu, 0xAFu, 0x80u, 0x1Au, 0x35u, 0x44u, 0x6Bu, 0xA6u, 0x89u, 0xF8u, 0xD7u,
-    0x90u, 0xBFu, 0xCEu, 0xE1u, 0x2Cu, 0x03u, 0x72u, 0x5Du, 0xC7u, 0xE8u, 0x99u, 0xB6u, 0x7Bu, 0x54u, 0x25u, 0x0Au,
-    0x3Eu, 0x11u, 0x60u, 0x4Fu, 0x82u, 0xADu, 0xDCu, 0xF3u, 0x69u, 0x46u, 0x37u, 0x18u, 0xD5u, 0xFAu, 0x8Bu, 0xA4u,
-    0x05u, 0x2Au, 0x5Bu, 0x74u, 0xB9u, 0x96u, 0xE7u, 0xC8u, 0x52u, 0x7Du, 0x0Cu, 0x23u, 0xEEu, 0xC1u, 0xB0u, 0x9Fu,
-    0xABu, 0x84u, 0xF5u, 0xDAu, 0x17u, 0x38u, 0x49u, 0x66u, 0xFCu, 0xD3u, 0xA2u, 0x8Du, 0x40u, 0x6Fu, 0x1Eu, 0x31u,
-    0x76u, 0x59u, 0x28u, 0x07u, 0xCAu, 0xE5u, 0x94u, 0xBBu, 0x21u, 0x0Eu, 0x7Fu, 0x50u, 0x9Du, 0xB2u, 0xC3u, 0xECu,
-    0xD8u, 0xF7u, 0x86u, 0xA9u, 0x64u, 0x4Bu, 0x3Au, 0x15u, 0x8Fu, 0xA0u, 0xD1u, 0xFEu, 0x33u, 0x1Cu, 0x6Du, 0x42u
-};
-
-/* DataIDList of each frame (DBC attribute E2EDataIDs), indexed by the alive counter */
-static const uint8_t k_data_ids_actuator_cmd[SUSPENSION_FW_E2E_COUNTER_MODULO] = { 0x10u, 0x11u, 0x12u, 0x13u, 0x14u, 0x15u, 0x16u, 0x17u, 0x18u, 0x19u, 0x1Au, 0x1Bu, 0x1Cu, 0x1Du, 0x1Eu, 0x1Fu }; /* ActuatorCmd */
-static const uint8_t k_data_ids_plant_sensors[SUSPENSION_FW_E2E_COUNTER_MODULO] = { 0x20u, 0x21u, 0x22u, 0x23u, 0x24u, 0x25u, 0x26u, 0x27u, 0x28u, 0x29u, 0x2Au, 0x2Bu, 0x2Cu, 0x2Du, 0x2Eu, 0x2Fu }; /* PlantSensors */
-static const uint8_t k_data_ids_ctrl_status[SUSPENSION_FW_E2E_COUNTER_MODULO] = { 0x30u, 0x31u, 0x32u, 0x33u, 0x34u, 0x35u, 0x36u, 0x37u, 0x38u, 0x39u, 0x3Au, 0x3Bu, 0x3Cu, 0x3Du, 0x3Eu, 0x3Fu }; /* CtrlStatus */
-
 static uint32_t sat_add(uint32_t a, uint32_t b)
 {
-    return (a > SAT_MAX - b) ? SAT_MAX : (a + b);
+    return (a > (SAT_MAX - b)) ? SAT_MAX : (a + b);
 }
 
 static uint16_t sat16(uint32_t a)
@@ -73,6 +48,25 @@ static uint16_t sat16(uint32_t a)
 
 uint8_t suspension_fw_e2e_crc(const uint8_t *data, uint8_t len, uint8_t data_id)
 {
+    /* CRC-8H2F, not reflected: k_crc8[b] = the register after shifting b through it (poly SUSPENSION_FW_E2E_CRC_POLY) */
+    static const uint8_t k_crc8[256] = {
+        0x00u, 0x2Fu, 0x5Eu, 0x71u, 0xBCu, 0x93u, 0xE2u, 0xCDu, 0x57u, 0x78u, 0x09u, 0x26u, 0xEBu, 0xC4u, 0xB5u, 0x9Au,
+        0xAEu, 0x81u, 0xF0u, 0xDFu, 0x12u, 0x3Du, 0x4Cu, 0x63u, 0xF9u, 0xD6u, 0xA7u, 0x88u, 0x45u, 0x6Au, 0x1Bu, 0x34u,
+        0x73u, 0x5Cu, 0x2Du, 0x02u, 0xCFu, 0xE0u, 0x91u, 0xBEu, 0x24u, 0x0Bu, 0x7Au, 0x55u, 0x98u, 0xB7u, 0xC6u, 0xE9u,
+        0xDDu, 0xF2u, 0x83u, 0xACu, 0x61u, 0x4Eu, 0x3Fu, 0x10u, 0x8Au, 0xA5u, 0xD4u, 0xFBu, 0x36u, 0x19u, 0x68u, 0x47u,
+        0xE6u, 0xC9u, 0xB8u, 0x97u, 0x5Au, 0x75u, 0x04u, 0x2Bu, 0xB1u, 0x9Eu, 0xEFu, 0xC0u, 0x0Du, 0x22u, 0x53u, 0x7Cu,
+        0x48u, 0x67u, 0x16u, 0x39u, 0xF4u, 0xDBu, 0xAAu, 0x85u, 0x1Fu, 0x30u, 0x41u, 0x6Eu, 0xA3u, 0x8Cu, 0xFDu, 0xD2u,
+        0x95u, 0xBAu, 0xCBu, 0xE4u, 0x29u, 0x06u, 0x77u, 0x58u, 0xC2u, 0xEDu, 0x9Cu, 0xB3u, 0x7Eu, 0x51u, 0x20u, 0x0Fu,
+        0x3Bu, 0x14u, 0x65u, 0x4Au, 0x87u, 0xA8u, 0xD9u, 0xF6u, 0x6Cu, 0x43u, 0x32u, 0x1Du, 0xD0u, 0xFFu, 0x8Eu, 0xA1u,
+        0xE3u, 0xCCu, 0xBDu, 0x92u, 0x5Fu, 0x70u, 0x01u, 0x2Eu, 0xB4u, 0x9Bu, 0xEAu, 0xC5u, 0x08u, 0x27u, 0x56u, 0x79u,
+        0x4Du, 0x62u, 0x13u, 0x3Cu, 0xF1u, 0xDEu, 0xAFu, 0x80u, 0x1Au, 0x35u, 0x44u, 0x6Bu, 0xA6u, 0x89u, 0xF8u, 0xD7u,
+        0x90u, 0xBFu, 0xCEu, 0xE1u, 0x2Cu, 0x03u, 0x72u, 0x5Du, 0xC7u, 0xE8u, 0x99u, 0xB6u, 0x7Bu, 0x54u, 0x25u, 0x0Au,
+        0x3Eu, 0x11u, 0x60u, 0x4Fu, 0x82u, 0xADu, 0xDCu, 0xF3u, 0x69u, 0x46u, 0x37u, 0x18u, 0xD5u, 0xFAu, 0x8Bu, 0xA4u,
+        0x05u, 0x2Au, 0x5Bu, 0x74u, 0xB9u, 0x96u, 0xE7u, 0xC8u, 0x52u, 0x7Du, 0x0Cu, 0x23u, 0xEEu, 0xC1u, 0xB0u, 0x9Fu,
+        0xABu, 0x84u, 0xF5u, 0xDAu, 0x17u, 0x38u, 0x49u, 0x66u, 0xFCu, 0xD3u, 0xA2u, 0x8Du, 0x40u, 0x6Fu, 0x1Eu, 0x31u,
+        0x76u, 0x59u, 0x28u, 0x07u, 0xCAu, 0xE5u, 0x94u, 0xBBu, 0x21u, 0x0Eu, 0x7Fu, 0x50u, 0x9Du, 0xB2u, 0xC3u, 0xECu,
+        0xD8u, 0xF7u, 0x86u, 0xA9u, 0x64u, 0x4Bu, 0x3Au, 0x15u, 0x8Fu, 0xA0u, 0xD1u, 0xFEu, 0x33u, 0x1Cu, 0x6Du, 0x42u
+    };
     uint8_t crc = SUSPENSION_FW_E2E_CRC_INIT;
     uint8_t i;
 
@@ -86,38 +80,43 @@ uint8_t suspension_fw_e2e_crc(const uint8_t *data, uint8_t len, uint8_t data_id)
 /* Receiver side of PlantSensors: classify the frame and update the E2E counters. */
 static uint8_t e2e_check(suspension_fw_t *fw, const suspension_fw_frame_t *f)
 {
-    uint8_t counter;
-    uint8_t delta;
+    /* DataIDList of PlantSensors (DBC attribute E2EDataIDs), indexed by the alive counter */
+    static const uint8_t k_data_ids_plant_sensors[SUSPENSION_FW_E2E_COUNTER_MODULO] = { 0x20u, 0x21u, 0x22u, 0x23u, 0x24u, 0x25u, 0x26u, 0x27u, 0x28u, 0x29u, 0x2Au, 0x2Bu, 0x2Cu, 0x2Du, 0x2Eu, 0x2Fu };
+    uint8_t counter = 0u;
     uint8_t status;
 
     if (f->len != SUSPENSION_CTRL_CAN_PLANT_SENSORS_LENGTH) {
-        fw->e2e_crc_errors = sat_add(fw->e2e_crc_errors, 1u);
-        return E2E_WRONG_CRC;
-    }
-    counter = (uint8_t)(f->data[SUSPENSION_FW_E2E_COUNTER_BYTE] & 0x0Fu);
-    if (f->data[SUSPENSION_FW_E2E_CRC_BYTE] != suspension_fw_e2e_crc(f->data, f->len, k_data_ids_plant_sensors[counter])) {
-        fw->e2e_crc_errors = sat_add(fw->e2e_crc_errors, 1u);
-        return E2E_WRONG_CRC;
-    }
-    if (fw->rx_synced == 0u) {
-        status = E2E_INITIAL;
+        status = E2E_WRONG_CRC; /* the CRC is computed over f->len bytes only when the length is right */
     } else {
-        delta = (uint8_t)((uint8_t)(counter + SUSPENSION_FW_E2E_COUNTER_MODULO - fw->rx_counter)
-                          % SUSPENSION_FW_E2E_COUNTER_MODULO);
-        if (delta == 0u) {
-            fw->repeated_counters = sat_add(fw->repeated_counters, 1u);
-            return E2E_REPEATED;
-        }
-        if (delta == 1u) {
-            status = E2E_OK;
+        counter = (uint8_t)(f->data[SUSPENSION_FW_E2E_COUNTER_BYTE] & 0x0Fu);
+        if (f->data[SUSPENSION_FW_E2E_CRC_BYTE]
+            != suspension_fw_e2e_crc(f->data, f->len, k_data_ids_plant_sensors[counter])) {
+            status = E2E_WRONG_CRC;
+        } else if (fw->rx_synced == 0u) {
+            status = E2E_INITIAL;
         } else {
-            fw->counter_jumps = sat_add(fw->counter_jumps, 1u);
-            fw->lost_frames = sat_add(fw->lost_frames, (uint32_t)delta - 1u);
-            status = (delta <= SUSPENSION_FW_MAX_DELTA_COUNTER) ? E2E_OK_SOME_LOST : E2E_WRONG_SEQUENCE;
+            const uint8_t delta = (uint8_t)((uint8_t)(counter + SUSPENSION_FW_E2E_COUNTER_MODULO - fw->rx_counter)
+                                            % SUSPENSION_FW_E2E_COUNTER_MODULO);
+            if (delta == 0u) {
+                status = E2E_REPEATED;
+            } else if (delta == 1u) {
+                status = E2E_OK;
+            } else {
+                fw->counter_jumps = sat_add(fw->counter_jumps, 1u);
+                fw->lost_frames = sat_add(fw->lost_frames, (uint32_t)delta - 1u);
+                status = (delta <= SUSPENSION_FW_MAX_DELTA_COUNTER) ? E2E_OK_SOME_LOST : E2E_WRONG_SEQUENCE;
+            }
         }
     }
-    fw->rx_counter = counter;
-    fw->rx_synced = 1u;
+    if (status == E2E_WRONG_CRC) {
+        fw->e2e_crc_errors = sat_add(fw->e2e_crc_errors, 1u);
+    } else if (status == E2E_REPEATED) {
+        fw->repeated_counters = sat_add(fw->repeated_counters, 1u);
+    } else {
+        /* accepted, or refused with a resynchronisation (WRONG_SEQUENCE): the counter is taken */
+        fw->rx_counter = counter;
+        fw->rx_synced = 1u;
+    }
     return status;
 }
 
@@ -136,47 +135,49 @@ static void e2e_protect(uint8_t *data, uint8_t len, const uint8_t data_ids[SUSPE
 static uint8_t decode_sample(const suspension_fw_frame_t *f, int32_t in[SUSPENSION_CTRL_N_IN])
 {
     struct suspension_plant_sensors_t msg;
+    uint8_t verdict = 0u;
 
     if (suspension_plant_sensors_unpack(&msg, f->data, (size_t)f->len) != 0) {
-        return 2u;
+        verdict = 2u;
+    } else {
+        in[SUSPENSION_CTRL_IN_SUSP_DEFL_F] = msg.susp_defl_f;
+        in[SUSPENSION_CTRL_IN_SUSP_DEFL_R] = msg.susp_defl_r;
+        in[SUSPENSION_CTRL_IN_BODY_VEL_F] = msg.body_vel_f;
+        in[SUSPENSION_CTRL_IN_BODY_VEL_R] = msg.body_vel_r;
+        in[SUSPENSION_CTRL_IN_TYRE_DEFL_F] = msg.tyre_defl_f;
+        in[SUSPENSION_CTRL_IN_TYRE_DEFL_R] = msg.tyre_defl_r;
+        in[SUSPENSION_CTRL_IN_WHEEL_VEL_F] = msg.wheel_vel_f;
+        in[SUSPENSION_CTRL_IN_WHEEL_VEL_R] = msg.wheel_vel_r;
+        in[SUSPENSION_CTRL_IN_ROAD_VEL_F] = msg.road_vel_f;
+        if ((in[SUSPENSION_CTRL_IN_SUSP_DEFL_F] < SUSPENSION_FW_RAW_SUSP_DEFL_F_MIN) || (in[SUSPENSION_CTRL_IN_SUSP_DEFL_F] > SUSPENSION_FW_RAW_SUSP_DEFL_F_MAX)) {
+            verdict = 1u;
+        }
+        if ((in[SUSPENSION_CTRL_IN_SUSP_DEFL_R] < SUSPENSION_FW_RAW_SUSP_DEFL_R_MIN) || (in[SUSPENSION_CTRL_IN_SUSP_DEFL_R] > SUSPENSION_FW_RAW_SUSP_DEFL_R_MAX)) {
+            verdict = 1u;
+        }
+        if ((in[SUSPENSION_CTRL_IN_BODY_VEL_F] < SUSPENSION_FW_RAW_BODY_VEL_F_MIN) || (in[SUSPENSION_CTRL_IN_BODY_VEL_F] > SUSPENSION_FW_RAW_BODY_VEL_F_MAX)) {
+            verdict = 1u;
+        }
+        if ((in[SUSPENSION_CTRL_IN_BODY_VEL_R] < SUSPENSION_FW_RAW_BODY_VEL_R_MIN) || (in[SUSPENSION_CTRL_IN_BODY_VEL_R] > SUSPENSION_FW_RAW_BODY_VEL_R_MAX)) {
+            verdict = 1u;
+        }
+        if ((in[SUSPENSION_CTRL_IN_TYRE_DEFL_F] < SUSPENSION_FW_RAW_TYRE_DEFL_F_MIN) || (in[SUSPENSION_CTRL_IN_TYRE_DEFL_F] > SUSPENSION_FW_RAW_TYRE_DEFL_F_MAX)) {
+            verdict = 1u;
+        }
+        if ((in[SUSPENSION_CTRL_IN_TYRE_DEFL_R] < SUSPENSION_FW_RAW_TYRE_DEFL_R_MIN) || (in[SUSPENSION_CTRL_IN_TYRE_DEFL_R] > SUSPENSION_FW_RAW_TYRE_DEFL_R_MAX)) {
+            verdict = 1u;
+        }
+        if ((in[SUSPENSION_CTRL_IN_WHEEL_VEL_F] < SUSPENSION_FW_RAW_WHEEL_VEL_F_MIN) || (in[SUSPENSION_CTRL_IN_WHEEL_VEL_F] > SUSPENSION_FW_RAW_WHEEL_VEL_F_MAX)) {
+            verdict = 1u;
+        }
+        if ((in[SUSPENSION_CTRL_IN_WHEEL_VEL_R] < SUSPENSION_FW_RAW_WHEEL_VEL_R_MIN) || (in[SUSPENSION_CTRL_IN_WHEEL_VEL_R] > SUSPENSION_FW_RAW_WHEEL_VEL_R_MAX)) {
+            verdict = 1u;
+        }
+        if ((in[SUSPENSION_CTRL_IN_ROAD_VEL_F] < SUSPENSION_FW_RAW_ROAD_VEL_F_MIN) || (in[SUSPENSION_CTRL_IN_ROAD_VEL_F] > SUSPENSION_FW_RAW_ROAD_VEL_F_MAX)) {
+            verdict = 1u;
+        }
     }
-    in[SUSPENSION_CTRL_IN_SUSP_DEFL_F] = msg.susp_defl_f;
-    in[SUSPENSION_CTRL_IN_SUSP_DEFL_R] = msg.susp_defl_r;
-    in[SUSPENSION_CTRL_IN_BODY_VEL_F] = msg.body_vel_f;
-    in[SUSPENSION_CTRL_IN_BODY_VEL_R] = msg.body_vel_r;
-    in[SUSPENSION_CTRL_IN_TYRE_DEFL_F] = msg.tyre_defl_f;
-    in[SUSPENSION_CTRL_IN_TYRE_DEFL_R] = msg.tyre_defl_r;
-    in[SUSPENSION_CTRL_IN_WHEEL_VEL_F] = msg.wheel_vel_f;
-    in[SUSPENSION_CTRL_IN_WHEEL_VEL_R] = msg.wheel_vel_r;
-    in[SUSPENSION_CTRL_IN_ROAD_VEL_F] = msg.road_vel_f;
-    if ((in[SUSPENSION_CTRL_IN_SUSP_DEFL_F] < SUSPENSION_FW_RAW_SUSP_DEFL_F_MIN) || (in[SUSPENSION_CTRL_IN_SUSP_DEFL_F] > SUSPENSION_FW_RAW_SUSP_DEFL_F_MAX)) {
-        return 1u;
-    }
-    if ((in[SUSPENSION_CTRL_IN_SUSP_DEFL_R] < SUSPENSION_FW_RAW_SUSP_DEFL_R_MIN) || (in[SUSPENSION_CTRL_IN_SUSP_DEFL_R] > SUSPENSION_FW_RAW_SUSP_DEFL_R_MAX)) {
-        return 1u;
-    }
-    if ((in[SUSPENSION_CTRL_IN_BODY_VEL_F] < SUSPENSION_FW_RAW_BODY_VEL_F_MIN) || (in[SUSPENSION_CTRL_IN_BODY_VEL_F] > SUSPENSION_FW_RAW_BODY_VEL_F_MAX)) {
-        return 1u;
-    }
-    if ((in[SUSPENSION_CTRL_IN_BODY_VEL_R] < SUSPENSION_FW_RAW_BODY_VEL_R_MIN) || (in[SUSPENSION_CTRL_IN_BODY_VEL_R] > SUSPENSION_FW_RAW_BODY_VEL_R_MAX)) {
-        return 1u;
-    }
-    if ((in[SUSPENSION_CTRL_IN_TYRE_DEFL_F] < SUSPENSION_FW_RAW_TYRE_DEFL_F_MIN) || (in[SUSPENSION_CTRL_IN_TYRE_DEFL_F] > SUSPENSION_FW_RAW_TYRE_DEFL_F_MAX)) {
-        return 1u;
-    }
-    if ((in[SUSPENSION_CTRL_IN_TYRE_DEFL_R] < SUSPENSION_FW_RAW_TYRE_DEFL_R_MIN) || (in[SUSPENSION_CTRL_IN_TYRE_DEFL_R] > SUSPENSION_FW_RAW_TYRE_DEFL_R_MAX)) {
-        return 1u;
-    }
-    if ((in[SUSPENSION_CTRL_IN_WHEEL_VEL_F] < SUSPENSION_FW_RAW_WHEEL_VEL_F_MIN) || (in[SUSPENSION_CTRL_IN_WHEEL_VEL_F] > SUSPENSION_FW_RAW_WHEEL_VEL_F_MAX)) {
-        return 1u;
-    }
-    if ((in[SUSPENSION_CTRL_IN_WHEEL_VEL_R] < SUSPENSION_FW_RAW_WHEEL_VEL_R_MIN) || (in[SUSPENSION_CTRL_IN_WHEEL_VEL_R] > SUSPENSION_FW_RAW_WHEEL_VEL_R_MAX)) {
-        return 1u;
-    }
-    if ((in[SUSPENSION_CTRL_IN_ROAD_VEL_F] < SUSPENSION_FW_RAW_ROAD_VEL_F_MIN) || (in[SUSPENSION_CTRL_IN_ROAD_VEL_F] > SUSPENSION_FW_RAW_ROAD_VEL_F_MAX)) {
-        return 1u;
-    }
-    return 0u;
+    return verdict;
 }
 
 static void clear_window(suspension_fw_t *fw)
@@ -191,15 +192,13 @@ static void clear_window(suspension_fw_t *fw)
     fw->window_head = 0u;
 }
 
-void suspension_fw_reset(suspension_fw_t *fw)
+/* suspension_fw_reset on a non-NULL fw */
+static void reset_loop(suspension_fw_t *fw)
 {
     uint32_t i;
 
-    if (fw == NULL) {
-        return;
-    }
     suspension_ctrl_init(&fw->ctrl);
-    for (i = 0u; i < SUSPENSION_CTRL_N_IN; i++) {
+    for (i = 0u; i < (uint32_t)SUSPENSION_CTRL_N_IN; i++) {
         fw->last_sample[i] = 0;
     }
     clear_window(fw);
@@ -227,19 +226,27 @@ void suspension_fw_reset(suspension_fw_t *fw)
     fw->last_fault = SUSPENSION_FW_FAULT_NONE;
 }
 
+void suspension_fw_reset(suspension_fw_t *fw)
+{
+    if (fw != NULL) {
+        reset_loop(fw);
+    }
+}
+
 void suspension_fw_init(suspension_fw_t *fw)
 {
-    if (fw == NULL) {
-        return;
+    if (fw != NULL) {
+        fw->tx_counter_actuator_cmd = 0u;
+        fw->tx_counter_ctrl_status = 0u;
+        reset_loop(fw);
     }
-    fw->tx_counter_actuator_cmd = 0u;
-    fw->tx_counter_ctrl_status = 0u;
-    suspension_fw_reset(fw);
 }
 
 static void send_actuator_cmd(suspension_fw_t *fw, uint8_t mode, const int16_t force[SUSPENSION_CTRL_N_FORCE],
                               suspension_fw_frame_t *out)
 {
+    /* DataIDList of ActuatorCmd (DBC attribute E2EDataIDs), indexed by the alive counter */
+    static const uint8_t k_data_ids_actuator_cmd[SUSPENSION_FW_E2E_COUNTER_MODULO] = { 0x10u, 0x11u, 0x12u, 0x13u, 0x14u, 0x15u, 0x16u, 0x17u, 0x18u, 0x19u, 0x1Au, 0x1Bu, 0x1Cu, 0x1Du, 0x1Eu, 0x1Fu };
     struct suspension_actuator_cmd_t msg;
     uint32_t i;
 
@@ -260,6 +267,8 @@ static void send_actuator_cmd(suspension_fw_t *fw, uint8_t mode, const int16_t f
 
 static void send_ctrl_status(suspension_fw_t *fw, uint8_t mode, suspension_fw_frame_t *out)
 {
+    /* DataIDList of CtrlStatus (DBC attribute E2EDataIDs), indexed by the alive counter */
+    static const uint8_t k_data_ids_ctrl_status[SUSPENSION_FW_E2E_COUNTER_MODULO] = { 0x30u, 0x31u, 0x32u, 0x33u, 0x34u, 0x35u, 0x36u, 0x37u, 0x38u, 0x39u, 0x3Au, 0x3Bu, 0x3Cu, 0x3Du, 0x3Eu, 0x3Fu };
     struct suspension_ctrl_status_t msg;
     uint32_t i;
 
@@ -281,8 +290,9 @@ static void send_ctrl_status(suspension_fw_t *fw, uint8_t mode, suspension_fw_fr
     e2e_protect(out->data, out->len, k_data_ids_ctrl_status, &fw->tx_counter_ctrl_status);
 }
 
-uint8_t suspension_fw_tick(suspension_fw_t *fw, const suspension_fw_frame_t *rx, uint32_t n_rx,
-                           suspension_fw_frame_t tx[SUSPENSION_FW_MAX_TX])
+/* suspension_fw_tick on a non-NULL fw and tx; rx holds n_rx frames (n_rx is 0 for a NULL rx). */
+static uint8_t run_tick(suspension_fw_t *fw, const suspension_fw_frame_t *rx, uint32_t n_rx,
+                        suspension_fw_frame_t tx[SUSPENSION_FW_MAX_TX])
 {
     int32_t in[SUSPENSION_CTRL_N_IN];
     int16_t force[SUSPENSION_CTRL_N_FORCE];
@@ -295,13 +305,6 @@ uint8_t suspension_fw_tick(suspension_fw_t *fw, const suspension_fw_frame_t *rx,
     uint8_t fault = SUSPENSION_FW_FAULT_NONE;
     uint8_t mode;
     uint8_t n_tx = 1u;
-
-    if ((fw == NULL) || (tx == NULL)) {
-        return 0u;
-    }
-    if (rx == NULL) {
-        n_rx = 0u;
-    }
 
     /* 1. receive */
     for (i = 0u; i < n_rx; i++) {
@@ -337,7 +340,7 @@ uint8_t suspension_fw_tick(suspension_fw_t *fw, const suspension_fw_frame_t *rx,
             continue;
         }
         /* a good frame: the latest one is the sample of this tick (and the held sample) */
-        for (j = 0u; j < SUSPENSION_CTRL_N_IN; j++) {
+        for (j = 0u; j < (uint32_t)SUSPENSION_CTRL_N_IN; j++) {
             fw->last_sample[j] = in[j];
         }
         fw->has_sample = 1u;
@@ -424,26 +427,36 @@ uint8_t suspension_fw_tick(suspension_fw_t *fw, const suspension_fw_frame_t *rx,
     return n_tx;
 }
 
+uint8_t suspension_fw_tick(suspension_fw_t *fw, const suspension_fw_frame_t *rx, uint32_t n_rx,
+                           suspension_fw_frame_t tx[SUSPENSION_FW_MAX_TX])
+{
+    uint8_t n_tx = 0u;
+
+    if ((fw != NULL) && (tx != NULL)) {
+        n_tx = run_tick(fw, rx, (rx == NULL) ? 0u : n_rx, tx);
+    }
+    return n_tx;
+}
+
 void suspension_fw_status(const suspension_fw_t *fw, suspension_fw_status_t *status)
 {
-    if ((fw == NULL) || (status == NULL)) {
-        return;
+    if ((fw != NULL) && (status != NULL)) {
+        status->ticks = fw->ticks;
+        status->mode = fw->ctrl.mode;
+        status->crc_errors = sat_add(fw->e2e_crc_errors, fw->malformed);
+        status->counter_jumps = fw->counter_jumps;
+        status->repeated_counters = fw->repeated_counters;
+        status->wrong_sequence = fw->wrong_sequence;
+        status->lost_frames = fw->lost_frames;
+        status->timeouts = fw->timeouts;
+        status->out_of_range = fw->out_of_range;
+        status->bad_frames = fw->bad_frames;
+        status->foreign_frames = fw->foreign_frames;
+        status->fail_safe_entries = fw->fail_safe_entries;
+        status->recoveries = fw->recoveries;
+        status->good_run = fw->good_run;
+        status->last_fault = fw->last_fault;
     }
-    status->ticks = fw->ticks;
-    status->mode = fw->ctrl.mode;
-    status->crc_errors = sat_add(fw->e2e_crc_errors, fw->malformed);
-    status->counter_jumps = fw->counter_jumps;
-    status->repeated_counters = fw->repeated_counters;
-    status->wrong_sequence = fw->wrong_sequence;
-    status->lost_frames = fw->lost_frames;
-    status->timeouts = fw->timeouts;
-    status->out_of_range = fw->out_of_range;
-    status->bad_frames = fw->bad_frames;
-    status->foreign_frames = fw->foreign_frames;
-    status->fail_safe_entries = fw->fail_safe_entries;
-    status->recoveries = fw->recoveries;
-    status->good_run = fw->good_run;
-    status->last_fault = fw->last_fault;
 }
 
 uint8_t suspension_fw_mode(const suspension_fw_t *fw)

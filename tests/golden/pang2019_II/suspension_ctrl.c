@@ -35,32 +35,40 @@
 #error "SUSPENSION_CTRL_CAN_PLANT_STATUS_LENGTH differs from SUSPENSION_PLANT_STATUS_LENGTH: regenerate both from the same DBC"
 #endif
 
-static const int32_t k_gain[SUSPENSION_CTRL_N_FORCE][SUSPENSION_CTRL_N_K] = {
-    { SUSPENSION_CTRL_K_0_0, SUSPENSION_CTRL_K_0_1, SUSPENSION_CTRL_K_0_2, SUSPENSION_CTRL_K_0_3, SUSPENSION_CTRL_K_0_4, SUSPENSION_CTRL_K_0_5, SUSPENSION_CTRL_K_0_6, SUSPENSION_CTRL_K_0_7 },
-    { SUSPENSION_CTRL_K_1_0, SUSPENSION_CTRL_K_1_1, SUSPENSION_CTRL_K_1_2, SUSPENSION_CTRL_K_1_3, SUSPENSION_CTRL_K_1_4, SUSPENSION_CTRL_K_1_5, SUSPENSION_CTRL_K_1_6, SUSPENSION_CTRL_K_1_7 }
-};
-
-static const unsigned int k_shift[SUSPENSION_CTRL_N_FORCE] = { SUSPENSION_CTRL_K_SHIFT_0, SUSPENSION_CTRL_K_SHIFT_1 };
-
+/*
+ * The shifts work on the magnitude as uint64_t (MISRA C:2012 Rule 10.1: no shift of a signed operand); the
+ * result is the same integer as round half away from zero on the signed value. The magnitude of any int64_t
+ * is exact in uint64_t (0 - (uint64_t)acc wraps to |acc|, defined for unsigned types), and with
+ * |acc| <= 2^63 - 2^(shift-1) - 1 the rounded magnitude is below 2^63, so it converts back to int64_t exactly.
+ */
 int64_t suspension_ctrl_round_shift(int64_t acc, unsigned int shift)
 {
-    const int64_t half = (int64_t)1 << (shift - 1u);
+    const unsigned int below = shift - 1u;
+    const uint64_t half = (uint64_t)1u << below;
+    const uint64_t mag = (acc >= 0) ? (uint64_t)acc : ((uint64_t)0u - (uint64_t)acc);
+    const uint64_t rounded = (mag + half) >> shift;
+    int64_t out;
 
     if (acc >= 0) {
-        return (acc + half) >> shift;
+        out = (int64_t)rounded;
+    } else {
+        out = -(int64_t)rounded;
     }
-    return -((-acc + half) >> shift);
+    return out;
 }
 
 static int16_t ramp_to_zero(int16_t u)
 {
+    int16_t out = 0;
+
     if (u > SUSPENSION_CTRL_RAMP_RAW) {
-        return (int16_t)(u - SUSPENSION_CTRL_RAMP_RAW);
+        out = (int16_t)(u - SUSPENSION_CTRL_RAMP_RAW);
+    } else if (u < -SUSPENSION_CTRL_RAMP_RAW) {
+        out = (int16_t)(u + SUSPENSION_CTRL_RAMP_RAW);
+    } else {
+        /* within one ramp step of 0 N: 0 */
     }
-    if (u < -SUSPENSION_CTRL_RAMP_RAW) {
-        return (int16_t)(u + SUSPENSION_CTRL_RAMP_RAW);
-    }
-    return 0;
+    return out;
 }
 
 void suspension_ctrl_init(suspension_ctrl_state_t *state)
@@ -85,15 +93,21 @@ uint8_t suspension_ctrl_fail_safe(suspension_ctrl_state_t *state, int16_t force[
     return state->mode;
 }
 
-uint8_t suspension_ctrl_step(suspension_ctrl_state_t *state, const int32_t in[SUSPENSION_CTRL_N_IN],
-                             int16_t force[SUSPENSION_CTRL_N_FORCE])
+/* The step in INIT or ACTIVE: mode ACTIVE, the saturated command. */
+static void active_step(suspension_ctrl_state_t *state, const int32_t in[SUSPENSION_CTRL_N_IN],
+                        int16_t force[SUSPENSION_CTRL_N_FORCE])
 {
+    /* the gain and filter tables (the macros of suspension_ctrl.h, exact integers) */
+    static const int32_t k_gain[SUSPENSION_CTRL_N_FORCE][SUSPENSION_CTRL_N_K] = {
+        { SUSPENSION_CTRL_K_0_0, SUSPENSION_CTRL_K_0_1, SUSPENSION_CTRL_K_0_2, SUSPENSION_CTRL_K_0_3, SUSPENSION_CTRL_K_0_4, SUSPENSION_CTRL_K_0_5, SUSPENSION_CTRL_K_0_6, SUSPENSION_CTRL_K_0_7 },
+        { SUSPENSION_CTRL_K_1_0, SUSPENSION_CTRL_K_1_1, SUSPENSION_CTRL_K_1_2, SUSPENSION_CTRL_K_1_3, SUSPENSION_CTRL_K_1_4, SUSPENSION_CTRL_K_1_5, SUSPENSION_CTRL_K_1_6, SUSPENSION_CTRL_K_1_7 }
+    };
+
+    static const unsigned int k_shift[SUSPENSION_CTRL_N_FORCE] = { SUSPENSION_CTRL_K_SHIFT_0, SUSPENSION_CTRL_K_SHIFT_1 };
+
     int r;
     int j;
 
-    if (state->mode == SUSPENSION_CTRL_MODE_FAIL_SAFE) {
-        return suspension_ctrl_fail_safe(state, force);
-    }
     state->mode = SUSPENSION_CTRL_MODE_ACTIVE;
 
     /* u = sat(K [x; eta]): exact int64 sums (bounds in the header), one rounding, then the clamp. */
@@ -109,11 +123,23 @@ uint8_t suspension_ctrl_step(suspension_ctrl_state_t *state, const int32_t in[SU
             u = SUSPENSION_CTRL_UMAX_RAW;
         } else if (u < -SUSPENSION_CTRL_UMAX_RAW) {
             u = -SUSPENSION_CTRL_UMAX_RAW;
+        } else {
+            /* within the limits: unchanged */
         }
         state->force[r] = (int16_t)u;
         force[r] = state->force[r];
     }
     (void)in[SUSPENSION_CTRL_IN_ROAD_VEL_F]; /* no preview: the road velocity is not used */
+}
+
+uint8_t suspension_ctrl_step(suspension_ctrl_state_t *state, const int32_t in[SUSPENSION_CTRL_N_IN],
+                             int16_t force[SUSPENSION_CTRL_N_FORCE])
+{
+    if (state->mode == SUSPENSION_CTRL_MODE_FAIL_SAFE) {
+        (void)suspension_ctrl_fail_safe(state, force);
+    } else {
+        active_step(state, in, force);
+    }
     return state->mode;
 }
 
