@@ -103,8 +103,8 @@ def run_cppcheck(c_dir: Path, work: Path, platform: tuple[str, ...]) -> list[Fin
         loc = err.find("location")
         eid = err.get("id", "")
         rule = eid.removeprefix("misra-c2012-") if eid.startswith("misra-c2012-") else ""
-        findings.append(Finding(Path(loc.get("file")).name if loc is not None else "", int(loc.get("line"))
-                                if loc is not None else 0, rule, eid, err.get("msg", "")))
+        file, line = (Path(loc.get("file", "")).name, int(loc.get("line", "0"))) if loc is not None else ("", 0)
+        findings.append(Finding(file, line, rule, eid, err.get("msg", "")))
     return findings
 
 
