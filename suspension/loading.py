@@ -6,13 +6,14 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from suspension_core.config import DEFAULT_CONFIG, ProjectConfig, load_config
+from suspension_core.config import DEFAULT_CONFIG, PackagedConfig, ProjectConfig, load_config
 
 __all__ = ["load_project", "DEFAULT_CONFIG"]
 
 
-def load_project(path: str | Path = DEFAULT_CONFIG) -> ProjectConfig:
-    """:func:`~suspension_core.config.load_config`, then the DBC and bus-load checks.
+def load_project(path: str | Path | PackagedConfig = DEFAULT_CONFIG) -> ProjectConfig:
+    """:func:`~suspension_core.config.load_config` (a path, or a packaged configuration: the default is
+    :data:`~suspension_core.config.DEFAULT_CONFIG`), then the DBC and bus-load checks.
 
     Raises
     ------

@@ -67,7 +67,7 @@ def register(subparsers) -> None:
                               description=__doc__.splitlines()[0])
     sub = p.add_subparsers(dest="bus_command", metavar="ACTION")
     pl = sub.add_parser("load", help="worst-case bus load and the classic / FD comparison")
-    pl.add_argument("--config", help="configuration file (default: configs/pang2019.toml)")
+    pl.add_argument("--config", help="configuration file (default: packaged pang2019.toml)")
     pl.add_argument("--rate", type=float, help="control rate in Hz (default: the config's can.rate_hz)")
     pl.set_defaults(func=_load)
     pf = sub.add_parser("frames", help="the DBC's frames and signals")
