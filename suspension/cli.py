@@ -19,7 +19,7 @@ from suspension_core.errors import SuspensionError
 __all__ = ["main", "COMMANDS", "EXIT_CODES"]
 
 #: subcommand modules, in the order of the pipeline
-COMMANDS = ["synth", "certify", "export", "hil", "faults", "report", "demo", "bus"]
+COMMANDS = ["init", "synth", "certify", "export", "hil", "faults", "report", "demo", "bus"]
 
 #: exit status -> meaning (the table of :mod:`suspension_core.errors`, shown by ``suspension --help``)
 EXIT_CODES = {
