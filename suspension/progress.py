@@ -6,7 +6,7 @@
 * :class:`Ticker` -- a long call that reports no stages (one design): a spinner with the elapsed time.
 
 On a terminal the line is live (rich); in a log (stderr not a terminal) a line is printed per stage (per 5 s
-for a HIL run, at the start and end of a :class:`Ticker`), so that CI logs show where a run is.
+for a HIL run, at the end of a :class:`Ticker`), so that CI logs show where a run is.
 """
 
 from __future__ import annotations
@@ -126,7 +126,7 @@ class StepProgress:
 
 class Ticker:
     """Context manager for a long call without stages: a live spinner ``<label>  0:00:12`` on a terminal;
-    in a log, one line at the start and one with the time it took."""
+    in a log, one line with the time it took once it is done (nothing when it fails: its error is the line)."""
 
     def __init__(self, label: str, stream: IO[str] | None = None) -> None:
         self.label = label
@@ -141,8 +141,6 @@ class Ticker:
             self._progress = _rich(self.stream, bar=False, counts=False)
             self._progress.start()
             self._progress.add_task(self.label, total=None)
-        else:
-            print(f"{self.label} ...", file=self.stream, flush=True)
         return self
 
     def __exit__(self, *exc: object) -> None:

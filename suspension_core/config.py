@@ -27,6 +27,7 @@ from dataclasses import asdict, dataclass
 from importlib import resources
 from importlib.resources.abc import Traversable
 from pathlib import Path
+from typing import Any
 
 from suspension_core.errors import ConfigError
 from suspension_core.params import CanConfig, ControllerSpec, DesignSpec, VehicleParams
@@ -34,7 +35,7 @@ from suspension_core.paths import check_output_dir
 from suspension_core.schema import build, check
 
 __all__ = ["ProjectConfig", "PackagedConfig", "load_config", "parse_config", "packaged_configs",
-           "write_config_copy", "DEFAULT_CONFIG"]
+           "write_config_copy", "DEFAULT_CONFIG", "config_argument"]
 
 #: the package and the folder in it that hold the shipped configurations (package data)
 _PACKAGE, _FOLDER = "suspension_core", "configs"
@@ -110,6 +111,20 @@ class PackagedConfig:
 
 #: the seed paper's car (Pang et al. 2019, Table 1): what every command uses without ``--config``
 DEFAULT_CONFIG = PackagedConfig("pang2019.toml")
+
+
+def config_argument(config: Any) -> str:
+    """The command-line words that select ``config`` again, for a message that says what to run: ``""`` for
+    the default, else `` --config <path>`` (a packaged one by its file).
+
+    Examples
+    --------
+    >>> config_argument(DEFAULT_CONFIG), config_argument("cars/my_van.toml")
+    ('', ' --config cars/my_van.toml')
+    """
+    if config == DEFAULT_CONFIG:
+        return ""
+    return f" --config {os.fspath(config) if isinstance(config, PackagedConfig) else config}"
 
 
 @dataclass(frozen=True)

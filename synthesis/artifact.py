@@ -30,6 +30,7 @@ from typing import Any
 
 import numpy as np
 
+from suspension_core.config import config_argument
 from suspension_core.errors import ArtifactError
 
 __all__ = ["FORMAT", "GainArtifact", "write_gain", "read_gain", "check_gain_matches", "canonical_checksum",
@@ -312,7 +313,7 @@ def check_gain_matches(art: GainArtifact, path: str | Path, *, spec_hash: str, c
     if art.spec_hash != spec_hash:
         raise ArtifactError(f"{path}: spec_hash {art.spec_hash[:12]}... differs from {config} "
                             f"({spec_hash[:12]}...): the gain was designed for another vehicle/design; "
-                            f"run `suspension synth --config {config}` again")
+                            f"run `suspension synth{config_argument(config)}` again")
     have = (art.dbc or {}).get("sha256")
     if have != dbc["sha256"]:
         raise ArtifactError(f"{path}: made for DBC {(art.dbc or {}).get('file')!r} sha256 {str(have)[:12]}..., "

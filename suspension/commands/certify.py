@@ -6,6 +6,7 @@ import argparse
 from pathlib import Path
 
 from suspension.loading import DEFAULT_CONFIG, load_project
+from suspension_core.config import config_argument
 from suspension_core.errors import ArtifactError, CertificateError
 
 
@@ -28,8 +29,8 @@ def run(args: argparse.Namespace) -> int:
         art = read_gain(g)
         if art.spec_hash != cfg.spec_hash():
             raise ArtifactError(f"{g}: spec_hash {art.spec_hash[:12]}... does not match config {args.config} "
-                                f"({cfg.spec_hash()[:12]}...): made for another spec; run `suspension synth "
-                                f"--config {args.config}` again")
+                                f"({cfg.spec_hash()[:12]}...): made for another spec; run `suspension "
+                                f"synth{config_argument(args.config)}` again")
         results.append(certify_artifact(cfg, art))
     print(format_certificate_table(results))
     failed = [r for r in results if not r.passed]
