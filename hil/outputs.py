@@ -1,9 +1,13 @@
-"""The files of one HIL run: ``runs/<id>/`` with ``signals.csv``, ``can.asc`` and ``metrics.json``.
+"""The files of one HIL run: ``runs/<id>/`` with ``signals.csv``, the CAN log and ``metrics.json``.
 
 Run folders are never overwritten: an automatic id gets a ``-2``, ``-3`` ... suffix when taken, a
 user-given name that is taken is refused.  ``signals.csv`` and ``metrics.json`` are written
 atomically (temporary file in the same folder, then :func:`os.replace`); the CAN log is written as
 the frames pass and closed (flushed) even when the run is interrupted.
+
+The CAN log (:class:`CanLog`) is written by python-can's writers in one of :data:`CAN_LOG_FORMATS`:
+``can.asc`` (Vector ASC, the default), ``can.blf`` (Vector BLF) or ``can.log`` (can-utils' candump
+log), or not at all (``none``; ``metrics.json`` -> ``can_log`` says which, :func:`can_log_file`).
 
 :func:`write_outputs` makes ``signals.csv`` (:data:`SIGNAL_COLUMNS`) and ``metrics.json`` of a finished (or
 interrupted) run from the rows its drive loop recorded (:class:`hil.drive.Rows`); :func:`ride_metrics` is
@@ -16,6 +20,7 @@ import json
 import logging
 import os
 import re
+import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
@@ -27,14 +32,21 @@ from hil.scenario import Scenario
 from suspension_core.errors import ConfigError
 from vehicle.metrics import ConstraintLimits, RideMetrics
 
-__all__ = ["SIGNALS_FILE", "CAN_LOG_FILE", "METRICS_FILE", "SIGNAL_COLUMNS", "INT_COLUMNS", "make_run_dir",
-           "atomic_write_text", "write_json", "write_signals_csv", "CanLog", "ride_metrics", "write_outputs"]
+__all__ = ["SIGNALS_FILE", "CAN_LOG_FILE", "CAN_LOG_FORMATS", "DEFAULT_CAN_LOG", "CAN_LOG_CHANNEL", "METRICS_FILE",
+           "SIGNAL_COLUMNS", "INT_COLUMNS", "make_run_dir", "atomic_write_text", "write_json", "write_signals_csv",
+           "can_log_file", "CanLog", "ride_metrics", "write_outputs"]
 
 log = logging.getLogger(__name__)
 
 SIGNALS_FILE = "signals.csv"
+#: the CAN log of the default format
 CAN_LOG_FILE = "can.asc"
 METRICS_FILE = "metrics.json"
+#: the CAN log formats: Vector ASC, Vector BLF, can-utils' candump log (``can.<format>``), or no log
+CAN_LOG_FORMATS = ("asc", "blf", "log", "none")
+DEFAULT_CAN_LOG = "asc"
+#: the channel of the run's one bus in an ASC or BLF log (Vector tools count from 1)
+CAN_LOG_CHANNEL = 1
 
 #: ``signals.csv`` columns (``mode``: -1 no controller, else the ActuatorCmd mode 0 INIT, 1 ACTIVE, 2 FAIL_SAFE)
 SIGNAL_COLUMNS = (
@@ -47,6 +59,24 @@ SIGNAL_COLUMNS = (
 INT_COLUMNS = ("sat_f", "sat_r", "mode")
 
 _NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.\-]{0,99}$")
+
+
+def can_log_file(fmt: str) -> str | None:
+    """The file name of a CAN log of format ``fmt`` (``can.asc``, ``can.blf``, ``can.log``); None for ``none``.
+
+    Raises
+    ------
+    ConfigError
+        ``fmt`` is not one of :data:`CAN_LOG_FORMATS`.
+
+    Examples
+    --------
+    >>> can_log_file("blf"), can_log_file("none")
+    ('can.blf', None)
+    """
+    if not isinstance(fmt, str) or fmt not in CAN_LOG_FORMATS:
+        raise ConfigError(f"CAN log format {fmt!r}: expected one of {', '.join(CAN_LOG_FORMATS)}")
+    return None if fmt == "none" else f"can.{fmt}"
 
 
 def make_run_dir(runs_dir: str | Path, run_id: str, *, user_given: bool) -> Path:
@@ -112,43 +142,81 @@ def write_signals_csv(path: Path, columns: Sequence[str], data: np.ndarray, int_
 
 
 class CanLog:
-    """Every frame of the run, written as it passes, in a format CAN tools open (Vector ASC / BLF).
+    """Every frame of the run, written as it passes by python-can's writers: Vector ASC, Vector BLF or
+    can-utils' candump log, chosen by the file's suffix (``.asc``, ``.blf``, ``.log``); or no file
+    (``path`` None: the frames are only counted).
 
-    Timestamps are the run's virtual time, so the frames of two identical runs are identical.
+    Times: the frames are stamped with the run's virtual time ``t``; the writers are given
+    ``start + t``, ``start`` being the run's wall-clock start (the creation of the log, unless
+    given), so the ASC header (``date`` and ``Begin Triggerblock``), the BLF header and the candump
+    log's absolute times are dates of the run.  An ASC file's frame times are relative to its first
+    frame, and computed from the virtual time (``t - t0``), so two identical runs have the same
+    lines (only the two header dates differ) and the compiled engine writes them byte for byte.
+    Channel: the run's one bus is channel :data:`CAN_LOG_CHANNEL` (1) in ASC and BLF, and
+    ``channel_name`` in a candump log.
 
     For ``*.asc`` the CAN FD data frames (every frame of the DBC) are formatted here, with the format
     strings of python-can's :class:`can.ASCWriter` and the same numbers, and written in blocks of
     ``buffer_lines`` lines; the file header, the first frame and any other kind of frame (classic,
     remote, error) go through the ASCWriter itself, after the block so far, so the file is the one
     the ASCWriter would write, line for line.  :meth:`close` (also on Ctrl-C, through the context
-    manager) writes what is buffered before the ASCWriter's footer.
+    manager) writes what is buffered before the writer's footer.
 
     Parameters
     ----------
-    path : path
-        ``*.asc`` or ``*.blf`` (python-can picks the writer from the suffix).
+    path : path or None
+        ``*.asc``, ``*.blf`` or ``*.log``; None: no log.
     buffer_lines : int
         ASC lines kept in memory before they are written (>= 1).
+    start : float, optional
+        the run's wall-clock start, s since the epoch (default: now).
+    channel_name : str
+        the interface named in a candump log (default python-can's ``vcan0``).
+
+    Examples
+    --------
+    >>> import can, tempfile
+    >>> with tempfile.TemporaryDirectory() as d:
+    ...     with CanLog(Path(d) / "can.blf", start=1.8e9) as canlog:
+    ...         canlog.write(can.Message(arbitration_id=0x100, data=b"AB", is_fd=True), 0.25, tx=False)
+    ...     [(round(m.timestamp - 1.8e9, 6), m.channel, bytes(m.data)) for m in can.BLFReader(f"{d}/can.blf")]
+    [(0.25, 0, b'AB')]
     """
 
-    def __init__(self, path: Path, buffer_lines: int = 2048) -> None:
+    def __init__(self, path: Path | None, buffer_lines: int = 2048, *, start: float | None = None,
+                 channel_name: str = "vcan0") -> None:
         if buffer_lines < 1:
             raise ValueError(f"CanLog buffer_lines = {buffer_lines!r}: expected >= 1")
-        self.path = Path(path)
-        self._writer: can.Listener = can.Logger(str(self.path))
+        self.path = None if path is None else Path(path)
+        #: the run's wall-clock start, s since the epoch (the writers get ``start + t``)
+        self.start = time.time() if start is None else float(start)
         self.frames = 0
-        self._asc = type(self._writer) is can.ASCWriter
+        self._writer: Any = None
+        self.format = "none"
+        if self.path is not None:
+            self.format = self.path.suffix.lstrip(".").lower()
+            if self.format == "asc":
+                self._writer = can.ASCWriter(str(self.path), channel=CAN_LOG_CHANNEL)
+            elif self.format == "blf":
+                self._writer = can.BLFWriter(str(self.path), channel=CAN_LOG_CHANNEL)
+            elif self.format == "log":
+                self._writer = can.CanutilsLogWriter(str(self.path), channel=channel_name)
+            else:
+                raise ConfigError(f"CAN log {str(self.path)!r}: expected a .asc, .blf or .log file")
+        self._asc = self.format == "asc"
         self._buffer_lines = int(buffer_lines)
         self._lines: list[str] = []
-        self._started: float | None = None      # the ASCWriter's start time, once it wrote the first frame
+        self._started: float | None = None      # ASC: the virtual time of the first frame, once written
         self._layout: dict[tuple, tuple[str, str]] = {}
         self._stamp: tuple[float, str] = (float("nan"), "")   # (time, its ASC text) of the last frame
 
     def write(self, msg: can.Message, t: float, tx: bool) -> None:
-        """Log ``msg`` at virtual time ``t``; ``tx``: sent by the plant (else received from the ECU)."""
+        """Log ``msg`` at virtual time ``t``; ``tx``: sent by the plant (else received from the ECU).
+
+        ``msg`` is left stamped ``t``, marked received or sent, on the default channel (None)."""
         msg.timestamp = t
         msg.is_rx = not tx
-        msg.channel = 1
+        msg.channel = None
         self.frames += 1
         started = self._started
         if started is not None and msg.is_fd and not (msg.is_error_frame or msg.is_remote_frame):
@@ -167,24 +235,39 @@ class CanLog:
             if len(lines) >= self._buffer_lines:
                 self.flush()
             return
-        self.flush()
-        self._writer.on_message_received(msg)
-        if self._asc and self._started is None:
-            self._started = float(self._writer.started)
+        w = self._writer
+        if w is None:
+            return
+        if self._asc:
+            self.flush()
+            if started is None:
+                # the first frame dates the header (Begin Triggerblock) by the wall clock; then the writer's time
+                # origin is the virtual time of that frame, so the next lines' times are t - t0 exactly
+                msg.timestamp = self.start + t
+                w.on_message_received(msg)
+                msg.timestamp = w.started = w.last_timestamp = self._started = t
+                return
+            w.on_message_received(msg)
+            return
+        msg.timestamp = self.start + t
+        w.on_message_received(msg)
+        msg.timestamp = t
 
     @property
     def started(self) -> float | None:
-        """The ASCWriter's start time (ASC timestamps are relative to it), once the first frame is written."""
+        """ASC: the virtual time of the first frame (the file's times are relative to it), once it is written."""
         return self._started
 
     @property
     def text_file(self) -> Any:
-        """The open text file of the log (for a writer that formats its own lines; :meth:`flush` first)."""
+        """The open text file of an ASC log (for a writer that formats its own lines; :meth:`flush` first)."""
         return self._writer.file
 
     def fd_layout(self, msg: can.Message) -> tuple[str, str]:
         """The text before and after the data bytes of an ASC CAN FD line of ``msg``'s kind (as
-        ``ASCWriter.on_message_received`` writes it)."""
+        ``ASCWriter.on_message_received`` writes it; ``msg.channel`` None is channel :data:`CAN_LOG_CHANNEL`)."""
+        if not self._asc:
+            raise ValueError(f"CanLog.fd_layout: the log {self.format!r} is not ASC")
         return self._fd_layout(msg)
 
     def _fd_layout(self, msg: can.Message) -> tuple[str, str]:
@@ -217,7 +300,7 @@ class CanLog:
                 self.flush()
             finally:
                 self._writer.stop()
-                self._writer = None  # type: ignore[assignment]
+                self._writer = None
 
     def __enter__(self) -> "CanLog":
         return self
@@ -231,6 +314,13 @@ def ride_metrics(t: np.ndarray, X: np.ndarray, u_applied: np.ndarray, acc: np.nd
     """:class:`~vehicle.metrics.RideMetrics` of sampled signals, as a dict (what ``metrics.json`` holds)."""
     return RideMetrics.from_signals(t, {"d2zc": acc[:, 0], "d2phi": acc[:, 1], "deflection": X[:, 0:2],
                                         "tyre_deflection": X[:, 4:6], "force": u_applied}, limits).to_dict()
+
+
+def _can_log_record(path: Path | None) -> dict[str, Any]:
+    """``metrics.json`` -> ``can_log``: the format and the file name (None: no log written)."""
+    if path is None:
+        return {"format": "none", "file": None}
+    return {"format": Path(path).suffix.lstrip("."), "file": Path(path).name}
 
 
 def write_outputs(scenario: Scenario, rows: np.ndarray, plant: Any, road: Any, limits: ConstraintLimits,
@@ -247,6 +337,9 @@ def write_outputs(scenario: Scenario, rows: np.ndarray, plant: Any, road: Any, l
         forces, tau, saturation flags, mode).
     plant : PlantEmulator or CPlantEmulator
         for the wheelbase delay and the body accelerations.
+    files : dict
+        the run's files (:func:`hil.runner.open_run_dir`); no ``can_log`` entry: no CAN log was written
+        (``metrics.json`` -> ``can_log`` records the format and the file, ``can_frames`` counts the frames).
     e2e : dict
         the run's E2E counters (``metrics.json`` -> ``e2e``).
     timing : dict
@@ -288,7 +381,7 @@ def write_outputs(scenario: Scenario, rows: np.ndarray, plant: Any, road: Any, l
     metrics = {"format": "suspension-hil-metrics/1", "run_id": files["metrics"].parent.name,
                "partial": interrupted, "steps": steps, "steps_planned": n, "bus": spec.split(":")[0],
                "scenario": scenario.to_dict(), "ride": ride, "e2e": e2e, "can_frames": can_frames,
-               "timing": timing}
+               "can_log": _can_log_record(files.get("can_log")), "timing": timing}
     if faults_summary is not None:
         metrics["faults_injected"] = faults_summary
     write_json(files["metrics"], metrics)

@@ -60,12 +60,13 @@ from hil.firmware_node import FIRMWARE_IMPLS, make_firmware, status_dict
 from hil.injector import FaultInjector
 from hil.nodes import LOCKSTEP_TIMEOUT_S, FirmwareNode, PlantNode
 from hil.outputs import (
-    CAN_LOG_FILE,
+    DEFAULT_CAN_LOG,
     INT_COLUMNS,
     METRICS_FILE,
     SIGNAL_COLUMNS,
     SIGNALS_FILE,
     CanLog,
+    can_log_file,
     make_run_dir,
     write_outputs,
 )
@@ -74,7 +75,8 @@ from hil.scenario import RunResult, Scenario
 from suspension_core.errors import ConfigError
 from vehicle.metrics import ConstraintLimits
 
-__all__ = ["FIRMWARE_PLACES", "MODES", "PLANT_IMPLS", "build_world", "open_run_dir", "resolve_bus", "run_scenario"]
+__all__ = ["FIRMWARE_PLACES", "MODES", "PLANT_IMPLS", "build_world", "can_log_channel", "open_run_dir", "resolve_bus",
+           "run_scenario"]
 
 log = logging.getLogger(__name__)
 
@@ -99,20 +101,35 @@ def resolve_bus(bus: str | None) -> tuple[str, dict[str, Any]]:
     return bus, {}
 
 
+def can_log_channel(spec: str) -> str:
+    """The interface a candump log names for bus ``spec``: the SocketCAN interface, else ``vcan0``.
+
+    Examples
+    --------
+    >>> can_log_channel("socketcan:vcan1"), can_log_channel("virtual:hil-1a2b")
+    ('vcan1', 'vcan0')
+    """
+    kind, _, channel = spec.partition(":")
+    return channel if kind == "socketcan" and channel else "vcan0"
+
+
 def open_run_dir(scenario: Scenario, runs_dir: str | Path, name: str | None,
-                 faults: FaultPlan | None = None) -> tuple[Path, dict[str, Path]]:
+                 faults: FaultPlan | None = None, can_log: str = DEFAULT_CAN_LOG) -> tuple[Path, dict[str, Path]]:
     """Make the run's folder and name its files: ``(run_dir, {"signals", "can_log", "metrics"})``.
 
     The default id is ``<scenario name>-<scenario digest>`` (with faults ``<scenario name>-faults-<hash of
-    the scenario and the plan>``), suffixed if taken; a ``name`` given is refused if taken.
+    the scenario and the plan>``), suffixed if taken; a ``name`` given is refused if taken.  ``can_log``:
+    the CAN log's format (:data:`hil.outputs.CAN_LOG_FORMATS`; ``none``: no ``can_log`` entry).
     """
+    log_name = can_log_file(can_log)   # a bad format is refused before the folder is made
     default_name = f"{scenario.name}-{scenario.digest()}"
     if faults is not None:
         fh = hashlib.sha256(f"{scenario.digest()}|{faults.spec()}".encode()).hexdigest()[:8]
         default_name = f"{scenario.name}-faults-{fh}"
     run_dir = make_run_dir(runs_dir, name or default_name, user_given=name is not None)
-    return run_dir, {"signals": run_dir / SIGNALS_FILE, "can_log": run_dir / CAN_LOG_FILE,
-                     "metrics": run_dir / METRICS_FILE}
+    files = {"signals": run_dir / SIGNALS_FILE, "can_log": run_dir / log_name if log_name else None,
+             "metrics": run_dir / METRICS_FILE}
+    return run_dir, {k: v for k, v in files.items() if v is not None}
 
 
 def build_world(scenario: Scenario, cfg: Any) -> tuple[Any, Any, Any, ConstraintLimits]:
@@ -144,7 +161,8 @@ def run_scenario(scenario: Scenario, *, config: Any = None, bus: str | None = "v
                  runs_dir: str | Path = "runs", name: str | None = None,
                  on_step: Callable[[int, int], None] | None = None, codec_factory: Callable[[], Codec] = Codec,
                  mode: str = "lockstep", firmware: str | None = None, faults: FaultPlan | None = None,
-                 firmware_impl: str = "replica", plant_impl: str = "python") -> RunResult:
+                 firmware_impl: str = "replica", plant_impl: str = "python",
+                 can_log: str = DEFAULT_CAN_LOG) -> RunResult:
     """Run ``scenario`` and write ``runs/<id>/``.
 
     Parameters
@@ -185,6 +203,10 @@ def run_scenario(scenario: Scenario, *, config: Any = None, bus: str | None = "v
         the plant emulator: :class:`hil.plant.PlantEmulator` (default) or its compiled twin
         :class:`hil.cplant.CPlantEmulator` (the same integrator in C, states equal to ~1e-16 relative;
         random and bump roads), recorded as ``timing.plant_impl``.
+    can_log : {"asc", "blf", "log", "none"}
+        the CAN log, written by python-can's writers: ``can.asc`` (Vector ASC, default), ``can.blf``
+        (Vector BLF), ``can.log`` (candump log), or none (``metrics.json`` -> ``can_log``;
+        :class:`hil.outputs.CanLog`).
 
     Returns
     -------
@@ -201,6 +223,7 @@ def run_scenario(scenario: Scenario, *, config: Any = None, bus: str | None = "v
         config = load_config()
     if mode not in MODES:
         raise ConfigError(f"HIL mode {mode!r}: expected one of {', '.join(MODES)}")
+    can_log_file(can_log)
     if scenario.controlled and not scenario.gain_path.is_file():
         raise ConfigError(f"gain file {str(scenario.gain_path)!r} not found")
     spec, bus_kw = resolve_bus(bus)
@@ -236,7 +259,7 @@ def run_scenario(scenario: Scenario, *, config: Any = None, bus: str | None = "v
         plant = CPlantEmulator(vehicle, road, scenario.delay, Ts, float(config.design.umax), ms=scenario.mass)
     else:
         plant = PlantEmulator(vehicle, road, scenario.delay, Ts, float(config.design.umax), ms=scenario.mass)
-    run_dir, files = open_run_dir(scenario, runs_dir, name, faults)
+    run_dir, files = open_run_dir(scenario, runs_dir, name, faults, can_log)
     rows = Rows(n)
     state = RunState()
     fw_status: dict[str, Any] | None = None
@@ -253,8 +276,8 @@ def run_scenario(scenario: Scenario, *, config: Any = None, bus: str | None = "v
     wall0 = time.perf_counter()
 
     try:
-        with CanLog(files["can_log"]) as canlog, open_bus(spec, **bus_kw) as bus_p, \
-                tempfile.TemporaryDirectory(prefix="hil-node-") as node_dir:
+        with CanLog(files.get("can_log"), channel_name=can_log_channel(spec)) as canlog, \
+                open_bus(spec, **bus_kw) as bus_p, tempfile.TemporaryDirectory(prefix="hil-node-") as node_dir:
             pnode = PlantNode(plant, bus_p, pcodec, canlog, scenario.controlled, injector)
             proc = fw_bus = None
             try:
@@ -299,7 +322,7 @@ def run_scenario(scenario: Scenario, *, config: Any = None, bus: str | None = "v
     wall = time.perf_counter() - wall0
     timing = dict(mode=mode, firmware=(firmware if scenario.controlled else None),
                   firmware_impl=(firmware_impl if scenario.controlled else None), plant_impl=plant_impl,
-                  wall_time_s=wall,
+                  wall_time_s=wall, wall_clock_start=canlog.start,   # s since the epoch: the CAN log's dates
                   plant_node_s=state.t_plant, firmware_node_s=state.t_fw, **state.realtime_stats(Ts))
     steps = len(rows)
     write_csv = None

@@ -50,6 +50,12 @@ def _metrics(res) -> dict:
     return json.loads(res.files["metrics"].read_text())
 
 
+def _asc_body(res) -> list[str]:
+    """The ASC log's lines but the two header dates (the run's wall-clock start)."""
+    return [ln for ln in res.files["can_log"].read_text().splitlines()
+            if not ln.startswith(("date ", "Begin Triggerblock"))]
+
+
 @pytest.mark.parametrize("road, faults, delay", [("random", None, "sine"), ("bump", None, "sine"),
                                                  ("random", FAULTS, "sine"), ("random", FAULTS, "random:5:10")])
 def test_compiled_run_equals_run_scenario(cfg, tmp_path, road, faults, delay):
@@ -57,10 +63,10 @@ def test_compiled_run_equals_run_scenario(cfg, tmp_path, road, faults, delay):
     assert ref.steps == fast.steps == 1300 and not fast.partial
     # every signal of every step, byte for byte
     assert ref.files["signals"].read_bytes() == fast.files["signals"].read_bytes()
-    # every frame on the bus (the log's first line is its wall-clock date)
-    logs = [r.files["can_log"].read_text().splitlines() for r in (ref, fast)]
-    assert logs[0][0].startswith("date ") and len(logs[0]) > 2500
-    assert logs[0][1:] == logs[1][1:]
+    # every frame on the bus (but the header's wall-clock dates)
+    logs = [_asc_body(r) for r in (ref, fast)]
+    assert len(logs[0]) > 2500
+    assert logs[0] == logs[1]
     mr, mf = _metrics(ref), _metrics(fast)
     assert set(mr) == set(mf)
     for key in set(mr) - set(_OWN):
@@ -89,7 +95,7 @@ def test_compiled_run_matches_the_python_plant_and_replica(cfg, tmp_path):
     assert np.array_equal(a[:, cols], b[:, cols])
     scale = np.abs(a).max(axis=0)
     assert np.all(np.abs(a - b) <= 2e-15 * np.maximum(scale, 1e-300))
-    logs = [r.files["can_log"].read_text().splitlines()[1:] for r in (ref, fast)]
+    logs = [_asc_body(r) for r in (ref, fast)]
     assert logs[0] == logs[1]
     mr, mf = _metrics(ref), _metrics(fast)
     assert mr["e2e"] == mf["e2e"] and mr["faults_injected"] == mf["faults_injected"]
@@ -301,7 +307,7 @@ def test_uncontrolled_run(cfg, tmp_path):
     ref = run_scenario(sc, config=cfg, runs_dir=tmp_path, name="ref", plant_impl="c")
     fast = run_compiled(sc, config=cfg, runs_dir=tmp_path, name="fast")
     assert ref.files["signals"].read_bytes() == fast.files["signals"].read_bytes()
-    assert ref.files["can_log"].read_text().splitlines()[1:] == fast.files["can_log"].read_text().splitlines()[1:]
+    assert _asc_body(ref) == _asc_body(fast)
     mr, mf = _metrics(ref), _metrics(fast)
     assert mr["e2e"] == mf["e2e"] and mr["ride"] == mf["ride"] and "firmware" not in mf["e2e"]
     assert DelaySchedule().kind == "sine"

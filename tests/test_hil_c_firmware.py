@@ -31,11 +31,12 @@ def _run(cfg, tmp_path: Path, impl: str, road: str, faults: str | None, name: st
 def test_c_firmware_run_equals_the_replica_run(cfg, tmp_path, road, faults):
     py = _run(cfg, tmp_path, "replica", road, faults, "py")
     c = _run(cfg, tmp_path, "c", road, faults, "c")
-    # every signal of every step, and every frame on the bus (the log's first line is its wall-clock date)
+    # every signal of every step, and every frame on the bus (but the header's wall-clock dates)
     assert py.files["signals"].read_bytes() == c.files["signals"].read_bytes()
-    logs = [r.files["can_log"].read_text().splitlines() for r in (py, c)]
-    assert logs[0][0].startswith("date ") and len(logs[0]) > 1000
-    assert logs[0][1:] == logs[1][1:]
+    logs = [[ln for ln in r.files["can_log"].read_text().splitlines()
+             if not ln.startswith(("date ", "Begin Triggerblock"))] for r in (py, c)]
+    assert len(logs[0]) > 1000
+    assert logs[0] == logs[1]
     mp, mc = (json.loads(r.files["metrics"].read_text()) for r in (py, c))
     assert mp["e2e"] == mc["e2e"] and mp["ride"] == mc["ride"]
     assert mp["timing"]["firmware_impl"] == "replica" and mc["timing"]["firmware_impl"] == "c"

@@ -330,12 +330,14 @@ def test_buffered_asc_log_is_the_ascwriter_file(tmp_path, buffer_lines):
             log.write(copy.deepcopy(m), t, tx)
     ref = can.ASCWriter(str(tmp_path / "ref.asc"))
     for m, t, tx in frames:
-        m.timestamp, m.is_rx, m.channel = t, not tx, 1
+        m.timestamp, m.is_rx, m.channel = t, not tx, None     # the writer's default channel, 1
         ref.on_message_received(m)
     ref.stop()
     fast = (tmp_path / "fast.asc").read_text().splitlines()
     want = (tmp_path / "ref.asc").read_text().splitlines()
-    assert fast[0].startswith("date ") and fast[1:] == want[1:]   # line 0: the wall-clock date
+    # but the two header dates (the run's wall-clock start; the reference's Begin Triggerblock dates virtual time)
+    assert fast[0].startswith("date ") and fast[3].startswith("Begin Triggerblock ")
+    assert fast[1:3] + fast[4:] == want[1:3] + want[4:]
     assert log.frames == len(frames) and len(list(can.ASCReader(str(tmp_path / "fast.asc")))) == len(frames)
     log.close()   # idempotent
 
@@ -591,6 +593,7 @@ def test_runner_lean_paths_equal_the_typed_calls(tmp_path, plant_impl):
     assert calls["encode"] >= 300 and calls["decode"] >= 300
     a, b = (r.run_dir for r in runs)
     assert (a / "signals.csv").read_bytes() == (b / "signals.csv").read_bytes()
-    asc = [[ln for ln in (d / "can.asc").read_text().splitlines() if not ln.startswith("date")] for d in (a, b)]
+    asc = [[ln for ln in (d / "can.asc").read_text().splitlines() if not ln.startswith(("date ", "Begin Triggerblock"))]
+           for d in (a, b)]
     assert asc[0] == asc[1] and len(asc[0]) > 600
     assert runs[0].metrics["e2e"] == runs[1].metrics["e2e"]

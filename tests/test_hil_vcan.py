@@ -49,8 +49,7 @@ def test_lockstep_over_vcan0_with_a_firmware_process_equals_the_in_process_run(c
     assert b.metrics["e2e"] == a.metrics["e2e"]
     assert b.metrics["can_frames"] == a.metrics["can_frames"] == 2 * 400 + 2 * 40
     assert sorted(p.name for p in b.run_dir.iterdir()) == ["can.asc", "metrics.json", "signals.csv"]
-    la = [ln for ln in a.files["can_log"].read_text().splitlines() if not ln.startswith("date")]
-    lb = [ln for ln in b.files["can_log"].read_text().splitlines() if not ln.startswith("date")]
+    la, lb = _log_lines(a), _log_lines(b)
     assert la == lb      # same frames, same order, same (virtual) timestamps
 
 
@@ -77,7 +76,9 @@ def test_c_firmware_process_over_vcan0_equals_the_in_process_replica(cfg, tmp_pa
 
 
 def _log_lines(res):
-    return [ln for ln in res.files["can_log"].read_text().splitlines() if not ln.startswith("date")]
+    """The ASC log's lines but the two header dates (the run's wall-clock start)."""
+    return [ln for ln in res.files["can_log"].read_text().splitlines()
+            if not ln.startswith(("date ", "Begin Triggerblock"))]
 
 
 @pytest.mark.parametrize("delay", ["sine", "random:5:10"])
