@@ -20,8 +20,12 @@ for byte, the same fault injection -- is stepped by ``hil/csrc/lockstep.c``:
   scalar :meth:`~hil.plant.DelaySchedule.arrival` on a sample of steps; the scalar loop is used
   if they ever differ);
 * ``can.asc`` lines are formatted in C exactly as :class:`hil.outputs.CanLog` does (the file header
-  and the first frame go through python-can's ASCWriter), ``signals.csv`` is written in C with
-  :func:`hil.outputs.write_signals_csv`'s format, ``metrics.json`` as the runner's.
+  and the first frame go through python-can's ASCWriter); for ``can.blf`` and ``can.log`` the C
+  hands the frames over in blocks of fixed-size records (time, kind, data), which Python gives,
+  frame by frame, to python-can's BLF or candump-log writer through the same
+  :class:`~hil.outputs.CanLog` as the runner's (converting the ASC after the run with
+  ``can.LogReader`` costs several times more: ``benchmarks/bench_can_log.py``); ``signals.csv`` is
+  written in C with :func:`hil.outputs.write_signals_csv`'s format, ``metrics.json`` as the runner's.
 
 Over SocketCAN (``bus="socketcan:vcan0"``) the run is split as the runner's is: the firmware runs in
 its own process (:mod:`hil.fastnode`: the same C firmware, served by C on its raw CAN socket) and
@@ -76,9 +80,9 @@ from hil.engine import (
 from hil.fates import FateTable, pack_fates, precompute_fates
 from hil.faults import BABBLE_ID, BABBLE_LENGTH, FAULT_KINDS, OOR_RAW, OOR_SIGNAL, FaultPlan
 from hil.nodes import PLANT_STATUS_PERIOD
-from hil.outputs import INT_COLUMNS, SIGNAL_COLUMNS, CanLog, write_outputs
+from hil.outputs import DEFAULT_CAN_LOG, INT_COLUMNS, SIGNAL_COLUMNS, CanLog, can_log_file, write_outputs
 from hil.plant import DelaySchedule
-from hil.runner import MODES, open_run_dir, resolve_bus
+from hil.runner import MODES, can_log_channel, open_run_dir, resolve_bus
 from hil.scenario import RunResult, Scenario
 from suspension_core.errors import (
     BusError,
@@ -109,6 +113,10 @@ _STATUS_FIELDS = ("ticks", "mode", "crc_errors", "counter_jumps", "repeated_coun
                   "lost_frames", "timeouts", "out_of_range", "bad_frames", "foreign_frames", "fail_safe_entries",
                   "recoveries", "good_run", "last_fault")
 _FLAG_EXTENDED, _FLAG_FD, _FLAG_BRS = 0x01, 0x08, 0x10
+#: ls_config_t.log_on: no log, ASC lines, frame records (lockstep.c LS_LOG_*)
+_LOG_OFF, _LOG_ASC, _LOG_FRAMES = 0, 1, 2
+#: lockstep.c ls_logrec_t: one frame of the log in LS_LOG_FRAMES mode
+_LOG_RECORD = np.dtype([("t", "<f8"), ("kind", "u1"), ("len", "u1"), ("pad", "u1", 6), ("data", "u1", MAXDATA)])
 
 # ------------------------------------------------------------------------------------------ delay
 def delay_arrays(delay: DelaySchedule, Ts: float, n: int, check_every: int = 97) -> tuple[np.ndarray, np.ndarray, bool]:
@@ -209,7 +217,7 @@ def _fn(lib: ctypes.CDLL, name: str) -> int:
 # ------------------------------------------------------------------------------------------ run
 def run_compiled(scenario: Scenario, *, config: Any = None, runs_dir: str | Path = "runs", name: str | None = None,
                  faults: FaultPlan | None = None, on_sample: Callable[[int, int], None] | None = None,
-                 sample_every: int = SAMPLE_EVERY, can_log: bool = True, mode: str = "lockstep",
+                 sample_every: int = SAMPLE_EVERY, can_log: str = DEFAULT_CAN_LOG, mode: str = "lockstep",
                  bus: str | None = "virtual", firmware: str | None = None, firmware_impl: str = "c",
                  plant_impl: str = "c") -> RunResult:
     """Run ``scenario`` in lockstep with the compiled engine and write ``runs/<id>/`` as :func:`~hil.runner.run_scenario` does.
@@ -217,7 +225,8 @@ def run_compiled(scenario: Scenario, *, config: Any = None, runs_dir: str | Path
     The results are :func:`~hil.runner.run_scenario`'s with ``firmware_impl="c"`` and
     ``plant_impl="c"`` (the same plant and firmware code, the same frames): ``signals.csv``
     byte for byte, ``metrics.json`` with the same values except ``timing`` (``engine:
-    "compiled"``), ``can.asc`` line for line.
+    "compiled"``), ``can.asc`` line for line (but the header's dates), ``can.blf`` / ``can.log``
+    frame for frame.
 
     Parameters
     ----------
@@ -234,9 +243,9 @@ def run_compiled(scenario: Scenario, *, config: Any = None, runs_dir: str | Path
         partial run, as Ctrl-C does).
     sample_every : int
         steps the C loop runs between two ``on_sample`` calls (>= 1).
-    can_log : bool
-        write ``can.asc`` (False: the file holds the ASC header only; ``can_frames`` still counts
-        every frame).
+    can_log : {"asc", "blf", "log", "none"}
+        the CAN log, as :func:`~hil.runner.run_scenario`'s (``none``: no file; ``can_frames`` still
+        counts every frame).
     mode, bus, firmware, firmware_impl, plant_impl :
         only what the engine is: ``"lockstep"``; the virtual bus with the firmware ``"inprocess"``
         or ``socketcan:<if>`` with the firmware in a ``"process"`` (the default for each bus);
@@ -274,6 +283,7 @@ def run_compiled(scenario: Scenario, *, config: Any = None, runs_dir: str | Path
     if plant_impl != "c":
         raise ConfigError(f"compiled engine: plant implementation {plant_impl!r} is not supported "
                           "(the compiled plant core, 'c', only)")
+    can_log_file(can_log)
     if isinstance(sample_every, bool) or not isinstance(sample_every, int) or sample_every < 1:
         raise ConfigError(f"compiled engine: sample_every = {sample_every!r}: expected an integer >= 1")
     if not isinstance(scenario, Scenario):
@@ -318,7 +328,7 @@ def run_compiled(scenario: Scenario, *, config: Any = None, runs_dir: str | Path
         from firmware_model.c_core import cached_library
 
         cached_library(firmware.design)      # built here, once: the node process finds it in the cache
-    run_dir, files = open_run_dir(scenario, runs_dir, name, faults)
+    run_dir, files = open_run_dir(scenario, runs_dir, name, faults, can_log)
     progress = [0]     # steps run so far (as run_scenario: a run that failed before its first step leaves nothing)
     try:
         if not split:
@@ -435,30 +445,39 @@ def _run(scenario, config, codec, plant, fw, road, limits, table, faults, files,
     res = CResult()
     wall0 = time.perf_counter()
     interrupted = False
-    with CanLog(files["can_log"]) as canlog:
+    with CanLog(files.get("can_log"), channel_name=can_log_channel(spec)) as canlog:
         log_buf = None
-        if can_log:
+        log_mode = {"asc": _LOG_ASC, "none": _LOG_OFF}.get(canlog.format, _LOG_FRAMES)
+        babble_max = int(table.babble_frames.max(initial=0)) if table is not None else 0
+        if log_mode == _LOG_ASC:
             pre, suf = [], []
             for kind in range(NLAYOUT):
                 msg = _message(kind, bytes(lengths[kind]), ids, fd)
                 msg.is_rx = kind in (_K_BABBLE, _K_CSTATUS, _K_CMD)
-                msg.channel = 1
-                a, b = canlog.fd_layout(msg)
+                a, b = canlog.fd_layout(msg)      # msg.channel None: the log's channel 1, as CanLog.write
                 pre.append(a.encode("ascii"))
                 suf.append(b.encode("ascii"))
-            step_max = (4 + int(table.babble_frames.max(initial=0) if table is not None else 0)) * \
-                (32 + max(map(len, pre)) + max(map(len, suf)) + 3 * MAXDATA)
-            cap = max(8 << 20, 4 * step_max)
-            log_buf = ctypes.create_string_buffer(cap)
-            cfg.log_on, cfg.log_buf, cfg.log_cap, cfg.log_step_max = 1, ctypes.addressof(log_buf), cap, step_max
+            step_max = (4 + babble_max) * (32 + max(map(len, pre)) + max(map(len, suf)) + 3 * MAXDATA)
             cfg.lay_pre[:] = pre
             cfg.lay_suf[:] = suf
+        elif log_mode == _LOG_FRAMES:
+            step_max = (4 + babble_max) * _LOG_RECORD.itemsize
+        if log_mode != _LOG_OFF:
+            cap = max(8 << 20, 4 * step_max)
+            log_buf = ctypes.create_string_buffer(cap)
+            cfg.log_on, cfg.log_buf, cfg.log_cap, cfg.log_step_max = log_mode, ctypes.addressof(log_buf), cap, \
+                step_max
         h = lib.ls_new(ctypes.byref(cfg))
         if not h:
             raise ConfigError("compiled engine: the C loop refused its set-up (frame layouts, buffers or handles)")
         try:
             def take_log() -> None:
                 lib.ls_result(h, ctypes.byref(res))
+                if log_mode == _LOG_FRAMES:
+                    if res.log_len:
+                        _write_records(canlog, memoryview(log_buf)[:res.log_len], ids, fd)
+                    lib.ls_log_taken(h)
+                    return
                 if res.first_pending:
                     data = bytes(res.first_data[:res.first_len])
                     msg = _message(int(res.first_kind), data, ids, fd)
@@ -520,6 +539,7 @@ def _run(scenario, config, codec, plant, fw, road, limits, table, faults, files,
     place = "inprocess" if split is None else "process"
     timing = dict(mode="lockstep", firmware=(place if controlled else None),
                   firmware_impl=("c" if controlled else None), plant_impl="c", engine=ENGINE, wall_time_s=wall,
+                  wall_clock_start=canlog.start,     # s since the epoch: the CAN log's dates
                   # split: the firmware's time is inside the plant's wait for each ActuatorCmd (as the runner's
                   # with a firmware process, which does not time the other process either)
                   plant_node_s=float(res.total_s - res.fw_s), firmware_node_s=float(res.fw_s),
@@ -553,6 +573,15 @@ def _run(scenario, config, codec, plant, fw, road, limits, table, faults, files,
                                   write_csv=lambda path, d: write_signals_csv_c(path, d, SIGNAL_COLUMNS, INT_COLUMNS))
     return RunResult(run_dir=files["metrics"].parent, steps=steps, partial=interrupted, metrics=metrics, files=files,
                      signals=data)
+
+
+def _write_records(canlog: CanLog, buf: memoryview, ids: dict[int, tuple[int, bool, bool, bool]], fd: bool) -> None:
+    """The engine's frame records (:data:`_LOG_RECORD`) into ``canlog``, frame by frame (python-can's writer)."""
+    recs = np.frombuffer(buf, dtype=_LOG_RECORD)
+    raw = recs["data"]
+    write = canlog.write
+    for i, (t, kind, n) in enumerate(zip(recs["t"].tolist(), recs["kind"].tolist(), recs["len"].tolist())):
+        write(_message(kind, raw[i, :n].tobytes(), ids, fd), t, kind in (_K_PSTATUS, _K_SENSORS))
 
 
 def _sensor_fields(codec: Codec) -> tuple:

@@ -24,9 +24,12 @@
  *        schedule); a bad or lost command keeps the last setpoint;
  *     7. plant_core_advance; the row of the signal buffer (t, x, road velocity, u_cmd, u_applied,
  *        tau, saturation flags, mode);
- *     8. optionally, the CAN log lines of hil.outputs.CanLog (the ASC CAN FD lines, layouts from
- *        Python) into a caller-owned buffer; the very first frame is handed back to Python, which
- *        writes it through python-can's ASCWriter (the file header and the start time).
+ *     8. optionally, the CAN log into a caller-owned buffer: either (log_on = LS_LOG_ASC) the lines of
+ *        hil.outputs.CanLog (the ASC CAN FD lines, layouts from Python, times relative to the first
+ *        frame; the very first frame is handed back to Python, which writes it through python-can's
+ *        ASCWriter: the file header, dated by the run's wall clock, and the start time), or
+ *        (log_on = LS_LOG_FRAMES) one fixed-size record per frame (ls_logrec_t: time, kind, length,
+ *        data) that Python hands to python-can's BLF or candump-log writer.
  *
  * ls_run() runs up to a given step and returns early when the log buffer could not take another
  * step; errors are negative return codes with the details in ls_result_t.  No allocation after
@@ -64,6 +67,11 @@
 #define LS_NCOL 18
 #define LS_VERSION 1
 
+/* CAN log modes (ls_config_t.log_on) */
+#define LS_LOG_OFF 0
+#define LS_LOG_ASC 1        /* ASC lines */
+#define LS_LOG_FRAMES 2     /* ls_logrec_t records */
+
 /* frame kinds (CAN log layouts, first-frame report) */
 #define LS_K_PSTATUS 0
 #define LS_K_SENSORS 1
@@ -92,6 +100,13 @@ typedef struct {
     uint8_t len;
     uint8_t data[LS_MAXDATA];
 } ls_frame_t;   /* = suspension_fw_frame_t */
+
+typedef struct {
+    double t;                /* virtual time of the frame, s */
+    uint8_t kind, len;       /* LS_K_*, data bytes */
+    uint8_t pad[6];
+    uint8_t data[LS_MAXDATA];
+} ls_logrec_t;   /* a frame of the CAN log in LS_LOG_FRAMES mode (80 bytes; hil.fastlock reads them) */
 
 typedef int (*ls_sample_fn)(void *);
 typedef int (*ls_command_fn)(void *, double, double, double, double);
@@ -381,7 +396,18 @@ static void log_frame(ls_t *s, int kind, const uint8_t *data, int len, double t)
     const char *q;
     int i;
     s->r.frames_logged++;
-    if (!s->c.log_on) {
+    if (s->c.log_on == LS_LOG_OFF) {
+        return;
+    }
+    if (s->c.log_on == LS_LOG_FRAMES) {
+        ls_logrec_t rec;
+        memset(&rec, 0, sizeof rec);
+        rec.t = t;
+        rec.kind = (uint8_t)kind;
+        rec.len = (uint8_t)len;
+        memcpy(rec.data, data, (size_t)len);
+        memcpy(s->c.log_buf + s->r.log_len, &rec, sizeof rec);
+        s->r.log_len += (int64_t)sizeof rec;
         return;
     }
     if (!s->log_started) {      /* the first frame goes through python-can's ASCWriter */
@@ -464,10 +490,16 @@ void *ls_new(const ls_config_t *cfg)
     if (cfg->can_fd >= 0 && cfg->faults) {
         return NULL;
     }
+    if (cfg->log_on < LS_LOG_OFF || cfg->log_on > LS_LOG_FRAMES) {
+        return NULL;
+    }
     if (cfg->log_on && (cfg->log_buf == NULL || cfg->log_cap < 2 * cfg->log_step_max)) {
         return NULL;
     }
-    for (i = 0; cfg->log_on && i < LS_NLAYOUT; i++) {
+    if (cfg->log_on == LS_LOG_FRAMES && cfg->log_step_max < 4 * (int64_t)sizeof(ls_logrec_t)) {
+        return NULL;
+    }
+    for (i = 0; cfg->log_on == LS_LOG_ASC && i < LS_NLAYOUT; i++) {
         if (cfg->lay_pre[i] == NULL || cfg->lay_suf[i] == NULL) {
             return NULL;
         }
