@@ -58,7 +58,7 @@ from firmware_model.loop import (
 )
 from hil.fates import expected_e2e, unpack_fates
 from hil.faults import FaultPlan, parse_faults
-from hil.outputs import SIGNAL_COLUMNS, atomic_write_text, write_json
+from hil.outputs import SIGNAL_COLUMNS, atomic_write_text, can_log_file, write_json
 from hil.runner import run_scenario
 from hil.scenario import RunResult, Scenario, parse_delay
 from suspension_core.errors import ConfigError
@@ -369,7 +369,7 @@ def _behaviour(mode: np.ndarray, Ts: float, fw: dict[str, Any], fi: dict[str, An
 def run_campaign(config: Any, gain: str | Path, *, label: str = "I", duration: float = 2.0, road_class: str = "B",
                  runs_dir: str | Path = "runs", seed: int = 1, cases: Sequence[FaultCase] = CASES,
                  on_progress: Callable[[int, int, str], None] | None = None, engine: str = "nodes",
-                 firmware_impl: str | None = None) -> CampaignResult:
+                 firmware_impl: str | None = None, can_log: str = "asc") -> CampaignResult:
     """Run every case and check it.
 
     Parameters
@@ -380,6 +380,8 @@ def run_campaign(config: Any, gain: str | Path, *, label: str = "I", duration: f
         faults, the step loop in C, the C plant and the C firmware).
     firmware_impl : {"replica", "c"}, optional
         the firmware of the ``nodes`` engine (default the replica; the compiled engine runs the C).
+    can_log : {"asc", "blf", "log", "none"}
+        each case's CAN log (:func:`hil.runner.run_scenario`; default ``can.asc``).
 
     Raises
     ------
@@ -397,6 +399,7 @@ def run_campaign(config: Any, gain: str | Path, *, label: str = "I", duration: f
     impl = firmware_impl or ("c" if engine == "compiled" else "replica")
     if engine == "compiled" and impl != "c":
         raise ConfigError(f"campaign firmware {impl!r} with the compiled engine: it runs the C firmware only")
+    can_log_file(can_log)
     design = load_design(gain, config).design
     out = []
     for i, case in enumerate(cases, 1):
@@ -407,9 +410,10 @@ def run_campaign(config: Any, gain: str | Path, *, label: str = "I", duration: f
                       delay=parse_delay(case.delay, seed=seed), seed=seed)
         try:
             if engine == "compiled":
-                res = run_compiled(sc, config=config, runs_dir=runs_dir, faults=plan)
+                res = run_compiled(sc, config=config, runs_dir=runs_dir, faults=plan, can_log=can_log)
             else:
-                res = run_scenario(sc, config=config, runs_dir=runs_dir, faults=plan, firmware_impl=impl)
+                res = run_scenario(sc, config=config, runs_dir=runs_dir, faults=plan, firmware_impl=impl,
+                                   can_log=can_log)
         except ConfigError:       # the campaign's own set-up is wrong: not a finding about the firmware
             raise
         except Exception as exc:     # "no exception escapes": recorded as this case's failure
@@ -522,7 +526,8 @@ def soak_plan(duration: float, seed: int, period_s: float = 20.0) -> FaultPlan:
 
 def run_soak(config: Any, gain: str | Path, *, duration: float = 600.0, seed: int = 1, label: str = "I",
              runs_dir: str | Path = "runs", sample_s: float = 10.0,
-             on_sample: Callable[[float, float, float], None] | None = None, engine: str = "compiled") -> SoakResult:
+             on_sample: Callable[[float, float, float], None] | None = None, engine: str = "compiled",
+             can_log: str = "asc") -> SoakResult:
     """A long lockstep run with random faults; memory and speed sampled every ``sample_s`` of simulated time.
 
     The run's signal buffer is allocated (and touched) before the first step, so the resident set
@@ -537,6 +542,9 @@ def run_soak(config: Any, gain: str | Path, *, duration: float = 600.0, seed: in
         core and the generated C firmware, the same frames), run in chunks of ``sample_s`` between
         the samples; ``nodes``: :func:`hil.runner.run_scenario` (the Python plant and replica
         nodes over python-can's virtual bus), sampled from its per-step callback.
+    can_log : {"asc", "blf", "log", "none"}
+        the run's CAN log (:func:`hil.runner.run_scenario`; ``none`` spares the disk: about 280 MB of
+        ASC per 10 simulated minutes).
     """
     from codegen.export import load_design
     from hil.fastlock import ENGINES
@@ -545,6 +553,7 @@ def run_soak(config: Any, gain: str | Path, *, duration: float = 600.0, seed: in
         raise ConfigError(f"soak engine {engine!r}: expected one of {', '.join(ENGINES)}")
     if not (isinstance(duration, (int, float)) and math.isfinite(duration) and duration >= 10.0):
         raise ConfigError(f"soak duration = {duration!r}: expected >= 10 s")
+    can_log_file(can_log)
     if not (isinstance(sample_s, (int, float)) and math.isfinite(sample_s) and sample_s > 0):
         raise ConfigError(f"soak sample_s = {sample_s!r}: expected a time > 0 s")
     design = load_design(gain, config).design
@@ -584,10 +593,11 @@ def run_soak(config: Any, gain: str | Path, *, duration: float = 600.0, seed: in
     if engine == "compiled":
         from hil.fastlock import run_compiled
 
-        res = run_compiled(sc, config=config, runs_dir=runs_dir, faults=plan, on_sample=on_chunk, sample_every=every)
+        res = run_compiled(sc, config=config, runs_dir=runs_dir, faults=plan, on_sample=on_chunk, sample_every=every,
+                           can_log=can_log)
         loop_wall = res.metrics["timing"].get("loop_s")
     else:
-        res = run_scenario(sc, config=config, runs_dir=runs_dir, faults=plan, on_step=on_step)
+        res = run_scenario(sc, config=config, runs_dir=runs_dir, faults=plan, on_step=on_step, can_log=can_log)
     wall = time.perf_counter() - t0
     case = evaluate(res, FaultCase("soak", f"{duration:g} s of random faults", plan.spec()), config, design)
     # growth after the warm-up sample (imports, caches, the first CAN-log blocks)

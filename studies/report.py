@@ -110,7 +110,8 @@ def _publish(staging: Path, out_dir: Path) -> None:
 def make_report(config: Any, *, build_dir: Path = Path("build"), runs_dir: Path = Path("runs"),
                 out_dir: Path | None = None, bus: str | None = "virtual", bump_duration: float = 3.0,
                 random_duration: float = 10.0, controllers: Sequence[str] | None = None,
-                on_progress: Progress | None = None, fault_duration: float | None = 2.0) -> Path:
+                on_progress: Progress | None = None, fault_duration: float | None = 2.0,
+                can_log: str = "asc") -> Path:
     """Run the comparison with the seed paper and write ``<out_dir>/report.md``.
 
     Parameters
@@ -141,6 +142,8 @@ def make_report(config: Any, *, build_dir: Path = Path("build"), runs_dir: Path 
         simulated time of each case of the fault campaign (:mod:`studies.campaign`, Controller I or the
         first controller given; its table is section 8, ``faults.md`` / ``faults.json`` beside the
         report); None leaves the campaign out.
+    can_log : {"asc", "blf", "log", "none"}
+        the CAN log of every HIL run (:func:`hil.runner.run_scenario`; default ``can.asc``).
 
     Returns
     -------
@@ -168,6 +171,9 @@ def make_report(config: Any, *, build_dir: Path = Path("build"), runs_dir: Path 
     cfg = config if isinstance(config, ProjectConfig) else load_config(config)
     bump_duration = _check_duration("bump duration", bump_duration)
     random_duration = _check_duration("random-road duration", random_duration)
+    from hil.outputs import can_log_file
+
+    can_log_file(can_log)     # a bad format is refused before the first run
     build_dir, runs_dir = Path(build_dir), Path(runs_dir)
     skipped: dict[str, str] = {}
     if controllers is None:
@@ -182,7 +188,7 @@ def make_report(config: Any, *, build_dir: Path = Path("build"), runs_dir: Path 
     staging.mkdir()
     try:
         path = _build(cfg, staging, out_dir, gains, runs_dir, bus, bump_duration, random_duration, on_progress,
-                      fault_duration, skipped)
+                      fault_duration, skipped, can_log)
         _publish(staging, out_dir)
     except BaseException:
         shutil.rmtree(staging, ignore_errors=True)
@@ -194,7 +200,7 @@ def make_report(config: Any, *, build_dir: Path = Path("build"), runs_dir: Path 
 
 def _build(cfg, staging: Path, out_dir: Path, gains: dict[str, Path], runs_dir: Path, bus, bump_duration: float,
            random_duration: float, on_progress: Progress | None, fault_duration: float | None = None,
-           skipped: dict[str, str] | None = None) -> Path:
+           skipped: dict[str, str] | None = None, can_log: str = "asc") -> Path:
     from studies import figures
     from studies.paper_gains import PAPER_GAMMA_I, evaluate_paper_gains
     from synthesis.artifact import read_gain
@@ -252,7 +258,8 @@ def _build(cfg, staging: Path, out_dir: Path, gains: dict[str, Path], runs_dir: 
     total = pre_steps + len(matrix) + len(paper_runs) + 2 + (fault_duration is not None)
 
     t0 = time.perf_counter()
-    hil_runs = run_hil(cfg, gains, matrix, paper_runs, runs_dir, bus, bump_duration, random_duration, progress)
+    hil_runs = run_hil(cfg, gains, matrix, paper_runs, runs_dir, bus, bump_duration, random_duration, progress,
+                       can_log)
     runs, paper_hil, wall = hil_runs.runs, hil_runs.paper_hil, hil_runs.wall
     timings["HIL runs"] = time.perf_counter() - t0
 
@@ -272,7 +279,8 @@ def _build(cfg, staging: Path, out_dir: Path, gains: dict[str, Path], runs_dir: 
         progress("fault campaign")
         t0 = time.perf_counter()
         lab = "I" if "I" in gains else next(iter(gains))
-        campaign = run_campaign(cfg, gains[lab], label=lab, duration=fault_duration, runs_dir=runs_dir / ".faults")
+        campaign = run_campaign(cfg, gains[lab], label=lab, duration=fault_duration, runs_dir=runs_dir / ".faults",
+                                can_log=can_log)
         write_campaign(campaign, staging)
         timings["fault campaign"] = time.perf_counter() - t0
 

@@ -138,7 +138,7 @@ def paper_runs_to_make(paper: Sequence[Any]) -> list[tuple[str, str, Any]]:
 
 def run_hil(cfg, gains: Mapping[str, Path], matrix: Sequence[tuple[str, str, str]],
             paper_runs: Sequence[tuple[str, str, Any]], runs_dir: Path, bus, bump_duration: float,
-            random_duration: float, progress: Callable[[str], None]) -> HilRuns:
+            random_duration: float, progress: Callable[[str], None], can_log: str = "asc") -> HilRuns:
     """Run the matrix, then the printed gains, each through the lockstep HIL.
 
     Parameters
@@ -159,6 +159,8 @@ def run_hil(cfg, gains: Mapping[str, Path], matrix: Sequence[tuple[str, str, str
         simulated time of the bump and random-road runs, s.
     progress : callable
         ``progress(what)`` before each run.
+    can_log : {"asc", "blf", "log", "none"}
+        each run's CAN log (:func:`hil.runner.run_scenario`).
 
     Returns
     -------
@@ -183,7 +185,7 @@ def run_hil(cfg, gains: Mapping[str, Path], matrix: Sequence[tuple[str, str, str
         sc = Scenario(controller=controller, road=road, duration=duration, delay=parse_delay(delay),
                       label=scenario_label)
         t1 = time.perf_counter()
-        res = run_scenario(sc, config=cfg, bus=bus, runs_dir=runs_dir)
+        res = run_scenario(sc, config=cfg, bus=bus, runs_dir=runs_dir, can_log=can_log)
         out.wall[(label, road, delay)] = time.perf_counter() - t1
         if res.partial:
             raise KeyboardInterrupt(f"HIL run {res.run_dir} interrupted")

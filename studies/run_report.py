@@ -122,7 +122,7 @@ def write_run_report(run_dir: Path) -> Path:
     add("")
     add("## Files")
     add("")
-    for name in ("signals.csv", "can.asc", "metrics.json"):
+    for name in ("signals.csv", "can.asc", "can.blf", "can.log", "metrics.json"):
         if (run_dir / name).exists():
             add(f"- [{name}]({name})")
     from hil.plots import PLOT_FILE

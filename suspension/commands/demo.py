@@ -39,6 +39,9 @@ def register(sub) -> None:
                    help="auto (vcan0 when up, else the virtual bus) | virtual | socketcan:<if> (default: %(default)s)")
     p.add_argument("--random-duration", type=float, default=10.0, help="random-road runs, s (default: %(default)s)")
     p.add_argument("--bump-duration", type=float, default=3.0, help="bump runs, s (default: %(default)s)")
+    p.add_argument("--can-log", default="asc", choices=["asc", "blf", "log", "none"],
+                   help="the runs' CAN logs, written by python-can: asc (Vector ASC, can.asc), blf (Vector BLF, "
+                        "can.blf), log (can-utils candump log, can.log) or none (default: %(default)s)")
     p.add_argument("--no-arm", action="store_true", help="skip the Cortex-M4 build")
     p.set_defaults(func=run)
 
@@ -117,7 +120,7 @@ def run(args: argparse.Namespace) -> int:
     for road, dur, delay in (("bump", args.bump_duration, "sine"), ("random", args.random_duration, "zero"),
                              ("random", args.random_duration, "sine")):
         sc = Scenario(controller=gains[SHIPPED], road=road, duration=dur, delay=parse_delay(delay), label=SHIPPED)
-        res = run_scenario(sc, config=cfg, bus=bus_name, runs_dir=args.runs_dir)
+        res = run_scenario(sc, config=cfg, bus=bus_name, runs_dir=args.runs_dir, can_log=args.can_log)
         if res.partial:
             print(f"interrupted: partial run kept in {res.run_dir}/")
             return 130
@@ -125,14 +128,16 @@ def run(args: argparse.Namespace) -> int:
         write_run_report(res.run_dir)
         r, tm = res.metrics["ride"], res.metrics["timing"]
         print(f"{sc.name} (delay {delay}): RMS d2zc {r['rms_d2zc']:.4f} m/s^2, RMS d2phi {r['rms_d2phi']:.4f} rad/s^2, "
-              f"{tm['real_time_factor']:.1f}x real time; {res.run_dir}/ (signals.csv, can.asc, metrics.json, "
-              f"response.png, report.md)")
+              f"{tm['real_time_factor']:.1f}x real time; {res.run_dir}/ (signals.csv, "
+              f"{res.files['can_log'].name + ', ' if 'can_log' in res.files else ''}metrics.json, response.png, "
+              "report.md)")
     print(f"({time.perf_counter() - t0:.1f} s)")
 
     t0 = _step("4/4 comparison report (paper Tables 2-3, requirements, certificates, Fig. 2-3)")
     out = args.reports_dir / cfg.name
     report = make_report(cfg, build_dir=args.build_dir, runs_dir=args.runs_dir, out_dir=out, bus=bus_name,
-                         bump_duration=args.bump_duration, random_duration=args.random_duration)
+                         bump_duration=args.bump_duration, random_duration=args.random_duration,
+                         can_log=args.can_log)
     print(f"report: {report}")
     print(f"({time.perf_counter() - t0:.1f} s)")
     print(f"\ndemo complete in {time.perf_counter() - t_all:.1f} s: gains and C in {args.build_dir}/, HIL runs in "

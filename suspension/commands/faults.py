@@ -19,6 +19,9 @@ def _common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--build-dir", type=Path, default=Path("build"), help="where synth wrote the gains (default: build)")
     p.add_argument("--seed", type=int, default=1, help="road and fault seed (default: %(default)s)")
     p.add_argument("--runs-dir", type=Path, default=Path("runs"), help="parent of the run folders (default: %(default)s)")
+    p.add_argument("--can-log", default="asc", choices=["asc", "blf", "log", "none"],
+                   help="the runs' CAN logs, written by python-can: asc (Vector ASC, can.asc), blf (Vector BLF, "
+                        "can.blf), log (can-utils candump log, can.log) or none (default: %(default)s)")
 
 
 def register(sub) -> None:
@@ -64,7 +67,8 @@ def run_faults(args: argparse.Namespace) -> int:
         print(f"faults: case {i}/{n} {key}", file=sys.stderr, flush=True)
 
     res = run_campaign(cfg, gain, label=args.controller, duration=args.duration, runs_dir=args.runs_dir,
-                       seed=args.seed, on_progress=progress, engine=args.engine, firmware_impl=args.firmware_impl)
+                       seed=args.seed, on_progress=progress, engine=args.engine, firmware_impl=args.firmware_impl,
+                       can_log=args.can_log)
     files = write_campaign(res, args.out or Path("reports") / cfg.name)
     for c in res.cases:
         bad = [x.name for x in c.checks if x.ok is False]
@@ -95,7 +99,7 @@ def run_soak_cmd(args: argparse.Namespace) -> int:
         print(f"soak: {t:6.0f} s simulated, RSS {rss:.1f} MiB, {us:.1f} us/step", file=sys.stderr, flush=True)
 
     s = run_soak(cfg, gain, duration=60.0 * args.minutes, seed=args.seed, label=args.controller,
-                 runs_dir=args.runs_dir, on_sample=sample, engine=args.engine)
+                 runs_dir=args.runs_dir, on_sample=sample, engine=args.engine, can_log=args.can_log)
     path = write_soak(s, args.out or Path("reports") / cfg.name / "soak.json")
     print(soak_summary(s))
     print(f"  run {Path(args.runs_dir) / s.run_id}/, soak record {path}")

@@ -52,6 +52,9 @@ def register(sub) -> None:
                         "burst:<t s>:<d s>, silence:<t s>:<d s>, oor:<t s>:<d s>, restart:<t s>, cmdloss:<p>, "
                         "babble:<t s>:<d s>[:<bus share>], seed:<n> "
                         "(default seed: --seed), e.g. loss:0.01,burst:2.0:0.03,restart:4.0")
+    p.add_argument("--can-log", default="asc", choices=["asc", "blf", "log", "none"],
+                   help="the run's CAN log, written by python-can: asc (Vector ASC, can.asc), blf (Vector BLF, "
+                        "can.blf), log (can-utils candump log, can.log) or none (default: %(default)s)")
     p.add_argument("--name", help="run id (refused if it exists; default: <scenario>-<hash>)")
     p.add_argument("--runs-dir", type=Path, default=Path("runs"), help="output root (default: %(default)s)")
     p.add_argument("--no-plots", action="store_true", help="do not write response.png")
@@ -88,11 +91,13 @@ def run(args: argparse.Namespace) -> int:
 
             res = run_compiled(sc, config=cfg, bus=args.bus, runs_dir=args.runs_dir, name=args.name,
                                on_sample=prog, mode=args.mode, firmware=args.firmware, faults=faults,
-                               firmware_impl=args.firmware_impl or "c", plant_impl=args.plant_impl or "c")
+                               firmware_impl=args.firmware_impl or "c", plant_impl=args.plant_impl or "c",
+                               can_log=args.can_log)
         else:
             res = run_scenario(sc, config=cfg, bus=args.bus, runs_dir=args.runs_dir, name=args.name, on_step=prog,
                                mode=args.mode, firmware=args.firmware, faults=faults,
-                               firmware_impl=args.firmware_impl or "replica", plant_impl=args.plant_impl or "python")
+                               firmware_impl=args.firmware_impl or "replica", plant_impl=args.plant_impl or "python",
+                               can_log=args.can_log)
     finally:
         prog.close()
     m, tm = res.metrics, res.metrics["timing"]
@@ -100,6 +105,8 @@ def run(args: argparse.Namespace) -> int:
     print(f"HIL {sc.name}: {res.steps} of {m['steps_planned']} steps, {state}; outputs in {res.run_dir}/")
     for f in res.files.values():
         print(f"  {f}")
+    if "can_log" not in res.files:
+        print(f"  (no CAN log: --can-log none; {m['can_frames']} frames passed)")
     if not args.no_plots and res.steps >= 2:
         from hil.plots import plot_run
 

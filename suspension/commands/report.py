@@ -29,6 +29,9 @@ def register(sub) -> None:
                    help="simulated time of the random-road runs, s (default: %(default)s)")
     p.add_argument("--fault-duration", type=float, default=2.0,
                    help="simulated time of each fault-campaign case, s (>= 1.6; 0: no campaign; default: %(default)s)")
+    p.add_argument("--can-log", default="asc", choices=["asc", "blf", "log", "none"],
+                   help="the runs' CAN logs, written by python-can: asc (Vector ASC, can.asc), blf (Vector BLF, "
+                        "can.blf), log (can-utils candump log, can.log) or none (default: %(default)s)")
     p.add_argument("--controllers", nargs="+", metavar="C",
                    help="designs to compare: I, II, III, and <C>-<method> for `synth --method` designs, e.g. I-hinf "
                         "(default: I II III and every <C>-<method> design in --build-dir that matches the configuration)")
@@ -47,7 +50,7 @@ def run(args: argparse.Namespace) -> int:
     path = make_report(cfg, build_dir=args.build_dir, runs_dir=args.runs_dir, out_dir=args.out, bus=args.bus,
                        bump_duration=args.bump_duration, random_duration=args.random_duration,
                        controllers=args.controllers, on_progress=progress,
-                       fault_duration=args.fault_duration or None)
+                       fault_duration=args.fault_duration or None, can_log=args.can_log)
     wall = time.perf_counter() - t0
     print(f"report written in {wall:.0f} s: {path}")
     for f in sorted(path.parent.iterdir()):
