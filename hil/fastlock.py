@@ -23,8 +23,9 @@ for byte, the same fault injection -- is stepped by ``hil/csrc/lockstep.c``:
   and the first frame go through python-can's ASCWriter); for ``can.blf`` and ``can.log`` the C
   hands the frames over in blocks of fixed-size records (time, kind, data), which Python gives,
   frame by frame, to python-can's BLF or candump-log writer through the same
-  :class:`~hil.outputs.CanLog` as the runner's (converting the ASC after the run with
-  ``can.LogReader`` costs several times more: ``benchmarks/bench_can_log.py``); ``signals.csv`` is
+  :class:`~hil.outputs.CanLog` as the runner's, about 10 us a frame (converting the ASC after the
+  run with ``can.LogReader`` instead costs about 40 us a frame: the whole run 3x slower,
+  ``benchmarks/bench_can_log.py``); ``signals.csv`` is
   written in C with :func:`hil.outputs.write_signals_csv`'s format, ``metrics.json`` as the runner's.
 
 Over SocketCAN (``bus="socketcan:vcan0"``) the run is split as the runner's is: the firmware runs in
