@@ -63,7 +63,7 @@ class VehicleParams:
         return ((self.b * m * self.g + L * self.muf * self.g) / L,
                 (self.a * m * self.g + L * self.mur * self.g) / L)
 
-    def with_mass(self, ms: float) -> "VehicleParams":
+    def with_mass(self, ms: float) -> VehicleParams:
         """A copy with another body mass (same inertia, as in the paper's polytope)."""
         from dataclasses import replace
 
