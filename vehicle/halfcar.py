@@ -74,14 +74,14 @@ def half_car(p: VehicleParams, ms: float | None = None, *, q1: float = 1.0, q2: 
     Msi = np.linalg.inv(Ms)
     Mui = np.linalg.inv(Mu)
     T = G.T @ Msi @ G
-    Z, I = np.zeros((2, 2)), np.eye(2)
+    Z, Id = np.zeros((2, 2)), np.eye(2)
     A = np.block([
-        [Z, I, Z, -I],
+        [Z, Id, Z, -Id],
         [-T @ Ks, -T @ Cs, Z, T @ Cs],
-        [Z, Z, Z, I],
+        [Z, Z, Z, Id],
         [Mui @ Ks, Mui @ Cs, -Mui @ Ku, -Mui @ Cs],
     ])
-    B1 = np.vstack([Z, Z, -I, Z])
+    B1 = np.vstack([Z, Z, -Id, Z])
     B2 = np.vstack([Z, T, Z, -Mui])
     # body accelerations [d2zc, d2phi] = Ms^-1 G (Ks(zu-zs) + Cs(dzu-dzs) + u)
     Cacc = Msi @ G @ np.hstack([-Ks, -Cs, Z, Cs])

@@ -454,7 +454,7 @@ class ConstraintLimits:
 
     @classmethod
     def from_params(cls, params: Any, ms: float | None = None, *, zmax: float = 0.1,
-                    umax: float = 1500.0) -> "ConstraintLimits":
+                    umax: float = 1500.0) -> ConstraintLimits:
         """Limits for a :class:`suspension_core.params.VehicleParams` at body mass ``ms`` (default nominal)."""
         ftf, ftr = params.static_tyre_loads(ms)
         return cls(zmax=zmax, umax=umax, kt=(float(params.ktf), float(params.ktr)),
@@ -504,7 +504,7 @@ class RideMetrics:
 
     @classmethod
     def from_signals(cls, t: ArrayLike, signals: Mapping[str, ArrayLike],
-                     limits: ConstraintLimits = PAPER_LIMITS) -> "RideMetrics":
+                     limits: ConstraintLimits = PAPER_LIMITS) -> RideMetrics:
         """Compute the metrics from uniformly sampled signals (keys: :data:`SIGNAL_KEYS`).
 
         Parameters

@@ -296,7 +296,7 @@ class Bump:
 
     @classmethod
     def from_duration(cls, height: float = 0.1, start_time: float = 1.0, duration: float = 0.4,
-                      speed: float = PAPER_SPEED) -> "Bump":
+                      speed: float = PAPER_SPEED) -> Bump:
         """The bump that lasts ``duration`` s at ``speed`` (the paper's form, eq. 63)."""
         _check_positive("bump duration", duration, "s")
         return cls(height=height, length=duration * speed, start_time=start_time, speed=speed)
@@ -409,7 +409,7 @@ class RandomRoad:
     @classmethod
     def generate(cls, road_class: str = "B", *, speed: float = PAPER_SPEED, duration: float = 20.0,
                  seed: int | np.random.Generator | None = 0, dx: float = 0.01,
-                 n00: float = N00_DEFAULT, history: float = 10.0, stationary: bool = True) -> "RandomRoad":
+                 n00: float = N00_DEFAULT, history: float = 10.0, stationary: bool = True) -> RandomRoad:
         """Generate a class ``road_class`` road long enough for ``duration`` s at ``speed``.
 
         Parameters
