@@ -25,10 +25,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from suspension_core.params import DesignSpec, VehicleParams
 from synthesis.certificate import certify
-from suspension_core.params import DesignSpec
 from synthesis.tune import TuneProblem, TuneSettings, tune_gain
-from suspension_core.params import VehicleParams
 
 __all__ = ["RelaxedPoint", "relaxed_point", "relaxed_frontier", "best_balanced"]
 

@@ -52,17 +52,16 @@ from __future__ import annotations
 
 import logging
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Sequence
 
 import numpy as np
 from scipy.optimize import minimize_scalar
 
 from suspension_core.errors import CertificateError
+from suspension_core.params import DesignSpec, VehicleParams
 from synthesis.polytope import model_at
-from suspension_core.params import DesignSpec
 from vehicle.halfcar import PreviewModel
-from suspension_core.params import VehicleParams
 
 __all__ = [
     "DEFAULT_RTOL",
@@ -228,7 +227,7 @@ def _peaks(model: PreviewModel, K: np.ndarray, taus: np.ndarray, omega: np.ndarr
             interior = np.flatnonzero((s[1:-1] >= s[:-2]) & (s[1:-1] >= s[2:])) + 1
             cand = interior[np.argsort(s[interior])[::-1][:n_refine]]
             for i in cand:
-                f = lambda x: -float(sigma_max_response(model, K, tau, np.array([math.exp(x)]))[0])  # noqa: E731
+                f = lambda x, tau=tau: -float(sigma_max_response(model, K, tau, np.array([math.exp(x)]))[0])  # noqa: E731
                 r = minimize_scalar(f, bounds=(lw[i - 1], lw[i + 1]), method="bounded",
                                     options={"xatol": 1e-9})
                 if -r.fun > best.norm:
@@ -490,7 +489,7 @@ class CertificateResult:
                     f"ms = {self.worst_ms:.6g} kg, omega = {self.worst_omega:.5g} rad/s")
         return None
 
-    def raise_if_failed(self) -> "CertificateResult":
+    def raise_if_failed(self) -> CertificateResult:
         """Return ``self`` if passed, else raise :class:`~suspension_core.errors.CertificateError`."""
         msg = self.failure()
         if msg is not None:

@@ -47,11 +47,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from suspension_core.params import DesignSpec, VehicleParams
 from synthesis import lmi
 from synthesis.polytope import vertex_models
-from suspension_core.params import DesignSpec
 from vehicle.halfcar import PreviewModel
-from suspension_core.params import VehicleParams
 
 __all__ = ["ChannelResult", "MARGIN", "channel_blocks", "direct_blocks", "certify_channel", "k_step"]
 

@@ -31,15 +31,14 @@ from __future__ import annotations
 
 import logging
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Sequence
 
 import numpy as np
 
+from suspension_core.params import DesignSpec, VehicleParams
 from synthesis.polytope import model_at
-from suspension_core.params import DesignSpec
 from vehicle.halfcar import PreviewModel, half_car, pade_filter
-from suspension_core.params import VehicleParams
 from vehicle.road import N0, N00_DEFAULT, iso8608_g0
 
 __all__ = ["RIDE_KEYS", "RideResponse", "road_velocity_psd", "ride_frequency_response", "predicted_ride",

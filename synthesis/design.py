@@ -17,13 +17,12 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from suspension_core.errors import InfeasibleSpecError, SolverError
 from sdpipm import cvxpy_interface as sdp
+from suspension_core.errors import InfeasibleSpecError, SolverError
+from suspension_core.params import DesignSpec, VehicleParams
 from synthesis import lmi
 from synthesis.polytope import vertex_models
-from suspension_core.params import DesignSpec
 from vehicle.halfcar import AUG_STATE_NAMES, AUG_STATE_UNITS, STATE_NAMES, STATE_UNITS, PreviewModel
-from suspension_core.params import VehicleParams
 
 __all__ = ["CONTROLLERS", "SolveInfo", "GainDesign", "design", "verify_design", "SOLVER_PRESETS", "scaled_models",
            "make_lmi_vars", "solve_lmis", "lmi_values"]

@@ -2,9 +2,8 @@
 
 from __future__ import annotations
 
-from suspension_core.params import DesignSpec
+from suspension_core.params import DesignSpec, VehicleParams
 from vehicle.halfcar import PreviewModel, half_car, preview_model
-from suspension_core.params import VehicleParams
 
 __all__ = ["vertex_masses", "vertex_models", "lambda1", "model_at"]
 

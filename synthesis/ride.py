@@ -35,13 +35,12 @@ from dataclasses import asdict, dataclass, replace
 import numpy as np
 
 from suspension_core.errors import InfeasibleSpecError, SolverError
+from suspension_core.params import DesignSpec, VehicleParams
 from synthesis import lmi
 from synthesis.certificate import certify
 from synthesis.channel import certify_channel, k_step
 from synthesis.design import GainDesign, SolveInfo
 from synthesis.polytope import vertex_models
-from suspension_core.params import DesignSpec
-from suspension_core.params import VehicleParams
 
 __all__ = ["RideOptions", "FrontierPoint", "FRONTIER_POINTS", "design_ride", "delay_free_floor", "ride_covers",
            "trace_frontier"]

@@ -24,12 +24,11 @@ import numpy as np
 
 from sdpipm import cvxpy_interface as sdp
 from suspension_core.errors import InfeasibleSpecError, SolverError
-from suspension_core.params import DesignSpec
+from suspension_core.params import DesignSpec, VehicleParams
 from synthesis import lmi
 from synthesis import wirtinger as W
 from synthesis.design import CONTROLLERS, MARGIN, SOLVER_PRESETS, GainDesign, SolveInfo, scaled_models
 from vehicle.halfcar import AUG_STATE_NAMES, AUG_STATE_UNITS
-from suspension_core.params import VehicleParams
 
 __all__ = ["METHODS", "BUMP_W_L2", "MethodOptions", "design_method"]
 

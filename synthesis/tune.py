@@ -46,11 +46,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from suspension_core.params import DesignSpec, VehicleParams
 from synthesis.comfort import road_velocity_psd
 from synthesis.polytope import model_at
-from suspension_core.params import DesignSpec
 from vehicle.halfcar import half_car, pade_filter
-from suspension_core.params import VehicleParams
 
 __all__ = ["TuneSettings", "TuneProblem", "TuneResult", "tune_gain", "scaled_objective"]
 

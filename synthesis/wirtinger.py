@@ -51,8 +51,9 @@ independently (:func:`synthesis.comfort.h2_norm` with the exact delay over const
 from __future__ import annotations
 
 import logging
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any, Callable
+from typing import Any
 
 import numpy as np
 

@@ -197,7 +197,7 @@ def worst_delay_gain(model: PreviewModel, K: np.ndarray, tau_range: tuple[float,
     jj = k - choices[None, :]
     valid = (jj >= 0)[..., None]
     jj = np.maximum(jj, 0)
-    for it in range(iterations):
+    for _ in range(iterations):
         w = _power(loop, w, d, power_iters)
         Z, V = loop.forward(w, d)
         e = float(np.sum(Z ** 2))
