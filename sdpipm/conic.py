@@ -214,7 +214,7 @@ class ConicProblem:
         When the sizes of ``c``, ``A``, ``b`` and the cones disagree.
     """
 
-    def __init__(self, c, A, b, f, l, psd):
+    def __init__(self, c, A, b, f, l, psd):   # noqa: E741 - f, l, s: the cone sizes as cvxpy and SCS name them
         self.c = np.asarray(c, dtype=float).ravel()
         A = sp.csr_matrix(A, dtype=float)
         self.b = np.asarray(b, dtype=float).ravel()

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 from sdpipm.solver import SdpResult, solve_conic
 
-__all__ = ["SOLVER_NAME", "SuspensionIPM"]
+__all__ = ["SOLVER_NAME", "SuspensionIPM"]   # noqa: F822 - SuspensionIPM comes from __getattr__ below
 
 #: the name the cvxpy hook answers to (``design(..., solver=SOLVER_NAME)``)
 SOLVER_NAME = "SUSPENSION_IPM"
