@@ -275,7 +275,7 @@ def _l1_impulse(A: np.ndarray, B: np.ndarray, C: np.ndarray, rtol: float, max_st
     s_m = 0.0
     q = None
     cn, bmax = float(np.abs(C).sum(axis=1).max()), float(np.abs(B).max())
-    for k in range(max_steps):
+    for _ in range(max_steps):
         total += np.abs(C @ P @ B)
         pn = float(np.abs(P).sum(axis=1).max())
         if q is None:
@@ -619,6 +619,6 @@ def output_error_bound(design: FixedPointDesign, x_abs_max: Sequence[float] | No
         q = row.quantisation_error
         b = 0.5 + sum(q[j] * X[j] for j in range(8)) + sat
         if n:
-            b += sum(q[8 + l] * E[l] + abs(row.ideal[8 + l]) * d_eta[l] for l in range(n))
+            b += sum(q[8 + k] * E[k] + abs(row.ideal[8 + k]) * d_eta[k] for k in range(n))
         out.append(b * design.force_lsb * (1.0 + 1e-9))
     return np.asarray(out)

@@ -285,8 +285,6 @@ def fw_header_context(design: FixedPointDesign, db: Any = None, rules: Any = Non
 
     ``rules`` is a :class:`codegen.loop_rules.LoopRules` (default: the module constants).
     """
-    from can_bus.layout import load_database
-    from codegen.sizing import SENSOR_SIGNALS
     from can_bus.e2e import (
         COUNTER_BYTE,
         COUNTER_MODULO,
@@ -295,7 +293,9 @@ def fw_header_context(design: FixedPointDesign, db: Any = None, rules: Any = Non
         CRC8_XOR_OUT,
         CRC_BYTE,
     )
+    from can_bus.layout import load_database
     from codegen.loop_rules import COUNTER_SATURATION, sensor_raw_limits
+    from codegen.sizing import SENSOR_SIGNALS
 
     db = db if db is not None else load_database()
     r = _fw_rules(rules)
@@ -382,9 +382,9 @@ _FW_STATUS_FIELDS = ("ticks", "mode", "crc_errors", "counter_jumps", "repeated_c
 
 def fw_source_context(design: FixedPointDesign, db: Any = None, rules: Any = None) -> dict[str, Any]:
     """Context of ``suspension_fw.c.j2``: the CRC table, the DataIDLists, the input map and range checks."""
+    from can_bus.e2e import CRC8_TABLE
     from can_bus.layout import load_database
     from codegen.sizing import SENSOR_SIGNALS
-    from can_bus.e2e import CRC8_TABLE
 
     db = db if db is not None else load_database()
     d = design
