@@ -108,7 +108,7 @@ def _python_can_config() -> dict[str, Any] | None:
     sources.append(can.util.load_environment_config())
     try:
         sources.append(can.util.load_file_config())
-    except Exception as exc:  # noqa: BLE001 - a broken file is a configuration error
+    except Exception as exc:  # a broken file is a configuration error
         raise ConfigError(f"python-can configuration file: cannot read ({exc})") from None
     if not any(s.get("interface") or s.get("bustype") for s in sources):
         return None

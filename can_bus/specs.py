@@ -26,9 +26,9 @@ from can_bus.layout import (
     decimal_divisor,
     format_number,
     frame_layout,
+    range_text,
     raw_limits,
     raw_range,
-    range_text,
 )
 from suspension_core.errors import SignalRangeError
 
@@ -258,7 +258,7 @@ class MsgSpec:
         args = "".join(f", {k}={k}" for k in env)
         src = f"def pack_fields(values{args}):\n" + "\n".join(body) + "\n"
         ns: dict[str, Any] = {}
-        exec(compile(src, f"<pack_fields {self.name}>", "exec"), env, ns)   # noqa: S102 - our own source
+        exec(compile(src, f"<pack_fields {self.name}>", "exec"), env, ns)   # our own source
         return ns["pack_fields"]
 
     def pack(self, full: Mapping[str, int]) -> bytes:
@@ -355,7 +355,7 @@ class MsgSpec:
         args = "".join(f", {k}={k}" for k in env)
         src = f"def unpack_fields(vals{args}):\n" + "\n".join(body) + "\n"
         ns: dict[str, Any] = {}
-        exec(compile(src, f"<unpack_fields {self.name}>", "exec"), env, ns)   # noqa: S102 - our own source
+        exec(compile(src, f"<unpack_fields {self.name}>", "exec"), env, ns)   # our own source
         return ns["unpack_fields"]
 
     def _range_error(self, s: SigSpec, r: int) -> SignalRangeError:
