@@ -53,11 +53,11 @@ from typing import Any
 import can
 
 from can_bus.codec import Codec
-from can_bus.frames import CtrlMode
-from codegen.sizing import SENSOR_SIGNALS
 from can_bus.e2e import COUNTER_BYTE, CRC_BYTE, crc8
+from can_bus.frames import CtrlMode
 from codegen.fixedpoint import INT32_MAX, INT32_MIN, FixedPointDesign
 from codegen.loop_rules import sensor_raw_limits
+from codegen.sizing import SENSOR_SIGNALS
 from firmware_model.loop import FirmwareLoop, LoopStatus
 
 __all__ = ["SANITIZE_FLAGS", "Finding", "FuzzReport", "FuzzTick", "generate_corpus", "main", "run_fuzz"]
@@ -370,7 +370,7 @@ def run_fuzz(design: FixedPointDesign, corpus: Sequence[FuzzTick], c_loop: Any =
         frames += len(tick.frames)
         try:
             out = fw.tick(now, tick.frames)
-        except Exception as exc:   # noqa: BLE001 - any exception of the replica is a finding
+        except Exception as exc:   # any exception of the replica is a finding
             found("exception", f"{type(exc).__name__}: {exc}")
             break
         if not out or out[0].arbitration_id != cmd_id:

@@ -86,9 +86,8 @@ from typing import Protocol
 import can
 
 from can_bus.codec import Codec
-from can_bus.frames import CtrlMode
-from codegen.sizing import SENSOR_SIGNALS
 from can_bus.e2e import E2EMonitor, E2EStatus
+from can_bus.frames import CtrlMode
 from codegen.fixedpoint import FixedPointDesign
 from codegen.loop_rules import (
     COUNTER_SATURATION,
@@ -104,6 +103,7 @@ from codegen.loop_rules import (
     LoopRules,
     sensor_raw_limits,
 )
+from codegen.sizing import SENSOR_SIGNALS
 from firmware_model.replica import Replica, ReplicaState
 from suspension_core.errors import BusError, SignalRangeError
 

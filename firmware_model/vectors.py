@@ -219,7 +219,7 @@ def sensitivity_vectors(design: FixedPointDesign, per_constant: int = 2, seed: i
             idx = np.arange(N) % R
             eta0 = pre[idx, best[idx], 2:]
             X = X[:, :1]
-            pull = sum(K[r, 8 + l] * eta0[:, l].astype(float) for l in range(n))
+            pull = sum(K[r, 8 + k] * eta0[:, k].astype(float) for k in range(n))
             cancel(X[:, 0], r, pull, -1)
             ref = _simulate(K, ks, F, fs, design.umax_raw, X, eta0).reshape(N, -1)
             for delta in (1, -1):
