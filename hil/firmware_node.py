@@ -386,7 +386,7 @@ def run_node(prog: str, status: Path, serve: Callable[[threading.Event, dict[str
 
     stop = threading.Event()
 
-    def _on_signal(signum, frame):   # noqa: ARG001 - signal handler signature
+    def _on_signal(signum, frame):   # the signal handler's signature
         stop.set()
 
     signal.signal(signal.SIGTERM, _on_signal)

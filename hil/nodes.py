@@ -25,8 +25,8 @@ from typing import Any
 import can
 
 from can_bus.codec import Codec
-from can_bus.frames import CtrlMode, PlantSensors, PlantStatus
 from can_bus.e2e import E2EMonitor
+from can_bus.frames import CtrlMode, PlantSensors, PlantStatus
 from hil.firmware_node import LockstepServer, status_dict
 from hil.injector import FaultInjector
 from hil.outputs import CanLog

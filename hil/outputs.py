@@ -161,7 +161,7 @@ class CanLog:
             stamp = self._stamp
             if stamp[0] != t:   # the frames of one step share their time
                 rel = t - started if t >= started else t   # ASCWriter.log_event: relative to the first frame
-                stamp = self._stamp = (t, "% 9.6f " % rel)   # = f"{rel: 9.6f} ", a little cheaper
+                stamp = self._stamp = (t, "% 9.6f " % rel)   # noqa: UP031 - = f"{rel: 9.6f} ", a little cheaper
             lines = self._lines
             lines.append(f"{stamp[1]}{layout[0]}{data.hex(' ').upper()}{layout[1]}\n")
             if len(lines) >= self._buffer_lines:
@@ -219,7 +219,7 @@ class CanLog:
                 self._writer.stop()
                 self._writer = None  # type: ignore[assignment]
 
-    def __enter__(self) -> "CanLog":
+    def __enter__(self) -> CanLog:
         return self
 
     def __exit__(self, *exc: object) -> None:

@@ -41,8 +41,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from suspension_core.errors import ConfigError
-from vehicle.halfcar import half_car
 from suspension_core.params import VehicleParams
+from vehicle.halfcar import half_car
 
 __all__ = ["DelaySchedule", "PlantSample", "PlantEmulator", "ModalForm"]
 
@@ -467,7 +467,7 @@ class PlantEmulator:
         self._bu_of: object = None
         self._bu = [0j] * len(modes)
 
-    def modal_form(self) -> "ModalForm":
+    def modal_form(self) -> ModalForm:
         """The plant's exact integrator in modal form (what the compiled plant core, :mod:`hil.cplant`, is
         handed): eigenvalues, their inverses, the modal road and force inputs, the output map, the modal
         state now and the smoothing windows."""
