@@ -210,7 +210,7 @@ def report_data(cfg, arts, gains, runs, recheck, iii_delay, paper, paper_hil, ss
 
     zmax, umax = float(cfg.design.zmax), float(cfg.design.umax)
     req = []
-    for (lab, road, delay), r in runs.items():
+    for (_lab, road, delay), r in runs.items():
         req.append(_requirements(r, runs.get((UNC, road, delay)), zmax, umax))
     dtaus = [t for t in ss.taus if t > 0]
     freq = {}

@@ -170,9 +170,9 @@ def run_hil(cfg, gains: Mapping[str, Path], matrix: Sequence[tuple[str, str, str
         a run that stopped early (Ctrl-C inside the HIL); a printed gain's run that fails with the project's
         error is recorded in :attr:`HilRuns.paper_hil` instead.
     """
-    from studies.paper_gains import paper_gain_artifact
     from hil.runner import run_scenario
     from hil.scenario import UNCONTROLLED, Scenario, parse_delay
+    from studies.paper_gains import paper_gain_artifact
     from synthesis.artifact import write_gain
 
     out = HilRuns()

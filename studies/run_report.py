@@ -91,7 +91,9 @@ def write_run_report(run_dir: Path) -> Path:
     if ride is None:
         add("No ride metrics (fewer than two steps).")
     else:
-        fr = lambda k, nd=4: "/".join(fmt(float(x), nd) for x in ride[k])
+        def fr(k: str, nd: int = 4) -> str:
+            return "/".join(fmt(float(x), nd) for x in ride[k])
+
         add(md_table(["quantity", "value"], [
             ["RMS z̈c [m/s²] (ISO 2631 Wk-weighted)", f"{fmt(ride['rms_d2zc'])} ({fmt(ride['wk_rms_d2zc'])})"],
             ["RMS φ̈ [rad/s²] (We-weighted)", f"{fmt(ride['rms_d2phi'])} ({fmt(ride['we_rms_d2phi'])})"],
