@@ -31,7 +31,7 @@ class Ticker:
             end = "\r" if self._tty else "\n"
             print(f"{self.label}: {el:.0f} s elapsed", end=end, file=self.stream, flush=True)
 
-    def __enter__(self) -> "Ticker":
+    def __enter__(self) -> Ticker:
         self._t0 = time.perf_counter()
         self._thread = threading.Thread(target=self._run, daemon=True)
         self._thread.start()

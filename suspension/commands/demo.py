@@ -50,16 +50,16 @@ def _step(title: str) -> float:
 
 def run(args: argparse.Namespace) -> int:
     from can_bus.factory import interface_up, resolve_spec
+    from can_bus.fingerprint import dbc_record
+    from codegen.export import export_gain
     from hil.plots import plot_run
-    from studies.report import make_report
-    from studies.run_report import write_run_report
     from hil.runner import resolve_bus, run_scenario
     from hil.scenario import UNCONTROLLED, Scenario, parse_delay
-    from codegen.export import export_gain
+    from studies.report import make_report
+    from studies.run_report import write_run_report
     from suspension.loading import load_project
     from suspension_core.errors import BusError, ConfigError, ToolchainError
     from suspension_core.paths import check_output_dir
-    from can_bus.fingerprint import dbc_record
     from synthesis.pipeline import synthesize
 
     t_all = time.perf_counter()

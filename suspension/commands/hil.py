@@ -59,12 +59,12 @@ def register(sub) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from can_bus.fingerprint import dbc_record
     from hil.faults import parse_faults
     from hil.runner import run_scenario
     from hil.scenario import UNCONTROLLED, Scenario, parse_delay
     from suspension.loading import load_project
     from suspension_core.paths import check_output_dir
-    from can_bus.fingerprint import dbc_record
     from synthesis.artifact import checked_gain
 
     cfg = load_project(args.config)
