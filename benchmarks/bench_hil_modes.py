@@ -46,10 +46,10 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from umlrun.host import UmlNotInstalled, discover  # noqa: E402
 from hil.runner import run_scenario  # noqa: E402
 from hil.scenario import Scenario, parse_delay  # noqa: E402
 from suspension_core.config import load_config  # noqa: E402
+from umlrun.host import UmlNotInstalled, discover  # noqa: E402
 
 log = logging.getLogger("bench_hil_modes")
 RESULTS = ROOT / "benchmarks" / "results" / "hil_modes.json"

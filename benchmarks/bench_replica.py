@@ -42,10 +42,10 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from can_bus.codec import Codec
-from codegen.sizing import SENSOR_SIGNALS
+from can_bus.codec import Codec  # noqa: E402
 from codegen.build import HOST_CC, HOST_FLAGS, find_tool  # noqa: E402
 from codegen.export import load_design  # noqa: E402
+from codegen.sizing import SENSOR_SIGNALS  # noqa: E402
 from firmware_model.c_core import CCore, render_and_build  # noqa: E402
 from firmware_model.loop import FirmwareLoop  # noqa: E402
 from firmware_model.replica import BatchReplica, Replica  # noqa: E402

@@ -94,10 +94,10 @@ def _hil(gain: Path, duration: float, runs: Path) -> dict:
 def _frontier(duration: float, runs: Path) -> tuple[list, list[dict]]:
     from dataclasses import asdict
 
+    from can_bus.fingerprint import dbc_record
     from hil.runner import run_scenario
     from hil.scenario import UNCONTROLLED, Scenario, parse_delay
     from suspension_core.config import load_config
-    from can_bus.fingerprint import dbc_record
     from synthesis.artifact import GainArtifact, package_versions, write_gain
     from synthesis.certificate import certify
     from synthesis.pipeline import certificate_summary

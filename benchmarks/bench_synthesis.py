@@ -132,7 +132,7 @@ def main(argv=None) -> int:
 
     hdr = (f"{'case':26s} {'form':16s} {'solver':14s} {'build s':>7s} {'solve s':>8s} {'it':>4s} "
            f"{'status':18s} {'gamma':>10s} {'rel.diff':>9s} {'max eig':>10s}")
-    print("\nController I (reference gamma = %s from %s)" % (g_ref, ref["case"] if ref else "-"))
+    print(f"\nController I (reference gamma = {g_ref} from {ref['case'] if ref else '-'})")
     print(hdr)
     print("-" * len(hdr))
     for r in rows + refs:
