@@ -14,12 +14,12 @@ import numpy as np
 import pytest
 
 from can_bus.codec import Codec
-from can_bus.frames import CtrlMode, PlantSensors, PlantStatus
-from codegen.sizing import SENSOR_SIGNALS
 from can_bus.e2e import PROFILES, crc8
+from can_bus.frames import CtrlMode, PlantSensors, PlantStatus
 from codegen import build, render
 from codegen.fixedpoint import design_from_artifact
 from codegen.loop_rules import LoopRules, sensor_raw_limits
+from codegen.sizing import SENSOR_SIGNALS
 from firmware_model.c_core import render_and_build
 from firmware_model.c_loop import CFirmwareLoop
 from firmware_model.loop import FaultReason, FirmwareLoop

@@ -6,7 +6,15 @@ import math
 
 import pytest
 
-from can_bus.busload import FD_LENGTHS, bus_load, check_bus_load, classic_frame_bits, classic_repack, fd_frame_bits, frame_time_s
+from can_bus.busload import (
+    FD_LENGTHS,
+    bus_load,
+    check_bus_load,
+    classic_frame_bits,
+    classic_repack,
+    fd_frame_bits,
+    frame_time_s,
+)
 from codegen.sizing import compare, format_table
 from suspension_core.config import DEFAULT_CONFIG, load_config, parse_config
 from suspension_core.errors import ConfigError

@@ -12,11 +12,11 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from can_bus.codec import Codec, from_raw, to_raw
+from can_bus.e2e import PROFILES, crc8
 from can_bus.frames import FRAME_TYPES, ActuatorCmd, CtrlMode, CtrlStatus, PlantSensors, PlantStatus
 from can_bus.layout import DBC_PATH, FORCE_LSB, SignalKind, frame_layout, load_database, raw_limits
 from can_bus.specs import message_spec
 from codegen.sizing import ENVELOPE, GAIN_BOUND, SENSOR_SIGNALS, STATE_SIGNALS, lsb_force_sensitivity
-from can_bus.e2e import PROFILES, crc8
 from suspension_core.errors import ArtifactError, SignalRangeError
 
 SEED = settings(derandomize=True, max_examples=60, deadline=None)

@@ -10,8 +10,20 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from can_bus.codec import Codec
-from can_bus.e2e import (CRC8_CHECK, CRC8_INIT, CRC8_POLY, CRC8_REFLECT, CRC8_XOR_OUT, PROFILES, E2EMonitor,
-                         E2EProfile, E2ESender, E2EStatus, crc8, crc8h2f)
+from can_bus.e2e import (
+    CRC8_CHECK,
+    CRC8_INIT,
+    CRC8_POLY,
+    CRC8_REFLECT,
+    CRC8_XOR_OUT,
+    PROFILES,
+    E2EMonitor,
+    E2EProfile,
+    E2ESender,
+    E2EStatus,
+    crc8,
+    crc8h2f,
+)
 from can_bus.frames import ActuatorCmd, CtrlMode, PlantSensors
 from can_bus.layout import DBC_PATH
 

@@ -7,14 +7,14 @@ import logging
 import pytest
 from conftest_can import bus_guard, isolated_can_config, no_vcan_sysfs  # noqa: F401 - fixtures
 
-pytest_plugins = ["pytester"]
-
 from can_bus import factory
 from can_bus.codec import Codec
 from can_bus.e2e import PROFILES, E2EMonitor
 from can_bus.factory import ACCEPTED_FORMS, BusSpec, interface_up, open_bus, open_buses, resolve_spec
 from can_bus.frames import PlantSensors
 from suspension_core.errors import BusError, ConfigError
+
+pytest_plugins = ["pytester"]
 
 
 def test_parse_specs():

@@ -11,8 +11,15 @@ import pytest
 from suspension_core.config import load_config
 from suspension_core.errors import CertificateError
 from synthesis.certificate import (
-    CertificateResult, certify, check_certificate, delay_stability, format_certificate_table, hinf_norm,
-    norm_grid, sigma_max_response, sigma_response,
+    CertificateResult,
+    certify,
+    check_certificate,
+    delay_stability,
+    format_certificate_table,
+    hinf_norm,
+    norm_grid,
+    sigma_max_response,
+    sigma_response,
 )
 from synthesis.polytope import model_at, vertex_models
 from vehicle.halfcar import PreviewModel

@@ -5,7 +5,6 @@ from __future__ import annotations
 import shutil
 from pathlib import Path
 
-
 from codegen.build import ARM_CC
 from suspension.cli import main
 

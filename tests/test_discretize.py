@@ -8,8 +8,14 @@ import pytest
 from scipy.signal import cont2discrete
 
 from suspension_core.errors import ConfigError
-from synthesis.discretize import (check_gain_sampled, closed_loop_matrix, delayed_zoh, preview_filter_zoh,
-                                  rms_sampled, zoh)
+from synthesis.discretize import (
+    check_gain_sampled,
+    closed_loop_matrix,
+    delayed_zoh,
+    preview_filter_zoh,
+    rms_sampled,
+    zoh,
+)
 from synthesis.polytope import model_at
 from vehicle.halfcar import pade_filter
 
@@ -46,7 +52,8 @@ def test_closed_loop_matrix_matches_fine_step_simulation(cfg):
     Ts, sub, tau = 1e-3, 100, 7.37e-3  # tau = 7.37 Ts: fractional part on the sub-step grid
     F = closed_loop_matrix(m, K, Ts, tau)
     x0 = rng.normal(scale=1e-2, size=m.n)
-    z = np.zeros(F.shape[0]); z[:m.n] = x0
+    z = np.zeros(F.shape[0])
+    z[:m.n] = x0
     steps = 40
     xs_disc = [x0]
     for _ in range(steps):
@@ -55,7 +62,9 @@ def test_closed_loop_matrix_matches_fine_step_simulation(cfg):
     # fine simulation: u applied at time t is K x[j] for t in [j Ts + tau, (j+1) Ts + tau), 0 before
     h = Ts / sub
     Ph, Gh = zoh(m.Ag, m.Bg2, h)
-    x = x0.copy(); samples = {0: x0.copy()}; xs_fine = [x0.copy()]
+    x = x0.copy()
+    samples = {0: x0.copy()}
+    xs_fine = [x0.copy()]
     for i in range(steps * sub):
         t = i * h
         j = int(np.floor((t - tau) / Ts + 1e-9))

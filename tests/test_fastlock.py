@@ -224,7 +224,7 @@ def test_g17_formatter_equals_python():
                         p10, np.nextafter(p10, 0), np.nextafter(p10, np.inf), 2.0 ** np.arange(-80, 80),
                         np.arange(-200, 200) * 0.5, [5e-324, 2.2250738585072014e-308, 1.7976931348623157e308, 0.1]])
     got = format_g17(v)
-    want = ["%.17g" % x for x in v.tolist()]
+    want = ["%.17g" % x for x in v.tolist()]   # noqa: UP031 - printf's own format is the oracle
     assert [(x, g) for x, g, w in zip(v.tolist(), got, want) if g != w] == []
 
 

@@ -10,12 +10,12 @@ import numpy as np
 import pytest
 
 from can_bus.codec import Codec
-from can_bus.frames import CtrlMode
-from codegen.sizing import SENSOR_SIGNALS
 from can_bus.e2e import E2EMonitor
 from can_bus.factory import open_bus, open_buses
+from can_bus.frames import CtrlMode
 from codegen.fixedpoint import design_from_artifact
 from codegen.fxstep import ramp_to_zero
+from codegen.sizing import SENSOR_SIGNALS
 from firmware_model import loop as L
 from firmware_model.c_core import CCore
 from firmware_model.loop import FaultReason, FirmwareLoop, LoopRules
@@ -133,7 +133,7 @@ def test_e2e_errors_beyond_the_threshold(design):
         fw.tick(k * TS, [plant.frame()])
         k += 1
     # 3 corrupted frames within 20 ticks (each tick still has a good one): tolerated
-    for i in range(3):
+    for _ in range(3):
         fw.tick(k * TS, [corrupt(plant.frame()), plant.frame()])
         k += 1
     assert fw.mode == CtrlMode.ACTIVE and fw.status.crc_errors == 3
@@ -187,7 +187,7 @@ def _fault_sequence(plant: Plant, n: int, rng: np.random.Generator):
     out-of-range values."""
     ticks = []
     silence = 0
-    for k in range(n):
+    for _ in range(n):
         if silence:
             silence -= 1
             ticks.append([])

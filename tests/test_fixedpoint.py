@@ -9,11 +9,28 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from codegen.fixedpoint import (INPUT_ABS_MAX, INT32_MAX, INT32_MIN, INT64_MAX, MIN_FRAC_BITS, design_fixed_point,
-                                design_from_artifact, l1_impulse, output_error_bound, quantize_row, round_half_away,
-                                round_shift)
-from codegen.fxstep import (BatchStep, filter_bound_check, ramp_to_zero, ramp_to_zero_array, reference_step,
-                            round_shift_array)
+from codegen.fixedpoint import (
+    INPUT_ABS_MAX,
+    INT32_MAX,
+    INT32_MIN,
+    INT64_MAX,
+    MIN_FRAC_BITS,
+    design_fixed_point,
+    design_from_artifact,
+    l1_impulse,
+    output_error_bound,
+    quantize_row,
+    round_half_away,
+    round_shift,
+)
+from codegen.fxstep import (
+    BatchStep,
+    filter_bound_check,
+    ramp_to_zero,
+    ramp_to_zero_array,
+    reference_step,
+    round_shift_array,
+)
 from suspension_core.errors import FixedPointError, GainOverflowError
 from synthesis.artifact import read_gain
 
@@ -86,7 +103,7 @@ def test_preview_filter_state_cannot_overflow(design):
         assert r <= b <= INT32_MAX
         assert r >= b * (1 - 1e-6)
     # the formats are the finest that fit: one more fractional bit would overflow
-    for i, f in enumerate(design.eta_frac_bits):
+    for i in range(len(design.eta_frac_bits)):
         assert 2 * (INPUT_ABS_MAX * design.eta_l1_input[i]) > INT32_MAX
     # the physical bound: |dzrf| <= 21.47 m/s gives |eta1| <= 2.8 x that, |eta2| <= 71 / s x that
     assert design.eta_lsb == (4e-08, 1.28e-06)

@@ -14,9 +14,9 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from can_bus.codec import Codec
-from codegen.sizing import SENSOR_SIGNALS
 from codegen.fixedpoint import INT32_MAX, INT32_MIN, design_from_artifact
 from codegen.loop_rules import sensor_raw_limits
+from codegen.sizing import SENSOR_SIGNALS
 from firmware_model import fuzz
 from firmware_model.c_loop import CFirmwareLoop
 from firmware_model.fuzz import SANITIZE_FLAGS, FuzzTick, generate_corpus, run_fuzz

@@ -14,14 +14,6 @@ import pytest
 
 import firmware_model.loop as loop_mod
 from can_bus.factory import open_buses
-from studies.campaign import (
-    CASES,
-    FaultCase,
-    campaign_markdown,
-    run_campaign,
-    run_soak,
-    write_campaign,
-)
 from hil.fates import (
     FATE_CRC,
     FATE_MISSING,
@@ -35,6 +27,14 @@ from hil.fates import (
 from hil.faults import BABBLE_ID, parse_faults
 from hil.runner import run_scenario
 from hil.scenario import Scenario
+from studies.campaign import (
+    CASES,
+    FaultCase,
+    campaign_markdown,
+    run_campaign,
+    run_soak,
+    write_campaign,
+)
 from suspension_core.errors import ConfigError
 
 DATA = Path(__file__).parent / "data"

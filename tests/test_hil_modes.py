@@ -11,7 +11,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from umlrun.host import UmlNotInstalled, discover
 from can_bus.factory import open_buses
 from hil.drive import pipeline_depth
 from hil.firmware_node import FirmwareProcess
@@ -19,6 +18,7 @@ from hil.runner import run_scenario
 from hil.scenario import Scenario, parse_delay
 from suspension.cli import main
 from suspension_core.errors import BusError, ConfigError
+from umlrun.host import UmlNotInstalled, discover
 
 ROOT = Path(__file__).resolve().parent.parent
 DATA = Path(__file__).parent / "data"

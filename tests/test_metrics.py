@@ -10,6 +10,7 @@ import pytest
 from scipy import signal
 
 from suspension_core.errors import ConfigError
+from suspension_core.params import VehicleParams
 from vehicle.metrics import (
     ISO2631_TABLE3_WK,
     PAPER_LIMITS,
@@ -29,7 +30,6 @@ from vehicle.metrics import (
     weighted_rms,
     weighting_sos,
 )
-from suspension_core.params import VehicleParams
 
 # ------------------------------------------------------------------------- the analogue weighting
 

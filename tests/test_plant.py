@@ -41,10 +41,14 @@ def test_random_road_constant_delay_matches_uniform_grid_zoh(cfg):
     xs, arr = _run(plant, 400)
     car = half_car(v)
     h = 1e-4
-    M = np.zeros((12, 12)); M[:8, :8] = car.A; M[:8, 8:10] = car.B1; M[:8, 10:] = car.B2
+    M = np.zeros((12, 12))
+    M[:8, :8] = car.A
+    M[:8, 8:10] = car.B1
+    M[:8, 10:] = car.B2
     E = sla.expm(M * h)
     Phi, Gam = E[:8, :8], E[:8, 8:]
-    x = np.zeros(8); ref = [x.copy()]
+    x = np.zeros(8)
+    ref = [x.copy()]
     d = v.preview_delay
     for i in range(4000):
         tm = (i + 0.5) * h
@@ -95,7 +99,8 @@ def test_bump_with_sine_delay_matches_solve_ivp(cfg):
     events = sorted(set(list(np.asarray(arr)[np.asarray(arr) < n * Ts]) + [1.0, 1.4, 1.0 + d, 1.4 + d]
                         + list(np.arange(n + 1) * Ts)))
     events = [e for e in events if e <= (n - 1) * Ts + 1e-12]
-    x = np.zeros(8); ref = {0: x.copy()}
+    x = np.zeros(8)
+    ref = {0: x.copy()}
     for ta, tb in zip(events[:-1], events[1:]):
         if tb - ta < 1e-13:
             continue

@@ -14,6 +14,8 @@ import numpy as np
 import pytest
 
 from can_bus.factory import open_buses
+from hil.runner import run_scenario
+from hil.scenario import UNCONTROLLED, Scenario, parse_delay
 from studies.paper_gains import (
     ORDERINGS,
     PAPER_GAINS,
@@ -24,8 +26,6 @@ from studies.report import make_report
 from studies.report_data import PAPER_TABLE2, PAPER_TABLE3, REPORT_FORMAT
 from studies.report_designs import find_designs
 from studies.run_report import write_run_report
-from hil.runner import run_scenario
-from hil.scenario import UNCONTROLLED, Scenario, parse_delay
 from suspension_core.errors import ArtifactError, ConfigError
 
 DATA = Path(__file__).parent / "data"

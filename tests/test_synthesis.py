@@ -16,7 +16,7 @@ from suspension_core.config import DEFAULT_CONFIG, load_config
 from suspension_core.errors import ArtifactError, InfeasibleSpecError
 from synthesis.artifact import read_gain
 from synthesis.certificate import certify
-from synthesis.design import scaled_models, design, verify_design
+from synthesis.design import design, scaled_models, verify_design
 from synthesis.pipeline import synthesize
 
 CLI = [sys.executable, "-m", "suspension.cli"]

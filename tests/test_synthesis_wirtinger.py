@@ -54,8 +54,8 @@ def test_rcc_certifies_a_stable_scalar_delay_system():
     cons = []
     for b in blocks:
         M = (b.matrix + b.matrix.T) / 2
-        I = np.eye(M.shape[0])
-        cons.append(M << -1e-8 * I if b.sign < 0 else M >> 1e-8 * I)
+        Id = np.eye(M.shape[0])
+        cons.append(M << -1e-8 * Id if b.sign < 0 else M >> 1e-8 * Id)
     prob = cp.Problem(cp.Minimize(v.g), cons)
     prob.solve(solver="CLARABEL")
     assert prob.status == "optimal"

@@ -19,9 +19,9 @@ import pytest
 from scipy.linalg import expm
 
 from suspension_core.config import load_config
+from suspension_core.params import VehicleParams
 from synthesis.polytope import lambda1, model_at, vertex_models
 from vehicle.halfcar import half_car, pade_filter, preview_model
-from suspension_core.params import VehicleParams
 
 # Table 1, typed in from the paper (not read from the config), so the tests do not depend on it.
 TABLE1 = dict(ms=690.0, Iy=1222.0, muf=40.0, mur=45.0, a=1.3, b=1.5, kf=18000.0, kr=22000.0, cf=1000.0,
