@@ -287,7 +287,7 @@ def solve_conic(c, A, b, cones: dict, *, verbose: bool = False, **options) -> Sd
     y = -ny
     for v in (s, z):
         a = -min_eig(P, v) if nin else -1.0
-        if a >= -1e-8 * max(np.linalg.norm(v), 1.0):
+        if a >= -1e-8 * max(float(np.linalg.norm(v)), 1.0):
             v += (1.0 + a) * e
     timing["factor"] += time.perf_counter() - t
 

@@ -12,13 +12,16 @@ import dataclasses
 import math
 import types
 import typing
-from typing import Any, TypeVar
+from typing import TYPE_CHECKING, Any, TypeVar
 
 from suspension_core.errors import ConfigError
 
 __all__ = ["build", "field", "check"]
 
-T = TypeVar("T")
+if TYPE_CHECKING:
+    from _typeshed import DataclassInstance
+
+T = TypeVar("T", bound="DataclassInstance")
 
 
 def field(*, unit: str = "", gt: float | None = None, ge: float | None = None,
@@ -89,11 +92,11 @@ def build(cls: type[T], table: Any, path: str) -> T:
         key = f"{path}.{name}" if path else name
         tp = hints[name]
         if name not in table:
-            if f.default is not dataclasses.MISSING or f.default_factory is not dataclasses.MISSING:  # type: ignore[misc]
+            if f.default is not dataclasses.MISSING or f.default_factory is not dataclasses.MISSING:
                 continue
             raise ConfigError(f"{key}: missing key ({_type_name(tp)} expected)")
         value = table[name]
-        if dataclasses.is_dataclass(tp):
+        if isinstance(tp, type) and dataclasses.is_dataclass(tp):
             kwargs[name] = build(tp, value, key)
             continue
         unit = f.metadata.get("unit", "")

@@ -403,7 +403,7 @@ def count_violations(ratio: ArrayLike, limit: float = 1.0, axis: int | None = 0)
     """
     arr = np.asarray(ratio, dtype=float)
     c = np.sum(arr > limit, axis=axis if arr.ndim > 1 else None)
-    return int(c) if np.ndim(c) == 0 else c.astype(np.int64)
+    return int(c) if np.ndim(c) == 0 else np.asarray(c).astype(np.int64)
 
 
 def _check_positive(name: str, value: float, unit: str) -> None:
@@ -561,9 +561,9 @@ class RideMetrics:
             peak_deflection_ratio=pair(np.max(dr, axis=0), float),
             peak_tyre_load_ratio=pair(np.max(tr, axis=0), float),
             peak_force=pair(np.max(np.abs(arr["force"]), axis=0), float),
-            deflection_violations=pair(count_violations(dr), int),
-            tyre_load_violations=pair(count_violations(tr), int),
-            force_violations=pair(count_violations(fr), int),
+            deflection_violations=pair(np.asarray(count_violations(dr)), int),
+            tyre_load_violations=pair(np.asarray(count_violations(tr)), int),
+            force_violations=pair(np.asarray(count_violations(fr)), int),
             n_samples=n,
         )
 

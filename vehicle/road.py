@@ -479,7 +479,7 @@ class RandomRoad:
     @property
     def x(self) -> NDArray[np.float64]:
         """Knot positions, m."""
-        return self.x_start + self.dx * np.arange(self.z.size)
+        return np.asarray(self.x_start + self.dx * np.arange(self.z.size), dtype=np.float64)
 
     @property
     def x_end(self) -> float:
@@ -545,7 +545,7 @@ class RandomRoad:
         k0 = max(0, int(math.floor((t0 * self.speed - self.x_start) / self.dx)))
         k1 = min(self.z.size - 1, int(math.ceil((t1 * self.speed - self.x_start) / self.dx)))
         tk = (self.x_start + self.dx * np.arange(k0, k1 + 1)) / self.speed
-        return tk[(tk >= t0) & (tk <= t1)]
+        return np.asarray(tk[(tk >= t0) & (tk <= t1)], dtype=np.float64)
 
 
 def _check_positive(name: str, value: float, unit: str) -> None:
