@@ -75,6 +75,7 @@ def relaxed_point(p: VehicleParams, spec: DesignSpec, gamma_cap: float, *, w_phi
         if not math.isfinite(gamma_cap) or norm <= gamma_cap:
             break
         cap *= gamma_cap / norm
+    assert pb is not None and r is not None   # rounds >= 1
     rz, rp = pb.ride_ratios(K)            # the last round's precomputed responses (masses, RMS delays)
     return RelaxedPoint(gamma_cap=float(gamma_cap), w_phi=float(w_phi), bump_margin=float(bump_margin), start=start,
                         constant_norm=float(norm), cap_met=bool(norm <= gamma_cap), predicted_rz=float(rz.mean()),

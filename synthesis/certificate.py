@@ -566,7 +566,7 @@ def certify(vehicle: VehicleParams, spec: DesignSpec, K: np.ndarray, gamma: floa
             peaks[i, j], where[i, j] = p.norm, p.omega
             stable[i, j] = delay_stability(model, K, float(taus_a[i])).stable
     norms = np.where(stable, peaks, np.inf)
-    i, j = np.unravel_index(int(np.argmax(norms)), norms.shape)
+    i, j = (int(x) for x in np.unravel_index(int(np.argmax(norms)), norms.shape))
     res = CertificateResult(
         controller=controller, gamma=float(gamma), worst_norm=float(norms[i, j]),
         worst_tau=float(taus_a[i]), worst_ms=ms_list[j],

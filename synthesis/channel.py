@@ -44,6 +44,7 @@ import logging
 import math
 import time
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -226,13 +227,14 @@ def certify_channel(vehicle: VehicleParams, spec: DesignSpec, K: np.ndarray, *, 
     (:func:`channel_blocks`).
     """
     t0 = time.perf_counter()
-    r = None
+    r: ChannelResult | None = None
     for _ in range(retries + 1):
         r = _certify_once(vehicle, spec, K, tau_range, solver, margin, vertex, form, t0)
         if r.verified or r.status in ("infeasible", "solver_error", "unbounded"):
             return r
         log.info("channel LMI: point fails the numpy re-check at margin %.0e; retrying", margin)
         margin *= 10
+    assert r is not None   # retries >= 0: one attempt at least
     return r
 
 
@@ -270,7 +272,7 @@ def _certify_once(vehicle, spec, K, tau_range, solver, margin, vertex, form, t0)
     rng = (float(lo), float(hi))
     if status not in ("optimal", "optimal_inaccurate") or v["g"].value is None:
         return ChannelResult(math.inf, status, t_solve, time.perf_counter() - t0, nvar, size, rng, solver, form)
-    val = {k: ([np.asarray(x.value, float) for x in v[k]] if isinstance(v[k], list) else
+    val: dict[str, Any] = {k: ([np.asarray(x.value, float) for x in v[k]] if isinstance(v[k], list) else
                (float(v[k].value) if k == "g" else np.asarray(v[k].value, float))) for k in v}
     margins = lmi.numpy_margins(assemble(ms, Kt, val, h1, h2, lmi.np_block))
     gamma = math.sqrt(val["g"])
@@ -352,7 +354,7 @@ def k_step(vehicle: VehicleParams, spec: DesignSpec, K0: np.ndarray, r: ChannelR
     nv, m = len(ms), ms[0].Bg2.shape[1]
     K0t = sc.gain_to_scaled(np.asarray(K0, float))
     Kv = cp.Variable(K0t.shape)
-    free = dict(Q2=[cp.Variable((m, m), symmetric=True) for _ in range(nv)],
+    free: dict[str, Any] = dict(Q2=[cp.Variable((m, m), symmetric=True) for _ in range(nv)],
                 S=[cp.Variable((2 * m, 2 * m)) for _ in range(nv)], g=cp.Variable(nonneg=True))
     cons = lmi.cvx_constraints(_kstep_blocks(ms, Kv, K0t, r.values, free, h1, h2, cp.bmat), margin)
     dk = cp.vec(Kv - K0t, order="C")

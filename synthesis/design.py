@@ -14,6 +14,7 @@ from __future__ import annotations
 import logging
 import time
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -29,7 +30,7 @@ __all__ = ["CONTROLLERS", "SolveInfo", "GainDesign", "design", "verify_design", 
 
 log = logging.getLogger(__name__)
 
-CONTROLLERS = {
+CONTROLLERS: dict[str, dict[str, Any]] = {
     "I": dict(preview=True, delay=True, label="preview + delay (Theorem 2 on eq. 13)"),
     "II": dict(preview=False, delay=True, label="no preview + delay (Theorem 2 on eq. 3)"),
     "III": dict(preview=True, delay=False, label="preview, designed without the delay (bounded-real lemma)"),
@@ -258,7 +259,7 @@ def design(p: VehicleParams, spec: DesignSpec, controller: str, *, solver: str =
                           f"after {info.solve_time_s:.1f} s")
     vals = lmi_values(v)
     margins = verify_design(kind, ms, vals, spec)
-    worst = max(margins, key=margins.get)
+    worst = max(margins, key=lambda k: margins[k])
     if margins[worst] >= 0:
         raise SolverError(f"Controller {controller}: returned point violates {worst} "
                           f"(eigenvalue {margins[worst]:.3g} >= 0) when recomputed in numpy")

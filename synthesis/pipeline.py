@@ -125,7 +125,7 @@ def synthesize(cfg, controller: str, build_dir: Path = Path("build"), *, force: 
         name=artifact_name(cfg.name, controller, method), controller=controller, label=label,
         spec_hash=spec_hash, K=d.K, state_names=tuple(d.state_names), state_units=tuple(d.state_units),
         input_names=("uf [N]", "ur [N]"), gamma=d.gamma, preview=d.preview,
-        tau_certified_s=tuple(d.delay_certified), masses_kg=tuple(d.masses), w_l2_bound=d.w_l2_bound,
+        tau_certified_s=(d.delay_certified[0], d.delay_certified[1]), masses_kg=(d.masses[0], d.masses[1]), w_l2_bound=d.w_l2_bound,
         solver=asdict(d.solve), lmi_margins=d.lmi_margins, certificate=certificate_summary(cert),
         spec={"vehicle": asdict(cfg.vehicle), "design": asdict(cfg.design)}, versions=package_versions(),
         method=method, design_extra=design_extra(d, method), dbc=dbc)

@@ -236,7 +236,7 @@ def design_ride(p: VehicleParams, spec: DesignSpec, controller: str = "I", *, op
             a = a2
     t_desc = time.perf_counter() - t2
     if not a.verified:
-        worst = max(a.margins, key=a.margins.get) if a.margins else "the channel LMI"
+        worst = max(a.margins, key=lambda k: a.margins[k]) if a.margins else "the channel LMI"
         raise SolverError(f"Controller I/ride: the certification point violates {worst} when recomputed in numpy")
     if a.gamma > target:
         log.warning("Controller I/ride: certified gamma %.4f is above the target %.4f after %d steps", a.gamma,

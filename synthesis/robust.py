@@ -149,7 +149,7 @@ def design_method(p: VehicleParams, spec: DesignSpec, controller: str = "I", met
                      **{k: [_val(x) for x in getattr(final_v, k)] for k in ("P", "Q1", "Q2", "R1", "R2", "S12")})
     nb = W.rcc_lmis(ms, vals, h1, h2, opts.eps, lmi.np_block, np.zeros, np.eye) + _gh2(ms, vals, spec, opts, lmi.np_block)
     margins = lmi.numpy_margins(nb)
-    worst = max(margins, key=margins.get)
+    worst = max(margins, key=lambda k: margins[k])
     if margins[worst] >= 0:
         raise SolverError(f"Controller {controller}/{method}: returned point violates {worst} "
                           f"(eigenvalue {margins[worst]:.3g} >= 0) when recomputed in numpy")

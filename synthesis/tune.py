@@ -111,7 +111,7 @@ class TuneProblem:
         c_trap[:-1] += 0.5 * df
         c_trap[1:] += 0.5 * df
         self._w_rms = c_trap * self.S_rms
-        self.passive = None
+        self.passive: tuple[float, float]   # the passive car's RMS d2zc, d2phi (set below)
         self.ride = [self._open(m, self.f_rms) for m in self.masses]
         # bump by FFT: 6 s at 500 Hz
         fs, T = 500.0, 6.0
@@ -208,6 +208,7 @@ class TuneProblem:
         """:meth:`_ride_rms` and the gradient of its square (``trapezoid(|Y_k|^2 S)``, k = d2zc, d2phi):
         shape (2, 2, 10), ``d r_k^2 = 2 Re sum_n c_n S_n conj(Y_kn) P_kn dU_n``."""
         Y, _, d = self._loop_lin(K, o, tau)
+        assert d is not None   # lin=True
         P = np.abs(Y[:, :2]) ** 2 * self.S_rms[:, None]
         r = np.sqrt(np.trapezoid(P, self.f_rms, axis=0))
         A = o["P"][:, :2] @ d["eMi"]                                  # (N, 2, 2): dY_k = A_k dK z
@@ -388,6 +389,7 @@ class TuneProblem:
         s = self.s
         rz, rp, gz, gp = self._ride_ratios_grad(K)
         bp, bg = self._bump(K, grad=True)
+        assert bg is not None   # grad=True
         lim = dict(u=s.bump_margin * self.spec.umax, defl=s.bump_margin, tyre=s.bump_margin)
         bg = {k: g / lim[k] for k, g in bg.items()}
         return rz, rp, gz, gp, bp, bg

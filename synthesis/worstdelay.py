@@ -192,6 +192,7 @@ def worst_delay_gain(model: PreviewModel, K: np.ndarray, tau_range: tuple[float,
         e = loop.energy(ww, dd)
         if e > best_const:
             best_const, d, w = e, dd, ww
+    assert d is not None and w is not None   # energies are >= 0 > best_const's start
     best = (best_const, d.copy(), w.copy())
     k = np.arange(N)[:, None]
     jj = k - choices[None, :]
