@@ -151,7 +151,8 @@ def _cycle_periods(msg: cantools.database.can.Message) -> int:
     if attr is not None:
         return int(attr.value)
     if msg.dbc and "CyclePeriods" in msg.dbc.attribute_definitions:  # pragma: no cover
-        return int(msg.dbc.attribute_definitions["CyclePeriods"].default_value)
+        default = msg.dbc.attribute_definitions["CyclePeriods"].default_value
+        return 1 if default is None else int(default)
     return 1
 
 

@@ -54,6 +54,7 @@ from can_bus.layout import (
     raw_limits,
     raw_range,
     raw_to_physical,
+    signal_limits,
 )
 from can_bus.specs import MsgSpec, message_spec
 from suspension_core.errors import ArtifactError, BusError, SignalRangeError
@@ -113,8 +114,9 @@ def from_raw(name: str, raw: Mapping[str, int], db: cantools.database.can.Databa
         rlo, rhi = raw_range(sig)
         if not rlo <= r <= rhi:
             unit = f" {sig.unit}" if sig.unit else ""
+            smin, smax = signal_limits(sig)
             raise SignalRangeError(f"{name}.{sname} = {format_number(phys)}{unit} (raw {r}): outside the signal range "
-                                   f"[{format_number(sig.minimum)}, {format_number(sig.maximum)}]{unit}")
+                                   f"[{format_number(smin)}, {format_number(smax)}]{unit}")
         kind = field_kind(f)
         if kind is SignalKind.MODE:
             kwargs[f.name] = CtrlMode(r)
@@ -172,8 +174,9 @@ class Codec:
                 raise ArtifactError(f"DBC frame {m.name}: Crc must be bits 0-7 and Counter bits 8-11")
             for s in m.signals:
                 lo, hi = raw_limits(s)
-                if not (lo * s.scale + s.offset <= s.minimum + 1e-12 * abs(s.minimum)
-                        and s.maximum <= hi * s.scale + s.offset + 1e-12 * abs(s.maximum)):
+                smin, smax = signal_limits(s)
+                if not (lo * s.scale + s.offset <= smin + 1e-12 * abs(smin)
+                        and smax <= hi * s.scale + s.offset + 1e-12 * abs(smax)):
                     raise ArtifactError(f"DBC {m.name}.{s.name}: range [{s.minimum}, {s.maximum}] exceeds its "
                                         f"{s.length}-bit raw range")
             cls = FRAME_TYPES.get(m.name)
@@ -365,6 +368,7 @@ class Codec:
         hit = None if (message.is_error_frame or message.is_remote_frame) else self._rx.get(message.arbitration_id)
         if hit is None or bool(message.is_extended_id) != hit[3]:
             self._lookup(message)   # raises the BusError
+            raise BusError(f"frame 0x{message.arbitration_id:X}: not decodable")   # not reached
         m, sp, name, _ext = hit
         return m, sp, name, bytes(message.data), float(message.timestamp if now is None else now)
 

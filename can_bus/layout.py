@@ -36,7 +36,7 @@ from suspension_core.errors import ArtifactError, SignalRangeError
 
 __all__ = [
     "DBC_PATH", "FORCE_LSB", "E2E_SIGNALS", "load_database",
-    "format_number", "raw_limits", "raw_range", "decimal_divisor", "range_text", "physical_to_raw", "raw_to_physical",
+    "format_number", "signal_limits", "raw_limits", "raw_range", "decimal_divisor", "range_text", "physical_to_raw", "raw_to_physical",
     "SignalKind", "field_kind", "SignalLayout", "FrameLayout", "frame_layout",
 ]
 
@@ -72,6 +72,19 @@ def load_database(path: str | Path = DBC_PATH) -> cantools.database.can.Database
 def format_number(x: float) -> str:
     """A physical value as the range errors print it (10 significant digits)."""
     return f"{x:.10g}"
+
+
+def signal_limits(sig: Any) -> tuple[float, float]:
+    """The physical ``[minimum, maximum]`` of the cantools signal ``sig`` (every signal of the project's DBC has both).
+
+    Examples
+    --------
+    >>> signal_limits(load_database().get_message_by_name("ActuatorCmd").get_signal_by_name("ForceF"))
+    (-1500.0, 1500.0)
+    """
+    if sig.minimum is None or sig.maximum is None:
+        raise ArtifactError(f"DBC signal {sig.name}: no [minimum, maximum] range")
+    return sig.minimum, sig.maximum
 
 
 def raw_limits(sig: Any) -> tuple[int, int]:

@@ -114,7 +114,8 @@ class MsgSpec:
         self.data_names = frozenset(s.name for s in self.data)
         self.n_data = len(self.data)
         by_name = {s.name: s for s in self.all}
-        self.cls = FRAME_TYPES.get(msg.name)
+        #: the frame's dataclass (None: a frame without one); Any: called only where the frame has one
+        self.cls: Any = FRAME_TYPES.get(msg.name)
         layout = frame_layout(msg)
         #: (field, signal spec, kind) of the frame dataclass's fields, in field order (none without a dataclass)
         self.fields: tuple[tuple[str, SigSpec, int], ...] = tuple(
@@ -133,8 +134,14 @@ class MsgSpec:
         self.enc_plan = tuple((s, not s.identity, s.identity, s.minimum, s.maximum, s.offset, s.scale, s.lo, s.hi,
                                s.mask, s.start) for _fname, s, _kind in self.fields)
         names_ = [fname for fname, _s, _kind in self.fields]
-        getter = operator.attrgetter(*names_) if names_ else None
-        self.enc_values = getter if len(names_) > 1 else (lambda v: (getter(v),) if getter else ())
+        self.enc_values: Callable[[Any], Any]
+        if len(names_) > 1:
+            self.enc_values = operator.attrgetter(*names_)
+        elif names_:
+            getter = operator.attrgetter(names_[0])
+            self.enc_values = lambda v: (getter(v),)
+        else:
+            self.enc_values = lambda v: ()
         #: pack_values: (spec, scaled?, min, max, offset, scale, lo, hi) per field (the short paths of pack_value)
         self.enc_fast = tuple((s, not s.identity, s.minimum, s.maximum, s.offset, s.scale, s.lo, s.hi)
                               for _fname, s, _kind in self.fields)
@@ -146,7 +153,7 @@ class MsgSpec:
                                s.div, s.offset, s.scale) for _fname, s, kind in self.fields)
         self.check_plan = tuple(e for e in self.dec_plan if e[3])
         self._plan_unpack()
-        self.pack_fields = self._compile_pack() if self.simple else None
+        self.pack_fields: Any = self._compile_pack() if self.simple else None   # compiled: simple frames only
         self.unpack_fields = self._compile_fields() if self.cls is not None else self._field_values_loop
 
     def _plan_unpack(self) -> None:
@@ -163,9 +170,13 @@ class MsgSpec:
         codes = {8: "b", 16: "h", 32: "i", 64: "q"}
         self.unpack_plan: tuple[tuple[int, int, int, int], ...] = tuple(
             (s.start, s.mask, s.signbit if s.signed else 0, s.mask + 1) for s in self.all)
-        self.unpack_struct = self.unpack_order = self.unpack_table = None
+        # set below for the layouts that have them (None: the slower paths); Any: used only where set
+        self.unpack_struct: Any = None
+        self.unpack_order: Any = None
+        self.unpack_table: Any = None
         self.unpack_bits_at = -1
-        self.pack_struct = self.pack_order = None
+        self.pack_struct: Any = None
+        self.pack_order: Any = None
         if not self.simple:
             return
         aligned = [i for i, s in enumerate(self.all) if s.start % 8 == 0 and s.length in codes]
@@ -364,7 +375,7 @@ class MsgSpec:
 
     def _field_values_loop(self, vals: Sequence[int]) -> list[Any]:
         """:meth:`field_values` as a loop over the fields (the reference of :meth:`_compile_fields`)."""
-        args = []
+        args: list[Any] = []
         append = args.append
         for i, s, kind, chk, lo, hi, ident, div, off, sc in self.dec_plan:
             r = vals[i]
