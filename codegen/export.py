@@ -142,6 +142,11 @@ def fixed_point_to_json(d: FixedPointDesign) -> dict[str, Any]:
     return out
 
 
+def _row_fields(r: dict[str, Any]) -> dict[str, Any]:
+    """The keyword arguments of a :class:`QRow` read from JSON (lists back to tuples)."""
+    return {g.name: (tuple(r[g.name]) if isinstance(r[g.name], list) else r[g.name]) for g in fields(QRow)}
+
+
 def fixed_point_from_json(doc: Any, source: str = "<fixedpoint>") -> FixedPointDesign:
     """The :class:`FixedPointDesign` of a :func:`fixed_point_to_json` object.
 
@@ -165,8 +170,7 @@ def fixed_point_from_json(doc: Any, source: str = "<fixedpoint>") -> FixedPointD
             if f.name in _ARRAYS:
                 v = np.asarray(v, dtype=float)
             elif f.name in _ROWS:
-                v = tuple(QRow(**{g.name: (tuple(r[g.name]) if isinstance(r[g.name], list) else r[g.name])
-                                  for g in fields(QRow)}) for r in v)
+                v = tuple(QRow(**_row_fields(r)) for r in v)
             elif isinstance(v, list):
                 v = tuple(v)
             kw[f.name] = v
@@ -353,7 +357,7 @@ def export_gain(gain_path: str | Path, cfg: ProjectConfig, out: str | Path | Non
     _check_fixed_point_slot(fp_path)
     design = design_from_artifact(art, cfg.controller.Ts, cfg.vehicle.preview_delay, cfg.design.umax)
     report = check_gain_sampled(cfg.vehicle, cfg.design, art.K, art.preview, cfg.controller.Ts, gamma=art.gamma,
-                                gamma_delays=tuple(art.tau_certified_s))
+                                gamma_delays=(art.tau_certified_s[0], art.tau_certified_s[1]))
     files = render_all(design)
 
     created = []   # the parents of --out made here, removed again if the export fails

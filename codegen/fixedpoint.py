@@ -397,14 +397,15 @@ def check_force_limit(umax: float, db: Any = None) -> None:
     ConfigError
         ``design.umax = <value>: expected <= <max> N, ...``.
     """
-    from can_bus.layout import load_database
+    from can_bus.layout import load_database, signal_limits
     from suspension_core.schema import check
 
     force = (db or load_database()).get_message_by_name("ActuatorCmd").get_signal_by_name("ForceF")
-    check(umax <= force.maximum, "design.umax", umax,
-          f"<= {force.maximum:g} N, the largest force the DBC's ActuatorCmd.ForceF can carry")
+    fmax = signal_limits(force)[1]
+    check(umax <= fmax, "design.umax", umax,
+          f"<= {fmax:g} N, the largest force the DBC's ActuatorCmd.ForceF can carry")
 
-def _db_signals(db: Any) -> tuple[tuple[str, ...], tuple[float, ...], tuple[str, ...], tuple[int, int]]:
+def _db_signals(db: Any) -> tuple[tuple[str, ...], tuple[float, ...], tuple[str, ...], tuple[int, float]]:
     from codegen.sizing import SENSOR_SIGNALS
 
     sensors = db.get_message_by_name("PlantSensors")

@@ -22,7 +22,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
-from can_bus.layout import load_database
+from can_bus.layout import load_database, signal_limits
 from codegen.sizing import ENVELOPE, SENSOR_SIGNALS
 
 __all__ = [
@@ -79,8 +79,9 @@ def sensor_raw_limits(codec: Any = None, margin: float = PLAUSIBILITY_MARGIN) ->
     out = {}
     for name in SENSOR_SIGNALS:
         sig = msg.get_signal_by_name(name)
-        lo = math.ceil((sig.minimum - sig.offset) / sig.scale - 1e-6)
-        hi = math.floor((sig.maximum - sig.offset) / sig.scale + 1e-6)
+        smin, smax = signal_limits(sig)
+        lo = math.ceil((smin - sig.offset) / sig.scale - 1e-6)
+        hi = math.floor((smax - sig.offset) / sig.scale + 1e-6)
         env = math.floor(margin * ENVELOPE[name] / sig.scale * (1.0 + 1e-12))
         out[name] = (max(lo, -env), min(hi, env))
     return out

@@ -167,7 +167,7 @@ BUS_OPTIONS = (
 )
 
 #: 16-bit alternative: nine sensor signals of 2 bytes (sample step dropped), status frames as in the DBC
-_INT16_SIZES = {"PlantSensors": [2] * 9}
+_INT16_SIZES: dict[str, Sequence[int]] = {"PlantSensors": [2] * 9}
 #: range the 16-bit alternative needs on the velocity signals (m/s): the 3 m/s envelope with margin
 INT16_VELOCITY_RANGE = 4.0
 
