@@ -180,7 +180,7 @@ class CCore:
 
     def step(self, inputs: Sequence[int]) -> tuple[CtrlMode, tuple[int, int]]:
         """``suspension_ctrl_step``; returns ``(mode, (ForceF, ForceR))``."""
-        self._in[:] = inputs
+        self._in[:] = inputs   # type: ignore[call-overload]  # ctypes takes any sequence; typeshed wants a list
         mode = self.lib.suspension_ctrl_step(self._ref, self._in, self._out)
         return CtrlMode(mode), (self._out[0], self._out[1])
 

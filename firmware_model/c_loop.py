@@ -202,7 +202,7 @@ class CFirmwareLoop:
         """``suspension_fw_status`` as a :class:`~firmware_model.loop.LoopStatus`."""
         s = self._status
         self.lib.suspension_fw_status(self._ref, ctypes.byref(s))
-        kw = {name: int(getattr(s, name)) for name in _STATUS_FIELDS}
+        kw: dict[str, Any] = {name: int(getattr(s, name)) for name in _STATUS_FIELDS}
         kw["mode"] = CtrlMode(kw["mode"])
         kw["last_fault"] = FAULT_CODES[kw["last_fault"]]
         return LoopStatus(**kw)
@@ -241,7 +241,7 @@ class CFirmwareLoop:
             pack_into(rx, pos, m.arbitration_id, flags, min(len(data), 255), data)
             pos += _SIZE
         k = self._tick_raw(self._p_state, self._p_rx, n, self._p_tx)
-        out = []
+        out: list[can.Message] = []
         tx = self._tx
         for i in range(k):
             fid, flags, length, data = _PACK.unpack_from(tx, i * _SIZE)

@@ -288,7 +288,7 @@ def generate_corpus(n_frames: int, seed: int = 0) -> list[FuzzTick]:
         regime = r.random()
         if regime < 0.35:      # clean stretch, long enough to recover (100 good ticks) now and then
             for _ in range(r.randint(20, 260)):
-                fr = () if r.random() < 0.01 else (g.valid(),)
+                fr: tuple[can.Message, ...] = () if r.random() < 0.01 else (g.valid(),)
                 ticks.append(FuzzTick(fr))
                 n += len(fr)
         elif regime < 0.80:    # chaos

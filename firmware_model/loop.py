@@ -324,7 +324,12 @@ class FirmwareLoop:
                     self._n["wrong_sequence"] += 1
                 bad += 1
                 continue
-            values = self._pick_sensors(ints) if fast else tuple(raw[n] for n in SENSOR_SIGNALS)
+            if fast:
+                assert ints is not None   # checked above
+                values = self._pick_sensors(ints)
+            else:
+                assert raw is not None   # checked above
+                values = tuple(raw[n] for n in SENSOR_SIGNALS)
             # lo <= v <= hi for each
             if not (all(map(operator.le, lo, values)) and all(map(operator.le, values, hi))):
                 log.debug("PlantSensors out of range: %s", values)
@@ -389,6 +394,7 @@ class FirmwareLoop:
                 self.core.init()
                 self._window.clear()
                 self._window_sum = 0
+                assert sample is not None   # fresh
                 mode, force = self.core.step(sample)
                 used, recovered = sample, True
                 self._good_run = 0
@@ -404,6 +410,7 @@ class FirmwareLoop:
             self._last_fault = fault
             log.debug("tick %d: FAIL_SAFE (%s)", self._tick, fault)
         elif fresh:
+            assert sample is not None
             mode, force = self.core.step(sample)
             used = sample
         elif mode == _ACTIVE and self._last_sample is not None:

@@ -147,7 +147,7 @@ class Replica:
             raise ValueError(f"eta = {state.eta!r}: expected {self.n_eta} int32 values")
         if len(state.force) != 2 or not all(_INT16_MIN <= int(v) <= _INT16_MAX for v in state.force):
             raise ValueError(f"force = {state.force!r}: expected 2 int16 values")
-        self._eta = [int(v) for v in state.eta]
+        self._eta: Sequence[int] = [int(v) for v in state.eta]
         self._force = (int(state.force[0]), int(state.force[1]))
         self._mode = int(CtrlMode(state.mode))
 

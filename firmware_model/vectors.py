@@ -22,6 +22,7 @@ import logging
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -108,14 +109,15 @@ def make_vectors(design: FixedPointDesign, n: int, seed: int = 0, max_block: int
     """
     rng = np.random.default_rng(seed)
     sens = sensitivity_vectors(design, seed=seed) if sensitivity else None
-    n_rand = n - (len(sens[0]) if sens else 0)
+    n_sens = len(sens[0]) if sens else 0
+    n_rand = n - n_sens
     if n_rand < 0:
-        raise ValueError(f"n = {n} is fewer than the {len(sens[0])} sensitivity vectors")
+        raise ValueError(f"n = {n} is fewer than the {n_sens} sensitivity vectors")
     ops = np.full(n_rand, OP_STEP, np.uint32)
     inputs = np.zeros((n_rand, design.n_in), np.int64)
     k = 0
     while k < n_rand:
-        length = int(min(n_rand - k, rng.integers(1, max_block + 1) if rng.random() < 0.9 else rng.integers(1, 8)))
+        length = min(n_rand - k, int(rng.integers(1, max_block + 1) if rng.random() < 0.9 else rng.integers(1, 8)))
         kind = _KINDS[int(rng.integers(len(_KINDS)))]
         inputs[k:k + length] = vector_block(kind, length, design, rng)
         ops[k] = OP_INIT_STEP
@@ -142,7 +144,8 @@ def perturb(design: FixedPointDesign, table: str, row: int, col: int, delta: int
     c = list(rows[row].coeffs)
     c[col] += delta
     rows[row] = dataclasses.replace(rows[row], coeffs=tuple(c))
-    return dataclasses.replace(design, **{attr: tuple(rows)})
+    changed: dict[str, Any] = {attr: tuple(rows)}
+    return dataclasses.replace(design, **changed)
 
 
 def _simulate(K: np.ndarray, ks: Sequence[int], F: np.ndarray, fs: Sequence[int], umax: int,
@@ -191,7 +194,7 @@ def sensitivity_vectors(design: FixedPointDesign, per_constant: int = 2, seed: i
     env = _envelope(design)
     targets = [("K", r, j) for r in range(2) for j in range(8 + n)] + [("F", i, j) for i in range(n)
                                                                         for j in range(n + 1)]
-    blocks = []
+    blocks: list[Any] = []
 
     def cancel(x: np.ndarray, r: int, pull: np.ndarray, exclude: int) -> None:
         i = max((c for c in range(8) if c != exclude), key=lambda c: abs(int(K[r, c])))
@@ -252,7 +255,7 @@ def _modes() -> dict[str, int]:
     from can_bus.layout import load_database
 
     sig = load_database().get_message_by_name("ActuatorCmd").get_signal_by_name("Mode")
-    return {str(name): int(v) for v, name in sig.choices.items()}
+    return {str(name): int(v) for v, name in (sig.choices or {}).items()}
 
 
 StepFn = Callable[[FixedPointDesign, Sequence[int], Sequence[int]],
