@@ -98,14 +98,14 @@ class FloatController:
         """eta = 0."""
         self.eta = np.zeros(self.law.n_eta)
 
-    def output(self, x: Sequence[float]) -> np.ndarray:
+    def output(self, x: Sequence[float] | np.ndarray) -> np.ndarray:
         """``sat(K [x; eta])`` for the current eta, without advancing the filter (N)."""
         u = self._Kx @ np.asarray(x, dtype=float)
         if self.law.n_eta:
             u = u + self._Ke @ self.eta
         return np.clip(u, -self.law.umax, self.law.umax)
 
-    def step(self, x: Sequence[float], road_vel: float) -> np.ndarray:
+    def step(self, x: Sequence[float] | np.ndarray, road_vel: float) -> np.ndarray:
         """One period: the forces from ``x`` (8 states, SI) and eta, then eta advances with ``road_vel``.
 
         Returns
