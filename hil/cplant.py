@@ -48,6 +48,7 @@ import tempfile
 import threading
 import weakref
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -206,7 +207,7 @@ class CPlantEmulator:
         the core could not be compiled (no gcc).
     """
 
-    def __init__(self, vehicle: VehicleParams, road: object, delay: DelaySchedule, Ts: float, umax: float,
+    def __init__(self, vehicle: VehicleParams, road: Any, delay: DelaySchedule, Ts: float, umax: float,
                  ms: float | None = None, max_substep: float = 2.5e-4, x0: np.ndarray | None = None) -> None:
         from vehicle.road import Bump, RandomRoad
 
@@ -239,7 +240,7 @@ class CPlantEmulator:
         else:
             kind, par, vk = _ROAD_BUMP, np.array(bump_constants(road), dtype=float), np.zeros(1)
         self._io = io = (ctypes.c_double * _IO)()
-        view = np.frombuffer(io, dtype=float)
+        view = np.frombuffer(memoryview(io), dtype=float)
         self._xv = view[:_NX]
         h = lib.plant_core_new(nm, modal.ctypes.data, out.ctypes.data, z0.ctypes.data, scal.ctypes.data,
                                len(mf.smooth), win.ctypes.data if win.size else None, kind, par.ctypes.data,
@@ -355,7 +356,7 @@ class CPlantEmulator:
         """``(library, handle, address of the I/O block)`` of the C core, for a driver that steps the core
         itself through the library's functions (:mod:`hil.fastlock`); it tells the wrapper afterwards with
         :meth:`driven` and turns a core error code into this class's exception with :meth:`raise_for`."""
-        return self._lib, int(self._h.value), ctypes.addressof(self._io)
+        return self._lib, int(self._h.value or 0), ctypes.addressof(self._io)
 
     def driven(self, steps: int) -> None:
         """A driver advanced the core to step ``steps``: bring the wrapper's step counter along."""

@@ -82,7 +82,7 @@ class Rows:
         n = self.n
         if n >= self._cap:
             raise IndexError(f"row {n} of a buffer of {self._cap} rows")
-        self._pack_into(self._view, n * self._row_bytes, *row)
+        self._pack_into(self._view, n * self._row_bytes, *row)   # type: ignore[arg-type]  # an ndarray is a buffer (numpy's 3.11 stubs lack __buffer__)
         self.n = n + 1
 
     def __len__(self) -> int:
@@ -134,7 +134,7 @@ def lockstep(pnode: PlantNode, fnode: FirmwareNode | None, plant: PlantEmulator,
     pc = time.perf_counter
     controlled = fnode is not None
     injector = pnode.injector
-    if controlled and injector is None:
+    if fnode is not None and injector is None:
         _lockstep_plain(pnode, fnode, plant, n, Ts, rows, on_step, state)
         return
     for k in range(n):
@@ -196,6 +196,7 @@ def _lockstep_plain(pnode: PlantNode, fnode: FirmwareNode, plant: PlantEmulator,
                 advance()
             else:   # = plant.command(j, u); plant.advance()
                 pnode.deferred = None
+                assert command_advance is not None   # defer_command
                 pnode.last_arrival = command_advance(*cmd)
             d = pc()
             t_plant += (b - a) + (d - c)

@@ -194,7 +194,7 @@ def _status_dict(words: Any) -> dict[str, Any]:
     from firmware_model.c_loop import FAULT_CODES
     from firmware_model.loop import LoopStatus
 
-    kw = {name: int(words[i]) for i, name in enumerate(_STATUS_FIELDS)}
+    kw: dict[str, Any] = {name: int(words[i]) for i, name in enumerate(_STATUS_FIELDS)}
     kw["mode"] = CtrlMode(kw["mode"])
     kw["last_fault"] = FAULT_CODES[kw["last_fault"]]
     st = asdict(LoopStatus(**kw))
@@ -203,7 +203,7 @@ def _status_dict(words: Any) -> dict[str, Any]:
 
 
 def _fn(lib: ctypes.CDLL, name: str) -> int:
-    return ctypes.cast(getattr(lib, name), c_vp).value
+    return ctypes.cast(getattr(lib, name), c_vp).value or 0
 
 
 # ------------------------------------------------------------------------------------------ run
@@ -278,7 +278,7 @@ def run_compiled(scenario: Scenario, *, config: Any = None, runs_dir: str | Path
         raise ConfigError(f"compiled engine: sample_every = {sample_every!r}: expected an integer >= 1")
     if not isinstance(scenario, Scenario):
         raise ConfigError(f"scenario = {scenario!r}: expected a hil.scenario.Scenario")
-    if scenario.controlled and not scenario.gain_path.is_file():
+    if scenario.gain_path is not None and not scenario.gain_path.is_file():
         raise ConfigError(f"gain file {str(scenario.gain_path)!r} not found")
     if faults is not None:
         if not isinstance(faults, FaultPlan):
@@ -306,25 +306,25 @@ def run_compiled(scenario: Scenario, *, config: Any = None, runs_dir: str | Path
         status_len = db.get_message_by_name("PlantStatus").length
         table = precompute_fates(faults, Ts, n, config.can, sensor_length=sensors_len, status_length=status_len,
                                  status_period=PLANT_STATUS_PERIOD)
-    vehicle, road, firmware, limits = build_world(scenario, config)
+    vehicle, road, firmware_design, limits = build_world(scenario, config)
     plant = CPlantEmulator(vehicle, road, scenario.delay, Ts, float(config.design.umax), ms=scenario.mass)
     lib = load_library()
     fw = None
     if scenario.controlled and not split:
         from hil.firmware_node import make_firmware
 
-        fw = make_firmware(firmware.design, "c", codec=Codec())
+        fw = make_firmware(firmware_design.design, "c", codec=Codec())
     elif scenario.controlled:
         from firmware_model.c_core import cached_library
 
-        cached_library(firmware.design)      # built here, once: the node process finds it in the cache
+        cached_library(firmware_design.design)      # built here, once: the node process finds it in the cache
     run_dir, files = open_run_dir(scenario, runs_dir, name, faults)
     progress = [0]     # steps run so far (as run_scenario: a run that failed before its first step leaves nothing)
     try:
         if not split:
             return _run(scenario, config, codec, plant, fw, road, limits, table, faults, files, n, Ts, lib, on_sample,
                         sample_every, can_log, spec, fd, progress, None)
-        return _run_split(scenario, config, codec, plant, firmware, road, limits, files, n, Ts, lib, on_sample,
+        return _run_split(scenario, config, codec, plant, firmware_design, road, limits, files, n, Ts, lib, on_sample,
                           sample_every, can_log, spec, fd, progress)
     except Exception:
         if not progress[0]:
@@ -470,6 +470,7 @@ def _run(scenario, config, codec, plant, fw, road, limits, table, faults, files,
                     canlog.flush()
                     f = canlog.text_file           # ASCII lines: straight to the text file's byte buffer
                     f.flush()
+                    assert log_buf is not None
                     f.buffer.write(memoryview(log_buf)[:res.log_len])
                 lib.ls_log_taken(h)
 

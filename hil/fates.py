@@ -277,10 +277,10 @@ def precompute_fates(plan: FaultPlan, Ts: float, n: int, can_config: Any = None,
     silences = _mask(window_steps("silence", plan.silences, Ts, n), n)
     oor = _mask(window_steps("oor", plan.out_of_range, Ts, n), n)
     restart = np.zeros(n, dtype=bool)
-    for r in plan.restarts:
-        k = round(r / Ts)
+    for t_restart in plan.restarts:
+        k = round(t_restart / Ts)
         if k >= n:
-            raise ConfigError(f"fault restart at {r:g} s: after the run's {n * Ts:g} s")
+            raise ConfigError(f"fault restart at {t_restart:g} s: after the run's {n * Ts:g} s")
         restart[k] = True
     fd = bool(getattr(can_config, "fd", True))
     br = float(getattr(can_config, "bitrate_bps", 500_000))

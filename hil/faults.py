@@ -221,7 +221,7 @@ def parse_faults(spec: str, seed: int = 0) -> FaultPlan:
         kind, *args = item.split(":")
         try:
             if kind == "seed" and len(args) == 1:
-                vals = [int(args[0])]
+                vals: list[float] = [int(args[0])]
             else:
                 vals = [float(a) for a in args]
         except ValueError:

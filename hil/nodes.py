@@ -148,6 +148,7 @@ class PlantNode:
         plant, too, which logs them as received and counts them as foreign.  The endpoint's own
         receive queue is emptied every step (it never reads, and would otherwise grow for ever)."""
         b = self.babbler
+        assert b is not None   # called only with a babbler
         while b.recv(timeout=0.0) is not None:
             pass
         for m in frames:
@@ -213,7 +214,7 @@ class PlantNode:
         if self.canlog is not None:
             self.canlog.write(msg, t, tx=False)
         if self._lean_decode:
-            vals = self.codec.decode_values(msg, self.monitor, now=t)   # ActuatorCmd's fields: uf, ur, mode
+            vals: Any = self.codec.decode_values(msg, self.monitor, now=t)   # ActuatorCmd's fields: uf, ur, mode
         else:
             dec = self.codec.decode(msg, self.monitor, now=t)
             v = dec.value if dec.valid else None

@@ -67,7 +67,7 @@ def simulate_float(scenario: Scenario, config: Any = None) -> OfflineResult:
         from suspension_core.config import load_config
 
         config = load_config()
-    if scenario.controlled and not scenario.gain_path.is_file():
+    if scenario.gain_path is not None and not scenario.gain_path.is_file():
         raise ConfigError(f"gain file {str(scenario.gain_path)!r} not found")
     Ts = float(config.controller.Ts)
     n = int(round(scenario.duration / Ts))

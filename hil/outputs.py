@@ -135,7 +135,7 @@ class CanLog:
         if buffer_lines < 1:
             raise ValueError(f"CanLog buffer_lines = {buffer_lines!r}: expected >= 1")
         self.path = Path(path)
-        self._writer: can.Listener = can.Logger(str(self.path))
+        self._writer: Any = can.Logger(str(self.path))   # ASCWriter's own attributes are used below
         self.frames = 0
         self._asc = type(self._writer) is can.ASCWriter
         self._buffer_lines = int(buffer_lines)
@@ -217,7 +217,7 @@ class CanLog:
                 self.flush()
             finally:
                 self._writer.stop()
-                self._writer = None  # type: ignore[assignment]
+                self._writer = None
 
     def __enter__(self) -> CanLog:
         return self

@@ -37,6 +37,7 @@ import cmath
 import logging
 import math
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -170,7 +171,7 @@ class PlantEmulator:
     """
 
     vehicle: VehicleParams
-    road: object
+    road: Any   # a vehicle.road Bump or RandomRoad: velocity(t), breakpoints(t0, t1)
     delay: DelaySchedule
     Ts: float
     umax: float
@@ -194,9 +195,9 @@ class PlantEmulator:
         self._Bt = self._Vi @ self.B
         self.d = self.vehicle.preview_delay
         self.x = np.zeros(8) if self.x0 is None else np.asarray(self.x0, dtype=float).copy()
-        self._pending: list[tuple[float, int, tuple[float, float]]] = []  # (arrival, j, u), by (arrival, j)
+        self._pending: list[tuple[float, float, tuple[float, float]]] = []  # (arrival, j, u), by (arrival, j)
         self._u: tuple[float, float] | np.ndarray = (0.0, 0.0)  # commanded force acting (before saturation)
-        self._u_index = -1
+        self._u_index: float = -1   # the sample index of the command acting (fractional: issued between samples)
         self._rng = np.random.default_rng(self.delay.seed)
         self._setup_modes()
         self._z = [complex(v) for v in self._Vi[self._modes] @ self.x]
@@ -225,8 +226,8 @@ class PlantEmulator:
         return (self.x.tolist(), self._vel(t), float(f0), float(f1), self.delay.tau(t), bool(abs(u0) > umax),
                 bool(abs(u1) > umax))
 
-    def command(self, j: int, u) -> float:
-        """Register the command computed from sample ``j``; returns its arrival time."""
+    def command(self, j: float, u) -> float:
+        """Register the command computed from sample ``j`` (fractional between samples); returns its arrival time."""
         a = self.delay.arrival(j * self.Ts, self._rng)
         if type(u) is tuple and len(u) == 2:
             uu = (float(u[0]), float(u[1]))

@@ -126,12 +126,13 @@ def build_world(scenario: Scenario, cfg: Any) -> tuple[Any, Any, Any, Constraint
     if scenario.speed is not None:
         vehicle = replace(vehicle, speed_kmh=scenario.speed * 3.6)
     v = vehicle.speed
+    road: Bump | RandomRoad
     if scenario.road == "bump":
         road = Bump(speed=v)
     else:
         road = RandomRoad.generate(scenario.road_class, speed=v, duration=scenario.duration + 1.0, seed=scenario.seed)
     firmware = None
-    if scenario.controlled:
+    if scenario.gain_path is not None:   # controlled
         from codegen.export import load_design
 
         # the firmware as exported: preview delay of the configuration's (nominal) speed
@@ -201,7 +202,7 @@ def run_scenario(scenario: Scenario, *, config: Any = None, bus: str | None = "v
         config = load_config()
     if mode not in MODES:
         raise ConfigError(f"HIL mode {mode!r}: expected one of {', '.join(MODES)}")
-    if scenario.controlled and not scenario.gain_path.is_file():
+    if scenario.gain_path is not None and not scenario.gain_path.is_file():
         raise ConfigError(f"gain file {str(scenario.gain_path)!r} not found")
     spec, bus_kw = resolve_bus(bus)
     virtual = spec.startswith("virtual:")
@@ -230,6 +231,7 @@ def run_scenario(scenario: Scenario, *, config: Any = None, bus: str | None = "v
     if faults is not None:
         injector = FaultInjector(faults, codec_factory(), Ts, n, config.can)   # validates the plan against the run
     vehicle, road, firmware_design, limits = build_world(scenario, config)
+    plant: Any   # PlantEmulator, or its compiled twin hil.cplant.CPlantEmulator (the same interface)
     if plant_impl == "c":
         from hil.cplant import CPlantEmulator
 
@@ -268,10 +270,10 @@ def run_scenario(scenario: Scenario, *, config: Any = None, bus: str | None = "v
                     proc.start()
                 try:
                     if mode == "lockstep":
-                        fnode = FirmwareNode(fw, fw_bus, fw.codec) if fw is not None else None
+                        fnode = FirmwareNode(fw, fw_bus, fw.codec) if fw is not None and fw_bus is not None else None
                         if injector is not None and fnode is not None:
                             fnode.tx_filter = injector.filter_commands
-                            if faults.babble:
+                            if faults is not None and faults.babble:
                                 pnode.babbler = open_bus(spec, **bus_kw)
                         lockstep(pnode, fnode, plant, n, Ts, rows, on_step, state, external=proc is not None)
                     else:
