@@ -206,7 +206,8 @@ def _oracle(fates: bytes, restarts: Sequence[int], n: int) -> tuple[list[dict[st
     fresh, oor, bad = bytearray(n), bytearray(n), bytearray(n)
     segs = expected_e2e(fates, restarts, steps=n, timeout_ticks=SENSOR_TIMEOUT_TICKS, fresh_out=fresh, oor_out=oor,
                         bad_out=bad)
-    return segs, *(np.frombuffer(bytes(b), np.uint8).astype(bool) for b in (fresh, oor, bad))
+    f, o, b = (np.frombuffer(bytes(x), np.uint8).astype(bool) for x in (fresh, oor, bad))
+    return segs, f, o, b
 
 
 def evaluate(res: RunResult, case: FaultCase, config: Any, design: Any) -> CaseResult:

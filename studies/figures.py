@@ -274,9 +274,10 @@ def plot_time_comparison(path: Path, runs: Mapping[str, Path], cfg, title: str) 
             a = ax[i, k]
             a.set_ylabel(labels[i][k], fontsize=9)
             a.grid(True, lw=0.3)
-            if lims[i] is not None:
-                a.axhline(lims[i], color="k", ls=":", lw=0.8)
-                a.axhline(-lims[i], color="k", ls=":", lw=0.8)
+            lim = lims[i]
+            if lim is not None:
+                a.axhline(lim, color="k", ls=":", lw=0.8)
+                a.axhline(-lim, color="k", ls=":", lw=0.8)
     for k in range(2):
         ax[3, k].set_xlabel("time [s]")
     ax[0, 0].legend(fontsize=8, loc="upper right")

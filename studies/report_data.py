@@ -68,7 +68,7 @@ def _ride_row(r: ReportRun) -> dict[str, Any]:
 
 def _requirements(r: ReportRun, ref: ReportRun | None, zmax: float, umax: float) -> dict[str, Any]:
     ride = r.ride or {}
-    d = {"controller": r.label, "road": r.road, "delay": r.delay}
+    d: dict[str, Any] = {"controller": r.label, "road": r.road, "delay": r.delay}
     if ref is not None and r.label != UNC:
         d["d2zc_change_pct"] = pct(ride.get("rms_d2zc"), (ref.ride or {}).get("rms_d2zc"))
         d["d2phi_change_pct"] = pct(ride.get("rms_d2phi"), (ref.ride or {}).get("rms_d2phi"))

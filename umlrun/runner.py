@@ -308,6 +308,7 @@ def run(
                                     env=host_env, start_new_session=True)
         try:
             if not capture:
+                assert out_sink is not None and err_sink is not None   # not capture
                 tails = [_Tail(workdir / "stdout", out_sink), _Tail(workdir / "stderr", err_sink)]
                 for t in tails:
                     t.start()

@@ -70,6 +70,7 @@ def run(args: argparse.Namespace) -> int:
     cfg = load_project(args.config)
     faults = parse_faults(args.faults, seed=args.seed) if args.faults is not None else None
     check_output_dir(args.runs_dir, "--runs-dir")
+    controller: str | Path
     if args.controller == "none":
         controller, label = UNCONTROLLED, None
     else:
