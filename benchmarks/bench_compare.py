@@ -32,7 +32,8 @@ ROOT = Path(__file__).resolve().parents[1]
 
 #: name -> (script, extra arguments, headline leaves)
 BENCHES = {
-    "hil": ("bench_hil.py", ["--quick", "--gain", "tests/data/gain_pang2019_I.json"], ["run/best/total_us_per_step", "run/best/loop_us_per_step",
+    "hil": ("bench_hil.py", ["--quick", "--gain", "tests/data/gain_pang2019_I.json"],
+            ["run/best/total_us_per_step", "run/best/loop_us_per_step",
                                           "components/sum_us_per_step"]),
     "replica": ("bench_replica.py", ["--quick", "--gain", "tests/data/gain_pang2019_I.json"], []),
     "plant": ("bench_plant.py", ["--quick"], []),

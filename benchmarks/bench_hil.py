@@ -118,7 +118,8 @@ def bench_variants(gain: Path, duration: float, repeat: int) -> dict:
                 res = run_scenario(sc, runs_dir=tmp, bus="virtual", name=f"{p}-{f}-{i}", plant_impl=p, firmware_impl=f)
                 total = time.perf_counter() - t0
                 t = res.metrics["timing"]
-                runs[f"{p}/{f}"].append(dict(loop_us_per_step=t["us_per_step"], total_us_per_step=1e6 * total / res.steps,
+                runs[f"{p}/{f}"].append(dict(loop_us_per_step=t["us_per_step"],
+                                             total_us_per_step=1e6 * total / res.steps,
                                              plant_node_us_per_step=t["plant_node_us_per_step"],
                                              firmware_node_us_per_step=t["firmware_node_us_per_step"],
                                              real_time_factor=t["real_time_factor"],

@@ -198,7 +198,8 @@ def bench_uml(gain: Path, duration: float, compiled_duration: float = 20.0) -> d
     except UmlNotInstalled as exc:
         return {"skipped": str(exc)}
     py, c = ("python", "replica"), ("c", "c")
-    cases = [("vcan_uml_lockstep", "socketcan:vcan0", "lockstep", *py), ("virtual_uml_lockstep", "virtual", "lockstep", *py),
+    cases = [("vcan_uml_lockstep", "socketcan:vcan0", "lockstep", *py),
+             ("virtual_uml_lockstep", "virtual", "lockstep", *py),
              ("vcan_uml_lockstep_compiled", "socketcan:vcan0", "lockstep", *c),
              ("virtual_uml_lockstep_compiled", "virtual", "lockstep", *c),
              ("vcan_uml_realtime", "socketcan:vcan0", "realtime", *py)]

@@ -49,7 +49,8 @@ def main() -> int:
         wall = time.perf_counter() - t0
         rows.append(dict(run=k, wall_s=wall, solve_s=d.solve.solve_time_s, gamma=d.gamma, status=d.solve.status,
                          solver=d.solve.solver,
-                         **{x: d.extra[x] for x in ("rcc_time_s", "tune_time_s", "descent_time_s", "search_time_s", "analysis_time_s")
+                         **{x: d.extra[x] for x in ("rcc_time_s", "tune_time_s", "descent_time_s", "search_time_s",
+                                                    "analysis_time_s")
                             if x in d.extra}))
         print(f"run {k}: {wall:.2f} s wall ({d.solve.solve_time_s:.2f} s in the solver), gamma = {d.gamma:.5f}")
     c = certify(cfg.vehicle, cfg.design, d.K, d.gamma, controller=f"I-{a.method}", preview=True)
@@ -59,7 +60,8 @@ def main() -> int:
     res = RESULTS if a.method == "rcc" else RESULTS.with_name(f"method-{a.method}.json")
     res.parent.mkdir(parents=True, exist_ok=True)
     res.write_text(json.dumps(out, indent=2) + "\n")
-    print(f"best {out['best_wall_s']:.2f} s; certificate worst {c.worst_norm:.4f} ({'passed' if c.passed else 'FAILED'})")
+    print(f"best {out['best_wall_s']:.2f} s; certificate worst {c.worst_norm:.4f} "
+          f"({'passed' if c.passed else 'FAILED'})")
     return 0
 
 

@@ -1,4 +1,5 @@
-"""Speed of the plant emulator: the Python one (hil.plant.PlantEmulator) against its compiled core (hil.cplant.CPlantEmulator).
+"""Speed of the plant emulator: the Python one (hil.plant.PlantEmulator) against its compiled core
+(hil.cplant.CPlantEmulator).
 
     python benchmarks/bench_plant.py [--duration 20] [--repeat 3] [--quick]
 

@@ -144,7 +144,8 @@ def bench_batch(d, scenarios: int, steps: int) -> dict:
     for k in range(steps):
         b.step(x[k & 7])
     dt = time.perf_counter() - t0
-    return dict(scenarios=scenarios, steps=steps, seconds=dt, steps_per_s=scenarios * steps / dt, target_steps_per_s=1e6)
+    return dict(scenarios=scenarios, steps=steps, seconds=dt, steps_per_s=scenarios * steps / dt,
+                target_steps_per_s=1e6)
 
 
 def bench_loop_tick(d, ticks: int) -> dict:
@@ -231,7 +232,8 @@ def main(argv=None) -> int:
     with tempfile.TemporaryDirectory(prefix="bench_replica_") as tmpd:
         tmp = Path(tmpd)
         res["replica_step"] = bench_scalar(d, 20_000 if q else 300_000)
-        res["batch_replica"] = [bench_batch(d, n, 20 if q else 200) for n in ((10_000,) if q else (1_000, 10_000, 100_000))]
+        res["batch_replica"] = [bench_batch(d, n, 20 if q else 200)
+                                for n in ((10_000,) if q else (1_000, 10_000, 100_000))]
         res["loop_tick"] = bench_loop_tick(d, 500 if q else 5_000)
         res["c_step_ctypes"] = bench_ctypes(d, tmp, 20_000 if q else 200_000)
         res["c_step_callgrind"] = bench_callgrind(d, tmp, 1_000, 11_000 if q else 101_000)

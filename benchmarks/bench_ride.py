@@ -78,7 +78,8 @@ def _hil(gain: Path, duration: float, runs: Path) -> dict:
         row.update({f"{k}_change_pct": 100 * (res["ride"][k] - res["uncontrolled"][k]) / res["uncontrolled"][k]
                     for k in keys})
         out[delay] = row
-        print(f"random, delay {delay}: d2zc {row['rms_d2zc_change_pct']:+.1f} %, d2phi {row['rms_d2phi_change_pct']:+.1f} % "
+        print(f"random, delay {delay}: d2zc {row['rms_d2zc_change_pct']:+.1f} %, "
+              f"d2phi {row['rms_d2phi_change_pct']:+.1f} % "
               f"(Wk {row['wk_rms_d2zc_change_pct']:+.1f} %, We {row['we_rms_d2phi_change_pct']:+.1f} %)", flush=True)
     sc = Scenario(controller=str(gain), road="bump", duration=3.0, delay=parse_delay("sine"), label="ride")
     m = run_scenario(sc, config=cfg, bus="virtual", runs_dir=runs).metrics["ride"]

@@ -1,4 +1,5 @@
-"""The soak's speed and memory: the compiled lockstep engine (hil.fastlock) over the full soak, and the Python engine's figure for its first minute.
+"""The soak's speed and memory: the compiled lockstep engine (hil.fastlock) over the full soak, and the Python
+engine's figure for its first minute.
 
     python benchmarks/bench_soak.py [--minutes 10] [--python-seconds 60] [--quick] [--keep-runs]
 
