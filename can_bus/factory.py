@@ -10,8 +10,8 @@ Accepted specifications::
 
 Only two python-can interfaces are ever opened: ``socketcan`` and ``virtual``.  Any other interface,
 from a keyword argument or python-can's configuration, is refused: several of python-can's transports
-carry frames over the network, and this project's frames must never leave the machine.  Every bus opened here is a context manager and is tracked until shut down
-(:func:`open_buses`), so tests can fail when one is left open.
+carry frames over the network, and this project's frames must never leave the machine.  Every bus opened here is
+a context manager and is tracked until shut down (:func:`open_buses`), so tests can fail when one is left open.
 
 Examples
 --------

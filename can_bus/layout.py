@@ -36,7 +36,8 @@ from suspension_core.errors import ArtifactError, SignalRangeError
 
 __all__ = [
     "DBC_PATH", "FORCE_LSB", "E2E_SIGNALS", "load_database",
-    "format_number", "signal_limits", "raw_limits", "raw_range", "decimal_divisor", "range_text", "physical_to_raw", "raw_to_physical",
+    "format_number", "signal_limits", "raw_limits", "raw_range", "decimal_divisor", "range_text", "physical_to_raw",
+    "raw_to_physical",
     "SignalKind", "field_kind", "SignalLayout", "FrameLayout", "frame_layout",
 ]
 

@@ -330,8 +330,8 @@ class MsgSpec:
         for i, s, _kind, _chk, lo, hi, *_ in self.check_plan:
             r = vals[i]
             if not lo <= r <= hi:
-                raise SignalRangeError(f"{self.name}.{s.name} = {format_number(s.to_physical(r))}{s.unit} (raw {r}): outside "
-                                       f"the signal range {s.rng}")
+                raise SignalRangeError(f"{self.name}.{s.name} = {format_number(s.to_physical(r))}{s.unit} "
+                                       f"(raw {r}): outside the signal range {s.rng}")
 
     def value_from_values(self, vals: Sequence[int]) -> Any:
         """:meth:`value_from_raw` of the raw integers ``vals`` in :attr:`names` order (same checks and result)."""
@@ -380,8 +380,8 @@ class MsgSpec:
         for i, s, kind, chk, lo, hi, ident, div, off, sc in self.dec_plan:
             r = vals[i]
             if chk and not lo <= r <= hi:
-                raise SignalRangeError(f"{self.name}.{s.name} = {format_number(s.to_physical(r))}{s.unit} (raw {r}): outside "
-                                       f"the signal range {s.rng}")
+                raise SignalRangeError(f"{self.name}.{s.name} = {format_number(s.to_physical(r))}{s.unit} "
+                                       f"(raw {r}): outside the signal range {s.rng}")
             if kind == _K_FLOAT:   # float(s.to_physical(r))
                 append(float(r if ident else (r / div + off if div is not None else r * sc + off)))
             elif kind == _K_INT:
@@ -399,8 +399,8 @@ class MsgSpec:
         for _fname, s, kind in self.fields:
             r = int(raw[s.name])
             if not s.lo <= r <= s.hi:
-                raise SignalRangeError(f"{name}.{s.name} = {format_number(s.to_physical(r))}{s.unit} (raw {r}): outside the "
-                                       f"signal range {s.rng}")
+                raise SignalRangeError(f"{name}.{s.name} = {format_number(s.to_physical(r))}{s.unit} (raw {r}): "
+                                       f"outside the signal range {s.rng}")
             if kind == _K_FLOAT:
                 args.append(float(s.to_physical(r)))
             elif kind == _K_INT:

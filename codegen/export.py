@@ -123,7 +123,8 @@ class LoadedDesign:
         from can_bus.fingerprint import dbc_record
 
         return write_export(Path(folder) / FIXEDPOINT_FILE, self.design,
-                            {"file": "gain.json", "name": self.gain.name, "checksum": self.gain.checksum()}, dbc_record())
+                            {"file": "gain.json", "name": self.gain.name, "checksum": self.gain.checksum()},
+                            dbc_record())
 
 
 def fixed_point_to_json(d: FixedPointDesign) -> dict[str, Any]:

@@ -32,8 +32,9 @@ import jinja2
 
 from codegen.fixedpoint import INT64_MAX, FixedPointDesign, QRow
 
-__all__ = ["HEADER_NAME", "SOURCE_NAME", "FW_HEADER_NAME", "FW_SOURCE_NAME", "CAN_HEADER_NAME", "CAN_SOURCE_NAME", "CAN_DATABASE_NAME", "CAN_NODE",
-           "Constant", "header_context", "source_context", "fw_header_context", "fw_source_context", "cantools_sources", "render_all", "environment"]
+__all__ = ["HEADER_NAME", "SOURCE_NAME", "FW_HEADER_NAME", "FW_SOURCE_NAME", "CAN_HEADER_NAME", "CAN_SOURCE_NAME",
+           "CAN_DATABASE_NAME", "CAN_NODE", "Constant", "header_context", "source_context", "fw_header_context",
+           "fw_source_context", "cantools_sources", "render_all", "environment"]
 
 log = logging.getLogger(__name__)
 
@@ -308,7 +309,8 @@ def fw_header_context(design: FixedPointDesign, db: Any = None, rules: Any = Non
     ms = f"{_g(d.Ts * 1e3)} ms"
     rule_consts = [
         Constant(f"{p}SENSOR_TIMEOUT_TICKS", f"{r.timeout_ticks}u",
-                 f"FAIL_SAFE after this many ticks without a good PlantSensors frame ({_g(r.timeout_ticks * d.Ts * 1e3)}"
+                 "FAIL_SAFE after this many ticks without a good PlantSensors frame "
+                 f"({_g(r.timeout_ticks * d.Ts * 1e3)}"
                  f" ms at Ts = {ms})"),
         Constant(f"{p}E2E_WINDOW_TICKS", f"{r.e2e_window_ticks}u",
                  f"sliding window of the E2E error rule ({_g(r.e2e_window_ticks * d.Ts * 1e3)} ms)"),

@@ -1,4 +1,5 @@
-"""The compiled C controller step, loaded with ctypes behind the same interface as :class:`~firmware_model.replica.Replica`.
+"""The compiled C controller step, loaded with ctypes behind the same interface as
+:class:`~firmware_model.replica.Replica`.
 
 :class:`CCore` wraps ``libsuspension_ctrl.so`` (built by :func:`codegen.build.build_host`) so that the
 same driver code -- the agreement tests, :class:`~firmware_model.loop.FirmwareLoop`, a lockstep HIL --

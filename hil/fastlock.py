@@ -1,4 +1,5 @@
-"""The compiled lockstep engine: :func:`run_compiled`, :func:`hil.runner.run_scenario`'s lockstep run with the step loop in C.
+"""The compiled lockstep engine: :func:`run_compiled`, :func:`hil.runner.run_scenario`'s lockstep run with the
+step loop in C.
 
 :func:`hil.runner.run_scenario` drives two Python nodes over python-can's in-process virtual bus;
 that costs about 40 us per 1 kHz step (the bus, the Python codec), so a soak reaches only a few
@@ -212,7 +213,8 @@ def run_compiled(scenario: Scenario, *, config: Any = None, runs_dir: str | Path
                  sample_every: int = SAMPLE_EVERY, can_log: bool = True, mode: str = "lockstep",
                  bus: str | None = "virtual", firmware: str | None = None, firmware_impl: str = "c",
                  plant_impl: str = "c") -> RunResult:
-    """Run ``scenario`` in lockstep with the compiled engine and write ``runs/<id>/`` as :func:`~hil.runner.run_scenario` does.
+    """Run ``scenario`` in lockstep with the compiled engine and write ``runs/<id>/`` as
+    :func:`~hil.runner.run_scenario` does.
 
     The results are :func:`~hil.runner.run_scenario`'s with ``firmware_impl="c"`` and
     ``plant_impl="c"`` (the same plant and firmware code, the same frames): ``signals.csv``

@@ -46,8 +46,8 @@ import can
 
 from suspension_core.errors import BusError, BusTimeoutError, SuspensionError
 
-__all__ = ["LockstepServer", "FirmwareProcess", "serve_lockstep", "serve_realtime", "status_dict", "load_firmware", "make_firmware", "main",
-           "node_parser", "run_node", "FIRMWARE_IMPLS", "READY_LINE", "WATCHDOG_FACTOR"]
+__all__ = ["LockstepServer", "FirmwareProcess", "serve_lockstep", "serve_realtime", "status_dict", "load_firmware",
+           "make_firmware", "main", "node_parser", "run_node", "FIRMWARE_IMPLS", "READY_LINE", "WATCHDOG_FACTOR"]
 
 log = logging.getLogger(__name__)
 

@@ -27,7 +27,8 @@ def _make_cvxpy_solver():
     from cvxpy.utilities.psd_utils import TriangleKind
 
     class SuspensionIPM(ConicSolver):
-        """cvxpy interface: ``prob.solve(solver=SuspensionIPM(), **options)`` (options: :data:`sdpipm.solver.DEFAULTS`)."""
+        """cvxpy interface: ``prob.solve(solver=SuspensionIPM(), **options)``
+        (options: :data:`sdpipm.solver.DEFAULTS`)."""
 
         MIP_CAPABLE = False
         SUPPORTED_CONSTRAINTS = ConicSolver.SUPPORTED_CONSTRAINTS + [SvecPSD]

@@ -41,8 +41,8 @@ together (with separate steps the dual residual lags: on Controller II the 1e-7 
 met at iteration 35, with equal steps at 21), and the stopping test is Clarabel's
 (``normalise="clarabel"``, see :func:`solve_conic`).
 
-Equality rows (the zero cone) are kept in the Newton system as ``[[M + Aeq'Aeq, Aeq'], [Aeq, 0]]`` and eliminated by a second Schur
-complement.
+Equality rows (the zero cone) are kept in the Newton system as ``[[M + Aeq'Aeq, Aeq'], [Aeq, 0]]`` and eliminated
+by a second Schur complement.
 
 The package by job: :mod:`sdpipm.conic` (the ``svec`` convention, the PSD blocks' structure and Schur
 terms, the problem data), :mod:`sdpipm.linalg` (NT scaling, the Schur complement's factorisation, PCG, step
