@@ -144,7 +144,8 @@ def comparison_markdown(cfg, data, labels, runs, paper, paper_hil, ss, fig3_labe
         f"Delays: {DELAYS['zero']}; {DELAYS['sine']} (over a run of {st['random_duration_s']:g} s it spans "
         f"7.5–{7.5 + 2.5 * math.sin(st['random_duration_s'] / 25.0):.2f} ms; the certificates below cover "
         f"{cfg.design.tau_min_ms:g}–{cfg.design.tau_max_ms:g} ms). Every number below is measured on the HIL "
-        "(exact wheelbase delay at the rear wheel, exact actuator delay, ±1500 N saturation, 1 kHz ECU in fixed point).")
+        "(exact wheelbase delay at the rear wheel, exact actuator delay, ±1500 N saturation, 1 kHz ECU in fixed "
+        "point).")
     add("")
     # ---- summary
     add("## Summary")
@@ -249,7 +250,8 @@ def comparison_markdown(cfg, data, labels, runs, paper, paper_hil, ss, fig3_labe
     add("## 5. The paper's printed gains K1–K3 in this model")
     add("")
     add("The gains are copied as literal constants from the seed (`studies/paper_gains.py`, Section 4 of the paper): "
-        + "; ".join(f"{g.name} (Controller {g.controller}) = {g.scale:.0e} × (2 × {len(g.printed[0])})" for g in PAPER_GAINS)
+        + "; ".join(f"{g.name} (Controller {g.controller}) = {g.scale:.0e} × (2 × {len(g.printed[0])})"
+                    for g in PAPER_GAINS)
         + ". The paper does not say in which state order they are printed. State orderings evaluated:")
     add("")
     for k, desc in ORDERING_DESCRIPTIONS.items():
@@ -367,7 +369,8 @@ def comparison_markdown(cfg, data, labels, runs, paper, paper_hil, ss, fig3_labe
         rel = os.path.relpath(r.run_dir, out_dir)
         tm = r.metrics.get("timing") or {}
         rtf = tm.get("real_time_factor")
-        rows.append([f"[{r.run_dir.name}]({rel}/{RUN_REPORT_FILE})", display_name(r.label), r.road, DELAY_SHORT[r.delay],
+        rows.append([f"[{r.run_dir.name}]({rel}/{RUN_REPORT_FILE})", display_name(r.label), r.road,
+                     DELAY_SHORT[r.delay],
                      f"{wall.get((r.label, r.road, r.delay), math.nan):.1f}", f"{rtf:.2f}×" if rtf else "–"])
     add(md_table(head, rows, right=(4, 5)))
     add("")
@@ -377,7 +380,8 @@ def comparison_markdown(cfg, data, labels, runs, paper, paper_hil, ss, fig3_labe
 
 
 def q_ratio(extra: dict, key: str) -> str:
-    """A bump run's tail ratio of signal ``key`` (``d2zc``, ``d2phi``) from :attr:`ReportRun.extra` in %, ``–`` without."""
+    """A bump run's tail ratio of signal ``key`` (``d2zc``, ``d2phi``) from :attr:`ReportRun.extra` in %,
+    ``–`` without."""
     v = extra.get(f"tail_ratio_{key}")
     return "–" if v is None else f"{100 * v:.1f} %"
 
@@ -413,7 +417,8 @@ def _shipped_line(data, runs, labels) -> list[str]:
         parts.append(f"{DELAY_SHORT[delay]}: z̈c {arrow(pz).strip() or '–'}, φ̈ {arrow(pp).strip() or '–'} "
                      f"(z̈c of {', '.join(others) or 'no other design'}{pap})")
     g = row["gamma"] if row else None
-    head = (f"**Shipped controller ({display_name(SHIPPED)}, `suspension synth --controller I`)**: certified γ = {fmt(g)} "
+    head = (f"**Shipped controller ({display_name(SHIPPED)}, `suspension synth --controller I`)**: "
+            f"certified γ = {fmt(g)} "
             f"for every τ(t) in the delay range at any rate and every mass of the polytope "
             f"(paper's γmin {data['paper']['gamma_min_I']}); random road vs the passive car, " + "; ".join(parts))
     if row:
@@ -437,8 +442,8 @@ def _summary(data, runs, labels, paper) -> list[str]:
             if lab in pt:
                 paper_s = f"; paper ↓{pt[lab][2]:.2f} % / ↓{pt[lab][3]:.2f} %"
             parts.append(f"{lab}: z̈c {arrow(pz).strip() or '–'}, φ̈ {arrow(pp).strip() or '–'}{paper_s}")
-        out.append(f"Random road, {DELAY_SHORT[delay]} ({table} form): " + ("; ".join(parts) if parts else "no controllers")
-                   + ".")
+        out.append(f"Random road, {DELAY_SHORT[delay]} ({table} form): "
+                   + ("; ".join(parts) if parts else "no controllers") + ".")
     for delay in DELAYS:
         ref = runs[(UNC, "bump", delay)].ride or {}
         worse = []
@@ -458,7 +463,8 @@ def _summary(data, runs, labels, paper) -> list[str]:
         out.append("Constraints (2)-(4) — travel < 0.1 m, tyre-load ratio < 1, |u| ≤ 1500 N — hold in every run.")
     g = arts_gamma(data, "I")
     if g is not None:
-        out.append(f"Controller I certified γ = {fmt(g)} here against the paper's γmin = {data['paper']['gamma_min_I']}.")
+        out.append(f"Controller I certified γ = {fmt(g)} here against the paper's "
+                   f"γmin = {data['paper']['gamma_min_I']}.")
     for r in data.get("beyond_paper") or []:
         missed = [what for what, ok in (("γ below the paper's", r["gamma_below_paper"] is not False),
                                         ("−50 % on both accelerations", r["random_reductions_met"]),
@@ -466,7 +472,8 @@ def _summary(data, runs, labels, paper) -> list[str]:
                                         ("force below the limit", r["bump_force_within_limit"]),
                                         (f"≤ {TARGET_DESIGN_S:g} s design time", r["design_time_met"])) if not ok]
         out.append(f"{display_name(r['label'])}: certified γ = {fmt(r['gamma'])}; random road τ(t): z̈c "
-                   f"{arrow(r['random_d2zc_change_pct']).strip() or '–'}, φ̈ {arrow(r['random_d2phi_change_pct']).strip() or '–'}; "
+                   f"{arrow(r['random_d2zc_change_pct']).strip() or '–'}, "
+                   f"φ̈ {arrow(r['random_d2phi_change_pct']).strip() or '–'}; "
                    + ("every target met." if not missed else "misses " + ", ".join(missed) + "."))
     out.extend(_paper_findings(data, runs)[:1])
     return out
@@ -481,7 +488,8 @@ def _paper_findings(data, runs) -> list[str]:
         if td is None:
             sd = "delay range not evaluable"
         elif td["worst_norm"] is not None:
-            sd = f"stable over 5–10 ms with worst ‖Tz1w‖∞ = {td['worst_norm']:.4g} (uncontrolled {td['uncontrolled_norm']:.4g})"
+            sd = (f"stable over 5–10 ms with worst ‖Tz1w‖∞ = {td['worst_norm']:.4g} "
+                  f"(uncontrolled {td['uncontrolled_norm']:.4g})")
         else:
             sd = f"unstable at {td['points'] - td['stable_points']} of {td['points']} delay/mass points"
         return f"{s0} (max Re λ = {e['spectral_abscissa_tau0_nominal']:.3g} 1/s), {sd}"

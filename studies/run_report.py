@@ -57,7 +57,8 @@ def write_run_report(run_dir: Path) -> Path:
     except ValueError as exc:
         raise ArtifactError(f"{mpath}: not valid JSON ({exc})") from None
     if not isinstance(m, dict) or not str(m.get("format", "")).startswith("suspension-hil-metrics/"):
-        raise ArtifactError(f"{mpath}: not a HIL metrics file (format {m.get('format') if isinstance(m, dict) else None!r})")
+        fmt_ = m.get("format") if isinstance(m, dict) else None
+        raise ArtifactError(f"{mpath}: not a HIL metrics file (format {fmt_!r})")
     sc = m.get("scenario") or {}
     L: list[str] = []
     add = L.append
@@ -78,7 +79,8 @@ def write_run_report(run_dir: Path) -> Path:
     else:
         dtxt = "zero" if kind == "zero" else str(kind)
     road = sc.get("road")
-    rtxt = "bump (eq. 63)" if road == "bump" else f"ISO 8608 class {sc.get('road_class')} random road, seed {sc.get('seed')}"
+    rtxt = ("bump (eq. 63)" if road == "bump"
+            else f"ISO 8608 class {sc.get('road_class')} random road, seed {sc.get('seed')}")
     add(md_table(["scenario", "value"], [
         ["controller", f"{sc.get('controller')}" + (f" (label {sc['label']})" if sc.get("label") else "")],
         ["road", rtxt], ["actuator delay", dtxt], ["duration", f"{sc.get('duration')} s"],
@@ -119,7 +121,8 @@ def write_run_report(run_dir: Path) -> Path:
     if fw:
         rows += [["firmware mode at the end", str(fw.get("mode"))],
                  ["firmware CRC errors / counter jumps / timeouts / out of range",
-                  f"{fw.get('crc_errors')} / {fw.get('counter_jumps')} / {fw.get('timeouts')} / {fw.get('out_of_range')}"]]
+                  f"{fw.get('crc_errors')} / {fw.get('counter_jumps')} / {fw.get('timeouts')} / "
+                  f"{fw.get('out_of_range')}"]]
     add(md_table(["item", "value"], rows))
     add("")
     add("## Files")

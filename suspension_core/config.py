@@ -38,8 +38,10 @@ def _cross_checks(cfg: ProjectConfig) -> None:
     d, v = cfg.design, cfg.vehicle
     check(d.tau_min_ms <= d.tau_max_ms, "design.tau_min_ms", d.tau_min_ms,
           f"<= design.tau_max_ms = {d.tau_max_ms}")
-    check(d.ms_min <= v.ms, "design.ms_min", d.ms_min, f"<= vehicle.ms = {v.ms} (the range must contain the nominal mass)")
-    check(d.ms_max >= v.ms, "design.ms_max", d.ms_max, f">= vehicle.ms = {v.ms} (the range must contain the nominal mass)")
+    check(d.ms_min <= v.ms, "design.ms_min", d.ms_min,
+          f"<= vehicle.ms = {v.ms} (the range must contain the nominal mass)")
+    check(d.ms_max >= v.ms, "design.ms_max", d.ms_max,
+          f">= vehicle.ms = {v.ms} (the range must contain the nominal mass)")
     if isinstance(d.w_l2_bound, str):
         check(d.w_l2_bound == "none", "design.w_l2_bound", d.w_l2_bound, "a positive number or 'none'")
     else:

@@ -64,7 +64,8 @@ def _type_name(tp: Any) -> str:
         return "none"
     if origin is tuple:
         return f"a list of {_type_name(typing.get_args(tp)[0])}"
-    return {float: "a number", int: "an integer", str: "a string", bool: "true or false"}.get(tp, getattr(tp, "__name__", str(tp)))
+    names = {float: "a number", int: "an integer", str: "a string", bool: "true or false"}
+    return names.get(tp, getattr(tp, "__name__", str(tp)))
 
 
 def check(ok: bool, key: str, value: Any, expected: str) -> None:

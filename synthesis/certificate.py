@@ -606,7 +606,7 @@ def format_certificate_table(results: Sequence[CertificateResult]) -> str:
     controller | certified gamma | achieved worst-case norm | uncontrolled norm | stable | passed | worst at
     -----------+-----------------+--------------------------+-------------------+--------+--------+-------------------------------------
     I          |          8.5000 |                   8.1000 |           30.0000 | 1/1    | yes    | tau 10 ms, ms 759 kg, omega 40 rad/s
-    """
+    """  # noqa: E501 - the doctest's printed table (its rule line is one word)
     head = ["controller", "certified gamma", "achieved worst-case norm", "uncontrolled norm", "stable",
             "passed", "worst at"]
     rows = []

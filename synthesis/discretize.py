@@ -182,7 +182,8 @@ def rms_sampled(model: PreviewModel, K: np.ndarray, Ts: float, tau: float) -> fl
     return float(np.sqrt(np.trace(Cz @ X @ Cz.T)))
 
 
-def compare_continuous_sampled(rep: SampledDataReport, model: PreviewModel, K: np.ndarray, tau: float) -> SampledDataReport:
+def compare_continuous_sampled(rep: SampledDataReport, model: PreviewModel, K: np.ndarray,
+                               tau: float) -> SampledDataReport:
     """Fill the H-infinity and RMS comparison of the continuous and the sampled loop at delay ``tau``."""
     from dataclasses import replace
 

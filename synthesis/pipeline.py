@@ -11,7 +11,8 @@ from synthesis.artifact import GainArtifact, artifact_name, gain_path, package_v
 from synthesis.certificate import CertificateResult, certify
 from synthesis.design import CONTROLLERS, design
 
-__all__ = ["gain_path", "synthesize", "design_extra", "certificate_summary", "certify_artifact", "DEFAULT_METHOD", "DEFAULT_SOLVER"]
+__all__ = ["gain_path", "synthesize", "design_extra", "certificate_summary", "certify_artifact", "DEFAULT_METHOD",
+           "DEFAULT_SOLVER"]
 
 log = logging.getLogger(__name__)
 
@@ -82,7 +83,8 @@ def synthesize(cfg, controller: str, build_dir: Path = Path("build"), *, force: 
 
     ``method``: ``"paper"`` (Theorem 2 / the BRL, default solver SUSPENSION_IPM, written to
     ``build/<name>_<controller>/``), ``"rcc"`` or ``"ride"`` (default solver CLARABEL, written to
-    ``build/<name>_<controller>-<method>/``); default :data:`DEFAULT_METHOD` of the controller.  An existing ``gain.json`` with the same spec hash,
+    ``build/<name>_<controller>-<method>/``); default :data:`DEFAULT_METHOD` of the controller.  An existing
+    ``gain.json`` with the same spec hash,
     DBC fingerprint, controller, method, solver and formulation is reused unless ``force``; an unreadable,
     edited or old-format one is solved again (with a warning).  Nothing is written when the
     design is infeasible or its certificate fails.
@@ -125,7 +127,8 @@ def synthesize(cfg, controller: str, build_dir: Path = Path("build"), *, force: 
         name=artifact_name(cfg.name, controller, method), controller=controller, label=label,
         spec_hash=spec_hash, K=d.K, state_names=tuple(d.state_names), state_units=tuple(d.state_units),
         input_names=("uf [N]", "ur [N]"), gamma=d.gamma, preview=d.preview,
-        tau_certified_s=(d.delay_certified[0], d.delay_certified[1]), masses_kg=(d.masses[0], d.masses[1]), w_l2_bound=d.w_l2_bound,
+        tau_certified_s=(d.delay_certified[0], d.delay_certified[1]), masses_kg=(d.masses[0], d.masses[1]),
+        w_l2_bound=d.w_l2_bound,
         solver=asdict(d.solve), lmi_margins=d.lmi_margins, certificate=certificate_summary(cert),
         spec={"vehicle": asdict(cfg.vehicle), "design": asdict(cfg.design)}, versions=package_versions(),
         method=method, design_extra=design_extra(d, method), dbc=dbc)

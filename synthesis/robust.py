@@ -147,7 +147,8 @@ def design_method(p: VehicleParams, spec: DesignSpec, controller: str = "I", met
     # ---- numpy re-check of every LMI at the returned point
     vals = W.RccVars(X=_val(final_v.X), K=_val(final_v.K), g=float(final_v.g.value),
                      **{k: [_val(x) for x in getattr(final_v, k)] for k in ("P", "Q1", "Q2", "R1", "R2", "S12")})
-    nb = W.rcc_lmis(ms, vals, h1, h2, opts.eps, lmi.np_block, np.zeros, np.eye) + _gh2(ms, vals, spec, opts, lmi.np_block)
+    nb = (W.rcc_lmis(ms, vals, h1, h2, opts.eps, lmi.np_block, np.zeros, np.eye)
+          + _gh2(ms, vals, spec, opts, lmi.np_block))
     margins = lmi.numpy_margins(nb)
     worst = max(margins, key=lambda k: margins[k])
     if margins[worst] >= 0:
@@ -156,7 +157,8 @@ def design_method(p: VehicleParams, spec: DesignSpec, controller: str = "I", met
     K = sc.gain_from_scaled(vals.K @ np.linalg.inv(vals.X))
     gamma = float(math.sqrt(vals.g))
     wall = time.perf_counter() - t_start
-    info = SolveInfo(solver=solver, status=status, iterations=int(sum(i or 0 for i in iters)), setup_time_s=wall - t_a - t_b,
+    info = SolveInfo(solver=solver, status=status, iterations=int(sum(i or 0 for i in iters)),
+                     setup_time_s=wall - t_a - t_b,
                      solve_time_s=t_a + t_b, wall_time_s=wall, formulation=f"{method} (descriptor, Jensen + RCC)",
                      n_variables=nvar, n_lmis=n_lmis, options=used)
     log.info("Controller %s/%s: gamma = %.5g (%s, %.1f s)", controller, method, gamma, status, wall)

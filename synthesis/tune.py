@@ -88,7 +88,8 @@ class TuneProblem:
 
     def __init__(self, vehicle: VehicleParams, spec: DesignSpec, s: TuneSettings = TuneSettings()):
         self.v, self.spec, self.s = vehicle, spec, s
-        self.masses = tuple(np.linspace(spec.ms_min, spec.ms_max, s.n_mass)) if s.n_mass > 2 else (spec.ms_min, spec.ms_max)
+        self.masses = (tuple(np.linspace(spec.ms_min, spec.ms_max, s.n_mass)) if s.n_mass > 2
+                       else (spec.ms_min, spec.ms_max))
         if s.n_mass == 3:
             self.masses = (spec.ms_min, vehicle.ms, spec.ms_max)
         # H-infinity grid on the design model (rad/s)
@@ -183,7 +184,8 @@ class TuneProblem:
 
     @staticmethod
     def _loop_lin(K: np.ndarray, o: dict, tau: float, lin: bool = True) -> tuple[np.ndarray, np.ndarray, dict | None]:
-        """:meth:`loop_response` and (``lin``) its linearisation ``dU = eMi dK z``: ``dict(eMi=(N, 2, 2), z=(N, 10))``."""
+        """:meth:`loop_response` and (``lin``) its linearisation ``dU = eMi dK z``:
+        ``dict(eMi=(N, 2, 2), z=(N, 10))``."""
         e = np.exp(-o["s"] * tau)[:, None, None]
         Kx, Ke = K[:, :8], K[:, 8:]
         M = np.eye(2)[None] - e * (Kx[None] @ o["Gu"])
@@ -457,7 +459,8 @@ class TuneProblem:
         bp = self.bump_peaks(K)
         sg = self.small_gain(K)
         viol = self._violation(h, sg, bp)
-        info = dict(rz=float(rz.max()), rp=float(rp.max()), hinf=float(h.max()), small_gain=float(sg.max()), **{f"bump_{k}": x for k, x in bp.items()})
+        info = dict(rz=float(rz.max()), rp=float(rp.max()), hinf=float(h.max()), small_gain=float(sg.max()),
+                    **{f"bump_{k}": x for k, x in bp.items()})
         return J + s.penalty * viol, info
 
     def _violation(self, h: np.ndarray, sg: np.ndarray, bp: dict) -> float:
@@ -562,6 +565,7 @@ def tune_gain(vehicle: VehicleParams, spec: DesignSpec, K0: np.ndarray, settings
     log.debug("tune_gain: %s after %d iterations, %d evaluations (F = %.6g)", r.message, r.nit, r.nfev, r.fun)
     K = sc.gain_from_scaled(r.x.reshape(2, -1))
     J, info = pb.evaluate(K)
-    return TuneResult(K=K, objective=J, rms_ratio=dict(d2zc=info["rz"], d2phi=info["rp"]), hinf_grid=info["hinf"], small_gain=info["small_gain"],
+    return TuneResult(K=K, objective=J, rms_ratio=dict(d2zc=info["rz"], d2phi=info["rp"]), hinf_grid=info["hinf"],
+                      small_gain=info["small_gain"],
                       bump=dict(u=info["bump_u"], defl=info["bump_defl"], tyre=info["bump_tyre"]),
                       n_eval=pb.n_eval, time_s=time.perf_counter() - t0)

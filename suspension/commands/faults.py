@@ -18,7 +18,8 @@ def _common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--gain", type=Path, help="gain.json to use instead of build/<name>_<C>/gain.json")
     p.add_argument("--build-dir", type=Path, default=Path("build"), help="where synth wrote the gains (default: build)")
     p.add_argument("--seed", type=int, default=1, help="road and fault seed (default: %(default)s)")
-    p.add_argument("--runs-dir", type=Path, default=Path("runs"), help="parent of the run folders (default: %(default)s)")
+    p.add_argument("--runs-dir", type=Path, default=Path("runs"),
+                   help="parent of the run folders (default: %(default)s)")
 
 
 def register(sub) -> None:

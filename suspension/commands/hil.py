@@ -28,7 +28,8 @@ def register(sub) -> None:
     p.add_argument("--delay", default="sine",
                    help="sine | zero | constant:<ms> | random[:<lo>:<hi> ms] (default: %(default)s)")
     p.add_argument("--bus", default="virtual",
-                   help="virtual | vcan0 (= socketcan:vcan0) | socketcan:<if> | virtual:<name> | auto (default: virtual)")
+                   help="virtual | vcan0 (= socketcan:vcan0) | socketcan:<if> | virtual:<name> | auto "
+                        "(default: virtual)")
     p.add_argument("--mode", default="lockstep", choices=["lockstep", "realtime"],
                    help="lockstep: virtual time, deterministic, as fast as possible; realtime: wall clock at Ts, "
                         "jitter and deadline misses recorded (default: %(default)s)")
@@ -111,12 +112,14 @@ def run(args: argparse.Namespace) -> int:
         print(f"  {write_run_report(res.run_dir)}")
     r = m["ride"]
     if r is not None:
-        print(f"  RMS d2zc {r['rms_d2zc']:.4f} m/s^2 (Wk {r['wk_rms_d2zc']:.4f}), RMS d2phi {r['rms_d2phi']:.4f} rad/s^2; "
+        print(f"  RMS d2zc {r['rms_d2zc']:.4f} m/s^2 (Wk {r['wk_rms_d2zc']:.4f}), "
+              f"RMS d2phi {r['rms_d2phi']:.4f} rad/s^2; "
               f"peaks d2zc {r['peak_d2zc']:.3f}, d2phi {r['peak_d2phi']:.3f}")
         print(f"  peak ratios: deflection {r['peak_deflection_ratio'][0]:.3f}/{r['peak_deflection_ratio'][1]:.3f}, "
               f"tyre load {r['peak_tyre_load_ratio'][0]:.3f}/{r['peak_tyre_load_ratio'][1]:.3f}, "
               f"force {r['peak_force'][0]:.0f}/{r['peak_force'][1]:.0f} N; violations (samples) "
-              f"deflection {r['deflection_violations']}, tyre {r['tyre_load_violations']}, force {r['force_violations']}")
+              f"deflection {r['deflection_violations']}, tyre {r['tyre_load_violations']}, "
+              f"force {r['force_violations']}")
     fw = m["e2e"].get("firmware")
     if fw:
         print(f"  firmware: mode {fw['mode']}, CRC errors {fw['crc_errors']}, counter jumps {fw['counter_jumps']}, "

@@ -21,17 +21,20 @@ def register(sub) -> None:
     p.add_argument("--config", type=Path, default=DEFAULT_CONFIG, help="configuration TOML (default: %(default)s)")
     p.add_argument("--build-dir", type=Path, default=Path("build"),
                    help="where synth wrote <name>_<C>/gain.json (default: %(default)s)")
-    p.add_argument("--runs-dir", type=Path, default=Path("runs"), help="parent of the HIL run folders (default: %(default)s)")
+    p.add_argument("--runs-dir", type=Path, default=Path("runs"),
+                   help="parent of the HIL run folders (default: %(default)s)")
     p.add_argument("--out", type=Path, help="report folder (default: reports/<config name>)")
     p.add_argument("--bus", default="virtual", help="virtual | virtual:<name> | socketcan:vcan0 (default: virtual)")
-    p.add_argument("--bump-duration", type=float, default=3.0, help="simulated time of the bump runs, s (default: %(default)s)")
+    p.add_argument("--bump-duration", type=float, default=3.0,
+                   help="simulated time of the bump runs, s (default: %(default)s)")
     p.add_argument("--random-duration", type=float, default=10.0,
                    help="simulated time of the random-road runs, s (default: %(default)s)")
     p.add_argument("--fault-duration", type=float, default=2.0,
                    help="simulated time of each fault-campaign case, s (>= 1.6; 0: no campaign; default: %(default)s)")
     p.add_argument("--controllers", nargs="+", metavar="C",
                    help="designs to compare: I, II, III, and <C>-<method> for `synth --method` designs, e.g. I-hinf "
-                        "(default: I II III and every <C>-<method> design in --build-dir that matches the configuration)")
+                        "(default: I II III and every <C>-<method> design in --build-dir that matches the "
+                        "configuration)")
     p.set_defaults(func=run)
 
 

@@ -31,7 +31,8 @@ def register(sub) -> None:
                    help="LMI formulation: exact reduced form (default) or eq. 21-22 verbatim")
     p.add_argument("--force", action="store_true", help="solve again even if gain.json matches the spec")
     p.add_argument("--pareto", action="store_true",
-                   help="trace the ride design's frontier instead (Controller I): certified gamma against predicted RMS "
+                   help="trace the ride design's frontier instead (Controller I): certified gamma against "
+                        "predicted RMS "
                         "heave and pitch for several pitch weights and tuning caps (~5 min); writes "
                         "build/<name>_I-ride/frontier.json and frontier.png")
     p.add_argument("--verbose-solver", action="store_true", help="show the solver's iteration log")
@@ -71,7 +72,8 @@ def run(args: argparse.Namespace) -> int:
               f"{s['wall_time_s']:.1f} s{' when it was solved' if reused else ''}); {what} {path}")
         rows.append((tag, art.gamma, cert["worst_norm"], cert["uncontrolled_norm"], cert["all_stable"], cert["passed"]))
     print()
-    print(f"{'controller':<12} {'certified gamma':>15} {'achieved worst':>15} {'uncontrolled':>13} {'stable':>7} {'passed':>7}")
+    print(f"{'controller':<12} {'certified gamma':>15} {'achieved worst':>15} {'uncontrolled':>13} {'stable':>7} "
+          f"{'passed':>7}")
     for c, g, w, u, st, ok in rows:
         print(f"{c:<12} {g:>15.4f} {w:>15.4f} {u:>13.4f} {str(st):>7} {str(ok):>7}")
     return 0
