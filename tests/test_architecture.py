@@ -19,7 +19,8 @@ import functools
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-PACKAGES = ("suspension", "suspension_core", "studies", "umlrun", "sdpipm", "vehicle", "synthesis", "codegen", "firmware_model", "can_bus", "hil")
+PACKAGES = ("suspension", "suspension_core", "studies", "umlrun", "sdpipm", "vehicle", "synthesis", "codegen",
+            "firmware_model", "can_bus", "hil")
 
 #: (importing module, imported module, name): still to make public or to move (issue 15)
 KNOWN: set[tuple[str, str, str]] = set()
@@ -83,7 +84,8 @@ def _own_names(tree: ast.AST) -> set[str]:
             own.add(node.attr)
         elif isinstance(node, ast.Name) and isinstance(node.ctx, ast.Store):
             own.add(node.id)
-        elif isinstance(node, ast.Assign) and any(isinstance(t, ast.Name) and t.id == "__slots__" for t in node.targets):
+        elif isinstance(node, ast.Assign) and any(isinstance(t, ast.Name) and t.id == "__slots__"
+                                                  for t in node.targets):
             own |= {e.value for e in ast.walk(node.value) if isinstance(e, ast.Constant) and isinstance(e.value, str)}
     return own
 

@@ -38,7 +38,8 @@ def test_crc_parameters_match_the_library():
     ours = crccheck.crc.Crc(8, CRC8_POLY, initvalue=CRC8_INIT, reflect_input=CRC8_REFLECT,
                             reflect_output=CRC8_REFLECT, xor_output=CRC8_XOR_OUT)
     rng = random.Random(7)
-    for data in [b"", b"123456789", bytes(64), b"\xff" * 64] + [rng.randbytes(rng.randrange(1, 65)) for _ in range(200)]:
+    randoms = [rng.randbytes(rng.randrange(1, 65)) for _ in range(200)]
+    for data in [b"", b"123456789", bytes(64), b"\xff" * 64] + randoms:
         assert ours.calc(data) == lib.calc(data) == crc8h2f(data), data
     assert lib.calc(b"123456789") == CRC8_CHECK == 0xDF
 

@@ -366,7 +366,8 @@ def test_load_design_loads_the_export_and_refuses_a_stale_one(tmp_path, caplog):
     other = json.loads(gain.read_text())
     other["gamma"] = other["gamma"] * 1.01
     _write_resealed(gain, other)
-    with pytest.raises(ArtifactError, match=r"exported from gain .* not from .*gain.json.*suspension export --gain") as ei:
+    with pytest.raises(ArtifactError,
+                       match=r"exported from gain .* not from .*gain.json.*suspension export --gain") as ei:
         load_design(gain, cfg)
     assert "\n" not in str(ei.value)
     other["spec_hash"] = "f" * 64
@@ -397,7 +398,8 @@ def test_export_refuses_spec_hash_mismatch(tmp_path, capsys):
     d = json.loads(gain.read_text())
     d["spec_hash"] = "0" * 64
     _write_resealed(gain, d)
-    _refused(capsys, ["export", "--gain", str(gain)], gain.parent, r"ArtifactError: .*spec_hash 000000000000\.\.\. differs")
+    _refused(capsys, ["export", "--gain", str(gain)], gain.parent,
+             r"ArtifactError: .*spec_hash 000000000000\.\.\. differs")
 
 
 def test_export_refuses_gain_that_does_not_fit(tmp_path, capsys):

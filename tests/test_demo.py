@@ -37,7 +37,8 @@ def test_demo_end_to_end(built, tmp_path, capsys):
     assert "Table 2" in text and "Table 3" in text and "0.3872" in text and "8.5394" in text
     summary = text.split("## Summary", 1)[1].split("## 1.", 1)[0]
     assert summary.lstrip().startswith("- **Shipped controller (Controller I (ride)")
-    assert (report.parent / "fig2_sigma_controllers.png").is_file() and (report.parent / "fig3_sigma_mass.png").is_file()
+    assert (report.parent / "fig2_sigma_controllers.png").is_file()
+    assert (report.parent / "fig3_sigma_mass.png").is_file()
     assert f"report {report}" in out and "demo complete" in out
 
 

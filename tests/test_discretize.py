@@ -84,7 +84,8 @@ def test_sampled_check_passes_at_1ms_and_refuses_a_long_period(built, cfg):
     # the sampled loop approximates the continuous one at 1 ms (within a few per cent)
     assert rep.hinf_sampled == pytest.approx(rep.hinf_continuous, rel=0.03)
     assert rep.rms_sampled == pytest.approx(rep.rms_continuous, rel=0.03)
-    with pytest.raises(ConfigError, match=r"controller.Ts_ms = 40: .*unstable at tau = [\d.]+ ms.*spectral radius [\d.]+ >= 1"):
+    with pytest.raises(ConfigError,
+                       match=r"controller.Ts_ms = 40: .*unstable at tau = [\d.]+ ms.*spectral radius [\d.]+ >= 1"):
         check_gain_sampled(cfg.vehicle, cfg.design, art.K, art.preview, 40e-3)
 
 
@@ -112,9 +113,11 @@ def test_long_period_that_aliases_to_a_stable_loop_is_still_refused(built, cfg):
     art, _ = built[1]["II"]
     from synthesis.discretize import sampled_data_check
 
-    models = {m: model_at(cfg.vehicle, cfg.design, m, False) for m in (cfg.design.ms_min, cfg.vehicle.ms, cfg.design.ms_max)}
+    models = {m: model_at(cfg.vehicle, cfg.design, m, False)
+              for m in (cfg.design.ms_min, cfg.vehicle.ms, cfg.design.ms_max)}
     assert sampled_data_check(models, art.K, 60e-3, cfg.design.tau_min, cfg.design.tau_max).passed
-    with pytest.raises(ConfigError, match=r"controller.Ts_ms = 60: the sampled loop's H-infinity norm [\d.]+ .*exceeds the certified gamma"):
+    with pytest.raises(ConfigError, match=r"controller.Ts_ms = 60: the sampled loop's H-infinity norm [\d.]+ "
+                                          r".*exceeds the certified gamma"):
         check_gain_sampled(cfg.vehicle, cfg.design, art.K, art.preview, 60e-3, gamma=art.gamma)
     rep = check_gain_sampled(cfg.vehicle, cfg.design, art.K, art.preview, 1e-3, gamma=art.gamma)
     assert rep.passed and rep.hinf_sampled_worst <= art.gamma

@@ -262,7 +262,8 @@ def test_compiled_soak_30s(cfg, tmp_path):
     names = {c.name: c.ok for c in s.case.checks}
     assert names["counted"] and names["fail_safe"] and names["completed"]
     fi = s.case.figures["injected"]
-    assert fi["burst_lost"] > 0 and fi["silenced"] > 0 and fi["babble_steps"] > 0 and fi["crc_corrupted"] > 0 and fi["cmd_lost"] > 0
+    assert fi["burst_lost"] > 0 and fi["silenced"] > 0 and fi["babble_steps"] > 0
+    assert fi["crc_corrupted"] > 0 and fi["cmd_lost"] > 0
     assert abs(s.rss_growth_mb) < 3.0
     assert s.loop_wall_s is not None and s.simulated_s / s.loop_wall_s > 100.0
 
@@ -343,7 +344,8 @@ def test_campaign_on_each_engine_gives_the_same_verdicts(cfg, tmp_path):
         assert ("compiled lockstep engine" if engine == "compiled" else "over the virtual bus") in campaign_markdown(r)
     a, b, c = got.values()
     assert a == b == c
-    assert sum(ok is True for _, _, checks in a for name, ok, _ in checks if name == "fail_safe") >= 5   # faults tripped it
+    # the faults tripped it
+    assert sum(ok is True for _, _, checks in a for name, ok, _ in checks if name == "fail_safe") >= 5
     with pytest.raises(ConfigError, match="campaign firmware 'replica' with the compiled engine"):
         run_campaign(cfg, GAIN, duration=1.6, runs_dir=tmp_path, cases=cases[:1], engine="compiled",
                      firmware_impl="replica")

@@ -70,7 +70,8 @@ def test_gain_rows_fit_and_accumulators_cannot_overflow(design):
         # the shift is the largest that fits: one more bit breaks the int32 or the int64 limit
         if row.shift < 62:
             c2 = [round_half_away(Fraction(v) * (1 << (row.shift + 1))) for v in row.ideal]
-            assert max(map(abs, c2)) > INT32_MAX or sum(abs(c) for c in c2) * INPUT_ABS_MAX + (1 << row.shift) > INT64_MAX
+            assert (max(map(abs, c2)) > INT32_MAX
+                    or sum(abs(c) for c in c2) * INPUT_ABS_MAX + (1 << row.shift) > INT64_MAX)
     assert [r.qformat for r in design.gain_rows] == ["Q-10.41", "Q-10.41"]
 
 

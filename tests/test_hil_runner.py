@@ -100,7 +100,8 @@ def test_control_lowers_heave_rms_under_the_bump(cfg, tmp_path):
 
 
 @pytest.mark.xfail(strict=True, reason="Controller I (as synthesised) saturates on the bump and raises RMS d2zc "
-                                       "above the uncontrolled car (1.72 vs 1.41 m/s^2 over 3 s, also offline in float)")
+                                       "above the uncontrolled car (1.72 vs 1.41 m/s^2 over 3 s, also offline "
+                                       "in float)")
 def test_controller_I_lowers_heave_rms_under_the_bump(cfg, tmp_path):
     assert _rms_bump(cfg, tmp_path, GAIN_I) < _rms_bump(cfg, tmp_path, UNCONTROLLED)
 

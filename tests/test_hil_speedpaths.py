@@ -95,7 +95,8 @@ def test_unpack_and_pack_match_cantools():
         for _ in range(400):
             data = rng.integers(0, 256, msg.length, dtype=np.uint8).tobytes()
             ref = msg.decode(data, decode_choices=False, scaling=False)
-            frame = can.Message(arbitration_id=msg.frame_id, is_extended_id=msg.is_extended_frame, is_fd=True, data=data)
+            frame = can.Message(arbitration_id=msg.frame_id, is_extended_id=msg.is_extended_frame, is_fd=True,
+                                data=data)
             raw = codec.decode_raw(frame)             # E2E unchecked: every random payload decodes
             assert raw.signals == tuple((s.name, int(ref[s.name])) for s in msg.signals)
             raw = _random_raw(rng, msg)

@@ -126,7 +126,8 @@ def test_compiled_firmware_node_without_a_plant_times_out_with_one_line(tmp_path
 
     status = tmp_path / "fw.json"
     proc = subprocess.run([sys.executable, "-m", "hil.fastnode", "--design", str(design_file()),
-                           "--bus", f"socketcan:{IFACE}", "--steps", "5", "--timeout", "0.3", "--status", str(status)], capture_output=True, text=True, timeout=120,
+                           "--bus", f"socketcan:{IFACE}", "--steps", "5", "--timeout", "0.3", "--status", str(status)],
+                          capture_output=True, text=True, timeout=120,
                           stdin=subprocess.DEVNULL)
     assert proc.returncode == 1, proc.stderr
     assert proc.stderr.count("\n") == 1 and "fastnode: error: step 0:" in proc.stderr and "Traceback" not in proc.stderr

@@ -409,7 +409,7 @@ def test_report_has_the_fault_table(made):
     assert any(what == "fault campaign" for _, _, what in calls)
 
 
-# ---------------------------------------------------------------------------------------------- designs beyond the paper
+# ------------------------------------------------------------------------------------------ designs beyond the paper
 GAIN_RIDE = DATA / "gain_pang2019_I-ride.json"
 
 
@@ -452,7 +452,8 @@ def test_designs_beyond_the_paper_are_found_and_stale_ones_left_out(cfg, tmp_pat
         make_report(cfg, build_dir=build, runs_dir=tmp_path / "runs", out_dir=tmp_path / "rep",
                     controllers=("II", "III", "II-rcc"), fault_duration=None)
     msg = str(ei.value)
-    assert "\n" not in msg and "`suspension synth --controller II III` and `suspension synth --controller II --method rcc`" in msg
+    assert "\n" not in msg
+    assert "`suspension synth --controller II III` and `suspension synth --controller II --method rcc`" in msg
     for bad in ("I-foo", "IV", "IV-hinf"):
         with pytest.raises(ConfigError, match=f"controller {bad!r}: expected some of I, II, III, or "):
             make_report(cfg, build_dir=build, runs_dir=tmp_path / "runs", out_dir=tmp_path / "rep",

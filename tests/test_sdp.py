@@ -1,5 +1,5 @@
-"""sdpipm (conic, solver, cvxpy_interface): the svec convention cvxpy hands over, small SDPs / LPs / equality-constrained
-problems against Clarabel, the Gram-form Schur term, and Controller III through design()."""
+"""sdpipm (conic, solver, cvxpy_interface): the svec convention cvxpy hands over, small SDPs / LPs /
+equality-constrained problems against Clarabel, the Gram-form Schur term, and Controller III through design()."""
 
 from __future__ import annotations
 

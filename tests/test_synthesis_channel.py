@@ -222,7 +222,8 @@ def test_certified_gamma_bounds_simulated_time_varying_delays(cfg):
 @pytest.mark.slow
 def test_synth_pareto_writes_the_frontier(tmp_path, monkeypatch, capsys):
     """``suspension synth --pareto`` (two frontier points here, with a short budget): frontier.json with the
-    certified gamma, the worst constant-delay norm and the predicted ratios of each point, and its plot; refused with another controller."""
+    certified gamma, the worst constant-delay norm and the predicted ratios of each point, and its plot; refused with
+    another controller."""
     import json
 
     from suspension.cli import main
