@@ -31,9 +31,10 @@ def _make_cvxpy_solver():
         (options: :data:`sdpipm.solver.DEFAULTS`)."""
 
         MIP_CAPABLE = False
-        SUPPORTED_CONSTRAINTS = ConicSolver.SUPPORTED_CONSTRAINTS + [SvecPSD]
-        PSD_TRIANGLE_KIND = TriangleKind.LOWER
-        PSD_SQRT2_SCALING = True
+        # cvxpy's own annotations declare the two PSD settings None and its constraint list without SvecPSD
+        SUPPORTED_CONSTRAINTS = ConicSolver.SUPPORTED_CONSTRAINTS + [SvecPSD]  # type: ignore[list-item]
+        PSD_TRIANGLE_KIND = TriangleKind.LOWER  # type: ignore[assignment]
+        PSD_SQRT2_SCALING = True  # type: ignore[assignment]
         STATUS_MAP = {"optimal": s.OPTIMAL, "optimal_inaccurate": s.OPTIMAL_INACCURATE,
                       "infeasible": s.INFEASIBLE, "unbounded": s.UNBOUNDED,
                       "max_iterations": s.USER_LIMIT, "numerical_error": s.SOLVER_ERROR,
