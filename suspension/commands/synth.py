@@ -32,8 +32,7 @@ def register(sub) -> None:
     p.add_argument("--force", action="store_true", help="solve again even if gain.json matches the spec")
     p.add_argument("--pareto", action="store_true",
                    help="trace the ride design's frontier instead (Controller I): certified gamma against "
-                        "predicted RMS "
-                        "heave and pitch for several pitch weights and tuning caps (~5 min); writes "
+                        "predicted RMS heave and pitch for several pitch weights and tuning caps (~5 min); writes "
                         "build/<name>_I-ride/frontier.json and frontier.png")
     p.add_argument("--verbose-solver", action="store_true", help="show the solver's iteration log")
     p.set_defaults(func=run)
