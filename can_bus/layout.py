@@ -81,7 +81,7 @@ def signal_limits(sig: Any) -> tuple[float, float]:
     Examples
     --------
     >>> signal_limits(load_database().get_message_by_name("ActuatorCmd").get_signal_by_name("ForceF"))
-    (-1500.0, 1500.0)
+    (-3276.8, 3276.7)
     """
     if sig.minimum is None or sig.maximum is None:
         raise ArtifactError(f"DBC signal {sig.name}: no [minimum, maximum] range")
