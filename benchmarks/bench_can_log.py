@@ -1,4 +1,5 @@
-"""What each CAN log format costs the compiled engine and the Python nodes, and the design choice for the engine's BLF / candump logs.
+"""What each CAN log format costs the compiled engine and the Python nodes, and the design choice for the
+engine's BLF / candump logs.
 
     python benchmarks/bench_can_log.py [--seconds 60] [--node-seconds 5] [--repeat 3]
 

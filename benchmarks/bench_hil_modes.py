@@ -46,10 +46,10 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from umlrun.host import UmlNotInstalled, discover  # noqa: E402
 from hil.runner import run_scenario  # noqa: E402
 from hil.scenario import Scenario, parse_delay  # noqa: E402
 from suspension_core.config import load_config  # noqa: E402
+from umlrun.host import UmlNotInstalled, discover  # noqa: E402
 
 log = logging.getLogger("bench_hil_modes")
 RESULTS = ROOT / "benchmarks" / "results" / "hil_modes.json"
@@ -198,7 +198,8 @@ def bench_uml(gain: Path, duration: float, compiled_duration: float = 20.0) -> d
     except UmlNotInstalled as exc:
         return {"skipped": str(exc)}
     py, c = ("python", "replica"), ("c", "c")
-    cases = [("vcan_uml_lockstep", "socketcan:vcan0", "lockstep", *py), ("virtual_uml_lockstep", "virtual", "lockstep", *py),
+    cases = [("vcan_uml_lockstep", "socketcan:vcan0", "lockstep", *py),
+             ("virtual_uml_lockstep", "virtual", "lockstep", *py),
              ("vcan_uml_lockstep_compiled", "socketcan:vcan0", "lockstep", *c),
              ("virtual_uml_lockstep_compiled", "virtual", "lockstep", *c),
              ("vcan_uml_realtime", "socketcan:vcan0", "realtime", *py)]

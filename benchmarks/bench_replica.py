@@ -42,10 +42,10 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from can_bus.codec import Codec
-from codegen.sizing import SENSOR_SIGNALS
+from can_bus.codec import Codec  # noqa: E402
 from codegen.build import HOST_FLAGS, host_cflags, host_compiler  # noqa: E402
 from codegen.export import load_design  # noqa: E402
+from codegen.sizing import SENSOR_SIGNALS  # noqa: E402
 from firmware_model.c_core import CCore, render_and_build  # noqa: E402
 from firmware_model.loop import FirmwareLoop  # noqa: E402
 from firmware_model.replica import BatchReplica, Replica  # noqa: E402
@@ -144,7 +144,8 @@ def bench_batch(d, scenarios: int, steps: int) -> dict:
     for k in range(steps):
         b.step(x[k & 7])
     dt = time.perf_counter() - t0
-    return dict(scenarios=scenarios, steps=steps, seconds=dt, steps_per_s=scenarios * steps / dt, target_steps_per_s=1e6)
+    return dict(scenarios=scenarios, steps=steps, seconds=dt, steps_per_s=scenarios * steps / dt,
+                target_steps_per_s=1e6)
 
 
 def bench_loop_tick(d, ticks: int) -> dict:
@@ -206,13 +207,15 @@ def bench_callgrind(d, tmp: Path, n1: int, n2: int) -> dict:
     drv.write_text(DRIVER)
     exe = tmp / "cg" / "driver" / "bench_step"
     cc = host_compiler()
-    subprocess.run([*cc, *HOST_FLAGS, *host_cflags(), "-I", str(c_dir), str(drv), str(c_dir / "suspension_ctrl.c"), "-o", str(exe)],
+    subprocess.run([*cc, *HOST_FLAGS, *host_cflags(), "-I", str(c_dir), str(drv), str(c_dir / "suspension_ctrl.c"),
+                    "-o", str(exe)],
                    check=True, capture_output=True, text=True)
     t1, s1 = _callgrind_total(valgrind, exe, n1, tmp / "cg" / "cg1.out")
     t2, s2 = _callgrind_total(valgrind, exe, n2, tmp / "cg" / "cg2.out")
     per = (t2 - t1) / (n2 - n1)
     own = (s2 - s1) / (n2 - n1) if (s1 is not None and s2 is not None) else None
-    return dict(compiler=" ".join(cc), flags=[*HOST_FLAGS, *host_cflags()], n1=n1, n2=n2, total_ir_n1=t1, total_ir_n2=t2,
+    return dict(compiler=" ".join(cc), flags=[*HOST_FLAGS, *host_cflags()], n1=n1, n2=n2, total_ir_n1=t1,
+                total_ir_n2=t2,
                 instructions_per_step=per, step_inclusive_ir_per_call=own,
                 inputs="physical range, no saturation", arch=platform.machine())
 
@@ -231,7 +234,8 @@ def main(argv=None) -> int:
     with tempfile.TemporaryDirectory(prefix="bench_replica_") as tmpd:
         tmp = Path(tmpd)
         res["replica_step"] = bench_scalar(d, 20_000 if q else 300_000)
-        res["batch_replica"] = [bench_batch(d, n, 20 if q else 200) for n in ((10_000,) if q else (1_000, 10_000, 100_000))]
+        res["batch_replica"] = [bench_batch(d, n, 20 if q else 200)
+                                for n in ((10_000,) if q else (1_000, 10_000, 100_000))]
         res["loop_tick"] = bench_loop_tick(d, 500 if q else 5_000)
         res["c_step_ctypes"] = bench_ctypes(d, tmp, 20_000 if q else 200_000)
         res["c_step_callgrind"] = bench_callgrind(d, tmp, 1_000, 11_000 if q else 101_000)

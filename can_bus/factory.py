@@ -371,7 +371,7 @@ def _python_can_config() -> dict[str, Any] | None:
         raise ConfigError(f"python-can configuration: environment CAN_CONFIG is not valid JSON ({exc})") from None
     try:
         sources.append(("python-can configuration file", can.util.load_file_config()))
-    except Exception as exc:  # noqa: BLE001 - a broken file is a configuration error
+    except Exception as exc:
         raise ConfigError(f"python-can configuration file: cannot read ({exc})") from None
     named = [(where, s.get("interface") or s.get("bustype")) for where, s in sources]
     if not any(iface for _, iface in named):
@@ -523,7 +523,7 @@ def open_bus(spec: str | None = None, *, fd: bool = True, receive_own_messages: 
             bus = can.Bus(interface=bs.interface, channel=bs.channel, **args)
     except (can.CanError, OSError, ValueError, ImportError) as exc:
         raise BusError(f"CAN bus {bs} ({bs.source}): cannot open ({type(exc).__name__}: {exc})") from None
-    except Exception as exc:  # noqa: BLE001 - a vendor driver's own failure (missing library, no device)
+    except Exception as exc:
         if not bs.hardware:
             raise
         raise BusError(f"CAN bus {bs} ({bs.source}): cannot open ({type(exc).__name__}: {exc})") from None

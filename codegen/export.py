@@ -123,7 +123,8 @@ class LoadedDesign:
         from can_bus.fingerprint import dbc_record
 
         return write_export(Path(folder) / FIXEDPOINT_FILE, self.design,
-                            {"file": "gain.json", "name": self.gain.name, "checksum": self.gain.checksum()}, dbc_record())
+                            {"file": "gain.json", "name": self.gain.name, "checksum": self.gain.checksum()},
+                            dbc_record())
 
 
 def fixed_point_to_json(d: FixedPointDesign) -> dict[str, Any]:
@@ -140,6 +141,11 @@ def fixed_point_to_json(d: FixedPointDesign) -> dict[str, Any]:
             v = list(v)
         out[f.name] = v
     return out
+
+
+def _row_fields(r: dict[str, Any]) -> dict[str, Any]:
+    """The keyword arguments of a :class:`QRow` read from JSON (lists back to tuples)."""
+    return {g.name: (tuple(r[g.name]) if isinstance(r[g.name], list) else r[g.name]) for g in fields(QRow)}
 
 
 def fixed_point_from_json(doc: Any, source: str = "<fixedpoint>") -> FixedPointDesign:
@@ -165,8 +171,7 @@ def fixed_point_from_json(doc: Any, source: str = "<fixedpoint>") -> FixedPointD
             if f.name in _ARRAYS:
                 v = np.asarray(v, dtype=float)
             elif f.name in _ROWS:
-                v = tuple(QRow(**{g.name: (tuple(r[g.name]) if isinstance(r[g.name], list) else r[g.name])
-                                  for g in fields(QRow)}) for r in v)
+                v = tuple(QRow(**_row_fields(r)) for r in v)
             elif isinstance(v, list):
                 v = tuple(v)
             kw[f.name] = v
@@ -228,7 +233,7 @@ def load_fixed_point(path: str | Path) -> FixedPointDesign:
 
 
 def load_design(gain_path: str | Path, cfg: ProjectConfig, *, export: str | Path | None = None,
-                config_label: str | Path = "the configuration") -> LoadedDesign:
+                config_label: str | os.PathLike[str] = "the configuration") -> LoadedDesign:
     """The firmware's fixed-point design for ``gain_path`` under ``cfg``: the one loader of every later stage.
 
     The gain is read and checked (spec hash, DBC: :func:`synthesis.artifact.check_gain_matches`).  When the
@@ -309,7 +314,7 @@ def _check_fixed_point_slot(path: Path) -> None:
 
 
 def export_gain(gain_path: str | Path, cfg: ProjectConfig, out: str | Path | None = None, *, arm: bool = True,
-                config_label: str | Path = "the configuration") -> ExportResult:
+                config_label: str | os.PathLike[str] = "the configuration") -> ExportResult:
     """Run the export (module docstring).
 
     Parameters
@@ -353,7 +358,7 @@ def export_gain(gain_path: str | Path, cfg: ProjectConfig, out: str | Path | Non
     _check_fixed_point_slot(fp_path)
     design = design_from_artifact(art, cfg.controller.Ts, cfg.vehicle.preview_delay, cfg.design.umax)
     report = check_gain_sampled(cfg.vehicle, cfg.design, art.K, art.preview, cfg.controller.Ts, gamma=art.gamma,
-                                gamma_delays=tuple(art.tau_certified_s))
+                                gamma_delays=(art.tau_certified_s[0], art.tau_certified_s[1]))
     files = render_all(design)
 
     created = []   # the parents of --out made here, removed again if the export fails

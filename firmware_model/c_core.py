@@ -1,4 +1,5 @@
-"""The compiled C controller step, loaded with ctypes behind the same interface as :class:`~firmware_model.replica.Replica`.
+"""The compiled C controller step, loaded with ctypes behind the same interface as
+:class:`~firmware_model.replica.Replica`.
 
 :class:`CCore` wraps ``libsuspension_ctrl.so`` (built by :func:`codegen.build.build_host`) so that the
 same driver code -- the agreement tests, :class:`~firmware_model.loop.FirmwareLoop`, a lockstep HIL --
@@ -181,7 +182,7 @@ class CCore:
 
     def step(self, inputs: Sequence[int]) -> tuple[CtrlMode, tuple[int, int]]:
         """``suspension_ctrl_step``; returns ``(mode, (ForceF, ForceR))``."""
-        self._in[:] = inputs
+        self._in[:] = inputs   # type: ignore[call-overload]  # ctypes takes any sequence; typeshed wants a list
         mode = self.lib.suspension_ctrl_step(self._ref, self._in, self._out)
         return CtrlMode(mode), (self._out[0], self._out[1])
 

@@ -174,7 +174,8 @@ def build_image(c_dir: Path, out_dir: Path, design: FixedPointDesign, timeout: f
     hobjs = []
     for src in HARNESS_SOURCES:
         obj = out_dir / (Path(src).stem + ".o")
-        _run([*cc, *_HARNESS_FLAGS, *build.arm_cflags(), "-I", str(HARNESS_DIR), "-I", str(c_dir), "-c", str(HARNESS_DIR / src),
+        _run([*cc, *_HARNESS_FLAGS, *build.arm_cflags(), "-I", str(HARNESS_DIR), "-I", str(c_dir), "-c",
+              str(HARNESS_DIR / src),
               "-o", str(obj)], out_dir, timeout, f"{build.ARM_CC} {src}")
         hobjs.append(obj)
     elf = out_dir / "image.elf"

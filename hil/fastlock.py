@@ -1,4 +1,5 @@
-"""The compiled lockstep engine: :func:`run_compiled`, :func:`hil.runner.run_scenario`'s lockstep run with the step loop in C.
+"""The compiled lockstep engine: :func:`run_compiled`, :func:`hil.runner.run_scenario`'s lockstep run with the
+step loop in C.
 
 :func:`hil.runner.run_scenario` drives two Python nodes over python-can's in-process virtual bus;
 that costs about 40 us per 1 kHz step (the bus, the Python codec), so a soak reaches only a few
@@ -203,7 +204,7 @@ def _status_dict(words: Any) -> dict[str, Any]:
     from firmware_model.c_loop import FAULT_CODES
     from firmware_model.loop import LoopStatus
 
-    kw = {name: int(words[i]) for i, name in enumerate(_STATUS_FIELDS)}
+    kw: dict[str, Any] = {name: int(words[i]) for i, name in enumerate(_STATUS_FIELDS)}
     kw["mode"] = CtrlMode(kw["mode"])
     kw["last_fault"] = FAULT_CODES[kw["last_fault"]]
     st = asdict(LoopStatus(**kw))
@@ -212,7 +213,7 @@ def _status_dict(words: Any) -> dict[str, Any]:
 
 
 def _fn(lib: ctypes.CDLL, name: str) -> int:
-    return ctypes.cast(getattr(lib, name), c_vp).value
+    return ctypes.cast(getattr(lib, name), c_vp).value or 0
 
 
 # ------------------------------------------------------------------------------------------ run
@@ -221,7 +222,8 @@ def run_compiled(scenario: Scenario, *, config: Any = None, runs_dir: str | Path
                  sample_every: int = SAMPLE_EVERY, can_log: str = DEFAULT_CAN_LOG, mode: str = "lockstep",
                  bus: str | None = "virtual", firmware: str | None = None, firmware_impl: str = "c",
                  plant_impl: str = "c") -> RunResult:
-    """Run ``scenario`` in lockstep with the compiled engine and write ``runs/<id>/`` as :func:`~hil.runner.run_scenario` does.
+    """Run ``scenario`` in lockstep with the compiled engine and write ``runs/<id>/`` as
+    :func:`~hil.runner.run_scenario` does.
 
     The results are :func:`~hil.runner.run_scenario`'s with ``firmware_impl="c"`` and
     ``plant_impl="c"`` (the same plant and firmware code, the same frames): ``signals.csv``
@@ -289,7 +291,7 @@ def run_compiled(scenario: Scenario, *, config: Any = None, runs_dir: str | Path
         raise ConfigError(f"compiled engine: sample_every = {sample_every!r}: expected an integer >= 1")
     if not isinstance(scenario, Scenario):
         raise ConfigError(f"scenario = {scenario!r}: expected a hil.scenario.Scenario")
-    if scenario.controlled and not scenario.gain_path.is_file():
+    if scenario.gain_path is not None and not scenario.gain_path.is_file():
         raise ConfigError(f"gain file {str(scenario.gain_path)!r} not found")
     if faults is not None:
         if not isinstance(faults, FaultPlan):
@@ -317,25 +319,25 @@ def run_compiled(scenario: Scenario, *, config: Any = None, runs_dir: str | Path
         status_len = db.get_message_by_name("PlantStatus").length
         table = precompute_fates(faults, Ts, n, config.can, sensor_length=sensors_len, status_length=status_len,
                                  status_period=PLANT_STATUS_PERIOD)
-    vehicle, road, firmware, limits = build_world(scenario, config)
+    vehicle, road, firmware_design, limits = build_world(scenario, config)
     plant = CPlantEmulator(vehicle, road, scenario.delay, Ts, float(config.design.umax), ms=scenario.mass)
     lib = load_library()
     fw = None
     if scenario.controlled and not split:
         from hil.firmware_node import make_firmware
 
-        fw = make_firmware(firmware.design, "c", codec=Codec())
+        fw = make_firmware(firmware_design.design, "c", codec=Codec())
     elif scenario.controlled:
         from firmware_model.c_core import cached_library
 
-        cached_library(firmware.design)      # built here, once: the node process finds it in the cache
+        cached_library(firmware_design.design)      # built here, once: the node process finds it in the cache
     run_dir, files = open_run_dir(scenario, runs_dir, name, faults, can_log)
     progress = [0]     # steps run so far (as run_scenario: a run that failed before its first step leaves nothing)
     try:
         if not split:
             return _run(scenario, config, codec, plant, fw, road, limits, table, faults, files, n, Ts, lib, on_sample,
                         sample_every, can_log, spec, fd, progress, None)
-        return _run_split(scenario, config, codec, plant, firmware, road, limits, files, n, Ts, lib, on_sample,
+        return _run_split(scenario, config, codec, plant, firmware_design, road, limits, files, n, Ts, lib, on_sample,
                           sample_every, can_log, spec, fd, progress)
     except Exception:
         if not progress[0]:
@@ -476,6 +478,7 @@ def _run(scenario, config, codec, plant, fw, road, limits, table, faults, files,
                 lib.ls_result(h, ctypes.byref(res))
                 if log_mode == _LOG_FRAMES:
                     if res.log_len:
+                        assert log_buf is not None
                         _write_records(canlog, memoryview(log_buf)[:res.log_len], ids, fd)
                     lib.ls_log_taken(h)
                     return
@@ -490,6 +493,7 @@ def _run(scenario, config, codec, plant, fw, road, limits, table, faults, files,
                     canlog.flush()
                     f = canlog.text_file           # ASCII lines: straight to the text file's byte buffer
                     f.flush()
+                    assert log_buf is not None
                     f.buffer.write(memoryview(log_buf)[:res.log_len])
                 lib.ls_log_taken(h)
 

@@ -46,8 +46,8 @@ import can
 
 from suspension_core.errors import BusError, BusTimeoutError, SuspensionError
 
-__all__ = ["LockstepServer", "FirmwareProcess", "serve_lockstep", "serve_realtime", "status_dict", "load_firmware", "make_firmware", "main",
-           "node_parser", "run_node", "FIRMWARE_IMPLS", "READY_LINE", "WATCHDOG_FACTOR"]
+__all__ = ["LockstepServer", "FirmwareProcess", "serve_lockstep", "serve_realtime", "status_dict", "load_firmware",
+           "make_firmware", "main", "node_parser", "run_node", "FIRMWARE_IMPLS", "READY_LINE", "WATCHDOG_FACTOR"]
 
 log = logging.getLogger(__name__)
 
@@ -386,7 +386,7 @@ def run_node(prog: str, status: Path, serve: Callable[[threading.Event, dict[str
 
     stop = threading.Event()
 
-    def _on_signal(signum, frame):   # noqa: ARG001 - signal handler signature
+    def _on_signal(signum, frame):   # the signal handler's signature
         stop.set()
 
     signal.signal(signal.SIGTERM, _on_signal)

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 from sdpipm.solver import SdpResult, solve_conic
 
-__all__ = ["SOLVER_NAME", "SuspensionIPM"]
+__all__ = ["SOLVER_NAME", "SuspensionIPM"]   # noqa: F822 - SuspensionIPM comes from __getattr__ below
 
 #: the name the cvxpy hook answers to (``design(..., solver=SOLVER_NAME)``)
 SOLVER_NAME = "SUSPENSION_IPM"
@@ -27,12 +27,14 @@ def _make_cvxpy_solver():
     from cvxpy.utilities.psd_utils import TriangleKind
 
     class SuspensionIPM(ConicSolver):
-        """cvxpy interface: ``prob.solve(solver=SuspensionIPM(), **options)`` (options: :data:`sdpipm.solver.DEFAULTS`)."""
+        """cvxpy interface: ``prob.solve(solver=SuspensionIPM(), **options)``
+        (options: :data:`sdpipm.solver.DEFAULTS`)."""
 
         MIP_CAPABLE = False
-        SUPPORTED_CONSTRAINTS = ConicSolver.SUPPORTED_CONSTRAINTS + [SvecPSD]
-        PSD_TRIANGLE_KIND = TriangleKind.LOWER
-        PSD_SQRT2_SCALING = True
+        # cvxpy's own annotations declare the two PSD settings None and its constraint list without SvecPSD
+        SUPPORTED_CONSTRAINTS = ConicSolver.SUPPORTED_CONSTRAINTS + [SvecPSD]  # type: ignore[list-item]
+        PSD_TRIANGLE_KIND = TriangleKind.LOWER  # type: ignore[assignment]
+        PSD_SQRT2_SCALING = True  # type: ignore[assignment]
         STATUS_MAP = {"optimal": s.OPTIMAL, "optimal_inaccurate": s.OPTIMAL_INACCURATE,
                       "infeasible": s.INFEASIBLE, "unbounded": s.UNBOUNDED,
                       "max_iterations": s.USER_LIMIT, "numerical_error": s.SOLVER_ERROR,

@@ -41,8 +41,8 @@ together (with separate steps the dual residual lags: on Controller II the 1e-7 
 met at iteration 35, with equal steps at 21), and the stopping test is Clarabel's
 (``normalise="clarabel"``, see :func:`solve_conic`).
 
-Equality rows (the zero cone) are kept in the Newton system as ``[[M + Aeq'Aeq, Aeq'], [Aeq, 0]]`` and eliminated by a second Schur
-complement.
+Equality rows (the zero cone) are kept in the Newton system as ``[[M + Aeq'Aeq, Aeq'], [Aeq, 0]]`` and eliminated
+by a second Schur complement.
 
 The package by job: :mod:`sdpipm.conic` (the ``svec`` convention, the PSD blocks' structure and Schur
 terms, the problem data), :mod:`sdpipm.linalg` (NT scaling, the Schur complement's factorisation, PCG, step
@@ -178,7 +178,7 @@ def solve_conic(c, A, b, cones: dict, *, verbose: bool = False, **options) -> Sd
         raise ValueError(f"normalise = {opts['normalise']!r}: expected 'clarabel' or 'l2'")
     lvl = logging.INFO if verbose else logging.DEBUG
     t0 = time.perf_counter()
-    f, l, psd = int(cones.get("f", 0)), int(cones.get("l", 0)), [int(k) for k in cones.get("s", [])]
+    f, l, psd = int(cones.get("f", 0)), int(cones.get("l", 0)), [int(k) for k in cones.get("s", [])]  # noqa: E741
     P = ConicProblem(c, A, b, f, l, psd)
     P.refine = int(opts["refine"])
     P.pcg = int(opts["pcg"])
@@ -287,7 +287,7 @@ def solve_conic(c, A, b, cones: dict, *, verbose: bool = False, **options) -> Sd
     y = -ny
     for v in (s, z):
         a = -min_eig(P, v) if nin else -1.0
-        if a >= -1e-8 * max(np.linalg.norm(v), 1.0):
+        if a >= -1e-8 * max(float(np.linalg.norm(v)), 1.0):
             v += (1.0 + a) * e
     timing["factor"] += time.perf_counter() - t
 

@@ -57,11 +57,11 @@ def plain_text(text: str | None) -> str | None:
 def _plain_help(p: argparse.ArgumentParser) -> None:
     """Every description, epilog and option help of ``p`` and its subcommands as plain text."""
     p.description, p.epilog = plain_text(p.description), plain_text(p.epilog)
-    for a in p._actions:   # noqa: SLF001 - argparse exposes the actions of a parser only here
+    for a in p._actions:
         if a.help not in (None, argparse.SUPPRESS):
             a.help = plain_text(a.help)
-        if isinstance(a, argparse._SubParsersAction):   # noqa: SLF001 - argparse's type for add_subparsers()
-            for choice in a._choices_actions:            # noqa: SLF001 - the subcommands' one-line help
+        if isinstance(a, argparse._SubParsersAction):
+            for choice in a._choices_actions:
                 choice.help = plain_text(choice.help)
             for sp in a.choices.values():
                 _plain_help(sp)

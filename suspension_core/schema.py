@@ -12,13 +12,16 @@ import dataclasses
 import math
 import types
 import typing
-from typing import Any, TypeVar
+from typing import TYPE_CHECKING, Any, TypeVar
 
 from suspension_core.errors import ConfigError
 
 __all__ = ["build", "field", "check"]
 
-T = TypeVar("T")
+if TYPE_CHECKING:
+    from _typeshed import DataclassInstance
+
+T = TypeVar("T", bound="DataclassInstance")
 
 
 def field(*, unit: str = "", gt: float | None = None, ge: float | None = None,
@@ -61,7 +64,8 @@ def _type_name(tp: Any) -> str:
         return "none"
     if origin is tuple:
         return f"a list of {_type_name(typing.get_args(tp)[0])}"
-    return {float: "a number", int: "an integer", str: "a string", bool: "true or false"}.get(tp, getattr(tp, "__name__", str(tp)))
+    names = {float: "a number", int: "an integer", str: "a string", bool: "true or false"}
+    return names.get(tp, getattr(tp, "__name__", str(tp)))
 
 
 def check(ok: bool, key: str, value: Any, expected: str) -> None:
@@ -89,11 +93,11 @@ def build(cls: type[T], table: Any, path: str) -> T:
         key = f"{path}.{name}" if path else name
         tp = hints[name]
         if name not in table:
-            if f.default is not dataclasses.MISSING or f.default_factory is not dataclasses.MISSING:  # type: ignore[misc]
+            if f.default is not dataclasses.MISSING or f.default_factory is not dataclasses.MISSING:
                 continue
             raise ConfigError(f"{key}: missing key ({_type_name(tp)} expected)")
         value = table[name]
-        if dataclasses.is_dataclass(tp):
+        if isinstance(tp, type) and dataclasses.is_dataclass(tp):
             kwargs[name] = build(tp, value, key)
             continue
         unit = f.metadata.get("unit", "")

@@ -292,7 +292,7 @@ def read_gain(path: str | Path) -> GainArtifact:
     return _validate(d, path)
 
 
-def check_gain_matches(art: GainArtifact, path: str | Path, *, spec_hash: str, config: str | Path,
+def check_gain_matches(art: GainArtifact, path: str | Path, *, spec_hash: str, config: str | os.PathLike[str],
                        dbc: dict) -> None:
     """Refuse a gain made for another specification or another DBC than the ones it is about to be used with.
 
@@ -321,7 +321,7 @@ def check_gain_matches(art: GainArtifact, path: str | Path, *, spec_hash: str, c
                             f"{', '.join(dbc['frames'])} differ): run `suspension synth` again")
 
 
-def checked_gain(cfg: Any, config: str | Path, controller: str, gain: str | Path | None = None,
+def checked_gain(cfg: Any, config: str | os.PathLike[str], controller: str, gain: str | Path | None = None,
                  build_dir: str | Path = "build", *, dbc: dict) -> Path:
     """The gain.json a command is about to use -- ``gain``, or ``build_dir``'s one of ``controller`` --
     refused before anything is written when it is absent, corrupt, of an old format, edited, or made

@@ -52,17 +52,16 @@ from __future__ import annotations
 
 import logging
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Sequence
 
 import numpy as np
 from scipy.optimize import minimize_scalar
 
 from suspension_core.errors import CertificateError
+from suspension_core.params import DesignSpec, VehicleParams
 from synthesis.polytope import model_at
-from suspension_core.params import DesignSpec
 from vehicle.halfcar import PreviewModel
-from suspension_core.params import VehicleParams
 
 __all__ = [
     "DEFAULT_RTOL",
@@ -228,7 +227,7 @@ def _peaks(model: PreviewModel, K: np.ndarray, taus: np.ndarray, omega: np.ndarr
             interior = np.flatnonzero((s[1:-1] >= s[:-2]) & (s[1:-1] >= s[2:])) + 1
             cand = interior[np.argsort(s[interior])[::-1][:n_refine]]
             for i in cand:
-                f = lambda x: -float(sigma_max_response(model, K, tau, np.array([math.exp(x)]))[0])  # noqa: E731
+                f = lambda x, tau=tau: -float(sigma_max_response(model, K, tau, np.array([math.exp(x)]))[0])  # noqa: E731
                 r = minimize_scalar(f, bounds=(lw[i - 1], lw[i + 1]), method="bounded",
                                     options={"xatol": 1e-9})
                 if -r.fun > best.norm:
@@ -490,7 +489,7 @@ class CertificateResult:
                     f"ms = {self.worst_ms:.6g} kg, omega = {self.worst_omega:.5g} rad/s")
         return None
 
-    def raise_if_failed(self) -> "CertificateResult":
+    def raise_if_failed(self) -> CertificateResult:
         """Return ``self`` if passed, else raise :class:`~suspension_core.errors.CertificateError`."""
         msg = self.failure()
         if msg is not None:
@@ -567,7 +566,7 @@ def certify(vehicle: VehicleParams, spec: DesignSpec, K: np.ndarray, gamma: floa
             peaks[i, j], where[i, j] = p.norm, p.omega
             stable[i, j] = delay_stability(model, K, float(taus_a[i])).stable
     norms = np.where(stable, peaks, np.inf)
-    i, j = np.unravel_index(int(np.argmax(norms)), norms.shape)
+    i, j = (int(x) for x in np.unravel_index(int(np.argmax(norms)), norms.shape))
     res = CertificateResult(
         controller=controller, gamma=float(gamma), worst_norm=float(norms[i, j]),
         worst_tau=float(taus_a[i]), worst_ms=ms_list[j],
@@ -607,7 +606,7 @@ def format_certificate_table(results: Sequence[CertificateResult]) -> str:
     controller | certified gamma | achieved worst-case norm | uncontrolled norm | stable | passed | worst at
     -----------+-----------------+--------------------------+-------------------+--------+--------+-------------------------------------
     I          |          8.5000 |                   8.1000 |           30.0000 | 1/1    | yes    | tau 10 ms, ms 759 kg, omega 40 rad/s
-    """
+    """  # noqa: E501 - the doctest's printed table (its rule line is one word)
     head = ["controller", "certified gamma", "achieved worst-case norm", "uncontrolled norm", "stable",
             "passed", "worst at"]
     rows = []

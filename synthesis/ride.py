@@ -35,13 +35,12 @@ from dataclasses import asdict, dataclass, replace
 import numpy as np
 
 from suspension_core.errors import InfeasibleSpecError, SolverError
+from suspension_core.params import DesignSpec, VehicleParams
 from synthesis import lmi
 from synthesis.certificate import certify
 from synthesis.channel import certify_channel, k_step
 from synthesis.design import GainDesign, SolveInfo
 from synthesis.polytope import vertex_models
-from suspension_core.params import DesignSpec
-from suspension_core.params import VehicleParams
 
 __all__ = ["RideOptions", "FrontierPoint", "FRONTIER_POINTS", "design_ride", "delay_free_floor", "ride_covers",
            "trace_frontier"]
@@ -237,7 +236,7 @@ def design_ride(p: VehicleParams, spec: DesignSpec, controller: str = "I", *, op
             a = a2
     t_desc = time.perf_counter() - t2
     if not a.verified:
-        worst = max(a.margins, key=a.margins.get) if a.margins else "the channel LMI"
+        worst = max(a.margins, key=lambda k: a.margins[k]) if a.margins else "the channel LMI"
         raise SolverError(f"Controller I/ride: the certification point violates {worst} when recomputed in numpy")
     if a.gamma > target:
         log.warning("Controller I/ride: certified gamma %.4f is above the target %.4f after %d steps", a.gamma,

@@ -46,11 +46,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from suspension_core.params import DesignSpec, VehicleParams
 from synthesis.comfort import road_velocity_psd
 from synthesis.polytope import model_at
-from suspension_core.params import DesignSpec
 from vehicle.halfcar import half_car, pade_filter
-from suspension_core.params import VehicleParams
 
 __all__ = ["TuneSettings", "TuneProblem", "TuneResult", "tune_gain", "scaled_objective"]
 
@@ -89,7 +88,8 @@ class TuneProblem:
 
     def __init__(self, vehicle: VehicleParams, spec: DesignSpec, s: TuneSettings = TuneSettings()):
         self.v, self.spec, self.s = vehicle, spec, s
-        self.masses = tuple(np.linspace(spec.ms_min, spec.ms_max, s.n_mass)) if s.n_mass > 2 else (spec.ms_min, spec.ms_max)
+        self.masses = (tuple(np.linspace(spec.ms_min, spec.ms_max, s.n_mass)) if s.n_mass > 2
+                       else (spec.ms_min, spec.ms_max))
         if s.n_mass == 3:
             self.masses = (spec.ms_min, vehicle.ms, spec.ms_max)
         # H-infinity grid on the design model (rad/s)
@@ -112,7 +112,7 @@ class TuneProblem:
         c_trap[:-1] += 0.5 * df
         c_trap[1:] += 0.5 * df
         self._w_rms = c_trap * self.S_rms
-        self.passive = None
+        self.passive: tuple[float, float]   # the passive car's RMS d2zc, d2phi (set below)
         self.ride = [self._open(m, self.f_rms) for m in self.masses]
         # bump by FFT: 6 s at 500 Hz
         fs, T = 500.0, 6.0
@@ -184,7 +184,8 @@ class TuneProblem:
 
     @staticmethod
     def _loop_lin(K: np.ndarray, o: dict, tau: float, lin: bool = True) -> tuple[np.ndarray, np.ndarray, dict | None]:
-        """:meth:`loop_response` and (``lin``) its linearisation ``dU = eMi dK z``: ``dict(eMi=(N, 2, 2), z=(N, 10))``."""
+        """:meth:`loop_response` and (``lin``) its linearisation ``dU = eMi dK z``:
+        ``dict(eMi=(N, 2, 2), z=(N, 10))``."""
         e = np.exp(-o["s"] * tau)[:, None, None]
         Kx, Ke = K[:, :8], K[:, 8:]
         M = np.eye(2)[None] - e * (Kx[None] @ o["Gu"])
@@ -209,6 +210,7 @@ class TuneProblem:
         """:meth:`_ride_rms` and the gradient of its square (``trapezoid(|Y_k|^2 S)``, k = d2zc, d2phi):
         shape (2, 2, 10), ``d r_k^2 = 2 Re sum_n c_n S_n conj(Y_kn) P_kn dU_n``."""
         Y, _, d = self._loop_lin(K, o, tau)
+        assert d is not None   # lin=True
         P = np.abs(Y[:, :2]) ** 2 * self.S_rms[:, None]
         r = np.sqrt(np.trapezoid(P, self.f_rms, axis=0))
         A = o["P"][:, :2] @ d["eMi"]                                  # (N, 2, 2): dY_k = A_k dK z
@@ -389,6 +391,7 @@ class TuneProblem:
         s = self.s
         rz, rp, gz, gp = self._ride_ratios_grad(K)
         bp, bg = self._bump(K, grad=True)
+        assert bg is not None   # grad=True
         lim = dict(u=s.bump_margin * self.spec.umax, defl=s.bump_margin, tyre=s.bump_margin)
         bg = {k: g / lim[k] for k, g in bg.items()}
         return rz, rp, gz, gp, bp, bg
@@ -456,7 +459,8 @@ class TuneProblem:
         bp = self.bump_peaks(K)
         sg = self.small_gain(K)
         viol = self._violation(h, sg, bp)
-        info = dict(rz=float(rz.max()), rp=float(rp.max()), hinf=float(h.max()), small_gain=float(sg.max()), **{f"bump_{k}": x for k, x in bp.items()})
+        info = dict(rz=float(rz.max()), rp=float(rp.max()), hinf=float(h.max()), small_gain=float(sg.max()),
+                    **{f"bump_{k}": x for k, x in bp.items()})
         return J + s.penalty * viol, info
 
     def _violation(self, h: np.ndarray, sg: np.ndarray, bp: dict) -> float:
@@ -561,6 +565,7 @@ def tune_gain(vehicle: VehicleParams, spec: DesignSpec, K0: np.ndarray, settings
     log.debug("tune_gain: %s after %d iterations, %d evaluations (F = %.6g)", r.message, r.nit, r.nfev, r.fun)
     K = sc.gain_from_scaled(r.x.reshape(2, -1))
     J, info = pb.evaluate(K)
-    return TuneResult(K=K, objective=J, rms_ratio=dict(d2zc=info["rz"], d2phi=info["rp"]), hinf_grid=info["hinf"], small_gain=info["small_gain"],
+    return TuneResult(K=K, objective=J, rms_ratio=dict(d2zc=info["rz"], d2phi=info["rp"]), hinf_grid=info["hinf"],
+                      small_gain=info["small_gain"],
                       bump=dict(u=info["bump_u"], defl=info["bump_defl"], tyre=info["bump_tyre"]),
                       n_eval=pb.n_eval, time_s=time.perf_counter() - t0)

@@ -18,13 +18,25 @@ import subprocess
 import sys
 
 import can
-from can.interfaces.virtual import VirtualBus
 import pytest
+from can.interfaces.virtual import VirtualBus
 from conftest_can import bus_guard, isolated_can_config, no_vcan_sysfs  # noqa: F401 - fixtures
 
-from can_bus.factory import (HARDWARE_INTERFACES, NETWORK_INTERFACES, POLICY_ENV, SERIAL_INTERFACES, BusOptions,
-                             HardwarePolicy, current_policy, hardware_policy, is_real_socketcan, open_bus,
-                             open_buses, resolve_spec, spec_for)
+from can_bus.factory import (
+    HARDWARE_INTERFACES,
+    NETWORK_INTERFACES,
+    POLICY_ENV,
+    SERIAL_INTERFACES,
+    BusOptions,
+    HardwarePolicy,
+    current_policy,
+    hardware_policy,
+    is_real_socketcan,
+    open_bus,
+    open_buses,
+    resolve_spec,
+    spec_for,
+)
 from suspension.busargs import add_bus_options, bus_session
 from suspension.cli import main
 from suspension_core.config import DEFAULT_CONFIG, load_config

@@ -8,8 +8,14 @@ import pytest
 from scipy.signal import cont2discrete
 
 from suspension_core.errors import ConfigError
-from synthesis.discretize import (check_gain_sampled, closed_loop_matrix, delayed_zoh, preview_filter_zoh,
-                                  rms_sampled, zoh)
+from synthesis.discretize import (
+    check_gain_sampled,
+    closed_loop_matrix,
+    delayed_zoh,
+    preview_filter_zoh,
+    rms_sampled,
+    zoh,
+)
 from synthesis.polytope import model_at
 from vehicle.halfcar import pade_filter
 
@@ -46,7 +52,8 @@ def test_closed_loop_matrix_matches_fine_step_simulation(cfg):
     Ts, sub, tau = 1e-3, 100, 7.37e-3  # tau = 7.37 Ts: fractional part on the sub-step grid
     F = closed_loop_matrix(m, K, Ts, tau)
     x0 = rng.normal(scale=1e-2, size=m.n)
-    z = np.zeros(F.shape[0]); z[:m.n] = x0
+    z = np.zeros(F.shape[0])
+    z[:m.n] = x0
     steps = 40
     xs_disc = [x0]
     for _ in range(steps):
@@ -55,7 +62,9 @@ def test_closed_loop_matrix_matches_fine_step_simulation(cfg):
     # fine simulation: u applied at time t is K x[j] for t in [j Ts + tau, (j+1) Ts + tau), 0 before
     h = Ts / sub
     Ph, Gh = zoh(m.Ag, m.Bg2, h)
-    x = x0.copy(); samples = {0: x0.copy()}; xs_fine = [x0.copy()]
+    x = x0.copy()
+    samples = {0: x0.copy()}
+    xs_fine = [x0.copy()]
     for i in range(steps * sub):
         t = i * h
         j = int(np.floor((t - tau) / Ts + 1e-9))
@@ -75,7 +84,8 @@ def test_sampled_check_passes_at_1ms_and_refuses_a_long_period(built, cfg):
     # the sampled loop approximates the continuous one at 1 ms (within a few per cent)
     assert rep.hinf_sampled == pytest.approx(rep.hinf_continuous, rel=0.03)
     assert rep.rms_sampled == pytest.approx(rep.rms_continuous, rel=0.03)
-    with pytest.raises(ConfigError, match=r"controller.Ts_ms = 40: .*unstable at tau = [\d.]+ ms.*spectral radius [\d.]+ >= 1"):
+    with pytest.raises(ConfigError,
+                       match=r"controller.Ts_ms = 40: .*unstable at tau = [\d.]+ ms.*spectral radius [\d.]+ >= 1"):
         check_gain_sampled(cfg.vehicle, cfg.design, art.K, art.preview, 40e-3)
 
 
@@ -103,9 +113,11 @@ def test_long_period_that_aliases_to_a_stable_loop_is_still_refused(built, cfg):
     art, _ = built[1]["II"]
     from synthesis.discretize import sampled_data_check
 
-    models = {m: model_at(cfg.vehicle, cfg.design, m, False) for m in (cfg.design.ms_min, cfg.vehicle.ms, cfg.design.ms_max)}
+    models = {m: model_at(cfg.vehicle, cfg.design, m, False)
+              for m in (cfg.design.ms_min, cfg.vehicle.ms, cfg.design.ms_max)}
     assert sampled_data_check(models, art.K, 60e-3, cfg.design.tau_min, cfg.design.tau_max).passed
-    with pytest.raises(ConfigError, match=r"controller.Ts_ms = 60: the sampled loop's H-infinity norm [\d.]+ .*exceeds the certified gamma"):
+    with pytest.raises(ConfigError, match=r"controller.Ts_ms = 60: the sampled loop's H-infinity norm [\d.]+ "
+                                          r".*exceeds the certified gamma"):
         check_gain_sampled(cfg.vehicle, cfg.design, art.K, art.preview, 60e-3, gamma=art.gamma)
     rep = check_gain_sampled(cfg.vehicle, cfg.design, art.K, art.preview, 1e-3, gamma=art.gamma)
     assert rep.passed and rep.hinf_sampled_worst <= art.gamma

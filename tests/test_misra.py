@@ -30,7 +30,8 @@ DATA = Path(__file__).parent / "data"
 RULES = ROOT / "docs" / "misra_c2012_rules.txt"
 RECORD = ROOT / "docs" / "misra.md"
 CPPCHECK = shutil.which("cppcheck")
-pytestmark = pytest.mark.skipif(CPPCHECK is None, reason="cppcheck not installed (CI installs it with .ci/install-cppcheck)")
+pytestmark = pytest.mark.skipif(CPPCHECK is None,
+                                reason="cppcheck not installed (CI installs it with .ci/install-cppcheck)")
 
 OWN = (render.HEADER_NAME, render.SOURCE_NAME, render.FW_HEADER_NAME, render.FW_SOURCE_NAME)
 CANTOOLS = (render.CAN_HEADER_NAME, render.CAN_SOURCE_NAME)

@@ -18,8 +18,7 @@ from pathlib import Path
 import pytest
 
 from suspension.cli import main
-from suspension_core.config import (DEFAULT_CONFIG, PackagedConfig, load_config, packaged_configs,
-                                    write_config_copy)
+from suspension_core.config import DEFAULT_CONFIG, PackagedConfig, load_config, packaged_configs, write_config_copy
 from suspension_core.errors import ConfigError
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -193,7 +192,8 @@ def test_every_import_is_declared_and_every_dependency_used():
     # clarabel is imported by cvxpy when a design names the solver CLARABEL (synthesis.ride, synthesis.channel)
     assert runtime - used == {"clarabel"}, f"declared, never imported: {sorted(runtime - used - {'clarabel'})}"
     tests_use = _distributions(_third_party_imports([ROOT / "tests"]))
-    assert tests_use <= runtime | test_extra, f"imported by the tests, not declared: {sorted(tests_use - runtime - test_extra)}"
+    assert tests_use <= runtime | test_extra, \
+        f"imported by the tests, not declared: {sorted(tests_use - runtime - test_extra)}"
 
 
 def test_floors_are_the_versions_the_code_needs():

@@ -403,7 +403,7 @@ def count_violations(ratio: ArrayLike, limit: float = 1.0, axis: int | None = 0)
     """
     arr = np.asarray(ratio, dtype=float)
     c = np.sum(arr > limit, axis=axis if arr.ndim > 1 else None)
-    return int(c) if np.ndim(c) == 0 else c.astype(np.int64)
+    return int(c) if np.ndim(c) == 0 else np.asarray(c).astype(np.int64)
 
 
 def _check_positive(name: str, value: float, unit: str) -> None:
@@ -454,7 +454,7 @@ class ConstraintLimits:
 
     @classmethod
     def from_params(cls, params: Any, ms: float | None = None, *, zmax: float = 0.1,
-                    umax: float = 1500.0) -> "ConstraintLimits":
+                    umax: float = 1500.0) -> ConstraintLimits:
         """Limits for a :class:`suspension_core.params.VehicleParams` at body mass ``ms`` (default nominal)."""
         ftf, ftr = params.static_tyre_loads(ms)
         return cls(zmax=zmax, umax=umax, kt=(float(params.ktf), float(params.ktr)),
@@ -504,7 +504,7 @@ class RideMetrics:
 
     @classmethod
     def from_signals(cls, t: ArrayLike, signals: Mapping[str, ArrayLike],
-                     limits: ConstraintLimits = PAPER_LIMITS) -> "RideMetrics":
+                     limits: ConstraintLimits = PAPER_LIMITS) -> RideMetrics:
         """Compute the metrics from uniformly sampled signals (keys: :data:`SIGNAL_KEYS`).
 
         Parameters
@@ -561,9 +561,9 @@ class RideMetrics:
             peak_deflection_ratio=pair(np.max(dr, axis=0), float),
             peak_tyre_load_ratio=pair(np.max(tr, axis=0), float),
             peak_force=pair(np.max(np.abs(arr["force"]), axis=0), float),
-            deflection_violations=pair(count_violations(dr), int),
-            tyre_load_violations=pair(count_violations(tr), int),
-            force_violations=pair(count_violations(fr), int),
+            deflection_violations=pair(np.asarray(count_violations(dr)), int),
+            tyre_load_violations=pair(np.asarray(count_violations(tr)), int),
+            force_violations=pair(np.asarray(count_violations(fr)), int),
             n_samples=n,
         )
 

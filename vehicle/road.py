@@ -296,7 +296,7 @@ class Bump:
 
     @classmethod
     def from_duration(cls, height: float = 0.1, start_time: float = 1.0, duration: float = 0.4,
-                      speed: float = PAPER_SPEED) -> "Bump":
+                      speed: float = PAPER_SPEED) -> Bump:
         """The bump that lasts ``duration`` s at ``speed`` (the paper's form, eq. 63)."""
         _check_positive("bump duration", duration, "s")
         return cls(height=height, length=duration * speed, start_time=start_time, speed=speed)
@@ -409,7 +409,7 @@ class RandomRoad:
     @classmethod
     def generate(cls, road_class: str = "B", *, speed: float = PAPER_SPEED, duration: float = 20.0,
                  seed: int | np.random.Generator | None = 0, dx: float = 0.01,
-                 n00: float = N00_DEFAULT, history: float = 10.0, stationary: bool = True) -> "RandomRoad":
+                 n00: float = N00_DEFAULT, history: float = 10.0, stationary: bool = True) -> RandomRoad:
         """Generate a class ``road_class`` road long enough for ``duration`` s at ``speed``.
 
         Parameters
@@ -479,7 +479,7 @@ class RandomRoad:
     @property
     def x(self) -> NDArray[np.float64]:
         """Knot positions, m."""
-        return self.x_start + self.dx * np.arange(self.z.size)
+        return np.asarray(self.x_start + self.dx * np.arange(self.z.size), dtype=np.float64)
 
     @property
     def x_end(self) -> float:
@@ -545,7 +545,7 @@ class RandomRoad:
         k0 = max(0, int(math.floor((t0 * self.speed - self.x_start) / self.dx)))
         k1 = min(self.z.size - 1, int(math.ceil((t1 * self.speed - self.x_start) / self.dx)))
         tk = (self.x_start + self.dx * np.arange(k0, k1 + 1)) / self.speed
-        return tk[(tk >= t0) & (tk <= t1)]
+        return np.asarray(tk[(tk >= t0) & (tk <= t1)], dtype=np.float64)
 
 
 def _check_positive(name: str, value: float, unit: str) -> None:

@@ -12,15 +12,15 @@ from suspension_core.config import DEFAULT_CONFIG
 
 __all__ = ["register", "run_faults", "run_soak_cmd", "FAULTS_DESCRIPTION", "SOAK_DESCRIPTION"]
 
-FAULTS_DESCRIPTION = """suspension faults: the fault campaign. Each fault kind (lost and burst-lost sensor frames, silences,
-corrupted CRCs, repeated counters, out-of-range values, lost status and commands, a babbling node,
+FAULTS_DESCRIPTION = """suspension faults: the fault campaign. Each fault kind (lost and burst-lost sensor frames,
+silences, corrupted CRCs, repeated counters, out-of-range values, lost status and commands, a babbling node,
 controller restarts, delays beyond the design range) in its own lockstep HIL run of the controller on an
 ISO 8608 class-B road, and the firmware's requirements checked against what was injected: run completed,
 force limit, fail-safe entry and ramp, recovery, E2E counters as predicted, design requirements.  The
 table goes to faults.md and faults.json."""
 
-SOAK_DESCRIPTION = """suspension soak: the long lockstep run with random faults (loss, CRC errors, repeats, command loss,
-and every 20 s a burst, a silence, a babble and every other time a restart) on an ISO 8608 class-B road,
+SOAK_DESCRIPTION = """suspension soak: the long lockstep run with random faults (loss, CRC errors, repeats, command
+loss, and every 20 s a burst, a silence, a babble and every other time a restart) on an ISO 8608 class-B road,
 the process's memory and the stepping speed sampled as it goes, the E2E counters checked; soak.json."""
 
 
@@ -31,7 +31,8 @@ def _common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--gain", type=Path, help="gain.json to use instead of build/<name>_<C>/gain.json")
     p.add_argument("--build-dir", type=Path, default=Path("build"), help="where synth wrote the gains (default: build)")
     p.add_argument("--seed", type=int, default=1, help="road and fault seed (default: %(default)s)")
-    p.add_argument("--runs-dir", type=Path, default=Path("runs"), help="parent of the run folders (default: %(default)s)")
+    p.add_argument("--runs-dir", type=Path, default=Path("runs"),
+                   help="parent of the run folders (default: %(default)s)")
     p.add_argument("--can-log", default="asc", choices=["asc", "blf", "log", "none"],
                    help="the runs' CAN logs, written by python-can: asc (Vector ASC, can.asc), blf (Vector BLF, "
                         "can.blf), log (can-utils candump log, can.log) or none (default: %(default)s)")

@@ -62,17 +62,18 @@ def register(sub) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from can_bus.fingerprint import dbc_record
     from hil.faults import parse_faults
     from hil.runner import run_scenario
     from hil.scenario import UNCONTROLLED, Scenario, parse_delay
     from suspension.loading import load_project
     from suspension_core.paths import check_output_dir
-    from can_bus.fingerprint import dbc_record
     from synthesis.artifact import checked_gain
 
     cfg = load_project(args.config)
     faults = parse_faults(args.faults, seed=args.seed) if args.faults is not None else None
     check_output_dir(args.runs_dir, "--runs-dir")
+    controller: str | Path
     if args.controller == "none":
         controller, label = UNCONTROLLED, None
     else:
@@ -117,12 +118,14 @@ def run(args: argparse.Namespace) -> int:
         print(f"  {write_run_report(res.run_dir)}")
     r = m["ride"]
     if r is not None:
-        print(f"  RMS d2zc {r['rms_d2zc']:.4f} m/s^2 (Wk {r['wk_rms_d2zc']:.4f}), RMS d2phi {r['rms_d2phi']:.4f} rad/s^2; "
+        print(f"  RMS d2zc {r['rms_d2zc']:.4f} m/s^2 (Wk {r['wk_rms_d2zc']:.4f}), "
+              f"RMS d2phi {r['rms_d2phi']:.4f} rad/s^2; "
               f"peaks d2zc {r['peak_d2zc']:.3f}, d2phi {r['peak_d2phi']:.3f}")
         print(f"  peak ratios: deflection {r['peak_deflection_ratio'][0]:.3f}/{r['peak_deflection_ratio'][1]:.3f}, "
               f"tyre load {r['peak_tyre_load_ratio'][0]:.3f}/{r['peak_tyre_load_ratio'][1]:.3f}, "
               f"force {r['peak_force'][0]:.0f}/{r['peak_force'][1]:.0f} N; violations (samples) "
-              f"deflection {r['deflection_violations']}, tyre {r['tyre_load_violations']}, force {r['force_violations']}")
+              f"deflection {r['deflection_violations']}, tyre {r['tyre_load_violations']}, "
+              f"force {r['force_violations']}")
     fw = m["e2e"].get("firmware")
     if fw:
         print(f"  firmware: mode {fw['mode']}, CRC errors {fw['crc_errors']}, counter jumps {fw['counter_jumps']}, "
