@@ -63,7 +63,8 @@ def _third_party_imports(folders: list[Path]) -> set[str]:
                 elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
                     found.add(node.module.split(".")[0])
     # _typeshed: the standard library's typing-only stubs (imported under TYPE_CHECKING; type checkers provide it)
-    return {m for m in found if m not in sys.stdlib_module_names and m not in own and m not in ("__future__", "_typeshed")}
+    return {m for m in found
+            if m not in sys.stdlib_module_names and m not in own and m not in ("__future__", "_typeshed")}
 
 
 def _distributions(modules: set[str]) -> set[str]:
