@@ -28,7 +28,7 @@ def register(sub) -> None:
     p.add_argument("--speed", type=float, help="forward speed, m/s (default: the configuration's)")
     p.add_argument("--delay", default="sine",
                    help="sine | zero | constant:<ms> | random[:<lo>:<hi> ms] (default: %(default)s)")
-    add_bus_options(p, default="virtual")
+    add_bus_options(p, default="auto")
     p.add_argument("--mode", default="lockstep", choices=["lockstep", "realtime"],
                    help="lockstep: virtual time, deterministic, as fast as possible; realtime: wall clock at Ts, "
                         "jitter and deadline misses recorded (default: %(default)s)")

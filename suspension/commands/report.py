@@ -25,7 +25,7 @@ def register(sub) -> None:
     p.add_argument("--runs-dir", type=Path, default=Path("runs"),
                    help="parent of the HIL run folders (default: %(default)s)")
     p.add_argument("--out", type=Path, help="report folder (default: reports/<config name>)")
-    add_bus_options(p, default="virtual")
+    add_bus_options(p, default="auto")
     p.add_argument("--bump-duration", type=float, default=3.0,
                    help="simulated time of the bump runs, s (default: %(default)s)")
     p.add_argument("--random-duration", type=float, default=10.0,
