@@ -47,11 +47,13 @@ class StageProgress:
     """``on_progress(i, n, what)`` (called before stage ``i`` of ``n``, from 1) as a live line
     ``<prefix>: <what>  ━━━  i-1/n  elapsed  eta`` on a terminal, else one log line per stage.
 
-    Use it as a context manager around the call.
+    Use it as a context manager around the call.  With ``log_stages=False`` a log gets no line per stage, only
+    one with the time taken once the call is done (for a command whose error must stay the only line).
     """
 
-    def __init__(self, prefix: str, stream: IO[str] | None = None) -> None:
+    def __init__(self, prefix: str, stream: IO[str] | None = None, *, log_stages: bool = True) -> None:
         self.prefix = prefix
+        self.log_stages = log_stages
         self.stream = stream if stream is not None else sys.stderr
         self.tty = _is_tty(self.stream)
         self.t0 = time.perf_counter()
@@ -69,12 +71,16 @@ class StageProgress:
             if self._task is not None and exc[0] is None:
                 self._progress.update(self._task, completed=self._progress.tasks[0].total)
             self._progress.stop()
+        elif not self.log_stages and exc[0] is None:
+            print(f"{self.prefix}: done in {time.perf_counter() - self.t0:.1f} s", file=self.stream, flush=True)
 
     def __call__(self, i: int, n: int, what: str) -> None:
         if self._progress is not None:
             if self._task is None:
                 self._task = self._progress.add_task(f"{self.prefix}: {what}", total=n)
             self._progress.update(self._task, completed=i - 1, total=n, description=f"{self.prefix}: {what}")
+            return
+        if not self.log_stages:
             return
         el = time.perf_counter() - self.t0
         eta = f", ~{el / (i - 1) * (n - i + 1):.0f} s left" if i > 1 else ""

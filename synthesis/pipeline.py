@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import logging
+from collections.abc import Callable
 from dataclasses import asdict
 from pathlib import Path
 
@@ -74,12 +75,15 @@ DEFAULT_SOLVER = {"paper": "SUSPENSION_IPM", "rcc": "CLARABEL", "ride": "CLARABE
 
 def synthesize(cfg, controller: str, build_dir: Path = Path("build"), *, force: bool = False,
                solver: str | None = None, form: str = "reduced", verbose: bool = False,
-               method: str | None = None, dbc: dict) -> tuple[GainArtifact, Path, bool]:
+               method: str | None = None, dbc: dict,
+               on_progress: Callable[[int, int, str], None] | None = None) -> tuple[GainArtifact, Path, bool]:
     """Design, certify and write the gain; returns ``(artifact, path, reused)``.
 
     ``dbc`` is the record of the frames the gain's inputs and outputs travel in
     (:func:`can_bus.fingerprint.dbc_record`): the caller computes it (synthesis does not read the DBC) and it is
-    stored in the gain, so that the export refuses the gain for another frame layout.
+    stored in the gain, so that the export refuses the gain for another frame layout.  ``on_progress(i, n, what)``
+    is called before each stage of the design (``ride``: the tuning, its certification, the descent steps;
+    the others: the solve) and before the independent certificate.
 
     ``method``: ``"paper"`` (Theorem 2 / the BRL, default solver SUSPENSION_IPM, written to
     ``build/<name>_<controller>/``), ``"rcc"`` or ``"ride"`` (default solver CLARABEL, written to
@@ -113,12 +117,25 @@ def synthesize(cfg, controller: str, build_dir: Path = Path("build"), *, force: 
                 log.info("reusing %s (spec unchanged: %s)", path, spec_hash[:12])
                 return old, path, True
             log.info("spec or settings changed: solving again")
+    stages = [1]      # the design's stage count, plus the certificate after it
+
+    def design_stage(i: int, n: int, what: str) -> None:
+        stages[0] = n
+        if on_progress is not None:
+            on_progress(i, n + 1, what)
+
     if method == "paper":
+        design_stage(1, 1, f"Theorem 2 LMIs ({solver})")
         d = design(cfg.vehicle, cfg.design, controller, solver=solver, form=form, verbose=verbose)
         label = CONTROLLERS[controller]["label"]
     else:
-        d = design_method(cfg.vehicle, cfg.design, controller, method, solver=solver, verbose=verbose)
+        if method != "ride":
+            design_stage(1, 1, f"{method} LMIs ({solver})")
+        d = design_method(cfg.vehicle, cfg.design, controller, method, solver=solver, verbose=verbose,
+                          on_progress=design_stage)
         label = f"{CONTROLLERS[controller]['label'].split(' (')[0]} ({METHODS[method]})"
+    if on_progress is not None:
+        on_progress(stages[0] + 1, stages[0] + 1, "independent certificate (exact delays)")
     cert = certify(cfg.vehicle, cfg.design, d.K, d.gamma, controller=controller, preview=d.preview,
                    delay_free=(controller == "III"))
     if not cert.passed:

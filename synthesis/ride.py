@@ -30,6 +30,7 @@ from __future__ import annotations
 import logging
 import math
 import time
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, replace
 
 import numpy as np
@@ -95,7 +96,8 @@ def delay_free_floor(p: VehicleParams, spec: DesignSpec) -> float:
 
 
 def design_ride(p: VehicleParams, spec: DesignSpec, controller: str = "I", *, options: RideOptions | None = None,
-                solver: str = "CLARABEL", K0: np.ndarray | None = None) -> GainDesign:
+                solver: str = "CLARABEL", K0: np.ndarray | None = None,
+                on_progress: Callable[[int, int, str], None] | None = None) -> GainDesign:
     """The ``ride`` design (module docstring).
 
     Parameters
@@ -110,6 +112,9 @@ def design_ride(p: VehicleParams, spec: DesignSpec, controller: str = "I", *, op
         the certification SDPs' solver (default Clarabel).
     K0
         start gain (default the passive car, ``K = 0``).
+    on_progress
+        ``on_progress(i, n, what)`` before each stage: the tuning, its certification, then each descent step
+        (``n`` counts them all; the descent may stop early, once gamma is below the target).
 
     Returns
     -------
@@ -147,6 +152,13 @@ def design_ride(p: VehicleParams, spec: DesignSpec, controller: str = "I", *, op
                             # sample-and-hold (1 ms at 1 kHz: half a period on average, one at the mean)
                             taus_hinf=(spec.tau_min, tc, spec.tau_max), taus_rms=(tc + 1e-3, spec.tau_max + 5e-4))
     t1 = time.perf_counter()
+    n_stages = 2 + o.steps
+
+    def stage(i: int, what: str) -> None:
+        if on_progress is not None:
+            on_progress(i, n_stages, what)
+
+    stage(1, "tuning (exact-gradient ride objective)")
     K_start = np.zeros((2, n)) if K0 is None else np.asarray(K0, float)
     relaxed = []
     for relax in o.cap_relax:
@@ -168,6 +180,7 @@ def design_ride(p: VehicleParams, spec: DesignSpec, controller: str = "I", *, op
 
     t2 = time.perf_counter()
     K = tr.K
+    stage(2, "certification (channel LMI)")
     a = certify_channel(p, spec, K, solver=solver)
     trace = [dict(stage="tune", evaluations=tr.n_eval, time_s=tr.time_s, gamma=a.gamma, verified=a.verified)]
     # a tuned gain the LMI cannot certify (not robustly stable for the time-varying delay, or a point that fails
@@ -191,6 +204,7 @@ def design_ride(p: VehicleParams, spec: DesignSpec, controller: str = "I", *, op
     for it in range(o.steps):
         if a.gamma <= target or not a.verified:
             break
+        stage(3 + it, f"descent step {it + 1} (gamma {a.gamma:.4f}, target {target:.4f})")
         Gs = _to_scaled_grad(sc, G, K.shape)
         lim = np.maximum(o.bump_cap, f[1:])
         scale = a.gamma**2

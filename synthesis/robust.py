@@ -18,6 +18,7 @@ from __future__ import annotations
 import logging
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -99,9 +100,9 @@ def _val(x):
 
 def design_method(p: VehicleParams, spec: DesignSpec, controller: str = "I", method: str = "rcc", *,
                   solver: str = "CLARABEL", options: dict | None = None, opts: MethodOptions | None = None,
-                  verbose: bool = False) -> GainDesign:
+                  verbose: bool = False, on_progress: Callable[[int, int, str], None] | None = None) -> GainDesign:
     """Solve the ``rcc`` design (module docstring) for a delayed controller (``I`` or ``II``); ``ride`` is
-    passed to :func:`synthesis.ride.design_ride` (Controller I).
+    passed to :func:`synthesis.ride.design_ride` (Controller I) with ``on_progress`` (its stages).
 
     Every LMI is recomputed in numpy from the returned variables (``lmi_margins``, negative = holds).
 
@@ -114,7 +115,7 @@ def design_method(p: VehicleParams, spec: DesignSpec, controller: str = "I", met
     if method == "ride":
         from synthesis.ride import design_ride
 
-        return design_ride(p, spec, controller, solver=solver)
+        return design_ride(p, spec, controller, solver=solver, on_progress=on_progress)
     if method != "rcc":
         raise ValueError(f"method = {method!r}: expected 'rcc' or 'ride' "
                          f"(or 'paper' via synthesis.design)")

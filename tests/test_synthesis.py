@@ -185,3 +185,12 @@ def test_gain_for_another_spec_is_refused_by_certify(tmp_path):
     other.write_text(DEFAULT_CONFIG.read_text().replace("ms = 690.0", "ms = 700.0"))
     r = subprocess.run(CLI + ["certify", "--gain", str(path), "--config", str(other)], capture_output=True, text=True)
     assert r.returncode == 2 and "spec_hash" in r.stderr
+
+
+def test_synthesize_reports_its_stages(tmp_path):
+    """``on_progress(i, n, what)`` before each stage of the design and before the independent certificate, the
+    last stage ``n`` of ``n`` (what ``suspension synth`` shows as stage, i/n, elapsed and estimate)."""
+    seen = []
+    synthesize(load_config(), "III", tmp_path, dbc=dbc_record(), on_progress=lambda i, n, w: seen.append((i, n, w)))
+    assert [(i, n) for i, n, _ in seen] == [(1, 2), (2, 2)]
+    assert "LMIs" in seen[0][2] and "certificate" in seen[1][2]

@@ -20,7 +20,7 @@ import time
 from pathlib import Path
 
 from suspension.busargs import add_bus_options
-from suspension.progress import StageProgress, Ticker
+from suspension.progress import StageProgress
 from suspension_core.config import DEFAULT_CONFIG
 
 __all__ = ["register", "run"]
@@ -91,8 +91,9 @@ def run(args: argparse.Namespace) -> int:
     t0 = _step("1/4 synthesis (reused when the spec is unchanged)")
     gains = {}
     for label, c, method in DEMO_DESIGNS:
-        with Ticker(f"synth: Controller {label}"):
-            art, path, reused = synthesize(cfg, c, args.build_dir, method=method, dbc=dbc_record())
+        with StageProgress(f"synth: Controller {label}", log_stages=False) as progress:
+            art, path, reused = synthesize(cfg, c, args.build_dir, method=method, dbc=dbc_record(),
+                                           on_progress=progress)
         gains[label] = path
         cert = art.certificate
         took = f", designed in {art.solver['wall_time_s']:.1f} s" if not reused else ""

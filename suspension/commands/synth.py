@@ -10,7 +10,7 @@ import argparse
 from pathlib import Path
 
 from suspension.loading import DEFAULT_CONFIG, load_project
-from suspension.progress import Ticker
+from suspension.progress import StageProgress, Ticker
 
 
 def register(sub) -> None:
@@ -60,10 +60,10 @@ def run(args: argparse.Namespace) -> int:
             raise ConfigError(f"--method {args.method} tunes the preview controller: use --controller I")
     for c in args.controller:
         method = args.method or DEFAULT_METHOD[c]
-        with Ticker(f"synth: Controller {c} ({method}, {args.solver or 'default solver'})"):
+        with StageProgress(f"synth: Controller {c} ({method})", log_stages=False) as progress:
             art, path, reused = synthesize(cfg, c, args.build_dir, force=args.force, solver=args.solver,
                                            form=args.form, verbose=args.verbose_solver, method=method,
-                                           dbc=dbc_record())
+                                           dbc=dbc_record(), on_progress=progress)
         s, cert = art.solver, art.certificate
         what = "reused" if reused else "wrote"
         tag = c if method == "paper" else f"{c}-{method}"
