@@ -4,7 +4,6 @@
 from __future__ import annotations
 
 import argparse
-import sys
 from pathlib import Path
 
 from suspension.progress import StageProgress
@@ -107,11 +106,14 @@ def run_soak_cmd(args: argparse.Namespace) -> int:
     check_output_dir(args.runs_dir, "--runs-dir")
     gain = _gain(args, cfg)
 
-    def sample(t: float, rss: float, us: float) -> None:
-        print(f"soak: {t:6.0f} s simulated, RSS {rss:.1f} MiB, {us:.1f} us/step", file=sys.stderr, flush=True)
+    total = 60.0 * args.minutes
+    with StageProgress("soak") as progress:
+        def sample(t: float, rss: float, us: float) -> None:
+            progress(max(1, round(t)), max(1, round(total)),
+                     f"{t:.0f} s simulated, RSS {rss:.1f} MiB, {us:.1f} us/step")
 
-    s = run_soak(cfg, gain, duration=60.0 * args.minutes, seed=args.seed, label=args.controller,
-                 runs_dir=args.runs_dir, on_sample=sample, engine=args.engine, can_log=args.can_log)
+        s = run_soak(cfg, gain, duration=total, seed=args.seed, label=args.controller,
+                     runs_dir=args.runs_dir, on_sample=sample, engine=args.engine, can_log=args.can_log)
     path = write_soak(s, args.out or Path("reports") / cfg.name / "soak.json")
     print(soak_summary(s))
     print(f"  run {Path(args.runs_dir) / s.run_id}/, soak record {path}")
