@@ -36,6 +36,7 @@ import logging
 import os
 import shutil
 import tempfile
+from collections.abc import Callable
 from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import Any
@@ -314,7 +315,8 @@ def _check_fixed_point_slot(path: Path) -> None:
 
 
 def export_gain(gain_path: str | Path, cfg: ProjectConfig, out: str | Path | None = None, *, arm: bool = True,
-                config_label: str | os.PathLike[str] = "the configuration") -> ExportResult:
+                config_label: str | os.PathLike[str] = "the configuration",
+                on_progress: Callable[[int, int, str], None] | None = None) -> ExportResult:
     """Run the export (module docstring).
 
     Parameters
@@ -327,6 +329,9 @@ def export_gain(gain_path: str | Path, cfg: ProjectConfig, out: str | Path | Non
         the C folder (default ``c/`` beside the gain); ``obj/`` and ``fixedpoint.json`` go beside it.
     arm
         also build for Cortex-M4.
+    on_progress
+        ``on_progress(i, n, what)`` before each stage: the sampled-data check, the C, the host build, the
+        Cortex-M4 build.
 
     Raises
     ------
@@ -357,8 +362,16 @@ def export_gain(gain_path: str | Path, cfg: ProjectConfig, out: str | Path | Non
     check_replaceable_dir(obj_dir, "object directory (beside --out)", subdirs=("host", "arm"))
     _check_fixed_point_slot(fp_path)
     design = design_from_artifact(art, cfg.controller.Ts, cfg.vehicle.preview_delay, cfg.design.umax)
+    n_stages = 4 if arm else 3
+
+    def announce(i: int, what: str) -> None:
+        if on_progress is not None:
+            on_progress(i, n_stages, what)
+
+    announce(1, f"sampled-data check at Ts = {cfg.controller.Ts * 1e3:g} ms")
     report = check_gain_sampled(cfg.vehicle, cfg.design, art.K, art.preview, cfg.controller.Ts, gamma=art.gamma,
                                 gamma_delays=(art.tau_certified_s[0], art.tau_certified_s[1]))
+    announce(2, "the C (templates, cantools)")
     files = render_all(design)
 
     created = []   # the parents of --out made here, removed again if the export fails
@@ -378,7 +391,10 @@ def export_gain(gain_path: str | Path, cfg: ProjectConfig, out: str | Path | Non
         s_c.mkdir()
         for name, text in files.items():
             (s_c / name).write_text(text, encoding="utf-8")
+        announce(3, "host build")
         host = build_host(s_c, s_obj / "host")
+        if arm:
+            announce(4, "Cortex-M4 build")
         arm_build = build_arm(s_c, s_obj / "arm") if arm else None
         write_export(stage / FIXEDPOINT_FILE, design, {"file": Path(gain_path).name, "name": art.name,
                                                       "checksum": art.checksum()}, dbc)

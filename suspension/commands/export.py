@@ -17,6 +17,7 @@ import argparse
 from pathlib import Path
 
 from suspension.loading import DEFAULT_CONFIG, load_project
+from suspension.progress import StageProgress
 
 __all__ = ["register", "run"]
 
@@ -37,7 +38,9 @@ def run(args: argparse.Namespace) -> int:
     from codegen.export import export_gain
     from codegen.fixedpoint import output_error_bound
 
-    r = export_gain(args.gain, load_project(args.config), args.out, arm=not args.no_arm, config_label=args.config)
+    with StageProgress("export", log_stages=False) as progress:
+        r = export_gain(args.gain, load_project(args.config), args.out, arm=not args.no_arm, config_label=args.config,
+                        on_progress=progress)
     c_dir, files, d, rep, host, arm = r.c_dir, r.files, r.design, r.sampled, r.host, r.arm
     print(f"sampled-data check at Ts = {rep.Ts * 1e3:g} ms: worst spectral radius {rep.worst_radius:.6f} "
           f"(tau = {rep.worst_tau * 1e3:.3g} ms, ms = {rep.worst_ms:g} kg) over {len(rep.taus)} delays x "
