@@ -61,8 +61,8 @@ def _beyond_markdown(data: dict[str, Any], gamma_ref: float) -> list[str]:
     if not rows and not skipped:
         return []
     L = ["### Designs beyond the paper, against the shipped design's targets", ""]
-    L.append(f"`suspension synth --method <m>` designs (README, *Designs beyond the paper*), judged by this report's "
-             f"own runs: certified γ below the paper's {gamma_ref} (Controller I); RMS z̈c and φ̈ each at least "
+    L.append(f"`suspension synth --method <m>` designs (docs/synthesis.md, *The shipped design*), judged by this "
+             f"report's own runs: certified γ below the paper's {gamma_ref} (Controller I); RMS z̈c and φ̈ each at least "
              f"{TARGET_REDUCTION_PCT:g} % below Uncontrolled on the random road with τ(t); on the bump with τ(t) the "
              "four design requirements, with the command never at the ±umax limit (no reliance on saturation); "
              f"designed in at most {TARGET_DESIGN_S:g} s (the time recorded in its gain.json).")
@@ -241,7 +241,7 @@ def comparison_markdown(cfg, data, labels, runs, paper, paper_hil, ss, fig3_labe
         add("")
     add(f"The paper reports γmin = {data['paper']['gamma_min_I']} for Controller I; this model certifies "
         + (f"{fmt(arts_gamma(data, 'I'))}" if arts_gamma(data, "I") is not None else "–")
-        + " with the published LMIs (README, Synthesis) — the paper's γ2 is not stated, so the generalised-H2 "
+        + " with the published LMIs (docs/synthesis.md) — the paper's γ2 is not stated, so the generalised-H2 "
           "rows (`design.w_l2_bound`) are this project's choice.")
     add("")
     for line in _beyond_markdown(data, data["paper"]["gamma_min_I"]):
