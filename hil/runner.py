@@ -83,7 +83,7 @@ log = logging.getLogger(__name__)
 #: driving modes of :func:`run_scenario`
 MODES = ("lockstep", "realtime")
 #: where the firmware node may run
-FIRMWARE_PLACES = ("inprocess", "process")
+FIRMWARE_PLACES = ("inprocess", "process", "external")
 #: the plant emulators: Python (:class:`hil.plant.PlantEmulator`) or compiled (:class:`hil.cplant.CPlantEmulator`)
 PLANT_IMPLS = ("python", "c")
 
@@ -229,17 +229,20 @@ def run_scenario(scenario: Scenario, *, config: Any = None, bus: str | None = "v
         raise ConfigError(f"gain file {str(scenario.gain_path)!r} not found")
     spec, bus_kw = resolve_bus(bus)
     virtual = spec.startswith("virtual:")
-    if firmware is None:
-        firmware = "inprocess" if virtual else "process"
+    if firmware is None:   # on a real adapter the firmware is the ECU on the bus: nothing here may command it
+        firmware = "inprocess" if virtual else ("external" if _hardware(spec) else "process")
     if firmware not in FIRMWARE_PLACES:
         raise ConfigError(f"firmware placement {firmware!r}: expected one of {', '.join(FIRMWARE_PLACES)}")
     if firmware_impl not in FIRMWARE_IMPLS:
         raise ConfigError(f"firmware implementation {firmware_impl!r}: expected one of {', '.join(FIRMWARE_IMPLS)}")
     if plant_impl not in PLANT_IMPLS:
         raise ConfigError(f"plant implementation {plant_impl!r}: expected one of {', '.join(PLANT_IMPLS)}")
-    if firmware == "process" and virtual:
-        raise ConfigError(f"firmware = 'process' over {bus or 'virtual'!r}: the virtual bus is in-process; "
-                          "separate processes need SocketCAN (--bus socketcan:vcan0)")
+    if firmware in ("process", "external") and virtual:
+        raise ConfigError(f"firmware = {firmware!r} over {bus or 'virtual'!r}: the virtual bus is in-process; "
+                          "a firmware outside this process needs SocketCAN (--bus socketcan:vcan0) or an adapter")
+    if firmware != "external" and _hardware(spec) and scenario.controlled:
+        raise ConfigError(f"firmware = {firmware!r} over the adapter {spec!r}: on a real bus the firmware is the ECU "
+                          "connected to it (firmware = 'external'); an emulated one would command the same actuators")
     if faults is not None:
         if not isinstance(faults, FaultPlan):
             raise ConfigError(f"faults = {faults!r}: expected a FaultPlan (hil.faults.parse_faults)")
@@ -285,7 +288,7 @@ def run_scenario(scenario: Scenario, *, config: Any = None, bus: str | None = "v
             try:
                 if fw is not None:
                     fw_bus = open_bus(spec, **bus_kw)
-                elif scenario.controlled:
+                elif scenario.controlled and firmware == "process":
                     from hil.firmware_node import FirmwareProcess
 
                     proc = FirmwareProcess(firmware_design.design_file(node_dir), spec, mode, n, node_dir,
@@ -298,7 +301,8 @@ def run_scenario(scenario: Scenario, *, config: Any = None, bus: str | None = "v
                             fnode.tx_filter = injector.filter_commands
                             if faults is not None and faults.babble:
                                 pnode.babbler = open_bus(spec, **bus_kw)
-                        lockstep(pnode, fnode, plant, n, Ts, rows, on_step, state, external=proc is not None)
+                        lockstep(pnode, fnode, plant, n, Ts, rows, on_step, state,
+                                 external=proc is not None or firmware == "external")
                     else:
                         realtime(pnode, plant, n, Ts, rows, on_step, state, fw, fw_bus)
                 except KeyboardInterrupt:
@@ -337,6 +341,13 @@ def run_scenario(scenario: Scenario, *, config: Any = None, bus: str | None = "v
                             canlog, timing, spec, Ts, injector, write_csv)
     return RunResult(run_dir=run_dir, steps=steps, partial=state.interrupted, metrics=metrics, files=files,
                      signals=data)
+
+
+def _hardware(spec: str) -> bool:
+    """Is bus ``spec`` a real adapter (:attr:`can_bus.factory.BusSpec.hardware`)?"""
+    from can_bus.factory import resolve_spec
+
+    return bool(resolve_spec(spec).hardware) if not spec.startswith(("virtual:", "socketcan:vcan")) else False
 
 
 def _finish(scenario, rows, plant, road, limits, files, steps, n, interrupted, fw_status, pnode, canlog, timing, spec,

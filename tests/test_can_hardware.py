@@ -16,6 +16,7 @@ import os
 import re
 import subprocess
 import sys
+from pathlib import Path
 
 import can
 import pytest
@@ -394,3 +395,29 @@ def test_cli_adapter_present_is_probed_and_closed(fake_adapter, capsys):
     assert not current_policy().allowed
     assert fake_adapter == [dict(interface="gs_usb", channel="0", ignore_config=True, receive_own_messages=False,
                                  bitrate=1_000_000, fd=True, data_bitrate=5_000_000)]
+
+
+# ---------------------------------------------------------------- the HIL on a real adapter
+
+
+def test_hil_on_a_real_adapter_leaves_the_firmware_to_the_ecu(fake_adapter, tmp_path):
+    """On a real bus the firmware is the ECU connected to it: the runner's default placement is ``external``
+    (nothing here sends ActuatorCmd), an emulated firmware there is refused in one line, and ``external`` is
+    refused on the in-process virtual bus; with no ECU answering, the run stops with a bus timeout (exit 5)."""
+    from hil.runner import run_scenario
+    from hil.scenario import Scenario
+    from suspension_core.errors import BusTimeoutError
+
+    sc = Scenario(controller=str(Path(__file__).parent / "data" / "gain_pang2019_I.json"), road="bump", duration=0.01,
+                  label="I")
+    with hardware_policy(ALLOW):
+        for place in ("process", "inprocess"):
+            with pytest.raises(ConfigError, match=rf"firmware = '{place}' over the adapter 'gs_usb:0'.*ECU") as ei:
+                run_scenario(sc, bus="gs_usb:0", firmware=place, runs_dir=tmp_path / "r")
+            assert "\n" not in str(ei.value)
+        with pytest.raises(BusTimeoutError):
+            run_scenario(sc, bus="gs_usb:0", runs_dir=tmp_path / "r")             # external: no ECU here answers
+    assert fake_adapter and all(c["interface"] == "gs_usb" for c in fake_adapter)
+    with pytest.raises(ConfigError, match="firmware = 'external' over 'virtual'"):
+        run_scenario(sc, bus="virtual", firmware="external", runs_dir=tmp_path / "r")
+    assert not (tmp_path / "r").exists() or not any((tmp_path / "r").iterdir())

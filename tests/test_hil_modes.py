@@ -74,7 +74,8 @@ def test_realtime_uncontrolled_equals_lockstep_uncontrolled(cfg, tmp_path):
 @pytest.mark.parametrize(("kwargs", "match"), [
     (dict(mode="fast"), r"HIL mode 'fast': expected one of lockstep, realtime"),
     (dict(firmware="cloud"), r"firmware placement 'cloud'"),
-    (dict(firmware="process"), r"the virtual bus is in-process; separate processes need SocketCAN"),
+    (dict(firmware="process"), r"the virtual bus is in-process; a firmware outside this process needs SocketCAN"),
+    (dict(firmware="external"), r"firmware = .external. over .*the virtual bus is in-process"),
 ])
 def test_bad_mode_or_placement_is_refused_and_leaves_nothing(cfg, tmp_path, kwargs, match):
     with pytest.raises(ConfigError, match=match):

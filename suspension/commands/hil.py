@@ -32,9 +32,11 @@ def register(sub) -> None:
     p.add_argument("--mode", default="lockstep", choices=["lockstep", "realtime"],
                    help="lockstep: virtual time, deterministic, as fast as possible; realtime: wall clock at Ts, "
                         "jitter and deadline misses recorded (default: %(default)s)")
-    p.add_argument("--firmware", choices=["inprocess", "process"],
-                   help="where the firmware node runs (default: a separate process on SocketCAN, in-process on "
-                        "the virtual bus)")
+    p.add_argument("--firmware", choices=["inprocess", "process", "external"],
+                   help="where the firmware runs: in this process, a separate process (SocketCAN), or external -- "
+                        "a node already on the bus, such as the real ECU on an adapter, which must answer each "
+                        "PlantSensors frame with an ActuatorCmd (default: in-process on the virtual bus, a separate "
+                        "process on SocketCAN, external on a real adapter)")
     p.add_argument("--firmware-impl", choices=["replica", "c"],
                    help="the firmware the node runs: the Python replica, or the generated C loop (suspension_fw.c, "
                         "compiled for this host and called through ctypes; needs gcc) (default: replica; c with "
