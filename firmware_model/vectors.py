@@ -17,7 +17,6 @@ coefficient (:func:`perturb`), so that a comparison that passes would have caugh
 
 from __future__ import annotations
 
-import ctypes
 import logging
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -30,7 +29,8 @@ from codegen.fixedpoint import INT32_MAX, INT32_MIN, FixedPointDesign
 from codegen.fxstep import BatchStep, ramp_to_zero, reference_step
 
 __all__ = ["OP_STEP", "OP_INIT_STEP", "OP_FAIL_SAFE", "RESULT_DTYPE", "Mismatch", "vector_block", "make_vectors",
-           "sensitivity_vectors", "perturb", "model_results", "replica_results", "host_results", "first_mismatch"]
+           "sensitivity_vectors", "perturb", "model_results", "core_results", "replica_results", "host_results",
+           "first_mismatch"]
 
 log = logging.getLogger(__name__)
 
@@ -297,19 +297,16 @@ def model_results(design: FixedPointDesign, ops: np.ndarray, inputs: np.ndarray,
     return out
 
 
-def replica_results(design: FixedPointDesign, ops: np.ndarray, inputs: np.ndarray) -> np.ndarray:
-    """The same records from the firmware replica (:class:`firmware_model.replica.Replica`): its
-    ``init``, ``step`` and ``fail_safe`` called as the harness calls the C, and its state read after each."""
-    from firmware_model.replica import Replica
-
-    rep = Replica(design)
+def core_results(core: Any, ops: np.ndarray, inputs: np.ndarray) -> np.ndarray:
+    """The records of any controller with the replica's interface (``init``, ``step``, ``fail_safe``,
+    ``state``): called as the harness calls the C, its state read after each call."""
     out = np.zeros(len(ops), RESULT_DTYPE)
     rows = np.asarray(inputs).tolist()
     for k, op in enumerate(np.asarray(ops).tolist()):
         if op == OP_INIT_STEP:
-            rep.init()
-        mode, force = rep.fail_safe() if op == OP_FAIL_SAFE else rep.step(rows[k])
-        st = rep.state
+            core.init()
+        mode, force = core.fail_safe() if op == OP_FAIL_SAFE else core.step(rows[k])
+        st = core.state
         r = out[k]
         r["force"] = force
         r["state_force"] = st.force
@@ -319,41 +316,19 @@ def replica_results(design: FixedPointDesign, ops: np.ndarray, inputs: np.ndarra
     return out
 
 
+def replica_results(design: FixedPointDesign, ops: np.ndarray, inputs: np.ndarray) -> np.ndarray:
+    """The same records from the firmware replica (:class:`firmware_model.replica.Replica`)."""
+    from firmware_model.replica import Replica
+
+    return core_results(Replica(design), ops, inputs)
+
+
 def host_results(shared_library: Path, design: FixedPointDesign, ops: np.ndarray, inputs: np.ndarray) -> np.ndarray:
     """The same records from the host gcc build (``libsuspension_ctrl.so`` of
-    :func:`codegen.build.build_host`), called through ctypes exactly as the harness calls the target."""
-    lib = ctypes.CDLL(str(shared_library))
-    fields = ([("eta", ctypes.c_int32 * design.n_eta)] if design.n_eta else []) + \
-        [("force", ctypes.c_int16 * 2), ("mode", ctypes.c_uint8)]
-    State = type("State", (ctypes.Structure,), {"_fields_": fields})
-    lib.suspension_ctrl_step.restype = ctypes.c_uint8
-    lib.suspension_ctrl_step.argtypes = [ctypes.POINTER(State), ctypes.POINTER(ctypes.c_int32),
-                                         ctypes.POINTER(ctypes.c_int16)]
-    lib.suspension_ctrl_fail_safe.restype = ctypes.c_uint8
-    lib.suspension_ctrl_fail_safe.argtypes = [ctypes.POINTER(State), ctypes.POINTER(ctypes.c_int16)]
-    lib.suspension_ctrl_init.argtypes = [ctypes.POINTER(State)]
-    st = State()
-    lib.suspension_ctrl_init(ctypes.byref(st))
-    inp = (ctypes.c_int32 * design.n_in)()
-    force = (ctypes.c_int16 * 2)()
-    out = np.zeros(len(ops), RESULT_DTYPE)
-    rows = np.asarray(inputs).tolist()
-    for k, op in enumerate(np.asarray(ops).tolist()):
-        force[0] = force[1] = 0
-        if op == OP_INIT_STEP:
-            lib.suspension_ctrl_init(ctypes.byref(st))
-        if op == OP_FAIL_SAFE:
-            mode = lib.suspension_ctrl_fail_safe(ctypes.byref(st), force)
-        else:
-            inp[:] = rows[k]
-            mode = lib.suspension_ctrl_step(ctypes.byref(st), inp, force)
-        r = out[k]
-        r["force"] = tuple(force)
-        r["state_force"] = tuple(st.force)
-        r["eta"] = (tuple(st.eta) if design.n_eta else ()) + (0,) * (2 - design.n_eta)
-        r["mode"] = mode
-        r["state_mode"] = st.mode
-    return out
+    :func:`codegen.build.build_host`), through :class:`firmware_model.c_core.CCore` (ctypes)."""
+    from firmware_model.c_core import CCore
+
+    return core_results(CCore(shared_library, design), ops, inputs)
 
 
 @dataclass(frozen=True)
