@@ -471,7 +471,7 @@ def _choose_eta_formats(Ad: np.ndarray, Bd: np.ndarray, road: str) -> tuple[tupl
 
 def design_fixed_point(K: np.ndarray, state_names: Sequence[str], *, Ts: float, preview_delay: float, umax: float,
                        preview: bool, db: Any = None, gain_name: str = "gain", controller: str = "?",
-                       spec_hash: str = "", check_gain_bound: bool = True) -> FixedPointDesign:
+                       spec_hash: str = "", check_resolution: bool = True) -> FixedPointDesign:
     """Choose every fixed-point format for gain ``K`` and prove the arithmetic overflow-free.
 
     Parameters
@@ -484,19 +484,21 @@ def design_fixed_point(K: np.ndarray, state_names: Sequence[str], *, Ts: float, 
         whether ``K`` has the two preview-filter columns.
     db : cantools Database, optional
         default: the packaged DBC.
-    check_gain_bound : bool
-        also refuse a gain beyond the sensor sizing bound ``codegen.sizing.GAIN_BOUND``.
+    check_resolution : bool
+        also refuse a gain that breaks the sensors' resolution rule: one LSB of any sensor signal may move a
+        force by at most ``codegen.sizing.RESOLUTION_FRACTION`` of the force LSB
+        (:func:`codegen.sizing.lsb_force_sensitivity`).
 
     Raises
     ------
     GainOverflowError
-        a coefficient does not fit (names the element and the limit), or the gain exceeds the
-        sensors' sizing bound.
+        a coefficient does not fit (names the element and the limit), or the gain breaks the sensors'
+        resolution rule (names the signal, its gain and the limit).
     FixedPointError
         the DBC formats or the force limit cannot be represented.
     """
     from can_bus.layout import load_database
-    from codegen.sizing import GAIN_BOUND, lsb_force_sensitivity
+    from codegen.sizing import lsb_force_sensitivity
     from synthesis.discretize import preview_filter_zoh
     from vehicle.halfcar import pade_filter
 
@@ -528,18 +530,14 @@ def design_fixed_point(K: np.ndarray, state_names: Sequence[str], *, Ts: float, 
         rows.append(quantize_row(fname, col_names, ideal, [INPUT_ABS_MAX] * K.shape[1],
                                  min_shift=MIN_FRAC_BITS, labels=labels))
 
-    if check_gain_bound:
+    if check_resolution:
         road_gain = None
-        if preview:
+        if preview:   # the road velocity reaches the force through the filter's steady-state gain
             Ae, Be, _, _ = pade_filter(preview_delay)
             road_gain = (K[:, 8:] @ (-np.linalg.solve(Ae, Be))).reshape(-1)
-        sens = lsb_force_sensitivity(K[:, :8], road_gain=road_gain, db=db)
-        if not sens.within_bound:
-            full = K[:, :8] if road_gain is None else np.column_stack([K[:, :8], road_gain])
-            i, j = np.unravel_index(int(np.argmax(np.abs(full))), full.shape)
-            what = f"K[{i},{j}]" if j < 8 else f"road-velocity path gain K_eta(-A_eta^-1 B_eta)[{i}]"
-            raise GainOverflowError(f"{what} = {full[i, j]:.6g} exceeds the sensor sizing bound GAIN_BOUND = "
-                                    f"{GAIN_BOUND:g} per SI unit (can_bus/CAN.md)")
+        failure = lsb_force_sensitivity(K[:, :8], road_gain=road_gain, db=db).failure()
+        if failure is not None:
+            raise GainOverflowError(failure)
 
     raw_max = (1 << (force_bits - 1)) - 1
     raw_min = -(1 << (force_bits - 1))

@@ -1,11 +1,14 @@
-"""Signal sizing: what the DBC's sensor resolutions were sized for and how a gain meets them.
+"""Signal sizing: the resolution rule every gain must meet on the DBC's signals, and the envelope they cover.
 
-* :data:`GAIN_BOUND`, the gain coefficients the sensor signals' resolutions are sized for, and
-  :func:`lsb_force_sensitivity`, the force change one LSB of each sensor signal causes for a real gain (the
-  export refuses a gain beyond the bound);
+* :data:`RESOLUTION_FRACTION` and :func:`lsb_force_sensitivity`: one LSB of any sensor signal may move a
+  force command by at most this fraction of the force LSB, ``max_j |K[j, i]| * lsb_i <= RESOLUTION_FRACTION *
+  force_lsb`` for every signal ``i``; the export refuses a gain that does not meet it (naming the signal).
+  :func:`gain_limits` is the same rule read as the largest gain coefficient each signal serves;
 * :data:`STATE_SIGNALS` / :data:`SENSOR_SIGNALS`, the DBC signals of the model's state order (the columns of
   a gain);
-* :data:`ENVELOPE`, the design envelope of each signal (the firmware's plausibility ranges are a margin on it);
+* :data:`ENVELOPE`, the reference envelope the firmware's plausibility ranges are a margin on
+  (:mod:`codegen.loop_rules`), and :func:`config_envelope`, a configuration's own envelope (checked against
+  the DBC and those ranges by :func:`codegen.envelope.check_vehicle_envelope`);
 * :func:`compare`, the bus options of can_bus/CAN.md: load (:mod:`can_bus.busload`) against the force
   resolution each layout gives.
 
@@ -25,16 +28,19 @@ import numpy as np
 from can_bus.busload import LOAD_LIMIT, bus_load, classic_frame_bits, classic_repack
 from can_bus.layout import load_database
 
-__all__ = ["GAIN_BOUND", "STATE_SIGNALS", "ROAD_SIGNAL", "SENSOR_SIGNALS", "ENVELOPE", "LsbSensitivity",
-           "lsb_force_sensitivity", "BusOption", "BUS_OPTIONS", "INT16_VELOCITY_RANGE", "OptionResult", "compare",
-           "format_table"]
+__all__ = ["RESOLUTION_FRACTION", "VELOCITY_ENVELOPE", "STATE_SIGNALS", "ROAD_SIGNAL", "SENSOR_SIGNALS", "ENVELOPE",
+           "config_envelope", "LsbSensitivity", "lsb_force_sensitivity", "gain_limits", "BusOption", "BUS_OPTIONS",
+           "INT16_VELOCITY_RANGE", "OptionResult", "compare", "format_table"]
 
-#: Assumed bound on every state-feedback gain coefficient, in SI units per unit of the state
-#: (N/m on deflections, N s/m on velocities, N s/m on the road-velocity path).  The paper prints
-#: gains up to ~1e5 N/m and ~1e4 N s/m; the sensor signal resolutions below are sized so that one LSB
-#: moves the force by well under one force LSB for any gain up to this bound.  The export stage checks
-#: the real gain with :func:`lsb_force_sensitivity`.
-GAIN_BOUND = 2.0e5
+#: The resolution rule: one LSB of any sensor signal may move a force command by at most this fraction of
+#: the force LSB (1/20).  With the DBC's 1 nm / 10 nm/s sensor LSBs and the 0.1 N force LSB that is any gain
+#: up to 5e6 N/m on a deflection and 5e5 N s/m on a velocity (:func:`gain_limits`); the paper prints gains up
+#: to ~1e5 N/m and ~1e4 N s/m, a 2-tonne light truck's Controller I about 3e5 N/m.
+RESOLUTION_FRACTION = 0.05
+
+#: every vertical and road velocity is expected below this (m/s): bump peak 0.785 m/s, ISO 8608 class B
+#: white-noise road sampled at 1 kHz: sigma about 0.56 m/s
+VELOCITY_ENVELOPE = 3.0
 
 #: the eight plant states in model order x = [zsf-zuf, zsr-zur, dzsf, dzsr, zuf-zrf, zur-zrr, dzuf, dzur]
 STATE_SIGNALS = ("SuspDeflF", "SuspDeflR", "BodyVelF", "BodyVelR",
@@ -44,23 +50,57 @@ ROAD_SIGNAL = "RoadVelF"
 #: every signal a gain acts on: the states, then the road velocity
 SENSOR_SIGNALS = STATE_SIGNALS + (ROAD_SIGNAL,)
 
-#: Design envelope of each sensor signal (|value| expected to stay below), for documentation and the
-#: margin check in the tests: zmax = 0.1 m; static tyre load / tyre stiffness = 4014.5 / 200 000 m and
-#: 3580.5 / 200 000 m; 3 m/s for every vertical and road velocity (bump peak 0.785 m/s, ISO 8608
-#: class B white-noise road sampled at 1 kHz: sigma about 0.56 m/s); umax = 1500 N for the forces.
+#: Reference envelope of each sensor signal (|value| expected to stay below): the firmware's plausibility
+#: ranges are ``PLAUSIBILITY_MARGIN`` (5) times it (:mod:`codegen.loop_rules`, the same C for every design).
+#: It is the paper car's (:func:`config_envelope` of configs/pang2019.toml at its nominal mass): zmax = 0.1 m;
+#: static tyre load / tyre stiffness = 4014.5 / 200 000 m and 3580.5 / 200 000 m; :data:`VELOCITY_ENVELOPE`
+#: for every vertical and road velocity; umax = 1500 N for the forces.  Any other configuration's own
+#: envelope must fit the plausibility ranges with a margin (:func:`codegen.envelope.check_vehicle_envelope`).
 ENVELOPE: Mapping[str, float] = types.MappingProxyType({
     "SuspDeflF": 0.1, "SuspDeflR": 0.1,
-    "BodyVelF": 3.0, "BodyVelR": 3.0,
+    "BodyVelF": VELOCITY_ENVELOPE, "BodyVelR": VELOCITY_ENVELOPE,
     "TyreDeflF": 4014.5 / 200_000.0, "TyreDeflR": 3580.5 / 200_000.0,
-    "WheelVelF": 3.0, "WheelVelR": 3.0,
-    "RoadVelF": 3.0,
+    "WheelVelF": VELOCITY_ENVELOPE, "WheelVelR": VELOCITY_ENVELOPE,
+    "RoadVelF": VELOCITY_ENVELOPE,
     "ForceF": 1500.0, "ForceR": 1500.0,
 })
 
 
+def config_envelope(vehicle: Any, design: Any, ms: float | None = None) -> Mapping[str, float]:
+    """A configuration's own envelope of each signal of :data:`ENVELOPE` (SI units).
+
+    ``zmax`` on the suspension deflections, the static tyre deflection ``Ft / kt`` at body mass ``ms``
+    (default: the heaviest of the design's range, ``design.ms_max``; beyond it the tyre lifts off) on the tyre
+    deflections, :data:`VELOCITY_ENVELOPE` on the velocities, ``umax`` on the forces.
+
+    Parameters
+    ----------
+    vehicle : suspension_core.params.VehicleParams
+    design : suspension_core.params.DesignSpec
+    ms : float, optional
+
+    Examples
+    --------
+    >>> from suspension_core.config import load_config
+    >>> cfg = load_config()
+    >>> env = config_envelope(cfg.vehicle, cfg.design, ms=cfg.vehicle.ms)
+    >>> import math
+    >>> all(math.isclose(env[k], ENVELOPE[k], rel_tol=1e-12) for k in ENVELOPE)
+    True
+    """
+    ftf, ftr = vehicle.static_tyre_loads(design.ms_max if ms is None else ms)
+    z, v = float(design.zmax), VELOCITY_ENVELOPE
+    return types.MappingProxyType({
+        "SuspDeflF": z, "SuspDeflR": z, "BodyVelF": v, "BodyVelR": v,
+        "TyreDeflF": float(ftf) / float(vehicle.ktf), "TyreDeflR": float(ftr) / float(vehicle.ktr),
+        "WheelVelF": v, "WheelVelR": v, "RoadVelF": v,
+        "ForceF": float(design.umax), "ForceR": float(design.umax),
+    })
+
+
 @dataclass(frozen=True)
 class LsbSensitivity:
-    """Worst force change caused by one LSB of each sensor signal, for a given gain.
+    """Worst force change caused by one LSB of each sensor signal, for a given gain: the resolution proof.
 
     Attributes
     ----------
@@ -68,37 +108,62 @@ class LsbSensitivity:
         DBC signal names (columns of the gain).
     lsb : tuple of float
         resolution of each signal (SI).
+    units : tuple of str
+        unit of each signal (the DBC's).
     force_per_lsb : tuple of float
         ``max_j |K[j, i]| * lsb[i]`` in N.
+    gain_per_signal : tuple of float
+        ``max_j |K[j, i]|`` (N per SI unit of the signal).
     worst, worst_signal
-        the largest of them and its signal.
+        the largest of ``force_per_lsb`` and its signal.
     total : float
         worst force change if every signal moved by one LSB at once, ``max_j sum_i |K[j, i]| lsb[i]`` (N).
     force_lsb : float
         resolution of the force command (N).
     gain_max : float
-        ``max |K|``; ``within_bound`` tells whether it is at most :data:`GAIN_BOUND`.
+        ``max |K|``.
+    fraction : float
+        the rule's fraction of a force LSB (:data:`RESOLUTION_FRACTION`).
     """
 
     signals: tuple[str, ...]
     lsb: tuple[float, ...]
+    units: tuple[str, ...]
     force_per_lsb: tuple[float, ...]
+    gain_per_signal: tuple[float, ...]
     worst: float
     worst_signal: str
     total: float
     force_lsb: float
     gain_max: float
-    within_bound: bool
+    fraction: float = RESOLUTION_FRACTION
 
     @property
     def ratio(self) -> float:
         """``worst / force_lsb``: below 1 means no single sensor LSB moves the force by a force LSB."""
         return self.worst / self.force_lsb
 
+    @property
+    def ok(self) -> bool:
+        """Whether every signal meets the rule: ``force_per_lsb[i] <= fraction * force_lsb``."""
+        return self.worst <= self.fraction * self.force_lsb
 
-def lsb_force_sensitivity(K: Any, road_gain: Any = None,
-                          db: cantools.database.can.Database | None = None) -> LsbSensitivity:
-    """Worst force change caused by one LSB of each sensor signal.
+    def failure(self) -> str | None:
+        """One line naming the signal that breaks the rule, its gain and the limit; None when :attr:`ok`."""
+        if self.ok:
+            return None
+        i = self.signals.index(self.worst_signal)
+        unit = self.units[i]
+        limit = self.fraction * self.force_lsb / self.lsb[i]
+        return (f"sensor resolution: one LSB of PlantSensors.{self.worst_signal} ({self.lsb[i]:g} {unit}) moves the "
+                f"force by {self.worst:.3g} N = {self.ratio:.3g} force LSB (gain {self.gain_per_signal[i]:.6g} "
+                f"N/{unit}): expected <= {self.fraction:g} force LSB, i.e. a gain <= {limit:.6g} N/{unit} "
+                f"(can_bus/CAN.md)")
+
+
+def lsb_force_sensitivity(K: Any, road_gain: Any = None, db: cantools.database.can.Database | None = None,
+                          fraction: float = RESOLUTION_FRACTION) -> LsbSensitivity:
+    """Worst force change caused by one LSB of each sensor signal (the resolution proof of a gain).
 
     Parameters
     ----------
@@ -109,13 +174,17 @@ def lsb_force_sensitivity(K: Any, road_gain: Any = None,
         the road-velocity path gain, if not given as the ninth column (e.g. the preview filter's
         steady-state gain K_eta (-A_eta^-1 B_eta), computed by the caller).
     db : cantools Database, optional
+    fraction : float
+        the rule's fraction of a force LSB (default :data:`RESOLUTION_FRACTION`).
 
     Examples
     --------
     >>> import numpy as np
-    >>> s = lsb_force_sensitivity(np.full((2, 9), GAIN_BOUND))
-    >>> s.worst_signal, round(s.worst, 6), s.ratio < 0.05
-    ('BodyVelF', 0.002, True)
+    >>> s = lsb_force_sensitivity(np.full((2, 9), 2e5))
+    >>> s.worst_signal, round(s.worst, 6), round(s.ratio, 6), s.ok
+    ('BodyVelF', 0.002, 0.02, True)
+    >>> lsb_force_sensitivity(np.full((2, 9), 6e5)).failure()[:60]
+    'sensor resolution: one LSB of PlantSensors.BodyVelF (1e-08 m'
     """
     db = db or load_database()
     k = np.asarray(K, dtype=float)
@@ -130,16 +199,37 @@ def lsb_force_sensitivity(K: Any, road_gain: Any = None,
         k = np.column_stack([k, rg])
     if not np.all(np.isfinite(k)):
         raise ValueError("gain has non-finite entries")
+    if not fraction > 0:
+        raise ValueError(f"fraction = {fraction!r}: expected > 0")
     names = SENSOR_SIGNALS[: k.shape[1]]
     sensors = db.get_message_by_name("PlantSensors")
-    lsb = tuple(float(sensors.get_signal_by_name(n).scale) for n in names)
+    sigs = [sensors.get_signal_by_name(n) for n in names]
+    lsb = tuple(float(s.scale) for s in sigs)
     contrib = np.abs(k) * np.asarray(lsb)
     per = tuple(float(v) for v in contrib.max(axis=0))
     i_worst = int(np.argmax(per))
     force_lsb = float(db.get_message_by_name("ActuatorCmd").get_signal_by_name("ForceF").scale)
-    gmax = float(np.max(np.abs(k)))
-    return LsbSensitivity(names, lsb, per, per[i_worst], names[i_worst], float(contrib.sum(axis=1).max()), force_lsb,
-                          gmax, gmax <= GAIN_BOUND)
+    return LsbSensitivity(names, lsb, tuple(s.unit or "" for s in sigs), per,
+                          tuple(float(v) for v in np.abs(k).max(axis=0)), per[i_worst], names[i_worst],
+                          float(contrib.sum(axis=1).max()), force_lsb, float(np.max(np.abs(k))), float(fraction))
+
+
+def gain_limits(db: cantools.database.can.Database | None = None,
+                fraction: float = RESOLUTION_FRACTION) -> Mapping[str, float]:
+    """The largest gain coefficient (N per SI unit) each sensor signal serves under the resolution rule:
+    ``fraction * force_lsb / lsb_i``.  This is the gain class the DBC's scalings cover.
+
+    Examples
+    --------
+    >>> lim = gain_limits()
+    >>> round(lim["SuspDeflF"]), round(lim["BodyVelF"])
+    (5000000, 500000)
+    """
+    db = db or load_database()
+    sensors = db.get_message_by_name("PlantSensors")
+    force_lsb = float(db.get_message_by_name("ActuatorCmd").get_signal_by_name("ForceF").scale)
+    return types.MappingProxyType({n: fraction * force_lsb / float(sensors.get_signal_by_name(n).scale)
+                                   for n in SENSOR_SIGNALS})
 
 
 @dataclass(frozen=True)
@@ -179,8 +269,9 @@ class OptionResult:
     option: BusOption
     frames_per_period: float
     load: float
-    #: worst force change (N) caused by one LSB of a sensor signal, gains at GAIN_BOUND
-    force_per_lsb: float
+    #: largest velocity gain (N s/m) the layout's velocity resolution serves under the resolution rule
+    #: (one sensor LSB moves the force by at most RESOLUTION_FRACTION of the 0.1 N force LSB)
+    velocity_gain_limit: float
 
     @property
     def ok(self) -> bool:
@@ -192,15 +283,16 @@ def compare(db: cantools.database.can.Database | None = None, rate_hz: float = 1
             options: Sequence[BusOption] = BUS_OPTIONS) -> tuple[OptionResult, ...]:
     """Worst-case load of each option at ``rate_hz``."""
     db = db or load_database()
-    dbc_lsb = lsb_force_sensitivity(np.full((2, 9), GAIN_BOUND), db=db).worst
-    int16_lsb = GAIN_BOUND * INT16_VELOCITY_RANGE / 2 ** 15
+    dbc_limit = min(gain_limits(db).values())
+    force_lsb = float(db.get_message_by_name("ActuatorCmd").get_signal_by_name("ForceF").scale)
+    int16_limit = RESOLUTION_FRACTION * force_lsb / (INT16_VELOCITY_RANGE / 2 ** 15)
     out = []
     for opt in options:
         if opt.layout == "dbc":
             bl = bus_load(db, rate_hz=rate_hz, bitrate_bps=opt.bitrate_bps,
                           data_bitrate_bps=opt.data_bitrate_bps, fd=opt.fd)
             n = sum(f.rate_hz for f in bl.frames) / rate_hz
-            out.append(OptionResult(opt, n, bl.total, dbc_lsb))
+            out.append(OptionResult(opt, n, bl.total, dbc_limit))
             continue
         packed = classic_repack(db, _INT16_SIZES if opt.layout == "int16" else None)
         load = n = 0.0
@@ -208,15 +300,15 @@ def compare(db: cantools.database.can.Database | None = None, rate_hz: float = 1
             for d in dlcs:
                 load += rate_hz / periods * classic_frame_bits(d) / opt.bitrate_bps
                 n += 1.0 / periods
-        out.append(OptionResult(opt, n, load, int16_lsb if opt.layout == "int16" else dbc_lsb))
+        out.append(OptionResult(opt, n, load, int16_limit if opt.layout == "int16" else dbc_limit))
     return tuple(out)
 
 
 def format_table(results: Sequence[OptionResult]) -> str:
     """A Markdown table of :func:`compare` results."""
-    lines = ["| bus | frames / period | worst-case load | <= 60 % | force per sensor LSB at 2e5 |",
+    lines = ["| bus | frames / period | worst-case load | <= 60 % | largest velocity gain at 1/20 force LSB |",
              "|---|---:|---:|:---:|---:|"]
     for r in results:
         lines.append(f"| {r.option.label} | {r.frames_per_period:.1f} | {100 * r.load:.1f} % | "
-                     f"{'yes' if r.ok else 'no'} | {r.force_per_lsb:.3g} N |")
+                     f"{'yes' if r.ok else 'no'} | {r.velocity_gain_limit:.3g} N s/m |")
     return "\n".join(lines)

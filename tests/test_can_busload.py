@@ -76,8 +76,10 @@ def test_classic_repack_and_comparison():
     assert rows["classic 1 Mbit/s, DBC signals repacked"].load == pytest.approx(
         (11 * 115 + 0.1 * (135 + 115) + 0.1 * 135) / 1000)
     assert not rows["classic 500 kbit/s, 16-bit sensor signals"].ok
-    assert rows["classic 1 Mbit/s, 16-bit sensor signals"].force_per_lsb > 100 * rows[
-        "CAN FD 1 Mbit/s / 2 Mbit/s"].force_per_lsb
+    # the 16-bit velocity LSB (4 m/s / 2^15) serves gains up to 0.005 N / 1.22e-4 m/s = 41 N s/m only;
+    # the DBC's 10 nm/s serves 5e5 N s/m
+    assert rows["classic 1 Mbit/s, 16-bit sensor signals"].velocity_gain_limit == pytest.approx(0.005 * 2**15 / 4)
+    assert rows["CAN FD 1 Mbit/s / 2 Mbit/s"].velocity_gain_limit == pytest.approx(5e5)
     assert rows["CAN FD 1 Mbit/s / 2 Mbit/s"].ok
     table = format_table(compare())
     assert "| CAN FD 1 Mbit/s / 2 Mbit/s | 2.2 | 39.4 % | yes |" in table

@@ -16,7 +16,14 @@ from can_bus.e2e import PROFILES, crc8
 from can_bus.frames import FRAME_TYPES, ActuatorCmd, CtrlMode, CtrlStatus, PlantSensors, PlantStatus
 from can_bus.layout import DBC_PATH, FORCE_LSB, SignalKind, frame_layout, load_database, raw_limits
 from can_bus.specs import message_spec
-from codegen.sizing import ENVELOPE, GAIN_BOUND, SENSOR_SIGNALS, STATE_SIGNALS, lsb_force_sensitivity
+from codegen.sizing import (
+    ENVELOPE,
+    RESOLUTION_FRACTION,
+    SENSOR_SIGNALS,
+    STATE_SIGNALS,
+    gain_limits,
+    lsb_force_sensitivity,
+)
 from suspension_core.errors import ArtifactError, SignalRangeError
 
 SEED = settings(derandomize=True, max_examples=60, deadline=None)
@@ -56,8 +63,10 @@ def test_sensor_ranges_cover_envelope_and_resolution_beats_force_lsb():
         s = sensors.get_signal_by_name(name)
         assert s.maximum >= 5 * ENVELOPE[name] and -s.minimum >= 5 * ENVELOPE[name], name
         assert s.unit in ("m", "m/s") and s.is_signed and s.offset == 0
-        # one LSB of the signal moves the force by < 1/20 force LSB at the assumed gain bound
-        assert GAIN_BOUND * s.scale < FORCE_LSB / 20, name
+        # the gain class the scalings serve: one LSB may move the force by 1/20 force LSB, i.e. 5e6 N/m on a
+        # deflection, 5e5 N s/m on a velocity -- 2.5x the old fixed bound of 2e5 per SI unit
+        assert gain_limits()[name] == pytest.approx(RESOLUTION_FRACTION * FORCE_LSB / s.scale)
+        assert gain_limits()[name] >= (5e6 if s.unit == "m" else 5e5) * (1 - 1e-12), name
     f = DB.get_message_by_name("ActuatorCmd").get_signal_by_name("ForceF")
     assert f.scale == FORCE_LSB and f.maximum >= 2 * ENVELOPE["ForceF"] and f.unit == "N"
 
@@ -71,9 +80,19 @@ def test_lsb_force_sensitivity_hand_computed():
     assert s.force_per_lsb[0] == pytest.approx(1e-4) and s.force_per_lsb[3] == pytest.approx(2e-4)
     assert s.worst_signal == "RoadVelF" and s.worst == pytest.approx(3e-4)
     assert s.total == pytest.approx(4e-4)           # row 0: 1e-4 + 3e-4
-    assert s.within_bound and s.ratio == pytest.approx(3e-3)
-    big = lsb_force_sensitivity(np.full((2, 8), 3e5))
-    assert not big.within_bound
+    assert s.ok and s.ratio == pytest.approx(3e-3) and s.failure() is None
+    assert s.gain_per_signal[0] == 1.0e5 and s.gain_per_signal[3] == 2.0e4 and s.units[0] == "m"
+    assert lsb_force_sensitivity(np.full((2, 8), 3e5)).ok            # beyond the old 2e5 bound: 0.03 force LSB
+    big = lsb_force_sensitivity(np.full((2, 8), 5.1e5))             # 5.1e-3 N per BodyVelF LSB > 5e-3 N
+    assert not big.ok and big.worst_signal == "BodyVelF"
+    assert big.failure().startswith("sensor resolution: one LSB of PlantSensors.BodyVelF (1e-08 m/s) moves the "
+                                    "force by 0.0051 N = 0.051 force LSB")
+    deflection = np.zeros((2, 8))
+    deflection[1, 5] = 4.9e6                                          # 4.9e-3 N per TyreDeflR LSB: within
+    assert lsb_force_sensitivity(deflection).ok
+    deflection[1, 5] = 5.2e6
+    assert lsb_force_sensitivity(deflection).failure().split(":")[1].strip().startswith(
+        "one LSB of PlantSensors.TyreDeflR (1e-09 m)")
     with pytest.raises(ValueError, match="shape"):
         lsb_force_sensitivity(np.zeros((2, 10)))
 

@@ -125,8 +125,12 @@ def test_gain_that_does_not_fit_is_refused(art):
     with pytest.raises(GainOverflowError, match=r"K\[1,5\] = 8\.4e\+12 N/m .*does not fit Q15\.16 \(max 32767\.99\)"):
         design_fixed_point(K, art.state_names, Ts=TS, preview_delay=D, umax=UMAX, preview=True)
     K = art.K.copy()
-    K[0, 2] = 3e5  # fits the integers, but beyond the sensors' sizing bound GAIN_BOUND = 2e5
-    with pytest.raises(GainOverflowError, match=r"K\[0,2\] = 300000 exceeds the sensor sizing bound"):
+    K[0, 2] = 3e5  # beyond the old fixed bound of 2e5, but one BodyVelF LSB moves ForceF by 0.03 force LSB: accepted
+    assert design_fixed_point(K, art.state_names, Ts=TS, preview_delay=D, umax=UMAX, preview=True).K[0, 2] == 3e5
+    K[0, 2] = 6e5  # fits the integers, but one LSB (1e-8 m/s) moves the force by 6e-3 N = 0.06 force LSB > 0.05
+    with pytest.raises(GainOverflowError, match=r"^sensor resolution: one LSB of PlantSensors\.BodyVelF \(1e-08 m/s\) "
+                       r"moves the force by 0\.006 N = 0\.06 force LSB \(gain 600000 N/m/s\): expected <= 0\.05 force "
+                       r"LSB, i\.e\. a gain <= 500000 N/m/s"):
         design_fixed_point(K, art.state_names, Ts=TS, preview_delay=D, umax=UMAX, preview=True)
     K = art.K.copy()
     K[0, 0] = float("nan")
