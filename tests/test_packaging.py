@@ -29,7 +29,8 @@ PACKAGES = ("suspension", "suspension_core", "studies", "hil", "firmware_model",
 #: the files read from beside the code, by package (each must be in the wheel)
 PACKAGE_FILES = (
     "suspension_core/configs/pang2019.toml", "suspension_core/configs/sedan_heavy.toml",
-    "suspension_core/configs/van_light.toml", "can_bus/suspension.dbc",
+    "suspension_core/configs/van_light.toml", "suspension_core/configs/light_truck.toml",
+    "suspension_core/configs/suv_heavy.toml", "can_bus/suspension.dbc",
     "codegen/templates/suspension_ctrl.c.j2", "codegen/templates/suspension_ctrl.h.j2",
     "codegen/templates/suspension_fw.c.j2", "codegen/templates/suspension_fw.h.j2",
     "hil/csrc/lockstep.c", "hil/csrc/plant_core.c",
@@ -80,7 +81,8 @@ def _distributions(modules: set[str]) -> set[str]:
 
 def test_default_config_is_packaged_and_shown_by_name(capsys):
     assert isinstance(DEFAULT_CONFIG, PackagedConfig) and str(DEFAULT_CONFIG) == "packaged pang2019.toml"
-    assert set(packaged_configs()) == {"pang2019.toml", "sedan_heavy.toml", "van_light.toml"}
+    assert set(packaged_configs()) == {"pang2019.toml", "sedan_heavy.toml", "van_light.toml", "light_truck.toml",
+                                       "suv_heavy.toml"}
     for command in ("synth", "certify", "export", "hil", "demo", "report"):
         with pytest.raises(SystemExit):
             main([command, "--help"])
