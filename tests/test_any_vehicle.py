@@ -169,3 +169,24 @@ def test_vehicle_outside_the_class_is_refused_in_one_line(tmp_path, capsys, monk
         assert rc == 2 and "\n" not in err and "Traceback" not in err, err
         assert needle in err, err
     assert not (tmp_path / "build").exists() and not (tmp_path / "runs").exists()
+
+
+def test_light_truck_gain_beyond_the_old_fixed_bound_exports(tmp_path, monkeypatch):
+    """configs/light_truck.toml's Controller I (the paper's Theorem 2): its tyre-deflection gain is beyond the
+    former fixed sizing bound (2e5 per SI unit, which refused it at export) but meets the resolution rule."""
+    from codegen.sizing import lsb_force_sensitivity
+    from suspension_core.config import PackagedConfig
+
+    monkeypatch.chdir(tmp_path)
+    config = PackagedConfig("light_truck.toml")
+    assert main(["-q", "synth", "--config", str(Path(config)), "--controller", "I", "--method", "paper"]) == 0
+    gain = tmp_path / "build" / "light_truck_I" / "gain.json"
+    K = json.loads(gain.read_text(encoding="utf-8"))["K"]
+    assert max(abs(v) for row in K for v in row) > 2.5e5
+    assert main(["-q", "export", "--config", str(Path(config)), "--gain", str(gain), "--no-arm"]) == 0
+    fp = json.loads((gain.parent / "fixedpoint.json").read_text(encoding="utf-8"))
+    assert fp["design"]["umax_raw"] == 32000                    # 3200 N in 0.1 N LSB
+    import numpy as np
+
+    s = lsb_force_sensitivity(np.asarray(K)[:, :8])
+    assert s.ok and s.gain_max > 2.5e5 and s.ratio < 0.01     # well under the rule's 0.05 force LSB per sensor LSB
