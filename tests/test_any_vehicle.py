@@ -56,8 +56,8 @@ def vehicle_doc(ms, wheelbase, a_share, f_body, zeta, mu_ratio, tyre_defl, speed
 
     Axle loads from the CG position; spring rates from a body natural frequency (rear 10 % higher: flat
     ride); dampers from a damping ratio; unsprung masses a share of the corner's sprung mass; tyre stiffness
-    from a static tyre deflection; pitch inertia 0.9 ms a b; force limit a share of the body weight, at most
-    3250 N (the packaged DBC carries 3276.7 N); mass range +-10 %.
+    from a static tyre deflection (15-35 mm; the 2-tonne example: 370 kN/m); pitch inertia 0.9 ms a b; force
+    limit a share of the body weight, at most 3250 N (the packaged DBC carries 3276.7 N); mass range +-10 %.
     """
     base = tomllib.loads(DEFAULT_CONFIG.read_text(encoding="utf-8"))
     a = a_share * wheelbase
@@ -105,10 +105,10 @@ def _hil(config: Path, runs: Path, name: str, *gain: str) -> dict:
           suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
 @given(ms=st.floats(450.0, 2000.0), wheelbase=st.floats(2.4, 3.6), a_share=st.floats(0.42, 0.55),
        f_body=st.floats(1.0, 1.5), zeta=st.floats(0.2, 0.4), mu_ratio=st.floats(0.08, 0.15),
-       tyre_defl=st.floats(0.015, 0.03), speed_kmh=st.floats(30.0, 90.0), tau_min=st.floats(3.0, 6.0),
+       tyre_defl=st.floats(0.015, 0.035), speed_kmh=st.floats(30.0, 90.0), tau_min=st.floats(3.0, 6.0),
        tau_span=st.floats(3.0, 6.0), force_share=st.floats(0.2, 0.3))
 # the heavy corner of the class: a 2-tonne light truck at the DBC's force limit
-@example(ms=2000.0, wheelbase=3.6, a_share=0.45, f_body=1.3, zeta=0.3, mu_ratio=0.1, tyre_defl=0.025,
+@example(ms=2000.0, wheelbase=3.6, a_share=0.45, f_body=1.3, zeta=0.3, mu_ratio=0.1, tyre_defl=0.032,
          speed_kmh=40.0, tau_min=4.0, tau_span=6.0, force_share=0.3)
 def test_drawn_vehicle_goes_synth_export_hil_certified_and_rides_better(tmp_path_factory, ms, wheelbase, a_share,
                                                                         f_body, zeta, mu_ratio, tyre_defl, speed_kmh,
