@@ -409,9 +409,11 @@ def test_export_refuses_gain_that_does_not_fit(tmp_path, capsys):
     _write_resealed(gain, d)
     _refused(capsys, ["export", "--gain", str(gain)], gain.parent,
              r"GainOverflowError: K\[1,5\] = 8\.4e\+12 N/m .* does not fit Q15\.16 \(max 32767\.99\)")
-    d["K"][1][5] = 3.0e5  # fits the integers, beyond the sensors' sizing bound
+    d["K"][1][5] = 6.0e6  # fits the integers, but one TyreDeflR LSB (1 nm) moves ForceR by 0.06 force LSB > 0.05
     _write_resealed(gain, d)
-    _refused(capsys, ["export", "--gain", str(gain)], gain.parent, r"GainOverflowError: K\[1,5\] = 300000 exceeds")
+    _refused(capsys, ["export", "--gain", str(gain)], gain.parent,
+             r"GainOverflowError: sensor resolution: one LSB of PlantSensors\.TyreDeflR \(1e-09 m\) moves the force "
+             r"by 0\.006 N = 0\.06 force LSB \(gain 6e\+06 N/m\): expected <= 0\.05 force LSB, i\.e\. a gain <= 5e\+06 N/m")
 
 
 def test_export_refuses_too_long_sample_period(tmp_path, capsys):
