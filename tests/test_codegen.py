@@ -413,7 +413,8 @@ def test_export_refuses_gain_that_does_not_fit(tmp_path, capsys):
     _write_resealed(gain, d)
     _refused(capsys, ["export", "--gain", str(gain)], gain.parent,
              r"GainOverflowError: sensor resolution: one LSB of PlantSensors\.TyreDeflR \(1e-09 m\) moves the force "
-             r"by 0\.006 N = 0\.06 force LSB \(gain 6e\+06 N/m\): expected <= 0\.05 force LSB, i\.e\. a gain <= 5e\+06 N/m")
+             r"by 0\.006 N = 0\.06 force LSB \(gain 6e\+06 N/m\): expected <= 0\.05 force LSB, "
+             r"i\.e\. a gain <= 5e\+06 N/m")
 
 
 def test_export_refuses_too_long_sample_period(tmp_path, capsys):
