@@ -137,17 +137,28 @@ def build_world(scenario: Scenario, cfg: Any) -> tuple[Any, Any, Any, Constraint
     -- the vehicle at the scenario's speed, its road, the firmware's design as exported
     (:class:`codegen.export.LoadedDesign` from :func:`codegen.export.load_design`; None uncontrolled) and the
     constraint limits at the scenario's mass."""
-    from vehicle.road import Bump, RandomRoad
+    from vehicle.road import Bump, DrivenRoad, RandomRoad
 
     vehicle = cfg.vehicle
-    if scenario.speed is not None:
-        vehicle = replace(vehicle, speed_kmh=scenario.speed * 3.6)
-    v = vehicle.speed
-    road: Bump | RandomRoad
-    if scenario.road == "bump":
-        road = Bump(speed=v)
+    road: Bump | RandomRoad | DrivenRoad
+    profile = scenario.speed_profile
+    if profile is not None and scenario.varying_speed:
+        # the road as a function of position, driven with the profile (the rear wheel at s(t) - (a + b)); the
+        # random road is the spatial profile of the same seed as at constant speed
+        reference = vehicle.speed
+        vehicle = replace(vehicle, speed_kmh=profile.initial_speed * 3.6)
+        road = DrivenRoad.for_run(scenario.road, profile, scenario.duration, road_class=scenario.road_class,
+                                  seed=scenario.seed, reference_speed=reference)
     else:
-        road = RandomRoad.generate(scenario.road_class, speed=v, duration=scenario.duration + 1.0, seed=scenario.seed)
+        speed = scenario.constant_speed
+        if speed is not None:
+            vehicle = replace(vehicle, speed_kmh=speed * 3.6)
+        v = vehicle.speed
+        if scenario.road == "bump":
+            road = Bump(speed=v)
+        else:
+            road = RandomRoad.generate(scenario.road_class, speed=v, duration=scenario.duration + 1.0,
+                                       seed=scenario.seed)
     firmware = None
     if scenario.gain_path is not None:   # controlled
         from codegen.export import load_design
@@ -237,6 +248,10 @@ def run_scenario(scenario: Scenario, *, config: Any = None, bus: str | None = "v
         raise ConfigError(f"firmware implementation {firmware_impl!r}: expected one of {', '.join(FIRMWARE_IMPLS)}")
     if plant_impl not in PLANT_IMPLS:
         raise ConfigError(f"plant implementation {plant_impl!r}: expected one of {', '.join(PLANT_IMPLS)}")
+    if plant_impl == "c" and scenario.speed_profile is not None and scenario.varying_speed:
+        raise ConfigError(f"plant implementation 'c': speed profile {scenario.speed_profile.label!r} varies during "
+                          "the run; the compiled plant runs constant speeds only: use the Python plant "
+                          "(--plant python)")
     if firmware in ("process", "external") and virtual:
         raise ConfigError(f"firmware = {firmware!r} over {bus or 'virtual'!r}: the virtual bus is in-process; "
                           "a firmware outside this process needs SocketCAN (--bus socketcan:vcan0) or an adapter")

@@ -26,8 +26,10 @@ import numpy as np
 
 from hil.plant import DelaySchedule
 from suspension_core.errors import ConfigError
+from vehicle.road import SpeedProfile
 
-__all__ = ["MAX_DURATION_S", "ROADS", "ROAD_CLASSES", "UNCONTROLLED", "RunResult", "Scenario", "parse_delay"]
+__all__ = ["MAX_DURATION_S", "ROADS", "ROAD_CLASSES", "SPEED_SYNTAX", "UNCONTROLLED", "RunResult", "Scenario",
+           "SpeedSpec", "parse_delay", "parse_speed"]
 
 #: the ``controller`` value of a run without firmware (zero force)
 UNCONTROLLED = "uncontrolled"
@@ -58,8 +60,12 @@ class Scenario:
     seed : int
         random-road seed (and the ``random`` delay's).
     speed : float, optional
-        forward speed, m/s (default: the configuration's).  The firmware keeps the preview delay it
-        was exported for (nominal speed).
+        constant forward speed, m/s (default: the configuration's).  The firmware keeps the preview delay
+        it was exported for (nominal speed).
+    speed_profile : vehicle.road.SpeedProfile, optional
+        a speed that varies during the run (:func:`parse_speed`; not with ``speed``): the road is then a
+        function of position (``vehicle.road.DrivenRoad``: the rear wheel at ``s(t) - (a + b)``) and
+        ``PlantSensors.VehicleSpeed`` follows it.  A constant profile runs exactly as ``speed`` would.
     mass : float, optional
         actual body mass, kg (default: the nominal one).
     delay : DelaySchedule
@@ -76,6 +82,7 @@ class Scenario:
     seed: int = 1
     speed: float | None = None
     mass: float | None = None
+    speed_profile: SpeedProfile | None = None
     delay: DelaySchedule = field(default_factory=DelaySchedule)
     duration: float = 20.0
     label: str | None = None
@@ -93,6 +100,13 @@ class Scenario:
             raise ConfigError(f"scenario seed = {self.seed!r}: expected an integer >= 0")
         if self.speed is not None:
             _finite_positive("speed", self.speed, "m/s", 100.0)
+        if self.speed_profile is not None:
+            if not isinstance(self.speed_profile, SpeedProfile):
+                raise ConfigError(f"scenario speed profile = {self.speed_profile!r}: expected a "
+                                  "vehicle.road.SpeedProfile")
+            if self.speed is not None:
+                raise ConfigError(f"scenario speed = {self.speed!r} and speed profile {self.speed_profile.label!r}: "
+                                  "expected one of them")
         if self.mass is not None:
             _finite_positive("mass", self.mass, "kg", 1e5)
         _finite_positive("duration", self.duration, "s", MAX_DURATION_S)
@@ -118,16 +132,37 @@ class Scenario:
         return parent.rsplit("_", 1)[-1] if "_" in parent else (parent or "gain")
 
     @property
+    def varying_speed(self) -> bool:
+        """Whether the speed changes during the run (a non-constant :attr:`speed_profile`)."""
+        return self.speed_profile is not None and not self.speed_profile.is_constant
+
+    @property
+    def constant_speed(self) -> float | None:
+        """The run's constant speed in m/s where it has one (``speed``, or a constant profile's), None for
+        the configuration's or a varying profile."""
+        if self.speed_profile is not None and self.speed_profile.is_constant:
+            return self.speed_profile.initial_speed
+        return self.speed
+
+    @property
     def name(self) -> str:
-        """Human part of the run id, e.g. ``I-random-B1`` or ``none-bump``."""
+        """Human part of the run id, e.g. ``I-random-B1``, ``none-bump`` or ``I-random-C2-ramp20-120``."""
         road = "bump" if self.road == "bump" else f"random-{self.road_class}{self.seed}"
-        return f"{self.controller_label}-{road}"
+        extra = f"-{self.speed_profile.label}" if self.speed_profile is not None else ""
+        return f"{self.controller_label}-{road}{extra}"
 
     def to_dict(self) -> dict[str, Any]:
-        """JSON-ready description (what ``metrics.json`` records and the run id hashes)."""
+        """JSON-ready description (what ``metrics.json`` records and the run id hashes; ``speed_profile``
+        only when there is one, so a run without one keeps its id)."""
         d = asdict(self)
         d["controller"] = str(self.controller)
         d["delay"] = asdict(self.delay)
+        if self.speed_profile is None:
+            d.pop("speed_profile")
+        else:
+            p = self.speed_profile
+            d["speed_profile"] = {"label": p.label, "times_s": list(p.times),
+                                  "speeds_kmh": [v * 3.6 for v in p.speeds]}
         return d
 
     def digest(self) -> str:
@@ -164,6 +199,96 @@ def parse_delay(spec: str, seed: int = 0) -> DelaySchedule:
     if kind == "random" and len(vals) in (0, 2):
         return DelaySchedule(kind="random", seed=seed, **({"lo": vals[0], "hi": vals[1]} if vals else {}))
     raise ConfigError(f"delay {spec!r}: expected sine, zero, constant:<ms> or random[:<lo ms>:<hi ms>]")
+
+
+#: the ``--speed`` syntax (:func:`parse_speed`)
+SPEED_SYNTAX = ("<m/s> | const:<km/h> | ramp:<from km/h>:<to km/h>:<over s>[:<start s>] | "
+                "brake:<from km/h>:<to km/h>:<decel m/s^2>[:<start s>] | pwl:<t s>:<km/h>,<t s>:<km/h>,...")
+
+
+@dataclass(frozen=True)
+class SpeedSpec:
+    """What :func:`parse_speed` read: a constant ``speed`` in m/s (a plain number, as before) or a ``profile``."""
+
+    speed: float | None = None
+    profile: SpeedProfile | None = None
+
+
+def parse_speed(spec: str) -> SpeedSpec:
+    """The ``--speed`` string: a plain number is a constant speed in **m/s** (as it always was); the named
+    forms are in **km/h**, the unit a driver and the CAN signal use.
+
+    ``const:<km/h>``
+        constant (a constant profile runs exactly as the plain number ``<km/h>/3.6`` would);
+    ``ramp:<from>:<to>:<over s>[:<start s>]``
+        ``from`` km/h, from ``start`` (default 0) linearly to ``to`` km/h over ``over`` s, then held;
+    ``brake:<from>:<to>:<decel m/s^2>[:<start s>]``
+        ``from`` km/h, from ``start`` (default 0) braking at ``decel`` m/s^2 down to ``to`` km/h, then held;
+    ``pwl:<t s>:<km/h>,<t s>:<km/h>,...``
+        piecewise linear through the points (times increasing), held before the first and after the last.
+
+    Raises
+    ------
+    ConfigError
+        anything else, naming the value and the syntax.
+
+    Examples
+    --------
+    >>> parse_speed("12.5").speed
+    12.5
+    >>> p = parse_speed("ramp:20:120:30").profile
+    >>> p.label, p.times, round(p.speeds[1] * 3.6, 12)
+    ('ramp20-120', (0.0, 30.0), 120.0)
+    >>> round(parse_speed("brake:100:30:6:2").profile.times[1], 6)   # 70 km/h off at 6 m/s^2 from t = 2 s
+    5.240741
+    >>> parse_speed("pwl:0:20,10:60,30:60").profile.label
+    'pwl20-60-60'
+    """
+    text = str(spec).strip()
+    low = text.lower()
+    bad = ConfigError(f"speed {spec!r}: expected {SPEED_SYNTAX}")
+
+    def nums(parts: list[str]) -> list[float]:
+        try:
+            vals = [float(p) for p in parts]
+        except ValueError:
+            raise bad from None
+        if not all(math.isfinite(v) for v in vals):
+            raise bad
+        return vals
+
+    if ":" not in low:
+        try:
+            v = float(low)
+        except ValueError:
+            raise bad from None
+        return SpeedSpec(speed=v)
+    kind, rest = low.split(":", 1)
+    try:
+        if kind == "const":
+            if not rest or ":" in rest:
+                raise bad
+            (kmh,) = nums([rest])
+            return SpeedSpec(profile=SpeedProfile.constant(kmh))
+        if kind in ("ramp", "brake"):
+            a = nums(rest.split(":"))
+            if len(a) not in (3, 4):
+                raise bad
+            make = SpeedProfile.ramp if kind == "ramp" else SpeedProfile.brake
+            return SpeedSpec(profile=make(a[0], a[1], a[2], *(a[3:] or [0.0])))
+        if kind == "pwl":
+            pts = []
+            for item in rest.split(","):
+                pair = nums(item.split(":"))
+                if len(pair) != 2:
+                    raise bad
+                pts.append((pair[0], pair[1]))
+            return SpeedSpec(profile=SpeedProfile.piecewise(pts))
+    except ConfigError as exc:
+        if exc is bad:
+            raise
+        raise ConfigError(f"speed {spec!r}: {exc}") from None
+    raise bad
 
 
 @dataclass(frozen=True)

@@ -25,7 +25,12 @@ def register(sub) -> None:
     p.add_argument("--seed", type=int, default=1, help="random road / random delay seed (default: %(default)s)")
     p.add_argument("--duration", type=float, default=20.0, help="simulated time, s (default: %(default)s)")
     p.add_argument("--mass", type=float, help="actual body mass, kg (default: the nominal)")
-    p.add_argument("--speed", type=float, help="forward speed, m/s (default: the configuration's)")
+    p.add_argument("--speed", metavar="SPEC",
+                   help="vehicle speed: a plain number is a constant m/s; const:<km/h>, "
+                        "ramp:<from km/h>:<to km/h>:<over s>[:<start s>] (e.g. ramp:20:120:30), "
+                        "brake:<from km/h>:<to km/h>:<decel m/s^2>[:<start s>] (e.g. brake:100:30:6), "
+                        "pwl:<t s>:<km/h>,<t s>:<km/h>,... (piecewise linear); a varying speed needs the Python "
+                        "plant and the nodes engine (default: the configuration's constant speed)")
     p.add_argument("--delay", default="sine",
                    help="sine | zero | constant:<ms> | random[:<lo>:<hi> ms] (default: %(default)s)")
     add_bus_options(p, default="auto")
@@ -67,12 +72,13 @@ def run(args: argparse.Namespace) -> int:
     from can_bus.fingerprint import dbc_record
     from hil.faults import parse_faults
     from hil.runner import run_scenario
-    from hil.scenario import UNCONTROLLED, Scenario, parse_delay
+    from hil.scenario import UNCONTROLLED, Scenario, parse_delay, parse_speed
     from suspension.loading import load_project
     from suspension_core.paths import check_output_dir
     from synthesis.artifact import checked_gain
 
     cfg = load_project(args.config)
+    speed = parse_speed(args.speed) if args.speed is not None else None
     faults = parse_faults(args.faults, seed=args.seed) if args.faults is not None else None
     check_output_dir(args.runs_dir, "--runs-dir")
     controller: str | Path
@@ -85,8 +91,9 @@ def run(args: argparse.Namespace) -> int:
                             dbc=dbc_record())
         controller, label = gain, args.controller
     sc = Scenario(controller=controller, road=args.road, road_class=args.road_class, seed=args.seed,
-                  speed=args.speed, mass=args.mass, delay=parse_delay(args.delay, seed=args.seed),
-                  duration=args.duration, label=label)
+                  speed=speed.speed if speed is not None else None, mass=args.mass,
+                  speed_profile=speed.profile if speed is not None else None,
+                  delay=parse_delay(args.delay, seed=args.seed), duration=args.duration, label=label)
     prog = StepProgress()
     try:
         if args.engine == "compiled":
