@@ -75,7 +75,9 @@ CFLAGS: tuple[str, ...] = ("-O2", "-shared", "-fPIC", "-std=c99", "-Wall", "-Wex
 #: pending commands the core holds (PC_QCAP)
 QUEUE_CAPACITY: int = 64
 
-_ROAD_GRID, _ROAD_BUMP = 0, 1
+_ROAD_GRID, _ROAD_BUMP, _ROAD_DRIVEN = 0, 1, 2
+#: smooth windows the core holds (PC_MAXW)
+_MAXW = 64
 _ERR_ROAD, _ERR_QUEUE, _ERR_NOMEM = -1, -2, -3
 _NX = 8
 _IO = 16                 # io buffer: x[0:8], vel, f0, f1
@@ -215,10 +217,9 @@ class CPlantEmulator:
                  ms: float | None = None, max_substep: float = 2.5e-4, x0: np.ndarray | None = None) -> None:
         from vehicle.road import Bump, DrivenRoad, RandomRoad
 
-        if type(road) is DrivenRoad:
-            raise ConfigError(f"CPlantEmulator: a varying speed ({road.profile.label}) is not supported by the "
-                              "compiled plant: use hil.plant.PlantEmulator (--plant python --engine nodes)")
-        if type(road) not in (RandomRoad, Bump):
+        if type(road) is DrivenRoad and not isinstance(road.surface, (RandomRoad, Bump)):   # pragma: no cover
+            raise ConfigError(f"CPlantEmulator: a driven road over {type(road.surface).__qualname__} is not supported")
+        if type(road) not in (RandomRoad, Bump, DrivenRoad):
             raise ConfigError(f"CPlantEmulator: road of type {type(road).__module__}.{type(road).__qualname__} is "
                               "not supported (vehicle.road.RandomRoad or vehicle.road.Bump only): use "
                               "hil.plant.PlantEmulator")
@@ -240,7 +241,13 @@ class CPlantEmulator:
         z0 = np.array(mf.z, dtype=complex)
         scal = np.array([ref.Ts, float(umax), ref.d, float(max_substep)])
         win = np.array(mf.smooth, dtype=float).reshape(-1)
-        if type(road) is RandomRoad:
+        if len(mf.smooth) > _MAXW:
+            raise ConfigError(f"CPlantEmulator: {len(mf.smooth)} smooth road windows (a speed profile of "
+                              f"{len(mf.smooth) // 2} changing segments), the compiled plant holds {_MAXW}: use "
+                              "hil.plant.PlantEmulator")
+        if type(road) is DrivenRoad:
+            kind, par, vk = _ROAD_DRIVEN, *_driven_data(road, vehicle.wheelbase)
+        elif type(road) is RandomRoad:
             v, xs, dx, vk, lo, hi, tol = random_road_constants(road)
             kind, par, vk = _ROAD_GRID, np.array([v, xs, dx, lo - tol, hi + tol, road.z.size]), \
                 np.ascontiguousarray(vk, dtype=float)
@@ -393,3 +400,31 @@ class CPlantEmulator:
         if rc == _ERR_NOMEM:
             raise MemoryError("CPlantEmulator: the C core could not grow its event buffers")
         raise SuspensionError(f"CPlantEmulator: C core error {rc}")   # pragma: no cover
+
+
+def _driven_data(road: Any, wheelbase: float) -> tuple[np.ndarray, np.ndarray]:
+    """``(road_par, data)`` of a ``vehicle.road.DrivenRoad`` for the core (``plant_core.c`` ``driven_setup``): the
+    speed profile's knots, speeds, accelerations and knot positions, the surface (grid slopes and range, or the
+    bump), the rear wheel's offset, and every breakpoint of both wheels -- the numbers the Python emulator
+    evaluates the same formulas with (``DrivenRoad.velocity1`` / ``breakpoint_list``)."""
+    from vehicle.road import RandomRoad
+
+    prof = road.profile
+    rear = road.behind(wheelbase)
+    bf, br = road.all_breakpoints(), rear.all_breakpoints()
+    n = len(prof.times)
+    acc = [*prof.accelerations, 0.0]
+    surf = road.surface
+    if isinstance(surf, RandomRoad):
+        lo, hi = surf.x_start, surf.x_end
+        tol = 1e-9 * max(1.0, abs(lo), abs(hi))    # DrivenRoad's range check, as RandomRoad's
+        slopes = surf.interval_slopes.tolist()
+        par = [1.0, rear.offset, n, len(slopes), len(bf), len(br), surf.x_start, surf.dx, lo - tol, hi + tol,
+               0.0, 0.0, 0.0, 0.0]
+    else:   # the bump, placed where the front wheel is at its start time
+        x0 = float(prof.position(surf.start_time))
+        slopes = []
+        par = [0.0, rear.offset, n, 0, len(bf), len(br), 0.0, 1.0, 0.0, 0.0, x0, x0 + surf.length, surf.height,
+               surf.length]
+    data = np.array([*prof.times, *prof.speeds, *acc, *prof.positions, *slopes, *bf, *br], dtype=float)
+    return np.array(par, dtype=float), np.ascontiguousarray(data)

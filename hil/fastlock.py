@@ -291,9 +291,6 @@ def run_compiled(scenario: Scenario, *, config: Any = None, runs_dir: str | Path
         raise ConfigError(f"compiled engine: sample_every = {sample_every!r}: expected an integer >= 1")
     if not isinstance(scenario, Scenario):
         raise ConfigError(f"scenario = {scenario!r}: expected a hil.scenario.Scenario")
-    if scenario.speed_profile is not None and scenario.varying_speed:
-        raise ConfigError(f"compiled engine: speed profile {scenario.speed_profile.label!r} varies during the run; "
-                          "the compiled plant runs constant speeds only: use --engine nodes --plant python")
     if scenario.gain_path is not None and not scenario.gain_path.is_file():
         raise ConfigError(f"gain file {str(scenario.gain_path)!r} not found")
     if faults is not None:

@@ -248,10 +248,6 @@ def run_scenario(scenario: Scenario, *, config: Any = None, bus: str | None = "v
         raise ConfigError(f"firmware implementation {firmware_impl!r}: expected one of {', '.join(FIRMWARE_IMPLS)}")
     if plant_impl not in PLANT_IMPLS:
         raise ConfigError(f"plant implementation {plant_impl!r}: expected one of {', '.join(PLANT_IMPLS)}")
-    if plant_impl == "c" and scenario.speed_profile is not None and scenario.varying_speed:
-        raise ConfigError(f"plant implementation 'c': speed profile {scenario.speed_profile.label!r} varies during "
-                          "the run; the compiled plant runs constant speeds only: use the Python plant "
-                          "(--plant python)")
     if firmware in ("process", "external") and virtual:
         raise ConfigError(f"firmware = {firmware!r} over {bus or 'virtual'!r}: the virtual bus is in-process; "
                           "a firmware outside this process needs SocketCAN (--bus socketcan:vcan0) or an adapter")

@@ -201,8 +201,6 @@ ARGS = [
     (["hil", "--speed", "const:0"], "speed 'const:0'"),
     (["hil", "--speed", "const:400"], "400 km/h"),
     (["hil", "--speed", "warp:9"], "speed 'warp:9'"),
-    (["hil", "--speed", "ramp:20:120:30", "--engine", "compiled"], "ramp20-120"),
-    (["hil", "--speed", "ramp:20:120:30", "--plant", "c"], "ramp20-120"),
     (["hil", "--mass", "-5"], "mass = -5.0"),
     (["hil", "--mass", "1e400"], "mass = inf"),
     (["hil", "--seed", "-1"], "seed = -1"),

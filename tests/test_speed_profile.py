@@ -315,20 +315,44 @@ def test_compiled_engine_sends_the_speed_as_the_python_nodes(tmp_path, speed):
     assert len(seen) == 1 and seen.pop() == pytest.approx(kmh, abs=1e-9)
 
 
-def test_compiled_engine_and_plant_refuse_a_varying_speed(tmp_path, cfg):
+@pytest.mark.parametrize("name, make", [
+    ("ramp-random", lambda: DrivenRoad.for_run("random", SpeedProfile.ramp(20, 120, 2), 3.0, road_class="C", seed=2)),
+    ("brake-bump", lambda: DrivenRoad(Bump(start_time=0.3, speed=100 * KMH), SpeedProfile.brake(100, 30, 6))),
+    ("pwl-random", lambda: DrivenRoad.for_run("random", SpeedProfile.piecewise([(0, 30), (1, 30), (2, 90), (2.5, 40)]),
+                                              3.0, road_class="B", seed=5)),
+], ids=lambda v: v if isinstance(v, str) else "")
+def test_compiled_plant_integrates_a_driven_road_as_the_python_one(cfg, name, make):
+    """The compiled core's driven road (PC_ROAD_DRIVEN): the modal state equals the Python emulator's bit for bit
+    at every step, the front road velocity it reports too."""
     from hil.cplant import CPlantEmulator
+
+    road = make()
+    c, p = (cls(cfg.vehicle, road, DelaySchedule(), 1e-3, 1500.0) for cls in (CPlantEmulator, PlantEmulator))
+    for k in range(2500):
+        a, b = c.sample_row(), p.sample_row()
+        assert a[1] == b[1]
+        u = (400.0 * math.sin(k / 30), -300.0 * math.cos(k / 17))
+        c.command(k, u)
+        p.command(k, u)
+        c.advance()
+        p.advance()
+        assert np.array_equal(c.modal_state()[0], p.modal_state()[0]), k
+    assert np.max(np.abs(p.x)) > 1e-4
+    assert np.array_equal(c.speed_kmh_steps(2500), p.speed_kmh_steps(2500))
+
+
+def test_compiled_engine_runs_a_varying_speed_as_the_nodes(tmp_path):
     from hil.fastlock import run_compiled
 
-    sc = Scenario(controller=str(GAIN_I), road="random", duration=0.5, label="I",
-                  speed_profile=SpeedProfile.ramp(20.0, 120.0, 10.0))
-    with pytest.raises(ConfigError, match="ramp20-120.*constant speeds only"):
-        run_compiled(sc, runs_dir=tmp_path)
-    with pytest.raises(ConfigError, match="ramp20-120.*constant speeds only"):
-        run_scenario(sc, runs_dir=tmp_path, plant_impl="c")
-    assert list(tmp_path.iterdir()) == []
-    road = DrivenRoad(Bump(), SpeedProfile.ramp(20.0, 120.0, 10.0))
-    with pytest.raises(ConfigError, match="varying speed"):
-        CPlantEmulator(cfg.vehicle, road, DelaySchedule(), 1e-3, 1500.0)
+    sc = Scenario(controller=str(GAIN_I), road="random", road_class="C", duration=3.0, label="I",
+                  speed_profile=SpeedProfile.ramp(20.0, 120.0, 2.0, start=0.5))
+    a = run_scenario(sc, runs_dir=tmp_path, name="nodes", plant_impl="c", firmware_impl="c")
+    b = run_compiled(sc, runs_dir=tmp_path, name="compiled")
+    assert a.files["signals"].read_bytes() == b.files["signals"].read_bytes()
+    la, lb = (r.files["can_log"].read_text().splitlines() for r in (a, b))
+    assert [ln for ln in la if not ln.startswith(("date", "Begin"))] == \
+        [ln for ln in lb if not ln.startswith(("date", "Begin"))]
+    assert a.metrics["ride"] == b.metrics["ride"]
 
 
 def test_varying_speed_frames_carry_the_profile(tmp_path):

@@ -675,6 +675,16 @@ class SpeedProfile:
         """``v(0)``, m/s."""
         return self.speeds[0]
 
+    @property
+    def accelerations(self) -> tuple[float, ...]:
+        """The acceleration on each segment between two knots, m/s^2 (one fewer than the knots)."""
+        return self._acc
+
+    @property
+    def positions(self) -> tuple[float, ...]:
+        """``s`` at each knot, m (what :meth:`position` adds the segment's quadratic to)."""
+        return self._pos
+
     def _segment(self, t: float) -> int:
         """Index of the knot at or before ``t`` (-1 before the first)."""
         return bisect.bisect_right(self.times, t) - 1
@@ -879,6 +889,17 @@ class DrivenRoad:
                 if t0 <= t <= t1:
                     out.append(t)
         return sorted(out)
+
+    def all_breakpoints(self) -> list[float]:
+        """Every breakpoint of this wheel over the whole surface, sorted and without repeats: what
+        :meth:`breakpoint_list` gives for any ``[t0, t1]`` are the ones in that interval (the profile's knots
+        included, for a precomputed table such as the compiled plant's)."""
+        prof = self.profile
+        if self._kind == "grid":
+            lo, hi = self._grid[3] + self.offset, self._grid[4] + self.offset
+        else:
+            lo, hi = self._bump[0] + self.offset, self._bump[1] + self.offset
+        return sorted(set(self.breakpoint_list(prof._time1(lo), prof._time1(hi))) | set(prof.times))
 
     def smooth_windows(self) -> list[tuple[float, float]]:
         """Time windows in which this wheel's road velocity varies smoothly (the plant integrates them in

@@ -17,8 +17,10 @@
  * Complex arithmetic is <complex.h>'s, except the division, which is CPython's (_Py_c_quot), and
  * exp, which is CPython's cmath.exp formula (exp(re) cos(im), exp(re) sin(im)).
  *
- * Roads: PC_ROAD_GRID (vehicle.road.RandomRoad: piecewise-constant velocity on its knot grid) and
- * PC_ROAD_BUMP (vehicle.road.Bump: a smooth window).
+ * Roads: PC_ROAD_GRID (vehicle.road.RandomRoad: piecewise-constant velocity on its knot grid),
+ * PC_ROAD_BUMP (vehicle.road.Bump: a smooth window) and PC_ROAD_DRIVEN (vehicle.road.DrivenRoad: a
+ * varying speed; each wheel at its own road position s(t) - offset, velocity dz/ds * v(t), the
+ * breakpoints of both wheels precomputed by hil/cplant.py with DrivenRoad's own formulas).
  *
  * Errors are negative return codes (PC_ERR_*); nothing is printed.  C99, no dependencies beyond libm.
  */
@@ -31,12 +33,13 @@
 #define PC_NX 8          /* states of the half-car */
 #define PC_MAXM 8        /* modes */
 #define PC_QCAP 64       /* pending commands */
-#define PC_MAXW 8        /* smooth windows */
+#define PC_MAXW 64       /* smooth windows */
 
 #define PC_TWOPI (2.0 * 3.141592653589793)   /* 2.0 * math.pi */
 
 #define PC_ROAD_GRID 0
 #define PC_ROAD_BUMP 1
+#define PC_ROAD_DRIVEN 2   /* vehicle.road.DrivenRoad: a spatial road (grid or bump) under a speed profile */
 
 #define PC_OK 0
 #define PC_ERR_ROAD (-1)      /* road velocity requested outside the profile (time in error_time) */
@@ -73,6 +76,16 @@ typedef struct {
     double *knots;                         /* knot times (x0 + dx k)/v, strictly increasing */
     long nknots;
     double bts, bte, bamp, bT;             /* bump */
+    /* driven road: the speed profile (knots, speeds, accelerations, positions), the surface (dgrid: slopes
+       on a grid; else a bump x0..x1 of height dh, length dlen), the rear's offset, both wheels' breakpoints */
+    long dnp;
+    double *dt, *dv, *da, *dpos;
+    int dgrid;
+    double dxs, ddx, dlo, dhi, dx0, dx1, dh, dlen, doff;
+    double *dslope;
+    long nslope;
+    double *dbf, *dbr;
+    long nbf, nbr;
     int nwin;
     double wlo[PC_MAXW], whi[PC_MAXW];
     /* event buffers */
@@ -139,6 +152,68 @@ static int vel(pc_t *p, double t, double *out)
     else
         *out = 0.0;
     return PC_OK;
+}
+
+static long upper_bound(const double *a, long n, double v);
+
+/* SpeedProfile._speed1 / _position1, operation for operation */
+static double d_speed(const pc_t *p, double t)
+{
+    long i = upper_bound(p->dt, p->dnp, t) - 1;
+    if (i < 0)
+        return p->dv[0];
+    if (i >= p->dnp - 1)
+        return p->dv[p->dnp - 1];
+    return p->dv[i] + p->da[i] * (t - p->dt[i]);
+}
+
+static double d_position(const pc_t *p, double t)
+{
+    if (t < p->dt[0])
+        return p->dv[0] * t;
+    long i = upper_bound(p->dt, p->dnp, t) - 1;
+    double dt = t - p->dt[i];
+    if (i >= p->dnp - 1)
+        return p->dpos[i] + p->dv[i] * dt;
+    return p->dpos[i] + p->dv[i] * dt + 0.5 * p->da[i] * dt * dt;
+}
+
+/* DrivenRoad.velocity1 of the wheel `offset` behind the front: _slope_fast(s(t) - offset) * v(t) */
+static int dvel(pc_t *p, double t, double offset, double *out)
+{
+    double x = d_position(p, t) - offset, slope;
+    if (p->dgrid) {
+        if (x < p->dlo || x > p->dhi || x != x) {
+            p->error_time = t;
+            return PC_ERR_ROAD;
+        }
+        double fk = floor((x - p->dxs) / p->ddx + 1e-9);
+        long kmax = p->nslope - 1;
+        long k = fk < 0 ? 0 : (fk > (double)kmax ? kmax : (long)fk);
+        slope = p->dslope[k];
+    } else if (p->dx0 <= x && x <= p->dx1) {
+        double ph = PC_TWOPI * (x - p->dx0) / p->dlen;
+        slope = 0.5 * p->dh * (PC_TWOPI / p->dlen) * sin(ph);
+    } else {
+        slope = 0.0;
+    }
+    *out = slope * d_speed(p, t);
+    return PC_OK;
+}
+
+/* the front and the rear wheel's road velocity */
+static int velf(pc_t *p, double t, double *out)
+{
+    if (p->road == PC_ROAD_DRIVEN)
+        return dvel(p, t, 0.0, out);
+    return vel(p, t, out);
+}
+
+static int velr(pc_t *p, double t, double *out)
+{
+    if (p->road == PC_ROAD_DRIVEN)
+        return dvel(p, t, p->doff, out);
+    return vel(p, t - p->d, out);
 }
 
 static long lower_bound(const double *a, long n, double v)   /* bisect_left */
@@ -275,7 +350,6 @@ typedef struct {
 
 static int jumps_constant_road(pc_t *p, const double *edges, long ne, double t1, pc_jumps_t *o)
 {
-    double d = p->d;
     double complex du[PC_MAXM];
     int rc;
     double ta = edges[0];
@@ -286,7 +360,7 @@ static int jumps_constant_road(pc_t *p, const double *edges, long ne, double t1,
     memcpy(o->g0, p->bu, sizeof o->g0);
     double eps = 0.25 * (edges[1] - ta);
     double t = ta + (eps > 1e-9 ? 1e-9 : eps);
-    if ((rc = vel(p, t, &o->f0)) || (rc = vel(p, t - d, &o->r0)))
+    if ((rc = velf(p, t, &o->f0)) || (rc = velr(p, t, &o->r0)))
         return rc;
     double f = o->f0, r = o->r0;
     o->Jp = 0;
@@ -304,7 +378,7 @@ static int jumps_constant_road(pc_t *p, const double *edges, long ne, double t1,
         }
         eps = 0.25 * (edges[i + 1] - ta);
         t = ta + (eps > 1e-9 ? 1e-9 : eps);
-        if ((rc = vel(p, t, &fa)) || (rc = vel(p, t - d, &ra)))
+        if ((rc = velf(p, t, &fa)) || (rc = velr(p, t, &ra)))
             return rc;
         if (has_du)
             add_jump(p, o->J, &o->Jp, t1 - ta, fa - f, ra - r, du);
@@ -321,7 +395,6 @@ static int jumps_constant_road(pc_t *p, const double *edges, long ne, double t1,
 static int jumps_intervals(pc_t *p, const double *edges, const unsigned char *foh, long ne, double t1,
                            pc_jumps_t *o)
 {
-    double d = p->d;
     double complex du[PC_MAXM];
     int rc;
     double f = 0.0, r = 0.0;
@@ -344,12 +417,12 @@ static int jumps_intervals(pc_t *p, const double *edges, const unsigned char *fo
             eps = 1e-9;
         if (!foh[i]) {
             double t = ta + eps;
-            if ((rc = vel(p, t, &fa)) || (rc = vel(p, t - d, &ra)))
+            if ((rc = velf(p, t, &fa)) || (rc = velr(p, t, &ra)))
                 return rc;
         } else {
             double fb, rb, sf, sr;
-            if ((rc = vel(p, ta + eps, &fa)) || (rc = vel(p, ta + eps - d, &ra)) || (rc = vel(p, tb - eps, &fb))
-                || (rc = vel(p, tb - eps - d, &rb)))
+            if ((rc = velf(p, ta + eps, &fa)) || (rc = velr(p, ta + eps, &ra)) || (rc = velf(p, tb - eps, &fb))
+                || (rc = velr(p, tb - eps, &rb)))
                 return rc;
             if (h > 2 * eps) {
                 double den = h - 2 * eps;
@@ -468,6 +541,11 @@ static int advance(pc_t *p)
         kf1 = upper_bound(p->knots, p->nknots, t1);
         kr0 = lower_bound(p->knots, p->nknots, t0 - d);
         kr1 = upper_bound(p->knots, p->nknots, t1 - d);
+    } else if (p->road == PC_ROAD_DRIVEN) {   /* each wheel's own breakpoints in [t0, t1] */
+        kf0 = lower_bound(p->dbf, p->nbf, t0);
+        kf1 = upper_bound(p->dbf, p->nbf, t1);
+        kr0 = lower_bound(p->dbr, p->nbr, t0);
+        kr1 = upper_bound(p->dbr, p->nbr, t1);
     }
     size_t need = 2 + (size_t)p->nq + (size_t)(kf1 - kf0) + (size_t)(kr1 - kr0) + 4;
     if ((rc = grow(&p->ev, &p->cap_ev, need, NULL)))
@@ -487,6 +565,11 @@ static int advance(pc_t *p)
             add_clamped(ev, &nev, p->knots[kk], t0, t1);
         for (long kk = kr0; kk < kr1; kk++)
             add_clamped(ev, &nev, p->knots[kk] + d, t0, t1);
+    } else if (p->road == PC_ROAD_DRIVEN) {
+        for (long kk = kf0; kk < kf1; kk++)
+            add_clamped(ev, &nev, p->dbf[kk], t0, t1);
+        for (long kk = kr0; kk < kr1; kk++)
+            add_clamped(ev, &nev, p->dbr[kk], t0, t1);
     } else {
         double b[2] = {p->bts, p->bte};
         for (int i = 0; i < 2; i++)
@@ -563,6 +646,45 @@ static int advance(pc_t *p)
 
 /* ------------------------------------------------------------------ interface */
 
+void plant_core_free(void *h);
+
+/* The driven road's data: road_par = surface (1 grid, 0 bump), rear offset, profile knots np, slopes ns,
+ * front and rear breakpoints nbf and nbr, grid start, step, lo - tol, hi + tol, bump x0, x1, height, length;
+ * vk = times[np], speeds[np], accelerations[np] (the last unused), positions[np], slopes[ns],
+ * front breakpoints[nbf], rear breakpoints[nbr] (both sorted). */
+static int driven_setup(pc_t *p, const double *par, long nvk, const double *vk)
+{
+    long np_ = (long)par[2], ns = (long)par[3], nbf = (long)par[4], nbr = (long)par[5];
+    if (np_ < 1 || ns < 0 || nbf < 0 || nbr < 0 || !vk || nvk != 4 * np_ + ns + nbf + nbr || (par[0] != 0.0 && ns < 1))
+        return PC_ERR_ARGS;
+    double *buf = malloc((size_t)nvk * sizeof *buf);
+    if (!buf)
+        return PC_ERR_NOMEM;
+    memcpy(buf, vk, (size_t)nvk * sizeof *vk);
+    p->dnp = np_;
+    p->dt = buf;
+    p->dv = buf + np_;
+    p->da = buf + 2 * np_;
+    p->dpos = buf + 3 * np_;
+    p->dslope = buf + 4 * np_;
+    p->nslope = ns;
+    p->dbf = p->dslope + ns;
+    p->nbf = nbf;
+    p->dbr = p->dbf + nbf;
+    p->nbr = nbr;
+    p->dgrid = par[0] != 0.0;
+    p->doff = par[1];
+    p->dxs = par[6];
+    p->ddx = par[7];
+    p->dlo = par[8];
+    p->dhi = par[9];
+    p->dx0 = par[10];
+    p->dx1 = par[11];
+    p->dh = par[12];
+    p->dlen = par[13];
+    return PC_OK;
+}
+
 /* Create a core.  modal: 6 nm complex values (lam, 1/lam, Bt[:, 0..3] of the modes); out: PC_NX x nm
  * complex (row-major); z0: nm complex; scal: Ts, umax, d, max_substep; win: nwin (lo, hi) pairs;
  * road_par: grid: v, x0, dx, lo - tol, hi + tol, number of knots; bump: start, end, amplitude,
@@ -571,7 +693,8 @@ void *plant_core_new(int nm, const double complex *modal, const double complex *
                      const double *scal, int nwin, const double *win, int road, const double *road_par,
                      long nvk, const double *vk, double *io)
 {
-    if (nm < 1 || nm > PC_MAXM || nwin < 0 || nwin > PC_MAXW || !io || (road != PC_ROAD_GRID && road != PC_ROAD_BUMP))
+    if (nm < 1 || nm > PC_MAXM || nwin < 0 || nwin > PC_MAXW || !io
+        || (road != PC_ROAD_GRID && road != PC_ROAD_BUMP && road != PC_ROAD_DRIVEN))
         return NULL;
     pc_t *p = calloc(1, sizeof *p);
     if (!p)
@@ -622,6 +745,11 @@ void *plant_core_new(int nm, const double complex *modal, const double complex *
         memcpy(p->vk, vk, (size_t)nvk * sizeof *vk);
         for (long kk = 0; kk < p->nknots; kk++)
             p->knots[kk] = (p->gx0 + p->gdx * (double)kk) / p->gv;
+    } else if (road == PC_ROAD_DRIVEN) {
+        if (driven_setup(p, road_par, nvk, vk) != PC_OK) {
+            plant_core_free(p);
+            return NULL;
+        }
     } else {
         p->bts = road_par[0];
         p->bte = road_par[1];
@@ -640,6 +768,7 @@ void plant_core_free(void *h)
         return;
     free(p->vk);
     free(p->knots);
+    free(p->dt);
     free(p->ev);
     free(p->edges);
     free(p->foh);
@@ -656,7 +785,7 @@ int plant_core_sample(void *h)
         apply_arrivals(p, t);
     double umax = p->umax, u0 = p->u0, u1 = p->u1;
     double v;
-    int rc = vel(p, t, &v);
+    int rc = velf(p, t, &v);
     if (rc)
         return rc;
     p->io[PC_NX] = v;
