@@ -10,8 +10,10 @@ where the C library's ``exp``/``sin``/``cos`` are Python's.  What stays in Pytho
 (:meth:`DelaySchedule.arrival <hil.plant.DelaySchedule.arrival>` with the emulator's seeded
 generator, :meth:`~hil.plant.DelaySchedule.tau`) and the :class:`~hil.plant.PlantSample` objects.
 
-Roads: ``vehicle.road.RandomRoad`` (ISO 8608, piecewise-constant velocity on its knot grid) and
-``vehicle.road.Bump`` (a smooth window, integrated in ``max_substep`` first-order-hold sub-steps);
+Roads: ``vehicle.road.RandomRoad`` (ISO 8608, piecewise-constant velocity on its knot grid),
+``vehicle.road.Bump`` (a smooth window, integrated in ``max_substep`` first-order-hold sub-steps) and
+``vehicle.road.DrivenRoad`` over either (a varying speed: each wheel's road at its own position, the
+breakpoints of both wheels precomputed here with the road's own formulas, at most 64 smooth windows);
 any other profile is refused with a :class:`~suspension_core.errors.ConfigError` (use the Python
 emulator).  A road velocity requested outside a random road's profile raises the road's own
 :class:`~suspension_core.errors.ConfigError`, as the Python emulator does.  At most

@@ -82,7 +82,7 @@ from hil.engine import (
 from hil.fates import FateTable, pack_fates, precompute_fates
 from hil.faults import BABBLE_ID, BABBLE_LENGTH, FAULT_KINDS, OOR_RAW, OOR_SIGNAL, FaultPlan
 from hil.nodes import PLANT_STATUS_PERIOD
-from hil.outputs import DEFAULT_CAN_LOG, INT_COLUMNS, SIGNAL_COLUMNS, CanLog, can_log_file, write_outputs
+from hil.outputs import DEFAULT_CAN_LOG, INT_COLUMNS, CanLog, can_log_file, write_outputs
 from hil.plant import DelaySchedule
 from hil.runner import MODES, can_log_channel, open_run_dir, resolve_bus
 from hil.scenario import RunResult, Scenario
@@ -577,7 +577,7 @@ def _run(scenario, config, codec, plant, fw, road, limits, table, faults, files,
                    "sensor_fates": pack_fates(sf.tobytes()), "cmd_fates": pack_fates(cmd_fate.tobytes())}
     metrics, data = write_outputs(scenario, rows[:steps], plant, road, limits, files, n, interrupted, e2e,
                                   canlog.frames, timing, spec, Ts, summary,
-                                  write_csv=lambda path, d: write_signals_csv_c(path, d, SIGNAL_COLUMNS, INT_COLUMNS))
+                                  write_csv=lambda path, d, cols: write_signals_csv_c(path, d, cols, INT_COLUMNS))
     return RunResult(run_dir=files["metrics"].parent, steps=steps, partial=interrupted, metrics=metrics, files=files,
                      signals=data)
 

@@ -31,10 +31,11 @@ import numpy as np
 from hil.scenario import Scenario
 from suspension_core.errors import ConfigError
 from vehicle.metrics import ConstraintLimits, RideMetrics
+from vehicle.road import rear_profile
 
 __all__ = ["SIGNALS_FILE", "CAN_LOG_FILE", "CAN_LOG_FORMATS", "DEFAULT_CAN_LOG", "CAN_LOG_CHANNEL", "METRICS_FILE",
-           "SIGNAL_COLUMNS", "INT_COLUMNS", "make_run_dir", "atomic_write_text", "write_json", "write_signals_csv",
-           "can_log_file", "CanLog", "ride_metrics", "write_outputs"]
+           "SIGNAL_COLUMNS", "INT_COLUMNS", "SPEED_COLUMN", "make_run_dir", "atomic_write_text", "write_json",
+           "write_signals_csv", "can_log_file", "CanLog", "ride_metrics", "write_outputs"]
 
 log = logging.getLogger(__name__)
 
@@ -57,6 +58,9 @@ SIGNAL_COLUMNS = (
 )
 #: the integer columns of signals.csv
 INT_COLUMNS = ("sat_f", "sat_r", "mode")
+#: the column appended to ``signals.csv`` of a run whose speed varies (a speed profile): the vehicle speed, km/h, as
+#: ``PlantSensors.VehicleSpeed`` carries it (a constant-speed run has no such column: its file is as it always was)
+SPEED_COLUMN = "speed_kmh"
 
 _NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.\-]{0,99}$")
 
@@ -326,9 +330,10 @@ def _can_log_record(path: Path | None) -> dict[str, Any]:
 def write_outputs(scenario: Scenario, rows: np.ndarray, plant: Any, road: Any, limits: ConstraintLimits,
                   files: dict[str, Path], n: int, interrupted: bool, e2e: dict[str, Any], can_frames: int,
                   timing: dict[str, Any], spec: str, Ts: float, faults_summary: dict[str, Any] | None = None,
-                  write_csv: Callable[[Path, np.ndarray], None] | None = None) -> tuple[dict[str, Any], np.ndarray]:
+                  write_csv: Callable[[Path, np.ndarray, Sequence[str]], None] | None = None
+                  ) -> tuple[dict[str, Any], np.ndarray]:
     """``signals.csv`` and ``metrics.json`` of a finished (or interrupted) run; returns the metrics and the
-    signal array as written (:data:`SIGNAL_COLUMNS`).
+    signal array as written (:data:`SIGNAL_COLUMNS`, and :data:`SPEED_COLUMN` last where the speed varies).
 
     Parameters
     ----------
@@ -348,7 +353,7 @@ def write_outputs(scenario: Scenario, rows: np.ndarray, plant: Any, road: Any, l
     faults_summary : dict, optional
         ``metrics.json`` -> ``faults_injected``.
     write_csv : callable, optional
-        ``write_csv(path, data)``, byte for byte :func:`hil.outputs.write_signals_csv` (default: that);
+        ``write_csv(path, data, columns)``, byte for byte :func:`hil.outputs.write_signals_csv` (default: that);
         the compiled engine passes its C formatter.
     """
     arr = rows
@@ -356,7 +361,13 @@ def write_outputs(scenario: Scenario, rows: np.ndarray, plant: Any, road: Any, l
     t = arr[:, 0]
     X = arr[:, 1:9]
     road_f = arr[:, 9]
-    road_r = np.asarray(road.velocity(t - plant.d), dtype=float).reshape(-1) if steps else np.zeros(0)
+    rear = rear_profile(road, plant.vehicle.wheelbase)   # a varying speed: the rear wheel's own road
+    if not steps:
+        road_r = np.zeros(0)
+    elif rear is None:
+        road_r = np.asarray(road.velocity(t - plant.d), dtype=float).reshape(-1)
+    else:
+        road_r = np.asarray(rear.velocity(t), dtype=float).reshape(-1)
     ucmd, uapp, tau = arr[:, 10:12], arr[:, 12:14], arr[:, 14]
     sat, mode = arr[:, 15:17], arr[:, 17]
     acc = plant.body_accelerations(X, uapp)
@@ -365,10 +376,14 @@ def write_outputs(scenario: Scenario, rows: np.ndarray, plant: Any, road: Any, l
     load = np.asarray(limits.static_tyre_loads) - kt * tyre
     data = np.column_stack([t, X, road_f, road_r, ucmd, uapp, tau, acc, defl, tyre, load, sat, mode]) if steps \
         else np.zeros((0, len(SIGNAL_COLUMNS)))
+    columns: tuple[str, ...] = SIGNAL_COLUMNS
+    if scenario.varying_speed:
+        columns = (*SIGNAL_COLUMNS, SPEED_COLUMN)
+        data = np.column_stack([data, plant.speed_kmh_steps(steps)]) if steps else np.zeros((0, len(columns)))
     if write_csv is None:
-        write_signals_csv(files["signals"], SIGNAL_COLUMNS, data, INT_COLUMNS)
+        write_signals_csv(files["signals"], columns, data, INT_COLUMNS)
     else:
-        write_csv(files["signals"], data)
+        write_csv(files["signals"], data, columns)
     ride = ride_metrics(t, X, uapp, acc, limits) if steps >= 2 else None
     wall = timing["wall_time_s"]
     sim = steps * Ts

@@ -9,6 +9,8 @@ The emulator is a discrete-event simulation that is exact for its inputs:
   that keeps the most recent setpoint: a command older than the one applied is dropped.
 * **Road.** The front wheel sees ``dzrf(t)`` from the road profile; the rear wheel sees exactly the
   same road ``d = (a + b)/v`` later (no Pade filter here: the filter lives in the controller only).
+  At a varying speed (a ``vehicle.road.DrivenRoad``) each wheel has its own road: the front at ``s(t)``,
+  the rear at ``s(t) - (a + b)``, with its own breakpoints and smooth windows.
 * **Integration.** Between events (sample instants, force arrivals, the road's breakpoints under
   either wheel) the force is constant and the road velocity is affine in time; the half-car is
   integrated in closed form in its modal coordinates (``e^{lambda h}`` and the first-order-hold

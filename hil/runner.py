@@ -63,7 +63,6 @@ from hil.outputs import (
     DEFAULT_CAN_LOG,
     INT_COLUMNS,
     METRICS_FILE,
-    SIGNAL_COLUMNS,
     SIGNALS_FILE,
     CanLog,
     can_log_file,
@@ -346,8 +345,8 @@ def run_scenario(scenario: Scenario, *, config: Any = None, bus: str | None = "v
     if plant_impl == "c":   # compiled code was chosen: its CSV writer too (the same bytes)
         from hil.engine import write_signals_csv_c
 
-        def write_csv(path, d):
-            write_signals_csv_c(path, d, SIGNAL_COLUMNS, INT_COLUMNS)
+        def write_csv(path, d, columns):
+            write_signals_csv_c(path, d, columns, INT_COLUMNS)
     metrics, data = _finish(scenario, rows, plant, road, limits, files, steps, n, state.interrupted, fw_status, pnode,
                             canlog, timing, spec, Ts, injector, write_csv)
     return RunResult(run_dir=run_dir, steps=steps, partial=state.interrupted, metrics=metrics, files=files,

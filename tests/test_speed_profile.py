@@ -368,6 +368,20 @@ def test_varying_speed_frames_carry_the_profile(tmp_path):
     for k, kmh in got:
         assert kmh == pytest.approx(round(float(prof.speed(k * 1e-3)) * 3.6, 2), abs=1e-9)
     assert res.metrics["scenario"]["speed_profile"]["label"] == "ramp20-120"
+    # signals.csv of a varying speed: the speed column last, and the rear road velocity of the rear's own road
+    from hil.outputs import SIGNAL_COLUMNS, SPEED_COLUMN
+
+    header = res.files["signals"].read_text().splitlines()[0].split(",")
+    assert header == [*SIGNAL_COLUMNS, SPEED_COLUMN]
+    data = np.loadtxt(res.files["signals"], delimiter=",", skiprows=1)
+    t = data[:, 0]
+    np.testing.assert_array_equal(data[:, -1], np.asarray(prof.speed(t)) * 3.6)
+    cfg = load_config()
+    front = DrivenRoad.for_run("random", prof, 1.0, road_class="B", seed=1, reference_speed=cfg.vehicle.speed)
+    rear = front.behind(cfg.vehicle.wheelbase)
+    np.testing.assert_array_equal(data[:, header.index("road_vel_f")], front.velocity(t))
+    np.testing.assert_array_equal(data[:, header.index("road_vel_r")], rear.velocity(t))
+    assert not np.array_equal(rear.velocity(t), front.velocity(t - cfg.vehicle.preview_delay))
 
 
 # ------------------------------------------------------------------------------------------ varying-speed HIL runs
