@@ -353,6 +353,18 @@ def test_compiled_engine_runs_a_varying_speed_as_the_nodes(tmp_path):
     assert [ln for ln in la if not ln.startswith(("date", "Begin"))] == \
         [ln for ln in lb if not ln.startswith(("date", "Begin"))]
     assert a.metrics["ride"] == b.metrics["ride"]
+    # the Python plant and the replica: the same speeds on CAN, the same ride to rounding
+    import can
+
+    c = run_scenario(sc, runs_dir=tmp_path, name="python")
+    msg = Codec().db.get_message_by_name("PlantSensors")
+
+    def speeds(r):
+        return [(msg.decode(bytes(m.data))["SampleStep"], msg.decode(bytes(m.data))["VehicleSpeed"])
+                for m in can.ASCReader(str(r.files["can_log"])) if m.arbitration_id == msg.frame_id]
+
+    assert speeds(c) == speeds(b) and len(speeds(b)) == 3000
+    assert c.metrics["ride"]["rms_d2zc"] == pytest.approx(b.metrics["ride"]["rms_d2zc"], rel=1e-9)
 
 
 def test_varying_speed_frames_carry_the_profile(tmp_path):

@@ -17,6 +17,10 @@ Profiles
 :class:`RandomRoad`
     An ISO 8608 random road of class A-H, generated as a *spatial* profile ``z(x)`` and evaluated
     at ``x = v t``, so that the rear wheel sees exactly ``z(v t - (a + b))``.
+:class:`DrivenRoad` with a :class:`SpeedProfile`
+    A varying speed: either surface as a function of position, the front wheel at ``s(t) = integral of v``
+    and the rear at ``s(t) - (a + b)`` (:func:`rear_profile`), road velocities ``dz/ds v(t)``.  At a
+    constant speed the two profiles above are used as they are (the rear: the front ``(a + b)/v`` later).
 
 ISO 8608 model
 --------------
