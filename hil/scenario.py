@@ -300,7 +300,8 @@ class RunResult:
     partial: bool
     metrics: dict[str, Any]
     files: dict[str, Path]
-    #: the signals as written to ``signals.csv`` (columns :data:`hil.outputs.SIGNAL_COLUMNS`), kept so that a caller
+    #: the signals as written to ``signals.csv`` (columns :data:`hil.outputs.SIGNAL_COLUMNS`, and
+    #: :data:`hil.outputs.SPEED_COLUMN` where the speed varies), kept so that a caller
     #: need not read the file back
     signals: np.ndarray | None = field(default=None, repr=False, compare=False)
 
