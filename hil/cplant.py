@@ -10,8 +10,10 @@ where the C library's ``exp``/``sin``/``cos`` are Python's.  What stays in Pytho
 (:meth:`DelaySchedule.arrival <hil.plant.DelaySchedule.arrival>` with the emulator's seeded
 generator, :meth:`~hil.plant.DelaySchedule.tau`) and the :class:`~hil.plant.PlantSample` objects.
 
-Roads: ``vehicle.road.RandomRoad`` (ISO 8608, piecewise-constant velocity on its knot grid) and
-``vehicle.road.Bump`` (a smooth window, integrated in ``max_substep`` first-order-hold sub-steps);
+Roads: ``vehicle.road.RandomRoad`` (ISO 8608, piecewise-constant velocity on its knot grid),
+``vehicle.road.Bump`` (a smooth window, integrated in ``max_substep`` first-order-hold sub-steps) and
+``vehicle.road.DrivenRoad`` over either (a varying speed: each wheel's road at its own position, the
+breakpoints of both wheels precomputed here with the road's own formulas, at most 64 smooth windows);
 any other profile is refused with a :class:`~suspension_core.errors.ConfigError` (use the Python
 emulator).  A road velocity requested outside a random road's profile raises the road's own
 :class:`~suspension_core.errors.ConfigError`, as the Python emulator does.  At most
@@ -58,6 +60,8 @@ from hil.plant import (
     PlantSample,
     bump_constants,
     random_road_constants,
+    vehicle_speed_kmh,
+    vehicle_speed_steps,
 )
 from suspension_core.errors import ConfigError, SuspensionError, ToolchainError
 from suspension_core.params import VehicleParams
@@ -73,7 +77,9 @@ CFLAGS: tuple[str, ...] = ("-O2", "-shared", "-fPIC", "-std=c99", "-Wall", "-Wex
 #: pending commands the core holds (PC_QCAP)
 QUEUE_CAPACITY: int = 64
 
-_ROAD_GRID, _ROAD_BUMP = 0, 1
+_ROAD_GRID, _ROAD_BUMP, _ROAD_DRIVEN = 0, 1, 2
+#: smooth windows the core holds (PC_MAXW)
+_MAXW = 64
 _ERR_ROAD, _ERR_QUEUE, _ERR_NOMEM = -1, -2, -3
 _NX = 8
 _IO = 16                 # io buffer: x[0:8], vel, f0, f1
@@ -211,9 +217,11 @@ class CPlantEmulator:
 
     def __init__(self, vehicle: VehicleParams, road: Any, delay: DelaySchedule, Ts: float, umax: float,
                  ms: float | None = None, max_substep: float = 2.5e-4, x0: np.ndarray | None = None) -> None:
-        from vehicle.road import Bump, RandomRoad
+        from vehicle.road import Bump, DrivenRoad, RandomRoad
 
-        if type(road) not in (RandomRoad, Bump):
+        if type(road) is DrivenRoad and not isinstance(road.surface, (RandomRoad, Bump)):   # pragma: no cover
+            raise ConfigError(f"CPlantEmulator: a driven road over {type(road.surface).__qualname__} is not supported")
+        if type(road) not in (RandomRoad, Bump, DrivenRoad):
             raise ConfigError(f"CPlantEmulator: road of type {type(road).__module__}.{type(road).__qualname__} is "
                               "not supported (vehicle.road.RandomRoad or vehicle.road.Bump only): use "
                               "hil.plant.PlantEmulator")
@@ -235,7 +243,13 @@ class CPlantEmulator:
         z0 = np.array(mf.z, dtype=complex)
         scal = np.array([ref.Ts, float(umax), ref.d, float(max_substep)])
         win = np.array(mf.smooth, dtype=float).reshape(-1)
-        if type(road) is RandomRoad:
+        if len(mf.smooth) > _MAXW:
+            raise ConfigError(f"CPlantEmulator: {len(mf.smooth)} smooth road windows (a speed profile of "
+                              f"{len(mf.smooth) // 2} changing segments), the compiled plant holds {_MAXW}: use "
+                              "hil.plant.PlantEmulator")
+        if type(road) is DrivenRoad:
+            kind, par, vk = _ROAD_DRIVEN, *_driven_data(road, vehicle.wheelbase)
+        elif type(road) is RandomRoad:
             v, xs, dx, vk, lo, hi, tol = random_road_constants(road)
             kind, par, vk = _ROAD_GRID, np.array([v, xs, dx, lo - tol, hi + tol, road.z.size]), \
                 np.ascontiguousarray(vk, dtype=float)
@@ -327,6 +341,15 @@ class CPlantEmulator:
         """[d2zc, d2phi] of the true plant; ``x`` (8,) or rows of states (n, 8), ``u_applied`` (2,) or (n, 2)."""
         return np.asarray(x) @ self.Cacc.T + np.asarray(u_applied) @ self.Dacc.T
 
+    def speed_kmh(self, t: float) -> float:
+        """The vehicle speed at ``t``, km/h (constant: the compiled plant runs constant-speed roads only), as
+        :meth:`hil.plant.PlantEmulator.speed_kmh`."""
+        return vehicle_speed_kmh(self.vehicle, self.road, t)
+
+    def speed_kmh_steps(self, n: int) -> np.ndarray:
+        """:meth:`speed_kmh` at ``k Ts`` for ``k = 0 .. n - 1``."""
+        return vehicle_speed_steps(self.vehicle, self.road, self.Ts, n)
+
     # ------------------------------------------------------------------ inspection (tests)
     def modal_state(self) -> tuple[np.ndarray, tuple[float, float], float]:
         """``(z, u, u_index)``: the modal coordinates, the commanded force acting (before saturation)
@@ -379,3 +402,31 @@ class CPlantEmulator:
         if rc == _ERR_NOMEM:
             raise MemoryError("CPlantEmulator: the C core could not grow its event buffers")
         raise SuspensionError(f"CPlantEmulator: C core error {rc}")   # pragma: no cover
+
+
+def _driven_data(road: Any, wheelbase: float) -> tuple[np.ndarray, np.ndarray]:
+    """``(road_par, data)`` of a ``vehicle.road.DrivenRoad`` for the core (``plant_core.c`` ``driven_setup``): the
+    speed profile's knots, speeds, accelerations and knot positions, the surface (grid slopes and range, or the
+    bump), the rear wheel's offset, and every breakpoint of both wheels -- the numbers the Python emulator
+    evaluates the same formulas with (``DrivenRoad.velocity1`` / ``breakpoint_list``)."""
+    from vehicle.road import RandomRoad
+
+    prof = road.profile
+    rear = road.behind(wheelbase)
+    bf, br = road.all_breakpoints(), rear.all_breakpoints()
+    n = len(prof.times)
+    acc = [*prof.accelerations, 0.0]
+    surf = road.surface
+    if isinstance(surf, RandomRoad):
+        lo, hi = surf.x_start, surf.x_end
+        tol = 1e-9 * max(1.0, abs(lo), abs(hi))    # DrivenRoad's range check, as RandomRoad's
+        slopes = surf.interval_slopes.tolist()
+        par = [1.0, rear.offset, n, len(slopes), len(bf), len(br), surf.x_start, surf.dx, lo - tol, hi + tol,
+               0.0, 0.0, 0.0, 0.0]
+    else:   # the bump, placed where the front wheel is at its start time
+        x0 = float(prof.position(surf.start_time))
+        slopes = []
+        par = [0.0, rear.offset, n, 0, len(bf), len(br), 0.0, 1.0, 0.0, 0.0, x0, x0 + surf.length, surf.height,
+               surf.length]
+    data = np.array([*prof.times, *prof.speeds, *acc, *prof.positions, *slopes, *bf, *br], dtype=float)
+    return np.array(par, dtype=float), np.ascontiguousarray(data)

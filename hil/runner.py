@@ -63,7 +63,6 @@ from hil.outputs import (
     DEFAULT_CAN_LOG,
     INT_COLUMNS,
     METRICS_FILE,
-    SIGNAL_COLUMNS,
     SIGNALS_FILE,
     CanLog,
     can_log_file,
@@ -137,17 +136,28 @@ def build_world(scenario: Scenario, cfg: Any) -> tuple[Any, Any, Any, Constraint
     -- the vehicle at the scenario's speed, its road, the firmware's design as exported
     (:class:`codegen.export.LoadedDesign` from :func:`codegen.export.load_design`; None uncontrolled) and the
     constraint limits at the scenario's mass."""
-    from vehicle.road import Bump, RandomRoad
+    from vehicle.road import Bump, DrivenRoad, RandomRoad
 
     vehicle = cfg.vehicle
-    if scenario.speed is not None:
-        vehicle = replace(vehicle, speed_kmh=scenario.speed * 3.6)
-    v = vehicle.speed
-    road: Bump | RandomRoad
-    if scenario.road == "bump":
-        road = Bump(speed=v)
+    road: Bump | RandomRoad | DrivenRoad
+    profile = scenario.speed_profile
+    if profile is not None and scenario.varying_speed:
+        # the road as a function of position, driven with the profile (the rear wheel at s(t) - (a + b)); the
+        # random road is the spatial profile of the same seed as at constant speed
+        reference = vehicle.speed
+        vehicle = replace(vehicle, speed_kmh=profile.initial_speed * 3.6)
+        road = DrivenRoad.for_run(scenario.road, profile, scenario.duration, road_class=scenario.road_class,
+                                  seed=scenario.seed, reference_speed=reference)
     else:
-        road = RandomRoad.generate(scenario.road_class, speed=v, duration=scenario.duration + 1.0, seed=scenario.seed)
+        speed = scenario.constant_speed
+        if speed is not None:
+            vehicle = replace(vehicle, speed_kmh=speed * 3.6)
+        v = vehicle.speed
+        if scenario.road == "bump":
+            road = Bump(speed=v)
+        else:
+            road = RandomRoad.generate(scenario.road_class, speed=v, duration=scenario.duration + 1.0,
+                                       seed=scenario.seed)
     firmware = None
     if scenario.gain_path is not None:   # controlled
         from codegen.export import load_design
@@ -335,8 +345,8 @@ def run_scenario(scenario: Scenario, *, config: Any = None, bus: str | None = "v
     if plant_impl == "c":   # compiled code was chosen: its CSV writer too (the same bytes)
         from hil.engine import write_signals_csv_c
 
-        def write_csv(path, d):
-            write_signals_csv_c(path, d, SIGNAL_COLUMNS, INT_COLUMNS)
+        def write_csv(path, d, columns):
+            write_signals_csv_c(path, d, columns, INT_COLUMNS)
     metrics, data = _finish(scenario, rows, plant, road, limits, files, steps, n, state.interrupted, fw_status, pnode,
                             canlog, timing, spec, Ts, injector, write_csv)
     return RunResult(run_dir=run_dir, steps=steps, partial=state.interrupted, metrics=metrics, files=files,
