@@ -50,9 +50,12 @@ def _sig(name: str) -> Any:
 
 @dataclass(frozen=True)
 class PlantSensors:
-    """Frame ``PlantSensors`` (plant -> controller, every period): the states and the road velocity.
+    """Frame ``PlantSensors`` (plant -> controller, every period): the states, the road velocity and the
+    vehicle speed.
 
-    Attributes are SI: deflections in m, velocities in m/s; ``sample_step`` is the plant step.
+    Attributes are SI (deflections in m, velocities in m/s) except ``vehicle_speed_kmh``, the vehicle
+    speed in km/h as the ESC/ABS reports it (DBC ``VehicleSpeed``, 0.01 km/h); ``sample_step`` is the
+    plant step.  ``vehicle_speed_kmh`` defaults to 0 (a sender that does not know the speed).
     """
 
     FRAME: ClassVar[str] = "PlantSensors"
@@ -66,15 +69,16 @@ class PlantSensors:
     wheel_vel_r: float = _sig("WheelVelR")
     road_vel_f: float = _sig("RoadVelF")
     sample_step: int = _sig("SampleStep")
+    vehicle_speed_kmh: float = dataclasses.field(default=0.0, metadata={"signal": "VehicleSpeed"})
 
     def __init__(self, susp_defl_f: float, susp_defl_r: float, body_vel_f: float, body_vel_r: float,
                  tyre_defl_f: float, tyre_defl_r: float, wheel_vel_f: float, wheel_vel_r: float, road_vel_f: float,
-                 sample_step: int) -> None:
+                 sample_step: int, vehicle_speed_kmh: float = 0.0) -> None:
         # written out (see the note above PlantSensors): one frame per step on each side
         self.__dict__.update(susp_defl_f=susp_defl_f, susp_defl_r=susp_defl_r, body_vel_f=body_vel_f,
                              body_vel_r=body_vel_r, tyre_defl_f=tyre_defl_f, tyre_defl_r=tyre_defl_r,
                              wheel_vel_f=wheel_vel_f, wheel_vel_r=wheel_vel_r, road_vel_f=road_vel_f,
-                             sample_step=sample_step)
+                             sample_step=sample_step, vehicle_speed_kmh=vehicle_speed_kmh)
 
     @property
     def states(self) -> tuple[float, ...]:
@@ -83,12 +87,15 @@ class PlantSensors:
                 self.tyre_defl_f, self.tyre_defl_r, self.wheel_vel_f, self.wheel_vel_r)
 
     @classmethod
-    def from_states(cls, x: Sequence[float], road_vel_f: float, sample_step: int) -> PlantSensors:
-        """Build from a state vector in model order, the front road velocity and the plant step."""
-        return cls(*cls.values_from_states(x, road_vel_f, sample_step))
+    def from_states(cls, x: Sequence[float], road_vel_f: float, sample_step: int,
+                    vehicle_speed_kmh: float = 0.0) -> PlantSensors:
+        """Build from a state vector in model order, the front road velocity, the plant step and the vehicle
+        speed (km/h)."""
+        return cls(*cls.values_from_states(x, road_vel_f, sample_step, vehicle_speed_kmh))
 
     @staticmethod
-    def values_from_states(x: Sequence[float], road_vel_f: float, sample_step: int) -> tuple[Any, ...]:
+    def values_from_states(x: Sequence[float], road_vel_f: float, sample_step: int,
+                           vehicle_speed_kmh: float = 0.0) -> tuple[Any, ...]:
         """The field values (in field order) of :meth:`from_states`, without the dataclass: what
         :meth:`can_bus.codec.Codec.encode_values` takes for a sensor frame that is only encoded.
 
@@ -101,7 +108,7 @@ class PlantSensors:
             raise ValueError(f"state vector of length {len(x)}: expected 8")
         if type(x) is not list and isinstance(x, np.ndarray) and x.ndim == 1:
             x = x.tolist()   # Python scalars with the same values: float() of them is cheaper than of numpy's
-        return (*map(float, x), float(road_vel_f), int(sample_step))
+        return (*map(float, x), float(road_vel_f), int(sample_step), float(vehicle_speed_kmh))
 
 
 @dataclass(frozen=True)

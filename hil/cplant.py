@@ -58,6 +58,8 @@ from hil.plant import (
     PlantSample,
     bump_constants,
     random_road_constants,
+    vehicle_speed_kmh,
+    vehicle_speed_steps,
 )
 from suspension_core.errors import ConfigError, SuspensionError, ToolchainError
 from suspension_core.params import VehicleParams
@@ -211,8 +213,11 @@ class CPlantEmulator:
 
     def __init__(self, vehicle: VehicleParams, road: Any, delay: DelaySchedule, Ts: float, umax: float,
                  ms: float | None = None, max_substep: float = 2.5e-4, x0: np.ndarray | None = None) -> None:
-        from vehicle.road import Bump, RandomRoad
+        from vehicle.road import Bump, DrivenRoad, RandomRoad
 
+        if type(road) is DrivenRoad:
+            raise ConfigError(f"CPlantEmulator: a varying speed ({road.profile.label}) is not supported by the "
+                              "compiled plant: use hil.plant.PlantEmulator (--plant python --engine nodes)")
         if type(road) not in (RandomRoad, Bump):
             raise ConfigError(f"CPlantEmulator: road of type {type(road).__module__}.{type(road).__qualname__} is "
                               "not supported (vehicle.road.RandomRoad or vehicle.road.Bump only): use "
@@ -326,6 +331,15 @@ class CPlantEmulator:
     def body_accelerations(self, x: np.ndarray, u_applied: np.ndarray) -> np.ndarray:
         """[d2zc, d2phi] of the true plant; ``x`` (8,) or rows of states (n, 8), ``u_applied`` (2,) or (n, 2)."""
         return np.asarray(x) @ self.Cacc.T + np.asarray(u_applied) @ self.Dacc.T
+
+    def speed_kmh(self, t: float) -> float:
+        """The vehicle speed at ``t``, km/h (constant: the compiled plant runs constant-speed roads only), as
+        :meth:`hil.plant.PlantEmulator.speed_kmh`."""
+        return vehicle_speed_kmh(self.vehicle, self.road, t)
+
+    def speed_kmh_steps(self, n: int) -> np.ndarray:
+        """:meth:`speed_kmh` at ``k Ts`` for ``k = 0 .. n - 1``."""
+        return vehicle_speed_steps(self.vehicle, self.road, self.Ts, n)
 
     # ------------------------------------------------------------------ inspection (tests)
     def modal_state(self) -> tuple[np.ndarray, tuple[float, float], float]:

@@ -59,7 +59,7 @@ class CConfig(ctypes.Structure):
                 ("delay_random", c_i32), ("max_delta_counter", c_i32), ("crc_poly", c_i32), ("crc_init", c_i32),
                 ("crc_xor", c_i32), ("faults", c_i32),
                 ("plant", c_vp), ("io", c_vp), ("sample", c_vp), ("command", c_vp), ("advance", c_vp),
-                ("tau", c_vp), ("arrival", c_vp),
+                ("tau", c_vp), ("arrival", c_vp), ("speed_kmh", c_vp),
                 ("fw", c_vp), ("tick", c_vp), ("reset", c_vp), ("status", c_vp), ("restart_status", c_vp),
                 ("status_words", c_i32), ("restart_cap", c_i32),
                 ("sensors", CMsg), ("pstatus", CMsg), ("cmd", CMsg), ("cstatus", CMsg),

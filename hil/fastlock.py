@@ -395,6 +395,8 @@ def _run(scenario, config, codec, plant, fw, road, limits, table, faults, files,
     tau, arrival, random_delay = delay_arrays(plant.delay, Ts, n)
     cfg.tau, cfg.arrival, cfg.delay_random = ptr(np.ascontiguousarray(tau)), ptr(np.ascontiguousarray(arrival)), \
         int(random_delay)
+    # PlantSensors.VehicleSpeed of every step (the plant's speed profile, km/h)
+    cfg.speed_kmh = ptr(np.ascontiguousarray(plant.speed_kmh_steps(n), dtype=float))
     # firmware: the CFirmwareLoop's state and functions
     n_restarts = int(table.restart.sum()) if table is not None else 0
     restart_status = np.zeros((max(1, n_restarts), len(_STATUS_FIELDS)), dtype=np.uint32)

@@ -135,10 +135,11 @@ class PlantNode:
                 status = codec.encode(PlantStatus(step=k, delay_us=delay_us, sat_front=sat_f, sat_rear=sat_r))
             status.timestamp = t
             msgs.append(status)
+        kmh = self.plant.speed_kmh(k * self.plant.Ts)   # the vehicle speed at the sample (VehicleSpeed)
         if lean:
-            sensors = codec.encode_values("PlantSensors", PlantSensors.values_from_states(x, vel, k))
+            sensors = codec.encode_values("PlantSensors", PlantSensors.values_from_states(x, vel, k, kmh))
         else:
-            sensors = codec.encode(PlantSensors.from_states(x, vel, k))
+            sensors = codec.encode(PlantSensors.from_states(x, vel, k, kmh))
         sensors.timestamp = t
         msgs.append(sensors)
         return msgs

@@ -45,7 +45,7 @@ from suspension_core.errors import ConfigError
 from suspension_core.params import VehicleParams
 from vehicle.halfcar import half_car
 
-__all__ = ["DelaySchedule", "PlantSample", "PlantEmulator", "ModalForm"]
+__all__ = ["DelaySchedule", "PlantSample", "PlantEmulator", "ModalForm", "vehicle_speed_kmh", "vehicle_speed_steps"]
 
 log = logging.getLogger(__name__)
 
@@ -250,6 +250,17 @@ class PlantEmulator:
         """[d2zc, d2phi] of the true plant; ``x`` (8,) or rows of states (n, 8), ``u_applied`` (2,) or (n, 2)."""
         return np.asarray(x) @ self.Cacc.T + np.asarray(u_applied) @ self.Dacc.T
 
+    def speed_kmh(self, t: float) -> float:
+        """The vehicle speed at time ``t`` in km/h (what ``PlantSensors.VehicleSpeed`` reports): the road's speed
+        profile (a ``vehicle.road.DrivenRoad``), else the vehicle's constant ``speed_kmh``."""
+        if self._rear_road is None:
+            return self._speed_const
+        return vehicle_speed_kmh(self.vehicle, self.road, t)
+
+    def speed_kmh_steps(self, n: int) -> np.ndarray:
+        """:meth:`speed_kmh` at ``k Ts`` for ``k = 0 .. n - 1``."""
+        return vehicle_speed_steps(self.vehicle, self.road, self.Ts, n)
+
     def advance(self) -> None:
         """Integrate exactly from ``k Ts`` to ``(k + 1) Ts`` (see the module docstring for the formula)."""
         Ts = self.Ts
@@ -265,9 +276,13 @@ class PlantEmulator:
         bps = self._breakpoints
         for b in bps(t0, t1):
             ev.add(t0 if b < t0 else (t1 if b > t1 else b))      # min(max(b, t0), t1)
-        for b in bps(t0 - d, t1 - d):
-            b += d
-            ev.add(t0 if b < t0 else (t1 if b > t1 else b))
+        if self._rear_vel is None:
+            for b in bps(t0 - d, t1 - d):
+                b += d
+                ev.add(t0 if b < t0 else (t1 if b > t1 else b))
+        else:   # a varying speed: the rear wheel's own road (vehicle.road.DrivenRoad)
+            for b in self._rear_breakpoints(t0, t1):
+                ev.add(t0 if b < t0 else (t1 if b > t1 else b))
         edges = sorted(ev)
         # sub-steps only where the road velocity is smooth but not constant (a declared property of
         # the profile; elsewhere it is constant between the events)
@@ -312,6 +327,7 @@ class PlantEmulator:
         exp = cmath.exp
         vel = self._vel
         d = self.d
+        rv = self._rear_vel
         J: list[complex] | None = None      # sum over the events s of E(s) x (jump of the modal input at s)
         F: list[complex] | None = None      # first-order-hold terms of the smooth intervals
         f0 = r0 = f = r = 0.0
@@ -331,9 +347,12 @@ class PlantEmulator:
                 eps = 1e-9
             if not foh[i]:
                 t = ta + eps
-                fa, ra = vel(t), vel(t - d)
+                fa, ra = vel(t), (vel(t - d) if rv is None else rv(t))
             else:
-                fa, ra, fb, rb = vel(ta + eps), vel(ta + eps - d), vel(tb - eps), vel(tb - eps - d)
+                if rv is None:
+                    fa, ra, fb, rb = vel(ta + eps), vel(ta + eps - d), vel(tb - eps), vel(tb - eps - d)
+                else:
+                    fa, ra, fb, rb = vel(ta + eps), rv(ta + eps), vel(tb - eps), rv(tb - eps)
                 if h > 2 * eps:
                     den = max(h - 2 * eps, 1e-30)
                     sf, sr = (fb - fa) / den, (rb - ra) / den
@@ -370,6 +389,7 @@ class PlantEmulator:
         exp = cmath.exp
         vel = self._vel
         d = self.d
+        rv = self._rear_vel
         ta = edges[0]
         # an ISO 8608 road well inside its grid: vel() inlined (its formula, without the range check
         # and the index clamp, which cannot trigger there)
@@ -385,7 +405,7 @@ class PlantEmulator:
         eps = 0.25 * (edges[1] - ta)
         t = ta + (1e-9 if eps > 1e-9 else eps)
         f0 = f = vel(t)
-        r0 = r = vel(t - d)
+        r0 = r = vel(t - d) if rv is None else rv(t)
         J: list[complex] | None = None
         for i in range(1, len(edges) - 1):
             ta = edges[i]
@@ -399,7 +419,7 @@ class PlantEmulator:
             eps = 0.25 * (edges[i + 1] - ta)
             t = ta + (1e-9 if eps > 1e-9 else eps)
             if grid is None:
-                fa, ra = vel(t), vel(t - d)
+                fa, ra = vel(t), (vel(t - d) if rv is None else rv(t))
             else:
                 fa = vk[floor((t * v - x0) / dx + 1e-7)]
                 ra = vk[floor(((t - d) * v - x0) / dx + 1e-7)]
@@ -549,11 +569,23 @@ class PlantEmulator:
     def _setup_fast_paths(self) -> None:
         """Scalar road evaluation and breakpoints without numpy overhead (same formulas as vehicle.road)."""
         road = self.road
+        from vehicle.road import Bump, DrivenRoad, RandomRoad
+
+        #: a varying speed (DrivenRoad): the rear wheel's own road velocity and breakpoints, else None (the rear
+        #: is the front ``d`` later)
+        self._rear_vel: Any = None
+        self._rear_breakpoints: Any = None
+        self._rear_road: Any = None
+        if type(road) is DrivenRoad:
+            self._rear_road = rear = road.behind(self.vehicle.wheelbase)
+            self._rear_vel, self._rear_breakpoints = rear.velocity1, rear.breakpoint_list
+        self._speed_const = float(self.vehicle.speed_kmh)
         self._smooth = self._smooth_windows()
         self._grid: tuple | None = None
-        from vehicle.road import Bump, RandomRoad
 
-        if type(road) is RandomRoad:
+        if type(road) is DrivenRoad:
+            vel, bps = road.velocity1, road.breakpoint_list
+        elif type(road) is RandomRoad:
             v, x0, dx, vk_arr, lo, hi, tol = random_road_constants(road)
             vk = vk_arr.tolist()
             kmax = len(vk) - 1
@@ -595,6 +627,8 @@ class PlantEmulator:
 
     def _smooth_windows(self) -> list[tuple[float, float]]:
         """Time windows (front and rear wheel) in which the road velocity varies smoothly."""
+        if self._rear_road is not None:   # a varying speed: each wheel's own windows
+            return list(self.road.smooth_windows()) + list(self._rear_road.smooth_windows())
         w = getattr(self.road, "smooth_windows", None)
         if callable(w):
             base = list(w())
@@ -642,3 +676,22 @@ def bump_constants(road) -> tuple[float, float, float, float]:
     ``amplitude * sin(2 pi (t - start)/duration)`` on ``start <= t <= end`` (shared as
     :func:`random_road_constants`)."""
     return road.start_time, road.end_time, 0.5 * road.height * (2.0 * math.pi / road.duration), road.duration
+
+
+def vehicle_speed_kmh(vehicle: VehicleParams, road: Any, t: float) -> float:
+    """The vehicle speed at ``t`` in km/h: ``3.6 v(t)`` of a ``vehicle.road.DrivenRoad``'s speed profile, else
+    ``vehicle.speed_kmh`` (a constant-speed run: exactly the configuration's or the scenario's value)."""
+    from vehicle.road import DrivenRoad
+
+    if type(road) is DrivenRoad:
+        return float(road.profile.speed(t)) * 3.6
+    return float(vehicle.speed_kmh)
+
+
+def vehicle_speed_steps(vehicle: VehicleParams, road: Any, Ts: float, n: int) -> np.ndarray:
+    """:func:`vehicle_speed_kmh` at ``k Ts`` for ``k = 0 .. n - 1`` (for the compiled engine)."""
+    from vehicle.road import DrivenRoad
+
+    if type(road) is DrivenRoad:
+        return np.array([vehicle_speed_kmh(vehicle, road, k * Ts) for k in range(n)], dtype=float)
+    return np.full(n, float(vehicle.speed_kmh))

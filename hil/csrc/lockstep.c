@@ -144,6 +144,7 @@ typedef struct {
     ls_advance_fn advance;
     const double *tau;        /* n: tau(k Ts) */
     const double *arrival;    /* n: arrival of step j's command, or (delay_random) the m-th command's delay */
+    const double *speed_kmh;  /* n: the vehicle speed at k Ts, km/h (PlantSensors.VehicleSpeed) */
     /* firmware */
     void *fw;
     ls_tick_fn tick;
@@ -239,7 +240,8 @@ static void protect(const ls_t *s, const ls_msg_t *m, uint8_t *data, uint8_t cou
  * the values ls_run hands over); hil.fastlock checks them against the DBC through ls_fields().
  */
 #define LS_SENSOR_FIELDS(X) X(0, susp_defl_f) X(1, susp_defl_r) X(2, body_vel_f) X(3, body_vel_r) \
-    X(4, tyre_defl_f) X(5, tyre_defl_r) X(6, wheel_vel_f) X(7, wheel_vel_r) X(8, road_vel_f) X(9, sample_step)
+    X(4, tyre_defl_f) X(5, tyre_defl_r) X(6, wheel_vel_f) X(7, wheel_vel_r) X(8, road_vel_f) X(9, sample_step) \
+    X(10, vehicle_speed)
 #define LS_PSTATUS_FIELDS(X) X(0, step) X(1, delay_us) X(2, sat_front) X(3, sat_rear)
 #define LS_CMD_FIELDS(X) X(0, force_f) X(1, force_r) X(2, mode)
 #define LS_CSTATUS_FIELDS(X) X(0, mode) X(1, crc_errors) X(2, counter_jumps) X(3, repeated_counters) \
@@ -464,6 +466,7 @@ void *ls_new(const ls_config_t *cfg)
     int b, i;
     if (cfg == NULL || cfg->n < 0 || !(cfg->Ts > 0) || cfg->status_period < 1 || cfg->sample == NULL
         || cfg->advance == NULL || cfg->command == NULL || cfg->io == NULL || cfg->tau == NULL || cfg->rows == NULL
+        || cfg->speed_kmh == NULL
         || cfg->sensors.nsig != LS_NSENSOR || cfg->pstatus.nsig != LS_NPSTATUS || cfg->cmd.nsig != LS_NCMD
         || cfg->cstatus.nsig != LS_NCSTATUS || cfg->babble_len > LS_MAXDATA
         || !msg_is(&cfg->sensors, SUSPENSION_PLANT_SENSORS_FRAME_ID, SUSPENSION_PLANT_SENSORS_LENGTH,
@@ -870,6 +873,7 @@ int64_t ls_run(void *h, int64_t k_end)
         }
         vals[8] = io[8];
         vals[9] = (double)k;
+        vals[10] = c->speed_kmh[k];
         rc = encode_sensors(s, vals, &sensors);
         if (rc < 0) {
             s->r.err_step = k;

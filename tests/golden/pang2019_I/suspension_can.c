@@ -275,6 +275,8 @@ int suspension_plant_sensors_unpack(
     dst_p->sample_step |= unpack_left_shift_u32(src_p[39], 8u, 0xffu);
     dst_p->sample_step |= unpack_left_shift_u32(src_p[40], 16u, 0xffu);
     dst_p->sample_step |= unpack_left_shift_u32(src_p[41], 24u, 0xffu);
+    dst_p->vehicle_speed = unpack_right_shift_u16(src_p[42], 0u, 0xffu);
+    dst_p->vehicle_speed |= unpack_left_shift_u16(src_p[43], 8u, 0xffu);
 
     return (0);
 }
@@ -428,6 +430,18 @@ bool suspension_plant_sensors_sample_step_is_in_range(uint32_t value)
 bool suspension_plant_sensors_sample_step_is_in_phys_range(double value)
 {
     return ((value >= 0.0) && (value <= 4294967295.0));
+}
+
+bool suspension_plant_sensors_vehicle_speed_is_in_range(uint16_t value)
+{
+    (void)value;
+
+    return (true);
+}
+
+bool suspension_plant_sensors_vehicle_speed_is_in_phys_range(double value)
+{
+    return ((value >= 0.0) && (value <= 655.35));
 }
 
 int suspension_ctrl_status_pack(

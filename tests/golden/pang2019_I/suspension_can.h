@@ -101,6 +101,7 @@ extern "C" {
 #define SUSPENSION_PLANT_SENSORS_WHEEL_VEL_R_NAME "WheelVelR"
 #define SUSPENSION_PLANT_SENSORS_ROAD_VEL_F_NAME "RoadVelF"
 #define SUSPENSION_PLANT_SENSORS_SAMPLE_STEP_NAME "SampleStep"
+#define SUSPENSION_PLANT_SENSORS_VEHICLE_SPEED_NAME "VehicleSpeed"
 #define SUSPENSION_CTRL_STATUS_CRC_NAME "Crc"
 #define SUSPENSION_CTRL_STATUS_COUNTER_NAME "Counter"
 #define SUSPENSION_CTRL_STATUS_MODE_NAME "Mode"
@@ -173,7 +174,7 @@ struct suspension_actuator_cmd_t {
 /**
  * Signals in message PlantSensors.
  *
- * Plant state x = [zsf-zuf, zsr-zur, dzsf, dzsr, zuf-zrf, zur-zrr, dzuf, dzur] as sensors would report it, plus the front road velocity dzrf for the preview filter; once per control period (1 ms). 38 of 48 bytes used (CAN FD lengths are 32 or 48; 34 needed).
+ * Plant state x = [zsf-zuf, zsr-zur, dzsf, dzsr, zuf-zrf, zur-zrr, dzuf, dzur] as sensors would report it, plus the front road velocity dzrf for the preview filter; once per control period (1 ms). 44 of 48 bytes used (CAN FD lengths are 32 or 48), with the vehicle speed for the gain schedule.
  *
  * All signal values are as on the CAN bus.
  */
@@ -285,6 +286,15 @@ struct suspension_plant_sensors_t {
      * Offset: 0
      */
     uint32_t sample_step;
+
+    /**
+     * Vehicle speed as the ESC/ABS reports it, for the gain schedule; 0.01 km/h resolution (uint16: 0..655.35 km/h).
+     *
+     * Range: 0..65535 (0..655.35 km/h)
+     * Scale: 0.01
+     * Offset: 0
+     */
+    uint16_t vehicle_speed;
 };
 
 /**
@@ -850,6 +860,28 @@ bool suspension_plant_sensors_sample_step_is_in_range(uint32_t value);
  * @return true if in range, false otherwise.
  */
 bool suspension_plant_sensors_sample_step_is_in_phys_range(double value);
+
+/**
+ * Check that given signal is in allowed range.
+ *
+ * @param[in] value Signal to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool suspension_plant_sensors_vehicle_speed_is_in_range(uint16_t value);
+
+/**
+ * Check that given physical value is in allowed range before encoding.
+ *
+ * Use this BEFORE calling _encode() to avoid silent integer overflow:
+ *   encode(-1.0) on a [0,100] signal wraps to 255 and passes is_in_range().
+ *   is_in_phys_range(-1.0) correctly returns false.
+ *
+ * @param[in] value Physical signal value to check.
+ *
+ * @return true if in range, false otherwise.
+ */
+bool suspension_plant_sensors_vehicle_speed_is_in_phys_range(double value);
 
 /**
  * Pack message CtrlStatus.
