@@ -9,6 +9,10 @@ Cortex-M4, and print the flash/RAM figures.  Everything is staged in a temporary
 the output and renamed into place only when every step passed, so a refused gain leaves nothing
 half-written; an ``--out`` (or its sibling ``obj/``) that holds anything but a previous export's files
 is refused before any work is done.
+
+With ``--schedule schedule.json`` (a speed schedule: one certified gain per grid speed) it exports the
+speed-scheduled controller instead: the fixed-point table over the grid with its integer interpolation and
+proofs (``suspension_sched.{h,c}``, ``schedule_fixedpoint.json``), built with both compilers likewise.
 """
 
 from __future__ import annotations
@@ -25,7 +29,10 @@ __all__ = ["register", "run"]
 def register(sub) -> None:
     p = sub.add_parser("export", help="fixed-point C for the ECU from build/<name>/gain.json",
                        description=__doc__)
-    p.add_argument("--gain", type=Path, required=True, help="gain artifact, e.g. build/pang2019_I/gain.json")
+    which = p.add_mutually_exclusive_group(required=True)
+    which.add_argument("--gain", type=Path, help="gain artifact, e.g. build/pang2019_I/gain.json")
+    which.add_argument("--schedule", type=Path,
+                       help="speed schedule (schedule.json): export the speed-scheduled controller")
     p.add_argument("--config", type=Path, default=DEFAULT_CONFIG, help="configuration TOML (default: %(default)s)")
     p.add_argument("--out", type=Path, default=None,
                    help="output directory (default: c/ next to the gain); objects go to obj/ beside it")
@@ -38,6 +45,8 @@ def run(args: argparse.Namespace) -> int:
     from codegen.export import export_gain
     from codegen.fixedpoint import output_error_bound
 
+    if args.schedule is not None:
+        return _run_schedule(args)
     with StageProgress("export", log_stages=False) as progress:
         r = export_gain(args.gain, load_project(args.config), args.out, arm=not args.no_arm, config_label=args.config,
                         on_progress=progress)
@@ -65,6 +74,40 @@ def run(args: argparse.Namespace) -> int:
     if arm is not None:
         print(f"Cortex-M4 ({ARM_CC} -mcpu=cortex-m4 -mthumb -Os): flash {arm.flash} B, static RAM {arm.ram} B, "
               f"controller state {arm.state_bytes} B (caller-owned), stack per period <= {arm.step_stack} B")
+        for s in arm.sizes:
+            print(f"  {s.name}: text {s.text} B, data {s.data} B, bss {s.bss} B")
+    return 0
+
+
+def _run_schedule(args: argparse.Namespace) -> int:
+    from codegen.build import ARM_CC
+    from codegen.export_schedule import export_schedule
+    from codegen.schedule import scheduled_output_error_bound
+
+    with StageProgress("export", log_stages=False) as progress:
+        r = export_schedule(args.schedule, load_project(args.config), args.out, arm=not args.no_arm,
+                            config_label=args.config, on_progress=progress)
+    d, host, arm = r.design, r.host, r.arm
+    print(f"speed schedule {d.name}: {d.n_points} grid speeds "
+          + ", ".join(f"{v:g}" for v in d.speeds_kmh) + " km/h (VehicleSpeed raw "
+          + ", ".join(str(v) for v in d.speed_raw) + "), Q16 weights, the ends held")
+    print("fixed point (one format for the whole table): gain rows "
+          + ", ".join(f"{n} Q{31 - s}.{s}" for n, s in zip(d.force_signals, d.gain_shift))
+          + "; int64 accumulators (bounds " + ", ".join(f"{b / 2.0 ** 63:.3f}" for b in d.gain_acc_bound)
+          + " of 2^63)")
+    print("preview filter: " + ", ".join(
+        f"eta{i + 1} LSB {lsb:.3g} {u} (|eta| <= {b / 2.0 ** 31:.3f} x 2^31)"
+        for i, (lsb, u, b) in enumerate(zip(d.eta_lsb, d.eta_units, d.eta_bound)))
+        + f"; proven on {d.proof_cells} cells per segment (small gain <= {d.proof_gain:.3g})")
+    err = scheduled_output_error_bound(d)
+    print(f"saturation +-{d.umax_raw} LSB; |u_fixed - u_float| <= {err[0]:.4f} N / {err[1]:.4f} N at any constant "
+          "speed (any int32 inputs)")
+    for name in r.files:
+        print(f"wrote {r.c_dir / name}")
+    print(f"wrote {r.fixedpoint} (the scheduled fixed-point design)")
+    print(f"built {len(host.objects)} host objects and {host.shared_library} (gcc {' '.join(host.flags)})")
+    if arm is not None:
+        print(f"Cortex-M4 ({ARM_CC} -mcpu=cortex-m4 -mthumb -Os): flash {arm.flash} B, static RAM {arm.ram} B")
         for s in arm.sizes:
             print(f"  {s.name}: text {s.text} B, data {s.data} B, bss {s.bss} B")
     return 0
