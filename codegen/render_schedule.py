@@ -56,7 +56,8 @@ def sched_header_context(design: ScheduledDesign, db: Any = None, dbc_name: str 
     sched = [
         Constant(f"{_P}W_BITS", f"{W_BITS}u", "the interpolation weight W is Q16: 0 .. W_ONE"),
         Constant(f"{_P}W_ONE", f"{W_ONE}u", "weight 1 (the upper grid point)"),
-        Constant(f"{_P}RECIP_SHIFT", f"{RECIP_SHIFT}u", "W = (dv * RECIP_i) >> RECIP_SHIFT, RECIP_i = round(2^32 / dV_i)"),
+        Constant(f"{_P}RECIP_SHIFT", f"{RECIP_SHIFT}u",
+                 "W = (dv * RECIP_i) >> RECIP_SHIFT, RECIP_i = round(2^32 / dV_i)"),
         Constant(f"{_P}SPEED_RAW_MAX", f"{d.speed_raw_max}u",
                  f"VehicleSpeed uint16 maximum = {_g(d.speed_raw_max * d.speed_lsb)} km/h"),
     ]

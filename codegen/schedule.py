@@ -538,7 +538,7 @@ def design_scheduled(schedule: Any, *, Ts: float, umax: float, db: Any = None,
     n_eta = 2
     f = [min(d.eta_frac_bits[i] for d in fixed) for i in range(n_eta)]
     names = [f"eta{j + 1}" for j in range(n_eta)] + [d0.input_signals[-1]]
-    for attempt in range(64):
+    for _attempt in range(64):
         ideal_f = _filter_rows(Ad, Bd, f)
         fq = [_quantize_table(f"eta{i + 1}", names, ideal_f[:, i, :]) for i in range(n_eta)]
         fcoef = np.array([[fq[i][1][p] for i in range(n_eta)] for p in range(len(pts))], dtype=np.int64)

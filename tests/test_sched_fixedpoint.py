@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 
 from can_bus.fingerprint import dbc_record
-from codegen.fixedpoint import INT32_MAX, INT64_MAX, INPUT_ABS_MAX
+from codegen.fixedpoint import INPUT_ABS_MAX, INT32_MAX, INT64_MAX
 from codegen.fxstep import reference_step
 from codegen.schedule import (
     W_ONE,
