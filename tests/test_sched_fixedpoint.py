@@ -71,7 +71,7 @@ def core(design, tmp_path_factory):
     return ScheduledCCore.build(design, tmp_path_factory.mktemp("schedc"))
 
 
-def _raw_inputs(rng, n, design, full_range_share=0.1):
+def raw_inputs(rng, n, design, full_range_share=0.1):
     """Random raw sensor integers: mostly physical (uniform in X_RANGE / ROAD_RANGE), some over the whole int32."""
     lsb = np.asarray(design.input_lsb)
     lim = np.array([*X_RANGE, ROAD_RANGE]) / lsb
@@ -81,7 +81,7 @@ def _raw_inputs(rng, n, design, full_range_share=0.1):
     return x
 
 
-def _speed_sequence(rng, n, design):
+def speed_sequence(rng, n, design):
     """Raw speeds with random walks, ramps across the grid, jumps anywhere in uint16 and holds outside the grid."""
     out = np.empty(n, dtype=np.int64)
     v, k = 3000, 0
@@ -159,7 +159,7 @@ def test_at_a_grid_speed_the_step_is_the_fixed_speed_step_of_that_point(design):
     rng = np.random.default_rng(3)
     for p in range(design.n_points):
         fx = point_design(design, p)
-        for x in _raw_inputs(rng, 200, design).tolist():
+        for x in raw_inputs(rng, 200, design).tolist():
             eta = [int(v) for v in rng.integers(-design.eta_bound[0], design.eta_bound[0], 1)] + \
                   [int(v) for v in rng.integers(-design.eta_bound[1], design.eta_bound[1], 1)]
             u, us, e = scheduled_step(design, eta, x, design.speed_raw[p])
@@ -193,8 +193,8 @@ def test_c_bit_exact_with_the_replica_on_1e5_vectors_with_speed_changes(design, 
     forces, mode and the whole state agree bit for bit at every step."""
     rng = np.random.default_rng(17)
     n = 100_000
-    x = _raw_inputs(rng, n, design).tolist()
-    v = _speed_sequence(rng, n, design).tolist()
+    x = raw_inputs(rng, n, design).tolist()
+    v = speed_sequence(rng, n, design).tolist()
     events = rng.random(n)
     rep = ScheduledReplica(design)
     core.init()
@@ -222,7 +222,7 @@ def test_c_interpolation_is_the_replica_interpolation(design, core):
 def test_batch_step_is_the_scalar_step(design):
     rng = np.random.default_rng(9)
     n = 20_000
-    x = _raw_inputs(rng, n, design, full_range_share=0.3)
+    x = raw_inputs(rng, n, design, full_range_share=0.3)
     eta = np.stack([rng.integers(-b, b + 1, n) for b in design.eta_bound], axis=1)
     eta[:100] = rng.integers(-(1 << 31), 1 << 31, (100, 2))    # beyond the bound: the clamp acts
     v = rng.integers(0, 65536, n)
@@ -351,7 +351,7 @@ def test_export_schedule_builds_with_both_compilers_and_loads_back(tmp_path, cap
     lib = ScheduledCCore(path.parent / "obj" / "host" / "libsuspension_ctrl.so", loaded.design)
     rep = ScheduledReplica(loaded.design)
     rng = np.random.default_rng(0)
-    for x, v in zip(_raw_inputs(rng, 500, loaded.design).tolist(), rng.integers(0, 20000, 500).tolist()):
+    for x, v in zip(raw_inputs(rng, 500, loaded.design).tolist(), rng.integers(0, 20000, 500).tolist()):
         assert lib.step(x, v) == rep.step(x, v)
     # a second export replaces the first; an edited design file is refused as stale
     assert main(["export", "--schedule", str(path), "--no-arm"]) == 0
