@@ -384,3 +384,51 @@ def test_fixed_speed_c_is_unchanged(tmp_path):
     files = render.render_all(design_from_artifact(art, 1e-3, 2.8 / 12.5, 1500.0))
     for name in (render.HEADER_NAME, render.SOURCE_NAME, render.FW_HEADER_NAME, render.FW_SOURCE_NAME):
         assert files[name] == (Path(__file__).parent / "golden" / "pang2019_I" / name).read_text(encoding="utf-8")
+
+
+def test_the_agreement_checks_catch_a_wrong_rounding_and_a_changed_constant(design, tmp_path):
+    """The bit-exact comparison can fail: a floor-rounding replica, and a C whose table has one coefficient
+    changed by one LSB (an interior grid point's, seen only between its neighbours), both disagree."""
+    from firmware_model.replica import floor_shift
+    from firmware_model.sched_replica import render_and_build_schedule
+
+    rng = np.random.default_rng(2)
+    x = raw_inputs(rng, 3000, design).tolist()
+    v = speed_sequence(rng, 3000, design).tolist()
+    good, bad = ScheduledReplica(design), ScheduledReplica(design, rounding=floor_shift)
+    assert any(good.step(a, s) != bad.step(a, s) for a, s in zip(x, v))
+    old = list(design.gain_coeffs[2][0])
+    old[2] += 1
+    table = list(design.gain_coeffs)
+    table[2] = (tuple(old), design.gain_coeffs[2][1])
+    changed = dataclasses.replace(design, gain_coeffs=tuple(table))
+    lib = ScheduledCCore(render_and_build_schedule(changed, tmp_path), design)
+    # sensitivity vectors: a large BodyVelF b, and the input of the largest coefficient chosen so that the sum
+    # sits just below the rounding boundary 2^(s-1): the one-LSB change (+b) crosses it
+    g, sh = design.gain_coeffs[2][0], design.gain_shift[0]
+    vs = design.speed_raw[2]
+    k = max((j for j in range(8) if j != 2), key=lambda j: abs(g[j]))
+    found = []
+    for b in rng.integers(abs(g[k]) + 1, INT32_MAX, 50).tolist():
+        x0 = [0] * 9
+        x0[2] = b
+        x0[k] = ((1 << (sh - 1)) - 1 - g[2] * b) // g[k] if g[k] > 0 else -(((1 << (sh - 1)) - 1 - g[2] * b) // -g[k])
+        if scheduled_step(changed, [0, 0], x0, vs)[1] != scheduled_step(design, [0, 0], x0, vs)[1]:
+            found.append(x0)
+    assert len(found) >= 5
+    for x0 in found[:20]:
+        lib.init()
+        assert lib.step(x0, vs) != ScheduledReplica(design).step(x0, vs)
+
+
+def test_a_grid_gain_that_does_not_fit_is_refused_naming_the_point(tmp_path):
+    from suspension_core.errors import GainOverflowError
+
+    folder = tmp_path / "s"
+    path = make_schedule(folder)
+    s = read_schedule(path)
+    p = s.points[3]
+    huge = dataclasses.replace(p, gain=dataclasses.replace(p.gain, K=p.gain.K * 1e4))
+    s = dataclasses.replace(s, points=s.points[:3] + (huge,) + s.points[4:])
+    with pytest.raises(GainOverflowError, match=r"grid point 65 km/h \(v65/gain.json\): "):
+        design_scheduled(s, Ts=1e-3, umax=1500.0)
