@@ -14,6 +14,10 @@ Rows (``benchmarks/results/sched_fixedpoint.json``):
 * ``ramp``: the same signals while accelerating 20 -> 120 km/h in 10 s (and braking 120 -> 20 km/h in 4 s): max
   |u_fixed - u_float|, the largest force step the speed change causes (the step at v[k] minus the step at
   v[k-1] from the same state and inputs) and, for scale, the largest step-to-step force change at all;
+* ``clamp_stress``: the filter under speed sequences the state proof does not cover, RoadVelF = +-2^31 (about
+  +-21 m/s, far outside physics): random raw speeds every step with random road signs, and switching 20 <-> 130
+  km/h every 200 ms with the road sign flipping every 100 ms: the peak |eta_i| / ETA_BOUND_i and how many steps
+  the clamp acted in;
 * ``host_c_vectors``: steps through the host build vs the replica with speed walks / ramps / jumps (mismatches).
 """
 
@@ -34,7 +38,12 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from can_bus.fingerprint import dbc_record  # noqa: E402
-from codegen.schedule import design_scheduled, eta_bound_check, scheduled_output_error_bound  # noqa: E402
+from codegen.schedule import (  # noqa: E402
+    BatchScheduledStep,
+    design_scheduled,
+    eta_bound_check,
+    scheduled_output_error_bound,
+)
 from firmware_model.sched_replica import ScheduledCCore, ScheduledFloatLaw, ScheduledReplica  # noqa: E402
 from synthesis.artifact import read_gain, write_gain  # noqa: E402
 from synthesis.schedule import GainSchedule, SchedulePoint, read_schedule, write_schedule  # noqa: E402
@@ -106,7 +115,8 @@ def main() -> int:
                          "gain_shift": list(d.gain_shift), "filter_shift": list(d.filter_shift),
                          "gain_acc_of_2^63": [b / 2.0**63 for b in d.gain_acc_bound],
                          "filter_acc_of_2^63": [b / 2.0**63 for b in d.filter_acc_bound],
-                         "eta_frac_bits": list(d.eta_frac_bits), "eta_bound_of_2^31": [b / 2.0**31 for b in d.eta_bound],
+                         "eta_frac_bits": list(d.eta_frac_bits),
+                         "eta_bound_of_2^31": [b / 2.0**31 for b in d.eta_bound],
                          "proof_cells": d.proof_cells, "proof_small_gain": d.proof_gain,
                          "weight_error_max": max(d.weight_error),
                          "error_bound_any_int32_N": scheduled_output_error_bound(d).tolist()}
@@ -135,6 +145,29 @@ def main() -> int:
                          "worst_force_step_from_speed_N": ws, "worst_force_step_N": wa,
                          "worst_force_step_speed_held_N": wa_held})
         out["ramp"] = rows
+        rows = []
+        step = BatchScheduledStep(d)
+        runs, m = 200, (4000 if args.quick else 20_000)
+        lo, hi = -(1 << 31), (1 << 31) - 1
+        for name in ("random speed every step, random road signs",
+                     "20 <-> 130 km/h every 200 ms, road sign every 100 ms"):
+            eta = np.zeros((runs, 2), np.int64)
+            peak, clamped = np.zeros(2), 0
+            x = np.zeros((runs, 9), np.int64)
+            for k in range(m):
+                if name.startswith("random"):
+                    v = rng.integers(0, 65536, runs)
+                    x[:, 8] = np.where(rng.random(runs) < 0.5, lo, hi)
+                else:
+                    v = np.full(runs, d.speed_raw[0] if (k // 200) % 2 == 0 else d.speed_raw[-1])
+                    x[:, 8] = hi if (k // 100) % 2 == 0 else lo
+                _, _, eta = step(eta, x, v)
+                at = np.abs(eta) >= np.asarray(d.eta_bound)
+                clamped += int(at.any(axis=1).sum())
+                peak = np.maximum(peak, np.abs(eta).max(axis=0))
+            rows.append({"run": name, "runs": runs, "steps": m,
+                         "peak_of_bound": (peak / np.asarray(d.eta_bound)).tolist(), "run_steps_at_the_clamp": clamped})
+        out["clamp_stress"] = rows
         core = ScheduledCCore.build(d, Path(tmp) / "c")
         rep = ScheduledReplica(d)
         m = 20_000 if args.quick else 100_000
