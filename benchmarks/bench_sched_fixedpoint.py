@@ -18,6 +18,8 @@ Rows (``benchmarks/results/sched_fixedpoint.json``):
   +-21 m/s, far outside physics): random raw speeds every step with random road signs, and switching 20 <-> 130
   km/h every 200 ms with the road sign flipping every 100 ms: the peak |eta_i| / ETA_BOUND_i and how many steps
   the clamp acted in;
+* ``cortex_m4_instructions_per_step``: ``suspension_sched_step`` under qemu (``-Os``, coefficients interpolated
+  every step) at a constant speed inside a segment, on a speed walk and above the grid (skipped without qemu);
 * ``host_c_vectors``: steps through the host build vs the replica with speed walks / ramps / jumps (mismatches).
 """
 
@@ -168,6 +170,23 @@ def main() -> int:
             rows.append({"run": name, "runs": runs, "steps": m,
                          "peak_of_bound": (peak / np.asarray(d.eta_bound)).tolist(), "run_steps_at_the_clamp": clamped})
         out["clamp_stress"] = rows
+        from firmware_model.qemu import missing_tools
+
+        if not missing_tools():
+            from codegen.render_schedule import render_schedule
+            from firmware_model.qemu_sched import build_sched_image, sched_instructions_per_step
+
+            c_dir = Path(tmp) / "qemu" / "c"
+            c_dir.mkdir(parents=True)
+            for name, text in render_schedule(d).items():
+                (c_dir / name).write_text(text, encoding="utf-8")
+            image = build_sched_image(c_dir, Path(tmp) / "qemu" / "obj", d)
+            xq = np.round(rng.uniform(-0.3, 0.3, (1200, 9)) * np.r_[X_RANGE, 2.0] / np.asarray(d.input_lsb))
+            walk = np.clip(3000 + np.cumsum(rng.integers(-40, 41, 1200)), 0, 65535)
+            out["cortex_m4_instructions_per_step"] = {
+                name: sched_instructions_per_step(image, xq.astype(np.int64), vq, Path(tmp) / "qemu" / name)
+                for name, vq in (("27.5 km/h", np.full(1200, 2750)), ("speed walk", walk),
+                                 ("200 km/h (above the grid)", np.full(1200, 20000)))}
         core = ScheduledCCore.build(d, Path(tmp) / "c")
         rep = ScheduledReplica(d)
         m = 20_000 if args.quick else 100_000

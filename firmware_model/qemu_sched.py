@@ -22,7 +22,8 @@ from firmware_model.qemu import HARNESS_DIR, LINKER_SCRIPT, QemuError, QemuImage
 from firmware_model.sched_replica import ScheduledReplica
 from firmware_model.vectors import OP_FAIL_SAFE, OP_INIT_STEP, OP_STEP, RESULT_DTYPE
 
-__all__ = ["SCHED_HARNESS_SOURCES", "build_sched_image", "run_sched_image", "replica_results"]
+__all__ = ["SCHED_HARNESS_SOURCES", "build_sched_image", "run_sched_image", "replica_results",
+           "sched_instructions_per_step"]
 
 log = logging.getLogger(__name__)
 
@@ -63,7 +64,29 @@ def build_sched_image(c_dir: Path, out_dir: Path, design: ScheduledDesign, timeo
     elf = out_dir / "image.elf"
     _run([*cc, *_LINK, "-T", str(HARNESS_DIR / LINKER_SCRIPT), *map(str, objs), *map(str, arm.objects), "-lgcc",
           "-o", str(elf)], out_dir, "link", timeout)
-    return QemuImage(elf, arm, (0, 0), design.n_in + 1, design.n_eta)
+    return QemuImage(elf, arm, _sched_text(elf, out_dir, timeout), design.n_in + 1, design.n_eta)
+
+
+def _sched_text(elf: Path, cwd: Path, timeout: float) -> tuple[int, int]:
+    """``[start, end)`` of the scheduled controller's functions (``suspension_sched_*`` and its static helpers,
+    placed together from ``suspension_sched.o``), from ``arm-none-eabi-nm -S``."""
+    nm = build.find_tool("arm-none-eabi-nm")
+    try:
+        out = subprocess.run([nm, "-S", "--defined-only", str(elf)], cwd=cwd, check=True, capture_output=True,
+                             text=True, timeout=timeout).stdout
+    except (subprocess.CalledProcessError, subprocess.TimeoutExpired) as exc:
+        raise QemuError(f"arm-none-eabi-nm {elf.name} failed: {exc}") from None
+    spans = []
+    for line in out.splitlines():
+        parts = line.split()
+        if len(parts) == 4 and parts[2] in "tT" and (parts[3].startswith("suspension_sched_")
+                                                    or parts[3] in ("segment_weight", "interpolate", "active_step",
+                                                                    "ramp_to_zero")):
+            start = int(parts[0], 16) & ~1
+            spans.append((start, start + int(parts[1], 16)))
+    if not spans:
+        raise QemuError(f"{elf.name}: no suspension_sched_* function")
+    return min(a for a, _ in spans), max(b for _, b in spans)
 
 
 def run_sched_image(image: QemuImage, ops: np.ndarray, inputs: np.ndarray, speeds: np.ndarray, workdir: Path,
@@ -94,3 +117,17 @@ def replica_results(design: ScheduledDesign, ops: np.ndarray, inputs: np.ndarray
         out[k]["mode"] = int(mode)
         out[k]["state_mode"] = int(st.mode)
     return out
+
+
+def sched_instructions_per_step(image: QemuImage, inputs: np.ndarray, speeds: np.ndarray, workdir: Path,
+                                n1: int = 200, n2: int = 1200) -> float:
+    """Cortex-M4 instructions of one ACTIVE ``suspension_sched_step`` (coefficients interpolated every step)
+    under qemu: two runs of ``n1`` and ``n2`` steps, the instructions executed in the scheduled controller's
+    code (:func:`firmware_model.qemu.count_instructions`) differ by ``n2 - n1`` steps."""
+    from firmware_model.qemu import count_instructions
+
+    counts = []
+    for n in (n1, n2):
+        vec = np.concatenate([np.asarray(inputs[:n], np.int64), np.asarray(speeds[:n], np.int64)[:, None]], axis=1)
+        counts.append(count_instructions(image, np.full(n, OP_STEP, np.uint32), vec, Path(workdir) / f"run{n}"))
+    return (counts[1] - counts[0]) / (n2 - n1)
