@@ -41,7 +41,7 @@ from codegen.schedule import ScheduledDesign, scheduled_step
 from firmware_model.c_core import state_struct
 from firmware_model.replica import ReplicaState
 
-__all__ = ["ScheduledReplica", "ScheduledCCore", "ScheduledFloatLaw", "render_and_build_schedule"]
+__all__ = ["ScheduledReplica", "ScheduledCCore", "ScheduledFloatLaw", "SpeedFedCore", "render_and_build_schedule"]
 
 log = logging.getLogger(__name__)
 
@@ -213,6 +213,38 @@ class ScheduledCCore:
         g, f = list(self._g), list(self._f)
         return (tuple(tuple(g[r * k:(r + 1) * k]) for r in range(2)),
                 tuple(tuple(f[r * n:(r + 1) * n]) for r in range(self.n_eta)))
+
+
+class SpeedFedCore:
+    """A scheduled core (:class:`ScheduledReplica` or :class:`ScheduledCCore`) behind the fixed-speed core's
+    interface (:class:`firmware_model.loop.ControllerCore`: ``init``, ``step(inputs)``, ``fail_safe``,
+    ``state``), stepping at :attr:`speed_raw` -- for a loop or HIL node that receives the nine controller inputs
+    and sets the raw ``PlantSensors.VehicleSpeed`` of the same frame here before the step.
+
+    Parameters
+    ----------
+    core : ScheduledReplica or ScheduledCCore
+    speed_raw : int
+        the initial raw speed (0.01 km/h).
+    """
+
+    def __init__(self, core: ScheduledReplica | ScheduledCCore, speed_raw: int = 0) -> None:
+        self.core = core
+        self.speed_raw = int(speed_raw)
+
+    def init(self) -> None:
+        self.core.init()
+
+    def step(self, inputs: Sequence[int]) -> tuple[CtrlMode, tuple[int, int]]:
+        """``core.step(inputs, speed_raw)``."""
+        return self.core.step(inputs, self.speed_raw)
+
+    def fail_safe(self) -> tuple[CtrlMode, tuple[int, int]]:
+        return self.core.fail_safe()
+
+    @property
+    def state(self) -> ReplicaState:
+        return self.core.state
 
 
 class ScheduledFloatLaw:

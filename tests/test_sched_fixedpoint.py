@@ -432,3 +432,19 @@ def test_a_grid_gain_that_does_not_fit_is_refused_naming_the_point(tmp_path):
     s = dataclasses.replace(s, points=s.points[:3] + (huge,) + s.points[4:])
     with pytest.raises(GainOverflowError, match=r"grid point 65 km/h \(v65/gain.json\): "):
         design_scheduled(s, Ts=1e-3, umax=1500.0)
+
+
+def test_speed_fed_core_runs_in_the_firmware_loop_interface(design, core):
+    """SpeedFedCore gives a scheduled core the fixed-speed core's interface (what FirmwareLoop and the HIL node
+    call): the same forces as stepping the scheduled core at the speed set before each step."""
+    from firmware_model.loop import ControllerCore
+    from firmware_model.sched_replica import SpeedFedCore
+
+    fed: ControllerCore = SpeedFedCore(ScheduledReplica(design))
+    core.init()
+    rng = np.random.default_rng(4)
+    for x, v in zip(raw_inputs(rng, 2000, design).tolist(), speed_sequence(rng, 2000, design).tolist()):
+        fed.speed_raw = v          # type: ignore[attr-defined]
+        assert fed.step(x) == core.step(x, v)
+        assert fed.state == core.state
+    assert fed.fail_safe() == core.fail_safe()
