@@ -168,6 +168,7 @@ class _Gen:
 
     def _encode(self, raw: dict[str, int], counter: int | None = None) -> can.Message:
         raw["SampleStep"] = self.step & _UINT32_MAX
+        raw.setdefault("VehicleSpeed", 0)   # the fixed-gain firmware ignores it: the payload as before the signal
         self.step += 1
         m = self.codec.encode_raw("PlantSensors", raw, counter)
         self.last = m
