@@ -154,6 +154,7 @@ def bench_loop_tick(d, ticks: int) -> dict:
     for k, v in enumerate(_physical_inputs(d, ticks)):
         raw = dict(zip(SENSOR_SIGNALS, v))
         raw["SampleStep"] = k
+        raw["VehicleSpeed"] = 4500   # 45.00 km/h
         frames.append(plant.encode_raw("PlantSensors", raw))
     ts = []
     for k, f in enumerate(frames):

@@ -92,6 +92,7 @@ class Sensors:
     def frame(self, raw=None, counter=None) -> can.Message:
         raw = dict(self.raw() if raw is None else raw)
         raw["SampleStep"] = self.step
+        raw.setdefault("VehicleSpeed", 4500)   # 45.00 km/h
         self.step += 1
         return self.codec.encode_raw("PlantSensors", raw, counter)
 

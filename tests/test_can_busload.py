@@ -70,11 +70,12 @@ def test_classic_bus_refuses_fd_frames():
 
 def test_classic_repack_and_comparison():
     packed = {n: d for n, d, _ in classic_repack()}
-    assert packed["PlantSensors"] == (6,) * 10 and packed["ActuatorCmd"] == (6,)
+    # nine 4-byte signals and the 2-byte VehicleSpeed: one classic frame carries a 4-byte signal and the speed
+    assert packed["PlantSensors"] == (8,) + (6,) * 9 and packed["ActuatorCmd"] == (6,)
     rows = {r.option.label: r for r in compare(rate_hz=1000.0)}
     assert not rows["classic 1 Mbit/s, DBC signals repacked"].ok
     assert rows["classic 1 Mbit/s, DBC signals repacked"].load == pytest.approx(
-        (11 * 115 + 0.1 * (135 + 115) + 0.1 * 135) / 1000)
+        (10 * 115 + 135 + 0.1 * (135 + 115) + 0.1 * 135) / 1000)
     assert not rows["classic 500 kbit/s, 16-bit sensor signals"].ok
     assert rows["classic 1 Mbit/s, 16-bit sensor signals"].force_per_lsb > 100 * rows[
         "CAN FD 1 Mbit/s / 2 Mbit/s"].force_per_lsb

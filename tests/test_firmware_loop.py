@@ -52,6 +52,7 @@ class Plant:
     def frame(self, raw: dict[str, int] | None = None, counter: int | None = None) -> can.Message:
         raw = dict(self.raw() if raw is None else raw)
         raw["SampleStep"] = self.step
+        raw.setdefault("VehicleSpeed", 4500)   # 45.00 km/h
         self.step += 1
         return self.codec.encode_raw("PlantSensors", raw, counter)
 

@@ -132,6 +132,7 @@ def _frame(draw):
         raw[name] = draw(st.sampled_from([lo, hi, lo - 1, hi + 1, 0, INT32_MIN, INT32_MAX])
                          | st.integers(lo, hi) | st.integers(INT32_MIN, INT32_MAX))
     raw["SampleStep"] = draw(st.integers(0, 2**32 - 1))
+    raw["VehicleSpeed"] = draw(st.integers(0, 2**16 - 1))      # the fixed-gain firmware ignores it
     m = _CODEC.encode_raw("PlantSensors", raw, counter=draw(st.integers(0, 15)))   # valid CRC, chosen counter
     if kind == "flags":
         return can.Message(arbitration_id=m.arbitration_id, data=bytes(m.data), is_fd=True,
