@@ -14,6 +14,9 @@ Rows (``benchmarks/results/sched_fixedpoint.json``):
 * ``ramp``: the same signals while accelerating 20 -> 120 km/h in 10 s (and braking 120 -> 20 km/h in 4 s): max
   |u_fixed - u_float|, the largest force step the speed change causes (the step at v[k] minus the step at
   v[k-1] from the same state and inputs) and, for scale, the largest step-to-step force change at all;
+* ``common_quadratic_lyapunov``: the smallest ``max_p ||L Ad_p L^-1||_2`` found over upper-triangular ``L``
+  (Nelder-Mead, 30 random starts) for the grid points' exact ZOH filters: >= 1 means no common quadratic
+  Lyapunov function was found (arbitrary speed jumps not covered by a quadratic proof);
 * ``clamp_stress``: the filter under speed sequences the state proof does not cover, RoadVelF = +-2^31 (about
   +-21 m/s, far outside physics): random raw speeds every step with random road signs, and switching 20 <-> 130
   km/h every 200 ms with the road sign flipping every 100 ms: the peak |eta_i| / ETA_BOUND_i and how many steps
@@ -147,6 +150,20 @@ def main() -> int:
                          "worst_force_step_from_speed_N": ws, "worst_force_step_N": wa,
                          "worst_force_step_speed_held_N": wa_held})
         out["ramp"] = rows
+        import scipy.optimize
+
+        def contraction(q):
+            Lm = np.array([[np.exp(q[0]), q[1]], [0.0, np.exp(q[2])]])
+            Li = np.linalg.inv(Lm)
+            return max(np.linalg.norm(Lm @ A @ Li, 2) for A in d.Ad)
+
+        lyap = np.random.default_rng(1)
+        best = min(scipy.optimize.minimize(contraction, lyap.standard_normal(3) * 3, method="Nelder-Mead",
+                                           options={"xatol": 1e-12, "fatol": 1e-14, "maxiter": 20000}).fun
+                   for _ in range(30))
+        out["common_quadratic_lyapunov"] = {"best_contraction": float(best),
+                                            "largest_spectral_radius": float(max(np.abs(np.linalg.eigvals(A)).max()
+                                                                                 for A in d.Ad))}
         rows = []
         step = BatchScheduledStep(d)
         runs, m = 200, (4000 if args.quick else 20_000)
