@@ -65,7 +65,8 @@ def road_velocity_psd(f: np.ndarray, road_class: str = "B", speed: float = 12.5,
 
 def ride_frequency_response(vehicle: VehicleParams, spec: DesignSpec, K: np.ndarray | None, tau: float,
                             ms: float, f: np.ndarray, *, preview: bool | None = None,
-                            speed: float | None = None, wheelbase: str = "exact") -> np.ndarray:
+                            speed: float | None = None, wheelbase: str = "exact",
+                            preview_filter: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:
     """Response of :data:`RIDE_KEYS` to the front road velocity on the true half-car, with the exact actuator
     delay: the one closed-loop ride kernel (the ride prediction here, the report's Fig. 2-3 in
     :mod:`studies.figures`).
@@ -83,7 +84,9 @@ def ride_frequency_response(vehicle: VehicleParams, spec: DesignSpec, K: np.ndar
     Returns an array of shape ``(len(f), 8)``: body heave / pitch acceleration (SI, unweighted),
     deflections (m), tyre-load ratios ``kt (zu - zr)/Ft`` and forces (N), per unit front road velocity.
     ``K`` of 10 columns acts on ``[x, eta]`` (the ECU's Pade filter driven by the front road velocity),
-    8 columns on ``x``; ``None`` (or zeros) is the passive car.
+    8 columns on ``x``; ``None`` (or zeros) is the passive car.  ``preview_filter = (A_eta, B_eta)`` replaces the
+    ECU's filter (default: the Pade filter of ``vehicle.preview_delay``), e.g. the continuous equivalent of a
+    speed schedule's interpolated filter (:func:`synthesis.schedule_design.ecu_filter`).
 
     Raises
     ------
@@ -120,7 +123,10 @@ def ride_frequency_response(vehicle: VehicleParams, spec: DesignSpec, K: np.ndar
         Kx = K[:, :8]
         e = np.exp(-s * tau)[:, None, None]
         if pv:
-            Ae, Be, _, _ = pade_filter(vehicle.preview_delay)       # the ECU's filter (nominal speed)
+            if preview_filter is None:
+                Ae, Be, _, _ = pade_filter(vehicle.preview_delay)   # the ECU's filter (nominal speed)
+            else:
+                Ae, Be = (np.asarray(x, dtype=float) for x in preview_filter)
             eta = np.linalg.solve(s[:, None, None] * np.eye(2) - Ae[None], np.broadcast_to(Be, (N, 2, 1)))
             ue = (K[:, 8:][None] @ eta)[..., 0]                     # (N, 2) feed-forward part
         else:
@@ -149,16 +155,18 @@ class RideResponse:
 
 def predicted_ride(vehicle: VehicleParams, spec: DesignSpec, K: np.ndarray | None, tau: float, ms: float, *,
                    road_class: str = "B", speed: float | None = None, extra_delay: float = 0.0,
-                   f: np.ndarray | None = None) -> RideResponse:
+                   f: np.ndarray | None = None,
+                   preview_filter: tuple[np.ndarray, np.ndarray] | None = None) -> RideResponse:
     """Stationary RMS on an ISO 8608 road for the delayed loop (module notes).
 
-    ``weighted`` holds the ISO 2631-1 Wk-weighted heave and We-weighted pitch RMS.
+    ``weighted`` holds the ISO 2631-1 Wk-weighted heave and We-weighted pitch RMS; ``preview_filter`` as in
+    :func:`ride_frequency_response`.
     """
     from vehicle.metrics import WE, WK
 
     v = vehicle.speed if speed is None else speed
     ff = ride_grid() if f is None else np.asarray(f, dtype=float)
-    H = ride_frequency_response(vehicle, spec, K, tau + extra_delay, ms, ff, speed=v)
+    H = ride_frequency_response(vehicle, spec, K, tau + extra_delay, ms, ff, speed=v, preview_filter=preview_filter)
     S = road_velocity_psd(ff, road_class, v)
     P = np.abs(H) ** 2 * S[:, None]
     ms2 = np.trapezoid(P, ff, axis=0)

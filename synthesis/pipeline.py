@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import logging
 from collections.abc import Callable
 from dataclasses import asdict
@@ -76,14 +77,17 @@ DEFAULT_SOLVER = {"paper": "SUSPENSION_IPM", "rcc": "CLARABEL", "ride": "CLARABE
 def synthesize(cfg, controller: str, build_dir: Path = Path("build"), *, force: bool = False,
                solver: str | None = None, form: str = "reduced", verbose: bool = False,
                method: str | None = None, dbc: dict,
-               on_progress: Callable[[int, int, str], None] | None = None) -> tuple[GainArtifact, Path, bool]:
+               on_progress: Callable[[int, int, str], None] | None = None,
+               ride_options=None) -> tuple[GainArtifact, Path, bool]:
     """Design, certify and write the gain; returns ``(artifact, path, reused)``.
 
     ``dbc`` is the record of the frames the gain's inputs and outputs travel in
     (:func:`can_bus.fingerprint.dbc_record`): the caller computes it (synthesis does not read the DBC) and it is
     stored in the gain, so that the export refuses the gain for another frame layout.  ``on_progress(i, n, what)``
     is called before each stage of the design (``ride``: the tuning, its certification, the descent steps;
-    the others: the solve) and before the independent certificate.
+    the others: the solve) and before the independent certificate.  ``ride_options``
+    (:class:`synthesis.ride.RideOptions`, ``method="ride"`` only; default the shipped design's) are recorded in
+    the gain's ``solver.options``; an existing gain is reused only if its record has the same values.
 
     ``method``: ``"paper"`` (Theorem 2 / the BRL, default solver SUSPENSION_IPM, written to
     ``build/<name>_<controller>/``), ``"rcc"`` or ``"ride"`` (default solver CLARABEL, written to
@@ -101,6 +105,9 @@ def synthesize(cfg, controller: str, build_dir: Path = Path("build"), *, force: 
         raise ConfigError(f"method = {method!r}: expected one of {', '.join(METHODS)}")
     if solver is None:
         solver = DEFAULT_SOLVER[method]
+    if ride_options is not None and method != "ride":
+        raise ConfigError(f"ride options are for method 'ride', not {method!r}")
+    want = None if ride_options is None else json.loads(json.dumps(asdict(ride_options)))
     path = gain_path(build_dir, cfg.name, controller, method)
     spec_hash = cfg.spec_hash()
     if path.exists() and not force:
@@ -113,7 +120,9 @@ def synthesize(cfg, controller: str, build_dir: Path = Path("build"), *, force: 
             if (old.spec_hash == spec_hash and (old.dbc or {}).get("sha256") == dbc["sha256"]
                     and old.controller == controller and old.method == method
                     and old.solver.get("solver") == solver and same_form
-                    and old.certificate.get("passed")):
+                    and old.certificate.get("passed")
+                    and (want is None or all((old.solver.get("options") or {}).get(k, None) == x
+                                             for k, x in want.items()))):
                 log.info("reusing %s (spec unchanged: %s)", path, spec_hash[:12])
                 return old, path, True
             log.info("spec or settings changed: solving again")
@@ -132,7 +141,7 @@ def synthesize(cfg, controller: str, build_dir: Path = Path("build"), *, force: 
         if method != "ride":
             design_stage(1, 1, f"{method} LMIs ({solver})")
         d = design_method(cfg.vehicle, cfg.design, controller, method, solver=solver, verbose=verbose,
-                          on_progress=design_stage)
+                          on_progress=design_stage, ride_options=ride_options)
         label = f"{CONTROLLERS[controller]['label'].split(' (')[0]} ({METHODS[method]})"
     if on_progress is not None:
         on_progress(stages[0] + 1, stages[0] + 1, "independent certificate (exact delays)")

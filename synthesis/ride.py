@@ -69,6 +69,9 @@ class RideOptions:
     bump_cap: float = 0.98             # linearised bump rows stay below this (or their current value)
     cap_relax: tuple = (1.0, 1.25, 1.6, 2.2)   # H-inf cap factors tried in turn (see design_ride)
     bump_keep: float = 1.05            # a descent step is kept with bump rows up to this (0.89 of the limits)
+    bump_speed_kmh: float | None = None  # speed over the bump of the bump rows; None: the vehicle's (a speed
+    #                                    schedule caps it at the configured speed: the paper's 10 cm bump at
+    #                                    130 km/h lifts the passive car's front tyre, 2.2 x the static load)
 
 
 def _to_scaled_grad(sc: lmi.Scaling, G: np.ndarray, shape) -> np.ndarray:
@@ -92,7 +95,15 @@ def delay_free_floor(p: VehicleParams, spec: DesignSpec) -> float:
         return float(design(p, sp, "III").gamma)
     except SolverError as exc:                 # the own IPM's point can miss the numpy re-check: Clarabel then
         log.info("delay-free floor: %s; trying Clarabel", exc)
+    try:
         return float(design(p, sp, "III", solver="CLARABEL").gamma)
+    except SolverError as exc:                 # both miss it at low speed (20 km/h: eigenvalues 3e-7, 9e-7 >= 0
+        log.info("delay-free floor: %s; trying Clarabel with tighter tolerances", exc)   # in the re-check)
+    return float(design(p, sp, "III", solver="CLARABEL", options=_TIGHT_CLARABEL).gamma)
+
+
+#: Clarabel settings 100x tighter than the default preset, for the delay-free floor's last attempt
+_TIGHT_CLARABEL = dict(tol_gap_rel=1e-8, tol_gap_abs=1e-8, tol_feas=1e-9, static_regularization_constant=1e-8)
 
 
 def design_ride(p: VehicleParams, spec: DesignSpec, controller: str = "I", *, options: RideOptions | None = None,
@@ -150,7 +161,8 @@ def design_ride(p: VehicleParams, spec: DesignSpec, controller: str = "I", *, op
                             sg_cap=o.sg_cap, maxiter=o.tune_iter,
                             # the design's delay range; RMS at the mean and the largest delay plus the ECU's
                             # sample-and-hold (1 ms at 1 kHz: half a period on average, one at the mean)
-                            taus_hinf=(spec.tau_min, tc, spec.tau_max), taus_rms=(tc + 1e-3, spec.tau_max + 5e-4))
+                            taus_hinf=(spec.tau_min, tc, spec.tau_max), taus_rms=(tc + 1e-3, spec.tau_max + 5e-4),
+                            bump_speed=None if o.bump_speed_kmh is None else o.bump_speed_kmh / 3.6)
     t1 = time.perf_counter()
     n_stages = 2 + o.steps
 
@@ -278,7 +290,8 @@ def design_ride(p: VehicleParams, spec: DesignSpec, controller: str = "I", *, op
         "tune_caps_tried": relaxed,
         "tune": {"hinf_cap": settings.hinf_cap, "sg_cap": settings.sg_cap, "taus_hinf_s": list(settings.taus_hinf),
                  "taus_rms_s": list(settings.taus_rms), "bump_margin": settings.bump_margin,
-                 "w_phi": settings.w_phi, "maxiter": settings.maxiter},
+                 "w_phi": settings.w_phi, "maxiter": settings.maxiter,
+                 **({} if settings.bump_speed is None else {"bump_speed_m_s": settings.bump_speed})},
         "predicted_rms_ratio_worst": {"d2zc": info_t["rz"], "d2phi": info_t["rp"]},
         "predicted_rms_ratio_mean": {"d2zc": float(rz.mean()), "d2phi": float(rp.mean())},
         "hinf_grid_worst": info_t["hinf"],

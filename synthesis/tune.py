@@ -69,6 +69,7 @@ class TuneSettings:
     sg_cap: float = math.inf                  # cap on delta * omega * sigma_max(T_u(j omega)) (see below; off)
     penalty: float = 1e3                      # weight of the squared constraint violations
     maxiter: int = 300
+    bump_speed: float | None = None           # m/s, speed over the bump rows' bump; None: the vehicle's speed
 
 
 @dataclass
@@ -119,7 +120,7 @@ class TuneProblem:
         self.t = np.arange(int(fs * T)) / fs
         from vehicle.road import Bump
 
-        bump = Bump(speed=vehicle.speed)
+        bump = Bump(speed=vehicle.speed if s.bump_speed is None else s.bump_speed)
         self.w_bump = np.fft.rfft(np.asarray(bump.velocity(self.t), float))
         self.f_bump = np.fft.rfftfreq(len(self.t), 1 / fs)
         # y[t] = irfft(X)[t] = Re sum_m c_m X_m exp(2 pi i m t / n): c = 1/n at DC (and Nyquist, n even), 2/n else

@@ -39,6 +39,13 @@ def register(sub) -> None:
                    help="designs to compare: I, II, III, and <C>-<method> for `synth --method` designs, e.g. I-hinf "
                         "(default: I II III and every <C>-<method> design in --build-dir that matches the "
                         "configuration)")
+    p.add_argument("--speeds", action="store_true",
+                   help="only the report against speed (no HIL runs): predicted RMS heave/pitch and 3-sigma "
+                        "constraint ratios of the speed schedule (`synth --speeds`), the single design of the "
+                        "configured speed and the passive car on class B and C roads, 20..130 km/h; writes "
+                        "<out>/speed.md and speed.png")
+    p.add_argument("--schedule", type=Path,
+                   help="with --speeds: the schedule.json (default: <build-dir>/<name>_I-ride-sched/schedule.json)")
     p.set_defaults(func=run)
 
 
@@ -47,6 +54,12 @@ def run(args: argparse.Namespace) -> int:
     from suspension.loading import load_project
 
     cfg = load_project(args.config)
+    if args.speeds:
+        return _speeds(cfg, args)
+    if args.schedule is not None:
+        from suspension_core.errors import ConfigError
+
+        raise ConfigError(f"--schedule {args.schedule}: only with --speeds")
     t0 = time.perf_counter()
     with StageProgress("report") as progress:
         path = make_report(cfg, build_dir=args.build_dir, runs_dir=args.runs_dir, out_dir=args.out, bus=args.bus,
@@ -59,4 +72,27 @@ def run(args: argparse.Namespace) -> int:
         if f != path:
             print(f"  {f}")
     print(f"  HIL runs (each with its report.md) in {args.runs_dir}/")
+    return 0
+
+
+def _speeds(cfg, args: argparse.Namespace) -> int:
+    """``--speeds``: :func:`studies.speed_report.write_speed_report` on the schedule and the single ride design."""
+    from studies.speed_report import write_speed_report
+    from suspension_core.errors import ArtifactError
+    from suspension_core.paths import check_output_dir
+    from synthesis.artifact import gain_path, read_gain
+    from synthesis.schedule import read_schedule
+    from synthesis.schedule_design import schedule_dir
+
+    out = args.out if args.out is not None else Path("reports") / cfg.name
+    check_output_dir(out, "--out")
+    sp = args.schedule if args.schedule is not None else schedule_dir(args.build_dir, cfg.name) / "schedule.json"
+    if not sp.exists():
+        raise ArtifactError(f"{sp} not found: expected a schedule from `suspension synth --speeds LOW:HIGH`")
+    sched = read_schedule(sp)
+    gp = gain_path(args.build_dir, cfg.name, "I", "ride")
+    single = read_gain(gp) if gp.exists() else None
+    md, rows = write_speed_report(cfg, out, sched, single)
+    print(f"report against speed ({len(rows)} rows; single design: {gp if single else 'none, not built'}): {md}")
+    print(f"  {md.with_name('speed.png')}")
     return 0

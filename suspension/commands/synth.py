@@ -34,6 +34,15 @@ def register(sub) -> None:
                    help="trace the ride design's frontier instead (Controller I): certified gamma against "
                         "predicted RMS heave and pitch for several pitch weights and tuning caps (~5 min); writes "
                         "build/<name>_I-ride/frontier.json and frontier.png")
+    p.add_argument("--speeds", metavar="LOW:HIGH",
+                   help="a speed-scheduled Controller I over LOW..HIGH km/h (e.g. 20:130): the tool chooses the grid "
+                        "(--grid-points speeds uniform in log v, refined where the interpolated controller fails its "
+                        "fine-grid check), certifies a gain at each grid speed and writes "
+                        "build/<name>_I-<method>-sched/schedule.json")
+    p.add_argument("--grid-points", type=int, default=5,
+                   help="with --speeds: the coarse grid's speeds, ends included (default: %(default)s)")
+    p.add_argument("--max-points", type=int, default=9,
+                   help="with --speeds: refuse if refinement needs more grid speeds (default: %(default)s)")
     p.add_argument("--verbose-solver", action="store_true", help="show the solver's iteration log")
     p.set_defaults(func=run)
 
@@ -48,6 +57,10 @@ def run(args: argparse.Namespace) -> int:
     rows = []
     from suspension_core.errors import ConfigError
 
+    if args.speeds is not None:
+        if args.pareto:
+            raise ConfigError("--speeds and --pareto: expected one of them")
+        return _schedule(cfg, args)
     if args.pareto:
         if args.controller != ["I"] or args.method not in (None, "ride"):
             raise ConfigError("--pareto traces the ride design's frontier: use it with --controller I and no other "
@@ -106,4 +119,68 @@ def _pareto(cfg, build_dir: Path) -> int:
         print(f"{p.w_phi:>6g} {p.hinf_cap:>6.2f} {p.gamma:>15.4f} {p.constant_norm:>16.4f} {p.predicted_rz:>11.3f} "
               f"{p.predicted_rp:>11.3f} {p.design_time_s:>8.1f}")
     print(f"wrote {out / 'frontier.json'} and {out / 'frontier.png'}")
+    return 0
+
+
+def parse_speeds(text: str) -> tuple[float, float]:
+    """``"LOW:HIGH"`` (km/h) -> ``(low, high)``; a one-line :class:`ConfigError` otherwise."""
+    import math
+
+    from suspension_core.errors import ConfigError
+
+    parts = text.split(":")
+    try:
+        lo, hi = (float(x) for x in parts) if len(parts) == 2 else (math.nan, math.nan)
+    except ValueError:
+        lo = hi = math.nan
+    if not (math.isfinite(lo) and math.isfinite(hi) and 0 < lo < hi <= 300):
+        raise ConfigError(f"--speeds {text!r}: expected LOW:HIGH in km/h with 0 < LOW < HIGH <= 300 (e.g. 20:130)")
+    if round(lo, 1) != lo or round(hi, 1) != hi:
+        raise ConfigError(f"--speeds {text!r}: expected speeds on a 0.1 km/h grid")
+    return lo, hi
+
+
+def _schedule(cfg, args: argparse.Namespace) -> int:
+    """``--speeds``: :func:`synthesis.schedule_design.design_schedule` and its summary."""
+    import time
+
+    from can_bus.fingerprint import dbc_record
+    from suspension_core.errors import ConfigError
+    from synthesis.schedule_design import ScheduleOptions, design_schedule
+
+    lo, hi = parse_speeds(args.speeds)
+    if args.controller != ["I"]:
+        raise ConfigError(f"--speeds schedules the preview Controller I: expected --controller I, not "
+                          f"{' '.join(args.controller)}")
+    method = args.method or "ride"
+    opts = ScheduleOptions(n_initial=args.grid_points, max_points=args.max_points)
+    if not 2 <= args.grid_points <= args.max_points:
+        raise ConfigError(f"--grid-points {args.grid_points}: expected from 2 to --max-points = {args.max_points}")
+    t0 = time.perf_counter()
+    with StageProgress(f"synth --speeds {lo:g}:{hi:g} (Controller I, {method})", log_stages=False) as progress:
+        sched, path = design_schedule(cfg, (lo, hi), controller="I", method=method, dbc=dbc_record(),
+                                      build_dir=args.build_dir, options=opts, solver=args.solver, force=args.force,
+                                      on_progress=progress)
+    wall = time.perf_counter() - t0
+    c = sched.check
+    print(f"speed schedule {lo:g}..{hi:g} km/h, Controller I ({method}): {len(sched.points)} grid speeds "
+          f"({c['grid_rule']})")
+    for r in c["refinements"]:
+        print(f"  refined {r['interval_kmh'][0]:g}..{r['interval_kmh'][1]:g} km/h: inserted {r['inserted_kmh']:g} "
+              f"(failed at {r['speed_kmh']:g} km/h: {r['failure']})")
+    print(f"{'speed [km/h]':>12} {'d [s]':>7} {'certified gamma':>15} {'worst const-delay':>17}")
+    for p, g in zip(sched.points, c["grid"]):
+        print(f"{p.speed_kmh:>12g} {p.preview_delay_s:>7.4f} {p.gain.gamma:>15.4f} {g['worst_norm']:>17.4f}")
+    print(f"fine-grid check of the interpolated controller ({len(c['fine'])} speeds):")
+    print(f"{'speed [km/h]':>12} {'bound':>8} {'worst':>8} {'as run':>8} {'heave':>6} {'pitch':>6} {'passed':>6}")
+    for r in c["fine"]:
+        w = "inf" if r["worst_norm"] is None else f"{r['worst_norm']:.4f}"
+        a = "inf" if r["as_run_worst_norm"] is None else f"{r['as_run_worst_norm']:.4f}"
+        print(f"{r['speed_kmh']:>12g} {r['gamma_bound']:>8.4f} {w:>8} {a:>8} {r['ride_ratio_d2zc']:>6.3f} "
+              f"{r['ride_ratio_d2phi']:>6.3f} {str(r['passed']):>6}")
+    worst = c["worst_norm"]
+    print(f"worst fine-grid norm {worst:.4f}; filter mismatch (interpolated vs ZOH of d(v)): max relative entry "
+          f"error {c['max_filter_rel_error']:.3g}, effect on the worst norm {c['max_filter_norm_effect']:.3g}; "
+          f"passed: {c['passed']}")
+    print(f"wrote {path} in {wall:.1f} s")
     return 0
