@@ -8,9 +8,11 @@
    default).  Uniform in ``d`` (``rule="delay"``) puts most points at low speed (20..130 km/h: 20, 25.4, 34.7,
    54.7, then one jump to 130), uniform in ``v`` (``rule="linear"``) most at high speed, where the
    preview changes least (``d`` 0.11 -> 0.078 s over the last 37 km/h against 0.50 -> 0.32 s over the first).
-   The gains change with the *relative* change of ``d``: the preview filter's time scale is ``d`` (its poles
-   scale with ``1/d``) and the road's content moves with ``v``, so equal ratios of ``d`` between neighbours is
-   the spacing that gives each interval about the same change (measured in docs/synthesis.md, "Speed schedule").
+   The preview filter's time scale is ``d`` (its poles scale with ``1/d``), so what the interpolation has to
+   follow changes with the *relative* change of ``d``; measured on the ZOH filter at 1 ms (the largest entry
+   error of the interpolated ``(Ad, Bd)`` against the filter of ``d(v)``, relative to the largest entry, 20..130
+   km/h, 5 points): log v gives 5.4-5.5 % in every interval, uniform in ``d`` 1.4 % at the bottom but 19 % in
+   the top interval, uniform in ``v`` 19.6 % in the bottom one (7 / 9 log points: 2.4 % / 1.4 %).
 2. **Grid gains**: :func:`synthesis.pipeline.synthesize` on the configuration at each grid speed (its own
    design, certificate and ``gain.json``, reused when unchanged), written under the schedule's folder
    ``<build>/<name>_<C>-<method>-sched/<name>-vNNN.N_<C>-<method>/gain.json``.  Above the configured speed the
@@ -24,10 +26,12 @@
    * the independent certificate (:func:`synthesis.certificate.certify`: constant delays x masses, exact actuator
      delay, generalised-Nyquist stability) on the design model at ``v`` (the Pade filter of ``d(v)``), against
      ``gamma_bound = max(gamma_i, gamma_i+1) * (1 + gamma_tol)``;
-   * the same sweep on the model **as run** (:func:`as_run_model`): the car with the Pade model of its rear road
-     at ``d(v)`` *and* the ECU's own filter, the continuous equivalent of the interpolated ``(Ad, Bd)``
-     (:func:`ecu_filter`), which is not the filter of ``d(v)``; the difference of the two worst norms and the
-     entries of ``(Ad, Bd)`` against the ZOH filter of ``d(v)`` are the recorded **filter mismatch**;
+   * a sweep of 6 constant delays x 3 masses (ms_min, nominal, ms_max; every point's Nyquist verdict, the peak
+     refined at each mass's worst delay) on the model **as run** (:func:`as_run_model`): the car with the
+     Pade model of its rear road at ``d(v)`` *and* the ECU's own filter, the continuous equivalent of the
+     interpolated ``(Ad, Bd)`` (:func:`ecu_filter`), which is not the filter of ``d(v)``; the difference of the
+     two worst norms and the entries of ``(Ad, Bd)`` against the ZOH filter of ``d(v)`` are the recorded
+     **filter mismatch**;
    * the predicted ride (:func:`ride_ratios`): RMS body heave / pitch acceleration on ISO 8608 class B at ``v``
      relative to the passive car, averaged over the design's masses and ride delays as for the shipped design
      (``predicted_rms_ratio_mean``), with the ECU's interpolated filter.
@@ -57,6 +61,7 @@ import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import scipy.linalg as sla
@@ -64,14 +69,14 @@ import scipy.linalg as sla
 from suspension_core.errors import CertificateError, ConfigError
 from suspension_core.params import DesignSpec, VehicleParams
 from synthesis.artifact import GainArtifact, artifact_name, package_versions
-from synthesis.certificate import closed_loop_response, certify, delay_stability, hinf_norm, norm_grid
+from synthesis.certificate import certify, closed_loop_response, delay_stability, hinf_norm, norm_grid
 from synthesis.comfort import predicted_ride, ride_grid
 from synthesis.discretize import preview_filter_zoh
 from synthesis.schedule import GainSchedule, SchedulePoint, write_schedule
 from vehicle.halfcar import PreviewModel, half_car, preview_model
 
-__all__ = ["GRID_RULES", "ScheduleOptions", "grid_speeds", "ecu_filter", "as_run_model", "ride_ratios",
-           "check_speed", "schedule_dir", "design_schedule"]
+__all__ = ["GRID_RULES", "ScheduleOptions", "grid_speeds", "ecu_filter", "as_run_model", "as_run_gain",
+           "ride_ratios", "check_speed", "schedule_dir", "design_schedule"]
 
 log = logging.getLogger(__name__)
 
@@ -229,12 +234,13 @@ def check_speed(sched: GainSchedule, vehicle: VehicleParams, spec: DesignSpec, T
     K = sched.gain_at(v_kmh)
     cert = certify(veh, spec, K, gamma_bound, controller=f"I@{v_kmh:g}km/h", preview=True)
     ecu = ecu_filter(sched, v_kmh, Ts)
-    run_worst, run_stable, run_tau, run_ms = _as_run_sweep(veh, spec, K, ecu, np.linspace(spec.tau_min, spec.tau_max, 6),
-                                                           (spec.ms_min, veh.ms, spec.ms_max))
+    taus_run = np.linspace(spec.tau_min, spec.tau_max, 6)
+    masses_run = (spec.ms_min, veh.ms, spec.ms_max)
+    run_worst, run_stable, run_tau, run_ms = _as_run_sweep(veh, spec, K, ecu, taus_run, masses_run)
     Ad, Bd = sched.filter_at(v_kmh, Ts)
     Ad0, Bd0 = preview_filter_zoh(veh.preview_delay, Ts)
     rz, rp = ride_ratios(veh, spec, K, Ts, preview_filter=ecu)
-    rec = {
+    rec: dict[str, Any] = {
         "speed_kmh": float(v_kmh), "preview_delay_s": veh.preview_delay, "gamma_bound": float(gamma_bound),
         "worst_norm": cert.worst_norm if math.isfinite(cert.worst_norm) else None,
         "worst_tau_s": cert.worst_tau, "worst_ms_kg": cert.worst_ms, "stable": bool(cert.all_stable),

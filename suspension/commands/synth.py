@@ -41,6 +41,8 @@ def register(sub) -> None:
                         "build/<name>_I-<method>-sched/schedule.json")
     p.add_argument("--grid-points", type=int, default=5,
                    help="with --speeds: the coarse grid's speeds, ends included (default: %(default)s)")
+    p.add_argument("--fine-per-interval", type=int, default=4,
+                   help="with --speeds: check speeds between each pair of grid speeds (default: %(default)s)")
     p.add_argument("--max-points", type=int, default=9,
                    help="with --speeds: refuse if refinement needs more grid speeds (default: %(default)s)")
     p.add_argument("--verbose-solver", action="store_true", help="show the solver's iteration log")
@@ -153,7 +155,8 @@ def _schedule(cfg, args: argparse.Namespace) -> int:
         raise ConfigError(f"--speeds schedules the preview Controller I: expected --controller I, not "
                           f"{' '.join(args.controller)}")
     method = args.method or "ride"
-    opts = ScheduleOptions(n_initial=args.grid_points, max_points=args.max_points)
+    opts = ScheduleOptions(n_initial=args.grid_points, max_points=args.max_points,
+                           fine_per_interval=args.fine_per_interval)
     if not 2 <= args.grid_points <= args.max_points:
         raise ConfigError(f"--grid-points {args.grid_points}: expected from 2 to --max-points = {args.max_points}")
     t0 = time.perf_counter()
