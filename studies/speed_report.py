@@ -118,10 +118,9 @@ def speed_table(rows: Sequence[SpeedRow]) -> str:
     Examples
     --------
     >>> print(speed_table([SpeedRow("passive", 45.0, "B", 0.3, 0.4, 1.0, 1.0, 0.2, 0.3, 0.0)]))
-    ... # doctest: +NORMALIZE_WHITESPACE
-    | v [km/h] | road | controller | source | RMS heave [m/s²] | RMS pitch [rad/s²] | heave / passive | pitch / passive | travel 3σ / zmax | tyre 3σ / static | force 3σ / umax |
-    |---:|---|---|---|---:|---:|---:|---:|---:|---:|---:|
-    | 45 | B | passive | predicted | 0.3000 | 0.4000 | 1.000 | 1.000 | 0.200 | 0.300 | 0.000 |
+    | v [km/h] | road | controller | source    | RMS heave [m/s²] | RMS pitch [rad/s²] | heave / passive | pitch / passive | travel 3σ / zmax | tyre 3σ / static | force 3σ / umax |
+    |---------:|------|------------|-----------|-----------------:|-------------------:|----------------:|----------------:|-----------------:|-----------------:|----------------:|
+    |       45 | B    | passive    | predicted |           0.3000 |             0.4000 |           1.000 |           1.000 |            0.200 |            0.300 |           0.000 |
     """  # noqa: E501 - the printed table
     head = ["v [km/h]", "road", "controller", "source", "RMS heave [m/s²]", "RMS pitch [rad/s²]", "heave / passive",
             "pitch / passive", "travel 3σ / zmax", "tyre 3σ / static", "force 3σ / umax"]

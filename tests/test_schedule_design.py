@@ -177,5 +177,5 @@ def test_the_report_against_speed(refined, cfg, tmp_path):
     assert sum(c[2:4] == ["single 45 km/h", "predicted"] for c in cells) == 4 and len(cells) == 1 + len(rows)
     assert (tmp_path / "speed.png").stat().st_size > 10_000
     table = speed_table(rows)
-    assert table.splitlines()[0].startswith("| v [km/h] | road | controller | source |")
+    assert [c.strip() for c in table.splitlines()[0].split("|")[1:5]] == ["v [km/h]", "road", "controller", "source"]
     assert speed_rows(cfg, None, None, speeds_kmh=(30.0,), road_classes=("B",))[0].controller == "passive"
