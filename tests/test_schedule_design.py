@@ -179,3 +179,31 @@ def test_the_report_against_speed(refined, cfg, tmp_path):
     table = speed_table(rows)
     assert [c.strip() for c in table.splitlines()[0].split("|")[1:5]] == ["v [km/h]", "road", "controller", "source"]
     assert speed_rows(cfg, None, None, speeds_kmh=(30.0,), road_classes=("B",))[0].controller == "passive"
+
+
+def test_ride_options_decide_the_reuse_of_a_stored_gain(tmp_path, cfg):
+    """A stored ride gain is reused for the options it was made with (the shipped defaults), and designed again
+    for others (here: the bump rows at another speed, as the schedule asks above the configured speed)."""
+    import shutil
+
+    from synthesis.artifact import gain_path
+    from synthesis.pipeline import synthesize
+    from synthesis.ride import RideOptions
+
+    path = gain_path(tmp_path, cfg.name, "I", "ride")
+    path.parent.mkdir(parents=True)
+    shutil.copyfile(DATA / "gain_pang2019_I-ride.json", path)
+    art, _, reused = synthesize(cfg, "I", tmp_path, method="ride", dbc=dbc_record(), ride_options=RideOptions())
+    assert reused and art.gamma == read_gain(DATA / "gain_pang2019_I-ride.json").gamma
+
+    class Designing(Exception):
+        pass
+
+    def stop(i, n, what):
+        raise Designing(what)
+
+    with pytest.raises(Designing):
+        synthesize(cfg, "I", tmp_path, method="ride", dbc=dbc_record(), on_progress=stop,
+                   ride_options=RideOptions(bump_speed_kmh=30.0))
+    with pytest.raises(ConfigError, match="ride options are for method 'ride'"):
+        synthesize(cfg, "I", tmp_path, method="rcc", dbc=dbc_record(), ride_options=RideOptions())
