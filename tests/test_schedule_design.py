@@ -207,3 +207,27 @@ def test_ride_options_decide_the_reuse_of_a_stored_gain(tmp_path, cfg):
                    ride_options=RideOptions(bump_speed_kmh=30.0))
     with pytest.raises(ConfigError, match="ride options are for method 'ride'"):
         synthesize(cfg, "I", tmp_path, method="rcc", dbc=dbc_record(), ride_options=RideOptions())
+
+
+def test_the_as_run_model_with_the_exact_filter_is_the_design_model(cfg):
+    """With the ECU's filter equal to the Pade filter of d(v), the as-run model (the road's filter and the ECU's
+    side by side) has the design model's closed-loop response; and the continuous equivalent of a grid point's
+    ZOH filter is that point's Pade filter."""
+    from synthesis.certificate import hinf_norm
+    from synthesis.polytope import model_at
+    from synthesis.schedule import GainSchedule, SchedulePoint
+    from synthesis.schedule_design import as_run_gain, as_run_model, ecu_filter
+    from vehicle.halfcar import pade_filter
+
+    g = read_gain(DATA / "gain_pang2019_I-ride.json")
+    L = cfg.vehicle.wheelbase
+    pts = tuple(SchedulePoint(v, L / (v / 3.6), g, "g.json") for v in (45.0, 60.0))
+    sched = GainSchedule("s", "I", "ride", "0" * 64, L, (45.0, 60.0), pts)
+    Ae, Be, _, _ = pade_filter(cfg.vehicle.preview_delay)
+    Ac, Bc = ecu_filter(sched, 45.0, cfg.controller.Ts)
+    np.testing.assert_allclose(Ac, Ae, rtol=1e-8, atol=1e-6)
+    np.testing.assert_allclose(Bc, Be, rtol=1e-8)
+    for ms in (cfg.design.ms_min, cfg.design.ms_max):
+        run = hinf_norm(as_run_model(cfg.vehicle, cfg.design, ms, (Ae, Be)), as_run_gain(g.K), 0.01).norm
+        ref = hinf_norm(model_at(cfg.vehicle, cfg.design, ms, True), g.K, 0.01).norm
+        assert run == pytest.approx(ref, rel=1e-7)
