@@ -66,7 +66,7 @@ from typing import Any
 import numpy as np
 import scipy.linalg as sla
 
-from suspension_core.errors import CertificateError, ConfigError
+from suspension_core.errors import CertificateError, ConfigError, InfeasibleSpecError, SolverError
 from suspension_core.params import DesignSpec, VehicleParams
 from synthesis.artifact import GainArtifact, artifact_name, package_versions
 from synthesis.certificate import certify, closed_loop_response, delay_stability, hinf_norm, norm_grid
@@ -310,6 +310,8 @@ def design_schedule(cfg, speed_range_kmh: Sequence[float], *, controller: str = 
     CertificateError
         a grid gain's certificate fails, or the interpolated controller still fails the fine-grid check with
         ``max_points`` grid points: one line naming the speed and the quantity.
+    InfeasibleSpecError, SolverError
+        the design at a grid speed fails (the message names the speed).
     """
     from synthesis.pipeline import synthesize
     from synthesis.robust import METHODS
@@ -350,8 +352,11 @@ def design_schedule(cfg, speed_range_kmh: Sequence[float], *, controller: str = 
         for k, v in enumerate(todo):
             progress(len(todo) - k - 1 + n_checks, f"design at {v:g} km/h")
             c = replace(cfg, vehicle=replace(cfg.vehicle, speed_kmh=v), name=_point_name(cfg.name, v))
-            art, path, reused = synthesize(c, controller, out_dir, force=force, solver=solver, method=method, dbc=dbc,
-                                           ride_options=_ride_options(method, v, cfg.vehicle.speed_kmh))
+            try:
+                art, path, reused = synthesize(c, controller, out_dir, force=force, solver=solver, method=method,
+                                               dbc=dbc, ride_options=_ride_options(method, v, cfg.vehicle.speed_kmh))
+            except (InfeasibleSpecError, SolverError, CertificateError) as exc:   # name the grid speed
+                raise type(exc)(f"speed schedule, grid speed {v:g} km/h: {exc}") from exc
             log.info("schedule: %s gain at %g km/h, gamma %.4f (%s)", method, v, art.gamma,
                      "reused" if reused else "designed")
             gains[v] = (art, path)
