@@ -76,6 +76,7 @@ from __future__ import annotations
 
 import collections
 import logging
+import math
 import operator
 import time
 import types
@@ -88,6 +89,7 @@ import can
 from can_bus.codec import Codec
 from can_bus.e2e import E2EMonitor, E2EStatus
 from can_bus.frames import CtrlMode
+from can_bus.layout import signal_limits
 from codegen.fixedpoint import FixedPointDesign
 from codegen.loop_rules import (
     COUNTER_SATURATION,
@@ -103,6 +105,7 @@ from codegen.loop_rules import (
     LoopRules,
     sensor_raw_limits,
 )
+from codegen.schedule import ScheduledDesign
 from codegen.sizing import SENSOR_SIGNALS
 from firmware_model.replica import Replica, ReplicaState
 from suspension_core.errors import BusError, SignalRangeError
@@ -217,32 +220,48 @@ class FirmwareLoop:
 
     Parameters
     ----------
-    design : FixedPointDesign
+    design : FixedPointDesign or ScheduledDesign
         the controller's fixed-point design (gives ``Ts``).
     core : ControllerCore, optional
-        the step implementation (default: a new :class:`Replica` of ``design``).
+        the step implementation (default: a new :class:`Replica` of ``design``; a speed schedule's needs its
+        core, :class:`firmware_model.sched_replica.SpeedFedCore`).  A core with ``input_signals`` gets those
+        PlantSensors signals (the nine controller inputs first, e.g. then ``VehicleSpeed``).
     codec : Codec, optional
         the controller node's codec (owns the E2E senders of ActuatorCmd and CtrlStatus).
     rules : LoopRules, optional
     """
 
-    def __init__(self, design: FixedPointDesign, core: ControllerCore | None = None, codec: Codec | None = None,
-                 rules: LoopRules | None = None) -> None:
+    def __init__(self, design: FixedPointDesign | ScheduledDesign, core: ControllerCore | None = None,
+                 codec: Codec | None = None, rules: LoopRules | None = None) -> None:
         self.design = design
         self.Ts = float(design.Ts)
-        self.core: ControllerCore = core if core is not None else Replica(design)
+        if core is None and isinstance(design, ScheduledDesign):
+            raise ValueError("a ScheduledDesign needs its core: pass core=SpeedFedCore(ScheduledReplica(design))")
+        self.core: ControllerCore = core if core is not None else Replica(design)   # type: ignore[arg-type]
         self.codec = codec if codec is not None else Codec()
         self.rules = rules if rules is not None else LoopRules()
         db = self.codec.db
         self._sensors_id = db.get_message_by_name("PlantSensors").frame_id
         names = self.codec.signal_names("PlantSensors")
-        #: the nine controller inputs (SENSOR_SIGNALS order) out of Codec.decode_ints' integers
-        self._pick_sensors = operator.itemgetter(*(names.index(n) for n in SENSOR_SIGNALS))
+        #: the PlantSensors signals the core steps on, in its order: the nine controller inputs
+        #: (SENSOR_SIGNALS), then whatever else a core declares as ``input_signals`` (a speed-scheduled core:
+        #: VehicleSpeed)
+        self.input_signals: tuple[str, ...] = tuple(getattr(self.core, "input_signals", SENSOR_SIGNALS))
+        if self.input_signals[:len(SENSOR_SIGNALS)] != SENSOR_SIGNALS:
+            raise ValueError(f"core input signals {self.input_signals}: expected {SENSOR_SIGNALS} first")
+        #: the core's inputs out of Codec.decode_ints' integers
+        self._pick_sensors = operator.itemgetter(*(names.index(n) for n in self.input_signals))
         #: a codec whose decode() is overridden (e.g. fault injection) is called through decode()
         self._decode_ints = type(self.codec).decode is Codec.decode
-        limits = sensor_raw_limits(self.codec, self.rules.plausibility_margin)
-        self._lo = tuple(limits[n][0] for n in SENSOR_SIGNALS)
-        self._hi = tuple(limits[n][1] for n in SENSOR_SIGNALS)
+        limits = dict(sensor_raw_limits(self.codec, self.rules.plausibility_margin))
+        sensors = self.codec.db.get_message_by_name("PlantSensors")
+        for n in self.input_signals[len(SENSOR_SIGNALS):]:   # beyond the controller inputs: the DBC's range
+            sig = sensors.get_signal_by_name(n)
+            lo_phys, hi_phys = signal_limits(sig)
+            limits[n] = (math.ceil((lo_phys - sig.offset) / sig.scale - 1e-6),
+                         math.floor((hi_phys - sig.offset) / sig.scale + 1e-6))
+        self._lo = tuple(limits[n][0] for n in self.input_signals)
+        self._hi = tuple(limits[n][1] for n in self.input_signals)
         self.raw_limits: Mapping[str, tuple[int, int]] = types.MappingProxyType(limits)
         self.monitor = E2EMonitor(self.codec.profiles["PlantSensors"],
                                   timeout_s=(self.rules.timeout_ticks - 0.5) * self.Ts,
@@ -329,7 +348,7 @@ class FirmwareLoop:
                 values = self._pick_sensors(ints)
             else:
                 assert raw is not None   # checked above
-                values = tuple(raw[n] for n in SENSOR_SIGNALS)
+                values = tuple(raw[n] for n in self.input_signals)
             # lo <= v <= hi for each
             if not (all(map(operator.le, lo, values)) and all(map(operator.le, values, hi))):
                 log.debug("PlantSensors out of range: %s", values)

@@ -38,10 +38,12 @@ from can_bus.frames import CtrlMode
 from codegen.fixedpoint import INT32_MAX, INT32_MIN, RoundingRule, round_shift
 from codegen.fxstep import ramp_to_zero
 from codegen.schedule import ScheduledDesign, scheduled_step
+from codegen.sizing import SENSOR_SIGNALS
 from firmware_model.c_core import state_struct
 from firmware_model.replica import ReplicaState
 
-__all__ = ["ScheduledReplica", "ScheduledCCore", "ScheduledFloatLaw", "SpeedFedCore", "render_and_build_schedule"]
+__all__ = ["ScheduledReplica", "ScheduledCCore", "ScheduledFloatLaw", "SpeedFedCore", "render_and_build_schedule",
+           "cached_schedule_library"]
 
 log = logging.getLogger(__name__)
 
@@ -144,6 +146,34 @@ def render_and_build_schedule(design: ScheduledDesign, out_dir: str | Path,
     return lib
 
 
+def cached_schedule_library(design: ScheduledDesign, build_dir: str | Path | None = None) -> Path:
+    """The host library of ``design``'s scheduled C: built into ``build_dir`` (:func:`render_and_build_schedule`),
+    or, without one, once per distinct rendered source, flags and compiler into the per-user build cache
+    (:mod:`codegen.cache`, as :func:`firmware_model.c_core.cached_library` for a fixed-gain design)."""
+    from codegen.build import HOST_FLAGS, host_cflags, host_compiler
+    from codegen.cache import cached_build, compiler_version
+    from codegen.render_schedule import render_schedule
+
+    if build_dir is not None:
+        return render_and_build_schedule(design, build_dir)
+    files = dict(render_schedule(design))
+    inputs = [x for name in sorted(files) for x in (name, files[name])]
+    cc = host_compiler()
+    inputs += ["flags", *HOST_FLAGS, *host_cflags(), "cc", *cc, compiler_version(cc)]
+    names: list[str] = []
+
+    def build(d: Path) -> None:
+        names.append(str(render_and_build_schedule(design, d).relative_to(d)))
+
+    folder = cached_build("sched", inputs, build)
+    if names:
+        return folder / names[0]
+    libs = sorted((folder / "host").glob("*.so"))
+    if len(libs) != 1:   # pragma: no cover - a cache folder someone edited
+        raise RuntimeError(f"build cache {folder}: expected one shared library in host/, found {len(libs)}")
+    return libs[0]
+
+
 class ScheduledCCore:
     """``suspension_sched_*`` of a compiled shared library, with :class:`ScheduledReplica`'s interface.
 
@@ -218,8 +248,11 @@ class ScheduledCCore:
 class SpeedFedCore:
     """A scheduled core (:class:`ScheduledReplica` or :class:`ScheduledCCore`) behind the fixed-speed core's
     interface (:class:`firmware_model.loop.ControllerCore`: ``init``, ``step(inputs)``, ``fail_safe``,
-    ``state``), stepping at :attr:`speed_raw` -- for a loop or HIL node that receives the nine controller inputs
-    and sets the raw ``PlantSensors.VehicleSpeed`` of the same frame here before the step.
+    ``state``).
+
+    It declares :attr:`input_signals`, the nine controller inputs and then ``VehicleSpeed``, so that
+    :class:`firmware_model.loop.FirmwareLoop` hands it the raw speed of the same PlantSensors frame as the tenth
+    input; a caller with the nine inputs only sets :attr:`speed_raw` before the step instead.
 
     Parameters
     ----------
@@ -227,6 +260,9 @@ class SpeedFedCore:
     speed_raw : int
         the initial raw speed (0.01 km/h).
     """
+
+    #: the PlantSensors signals :meth:`step` takes, in order
+    input_signals = SENSOR_SIGNALS + ("VehicleSpeed",)
 
     def __init__(self, core: ScheduledReplica | ScheduledCCore, speed_raw: int = 0) -> None:
         self.core = core
@@ -236,7 +272,11 @@ class SpeedFedCore:
         self.core.init()
 
     def step(self, inputs: Sequence[int]) -> tuple[CtrlMode, tuple[int, int]]:
-        """``core.step(inputs, speed_raw)``."""
+        """``core.step(inputs[:9], speed)``: ``speed`` is ``inputs[9]`` when given (and kept as
+        :attr:`speed_raw`), else :attr:`speed_raw`."""
+        if len(inputs) > len(SENSOR_SIGNALS):
+            self.speed_raw = int(inputs[len(SENSOR_SIGNALS)])
+            inputs = inputs[:len(SENSOR_SIGNALS)]
         return self.core.step(inputs, self.speed_raw)
 
     def fail_safe(self) -> tuple[CtrlMode, tuple[int, int]]:

@@ -90,7 +90,26 @@ def load_firmware(design: str | Path, impl: str = "replica", build_dir: str | Pa
 
 def make_firmware(design: Any, impl: str = "replica", build_dir: str | Path | None = None,
                   codec: Any = None) -> Any:
-    """The firmware loop of a :class:`~codegen.fixedpoint.FixedPointDesign`: see :func:`load_firmware`."""
+    """The firmware loop of a :class:`~codegen.fixedpoint.FixedPointDesign`: see :func:`load_firmware`.
+
+    A speed schedule's :class:`~codegen.schedule.ScheduledDesign` runs in the Python loop
+    (:class:`~firmware_model.loop.FirmwareLoop`) with its scheduled core fed the frame's ``VehicleSpeed``
+    (:class:`~firmware_model.sched_replica.SpeedFedCore`): the replica (``impl="replica"``) or the generated
+    scheduled C step through ctypes (``impl="c"``, built into ``build_dir`` or a per-user cache).
+    """
+    from codegen.schedule import ScheduledDesign
+
+    if isinstance(design, ScheduledDesign):
+        from firmware_model.loop import FirmwareLoop
+        from firmware_model.sched_replica import ScheduledCCore, ScheduledReplica, SpeedFedCore, cached_schedule_library
+
+        if impl not in FIRMWARE_IMPLS:
+            from suspension_core.errors import ConfigError
+
+            raise ConfigError(f"firmware implementation {impl!r}: expected one of {', '.join(FIRMWARE_IMPLS)}")
+        core = ScheduledReplica(design) if impl == "replica" else \
+            ScheduledCCore(cached_schedule_library(design, build_dir), design)
+        return FirmwareLoop(design, core=SpeedFedCore(core), codec=codec)
     if impl == "replica":
         from firmware_model.loop import FirmwareLoop
 

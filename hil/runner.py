@@ -134,7 +134,8 @@ def open_run_dir(scenario: Scenario, runs_dir: str | Path, name: str | None,
 def build_world(scenario: Scenario, cfg: Any) -> tuple[Any, Any, Any, ConstraintLimits]:
     """What a run of ``scenario`` under configuration ``cfg`` is made of: ``(vehicle, road, firmware, limits)``
     -- the vehicle at the scenario's speed, its road, the firmware's design as exported
-    (:class:`codegen.export.LoadedDesign` from :func:`codegen.export.load_design`; None uncontrolled) and the
+    (:class:`codegen.export.LoadedDesign` from :func:`codegen.export.load_design`, for a schedule
+    :class:`codegen.export_schedule.LoadedScheduledDesign`; None uncontrolled) and the
     constraint limits at the scenario's mass."""
     from vehicle.road import Bump, DrivenRoad, RandomRoad
 
@@ -158,8 +159,13 @@ def build_world(scenario: Scenario, cfg: Any) -> tuple[Any, Any, Any, Constraint
         else:
             road = RandomRoad.generate(scenario.road_class, speed=v, duration=scenario.duration + 1.0,
                                        seed=scenario.seed)
-    firmware = None
-    if scenario.gain_path is not None:   # controlled
+    firmware: Any = None
+    if scenario.gain_path is not None and scenario.scheduled:
+        from codegen.export_schedule import load_scheduled_design
+
+        # the scheduled firmware as exported: its table over the schedule's speeds
+        firmware = load_scheduled_design(scenario.gain_path, cfg)
+    elif scenario.gain_path is not None:   # controlled
         from codegen.export import load_design
 
         # the firmware as exported: preview delay of the configuration's (nominal) speed
@@ -253,6 +259,9 @@ def run_scenario(scenario: Scenario, *, config: Any = None, bus: str | None = "v
     if firmware != "external" and _hardware(spec) and scenario.controlled:
         raise ConfigError(f"firmware = {firmware!r} over the adapter {spec!r}: on a real bus the firmware is the ECU "
                           "connected to it (firmware = 'external'); an emulated one would command the same actuators")
+    if scenario.scheduled and firmware == "process":
+        raise ConfigError(f"firmware = 'process' with the speed schedule {str(scenario.gain_path)!r}: the firmware "
+                          "node process runs a fixed-gain design; run the schedule in-process (--firmware inprocess)")
     if faults is not None:
         if not isinstance(faults, FaultPlan):
             raise ConfigError(f"faults = {faults!r}: expected a FaultPlan (hil.faults.parse_faults)")

@@ -52,7 +52,8 @@ class Scenario:
     Parameters
     ----------
     controller : str or path
-        a ``gain.json`` path, or ``"uncontrolled"`` (no firmware, zero force).
+        a ``gain.json`` path, a speed schedule's ``schedule.json`` (:mod:`synthesis.schedule`), or
+        ``"uncontrolled"`` (no firmware, zero force).
     road : {"bump", "random"}
         the bump of eq. 63 (front wheel at 1 s) or an ISO 8608 random road (eq. 64).
     road_class : str
@@ -60,8 +61,8 @@ class Scenario:
     seed : int
         random-road seed (and the ``random`` delay's).
     speed : float, optional
-        constant forward speed, m/s (default: the configuration's).  The firmware keeps the preview delay
-        it was exported for (nominal speed).
+        constant forward speed, m/s (default: the configuration's).  A fixed-gain firmware keeps the preview
+        delay it was exported for (nominal speed); a scheduled one follows ``PlantSensors.VehicleSpeed``.
     speed_profile : vehicle.road.SpeedProfile, optional
         a speed that varies during the run (:func:`parse_speed`; not with ``speed``): the road is then a
         function of position (``vehicle.road.DrivenRoad``: the rear wheel at ``s(t) - (a + b)``) and
@@ -120,7 +121,16 @@ class Scenario:
 
     @property
     def gain_path(self) -> Path | None:
+        """The controller's file: a ``gain.json``, or a speed schedule's ``schedule.json`` (:attr:`scheduled`)."""
         return Path(self.controller) if self.controlled else None
+
+    @property
+    def scheduled(self) -> bool:
+        """Whether the controller is a speed schedule (``schedule.json``, :mod:`synthesis.schedule`): the firmware
+        then interpolates its gains at the ``PlantSensors.VehicleSpeed`` of each sample."""
+        from synthesis.schedule import is_schedule_file
+
+        return self.gain_path is not None and is_schedule_file(self.gain_path)
 
     @property
     def controller_label(self) -> str:

@@ -32,7 +32,7 @@ True
 from __future__ import annotations
 
 import logging
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
 
@@ -44,7 +44,8 @@ from synthesis.comfort import predicted_ride
 from synthesis.schedule import GainSchedule
 from synthesis.schedule_design import ecu_filter
 
-__all__ = ["SpeedRow", "DEFAULT_SPEEDS_KMH", "speed_rows", "speed_table", "plot_speed_rows", "write_speed_report"]
+__all__ = ["SpeedRow", "DEFAULT_SPEEDS_KMH", "speed_rows", "speed_table", "plot_speed_rows", "write_speed_report",
+           "DriveRow", "DEFAULT_DRIVES", "measured_speed_rows", "measured_drive_rows", "drive_table"]
 
 log = logging.getLogger(__name__)
 
@@ -181,9 +182,11 @@ def plot_speed_rows(path: Path, rows: Sequence[SpeedRow], title: str = "") -> Pa
 
 def write_speed_report(cfg, out_dir: Path, schedule: GainSchedule | None, single: GainArtifact | None, *,
                        speeds_kmh: Sequence[float] = DEFAULT_SPEEDS_KMH, road_classes: Sequence[str] = ("B", "C"),
-                       measured: Sequence[SpeedRow] = ()) -> tuple[Path, list[SpeedRow]]:
+                       measured: Sequence[SpeedRow] = (),
+                       drives: Sequence[DriveRow] = ()) -> tuple[Path, list[SpeedRow]]:
     """:func:`speed_rows`, written as ``out_dir/speed.md`` (the table and how it was computed) and
-    ``out_dir/speed.png``; returns ``(markdown path, rows)``."""
+    ``out_dir/speed.png``; returns ``(markdown path, rows)``.  ``measured`` (:func:`measured_speed_rows`) join the
+    table, ``drives`` (:func:`measured_drive_rows`) get a section of their own."""
     rows = speed_rows(cfg, schedule, single, speeds_kmh=speeds_kmh, road_classes=road_classes, measured=measured)
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -210,9 +213,165 @@ def write_speed_report(cfg, out_dir: Path, schedule: GainSchedule | None, single
         speed_table(rows), "",
         f"![ride and constraints against speed]({png.name})", "",
     ])
+    if drives:
+        text += "\n".join([
+            "## Drives with a varying speed (HIL)", "",
+            "Lockstep HIL over the virtual bus, the road as a function of position (the rear wheel where the front "
+            "was), the default sine delay 5-10 ms; each controller on the same road and speed profile. Peak ratios "
+            "are the worse of front and rear; violations count the samples over a limit (travel, tyre load, "
+            "force), both axles.", "",
+            drive_table(drives), "",
+        ])
     md = out_dir / "speed.md"
     tmp = md.with_name(".speed.md.tmp")
     tmp.write_text(text, encoding="utf-8")
     tmp.replace(md)
     log.info("wrote %s and %s", md, png)
     return md, rows
+
+
+# ---------------------------------------------------------------------------------------------- measured in the HIL
+
+
+def _controllers(schedule_path: Path | None, single_path: Path | None, cfg) -> list[tuple[str, str | Path]]:
+    from hil.scenario import UNCONTROLLED
+
+    out: list[tuple[str, str | Path]] = []
+    if schedule_path is not None:
+        out.append(("scheduled", Path(schedule_path)))
+    if single_path is not None:
+        out.append((f"single {cfg.vehicle.speed_kmh:g} km/h", Path(single_path)))
+    out.append(("passive", UNCONTROLLED))
+    return out
+
+
+def _three_sigma(res, cfg) -> tuple[float, float, float]:
+    """3 x RMS of the measured travel / zmax, dynamic tyre load / static load and applied force / umax (the worse
+    of front and rear), from the run's signals: the measured counterpart of the predicted 3-sigma ratios."""
+    from hil.outputs import SIGNAL_COLUMNS
+
+    s = np.asarray(res.signals)
+    col = {n: i for i, n in enumerate(SIGNAL_COLUMNS)}
+
+    def rms(name: str) -> float:
+        return float(np.sqrt(np.mean(s[:, col[name]] ** 2)))
+
+    loads = [s[:, col[f"tyre_load_{w}"]] for w in ("f", "r")]
+    tyre = max(float(np.sqrt(np.mean((x / x[0] - 1.0) ** 2))) if x[0] else float("inf") for x in loads)
+    return (3.0 * max(rms("defl_f"), rms("defl_r")) / cfg.design.zmax, 3.0 * tyre,
+            3.0 * max(rms("u_applied_f"), rms("u_applied_r")) / cfg.design.umax)
+
+
+def measured_speed_rows(cfg, schedule_path: Path | None, single_path: Path | None, *, runs_dir: Path,
+                        speeds_kmh: Sequence[float] = DEFAULT_SPEEDS_KMH, road_classes: Sequence[str] = ("B", "C"),
+                        duration: float = 10.0, seed: int = 1,
+                        on_run: Callable[[int, int, str], None] | None = None) -> list[SpeedRow]:
+    """HIL-measured rows (``source="HIL"``) at constant speeds: the schedule (its firmware reads the speed off
+    ``PlantSensors.VehicleSpeed``), the single design and the passive car, each over the same ISO 8608 road of
+    ``seed`` (lockstep, the Python nodes over the virtual bus, the default sine delay 5-10 ms).
+
+    RMS heave / pitch are the run's ride metrics, their ratios against the passive run at the same speed and road;
+    the constraint ratios are 3 x the RMS of the measured signals over their limits (the 3-sigma of a stationary
+    Gaussian response: comparable with the predicted rows).  ``on_run(i, n, what)`` before each run.
+    """
+    from hil.runner import run_scenario
+    from hil.scenario import Scenario
+
+    ctrls = _controllers(schedule_path, single_path, cfg)
+    n, i = len(speeds_kmh) * len(road_classes) * len(ctrls), 0
+    rows: list[SpeedRow] = []
+    for v in speeds_kmh:
+        for cls in road_classes:
+            got = {}
+            for label, ctrl in ctrls:
+                i += 1
+                if on_run is not None:
+                    on_run(i, n, f"{label} at {v:g} km/h, class {cls}")
+                sc = Scenario(controller=ctrl, road="random", road_class=cls, seed=seed, speed=float(v) / 3.6,
+                              duration=duration, label=label.split()[0])
+                res = run_scenario(sc, config=cfg, runs_dir=runs_dir, can_log="none")
+                got[label] = (res.metrics["ride"], _three_sigma(res, cfg))
+            base = got["passive"][0]
+            for label, (r, (tr, ty, fo)) in got.items():
+                rows.append(SpeedRow(label, float(v), cls, r["rms_d2zc"], r["rms_d2phi"],
+                                     r["rms_d2zc"] / base["rms_d2zc"], r["rms_d2phi"] / base["rms_d2phi"], tr, ty, fo,
+                                     source="HIL"))
+    return rows
+
+
+@dataclass(frozen=True)
+class DriveRow:
+    """One controller on one varying-speed drive (HIL): ride against the passive car on the same drive, the peak
+    constraint ratios and the requirement violations (samples over a limit)."""
+
+    controller: str
+    drive: str               # the speed profile's label, e.g. "ramp20-120"
+    road_class: str
+    rms_d2zc: float
+    rms_d2phi: float
+    heave_ratio: float
+    pitch_ratio: float
+    peak_travel_ratio: float
+    peak_tyre_ratio: float
+    peak_force_n: float
+    violations: int          # deflection + tyre load + force samples over their limits, both axles
+
+    @property
+    def requirements_met(self) -> bool:
+        """No sample over a limit."""
+        return self.violations == 0
+
+
+#: the report's drives: accelerating 20 -> 120 km/h over 30 s and braking 100 -> 30 km/h at 6 m/s^2, class B and C
+DEFAULT_DRIVES = (("ramp:20:120:30", "B"), ("ramp:20:120:30", "C"), ("brake:100:30:6:2", "B"),
+                  ("brake:100:30:6:2", "C"))
+
+
+def measured_drive_rows(cfg, schedule_path: Path | None, single_path: Path | None, *, runs_dir: Path,
+                        drives: Sequence[tuple[str, str]] = DEFAULT_DRIVES, duration: float = 30.0, seed: int = 1,
+                        on_run: Callable[[int, int, str], None] | None = None) -> list[DriveRow]:
+    """HIL drives with a varying speed (``hil.scenario.parse_speed`` specs, each with an ISO 8608 class): the
+    schedule, the single design and the passive car on the same road and speed profile (the road by position)."""
+    from hil.runner import run_scenario
+    from hil.scenario import Scenario, parse_speed
+
+    ctrls = _controllers(schedule_path, single_path, cfg)
+    n, i = len(drives) * len(ctrls), 0
+    rows: list[DriveRow] = []
+    for spec, cls in drives:
+        prof = parse_speed(spec).profile
+        got = {}
+        for label, ctrl in ctrls:
+            i += 1
+            if on_run is not None:
+                on_run(i, n, f"{label}, {spec}, class {cls}")
+            sc = Scenario(controller=ctrl, road="random", road_class=cls, seed=seed, speed_profile=prof,
+                          duration=duration, label=label.split()[0])
+            got[label] = run_scenario(sc, config=cfg, runs_dir=runs_dir, can_log="none").metrics["ride"]
+        base = got["passive"]
+        for label, r in got.items():
+            viol = sum(int(x) for k in ("deflection_violations", "tyre_load_violations", "force_violations")
+                       for x in r[k])
+            rows.append(DriveRow(label, prof.label if prof is not None else spec, cls, r["rms_d2zc"], r["rms_d2phi"],
+                                 r["rms_d2zc"] / base["rms_d2zc"], r["rms_d2phi"] / base["rms_d2phi"],
+                                 max(r["peak_deflection_ratio"]), max(r["peak_tyre_load_ratio"]),
+                                 max(abs(x) for x in r["peak_force"]), viol))
+    return rows
+
+
+def drive_table(rows: Sequence[DriveRow]) -> str:
+    """The drives as one Markdown table.
+
+    Examples
+    --------
+    >>> print(drive_table([DriveRow("passive", "ramp20-120", "B", 0.5, 0.4, 1.0, 1.0, 0.3, 0.5, 0.0, 0)]))
+    | drive      | road | controller | RMS heave [m/s²] | RMS pitch [rad/s²] | heave / passive | pitch / passive | peak travel / zmax | peak tyre / static | peak force [N] | violations |
+    |------------|------|------------|-----------------:|-------------------:|----------------:|----------------:|-------------------:|-------------------:|---------------:|-----------:|
+    | ramp20-120 | B    | passive    |           0.5000 |             0.4000 |           1.000 |           1.000 |              0.300 |              0.500 |              0 |          0 |
+    """  # noqa: E501 - the printed table
+    head = ["drive", "road", "controller", "RMS heave [m/s²]", "RMS pitch [rad/s²]", "heave / passive",
+            "pitch / passive", "peak travel / zmax", "peak tyre / static", "peak force [N]", "violations"]
+    body = [[r.drive, r.road_class, r.controller, fmt(r.rms_d2zc), fmt(r.rms_d2phi), fmt(r.heave_ratio, 3),
+             fmt(r.pitch_ratio, 3), fmt(r.peak_travel_ratio, 3), fmt(r.peak_tyre_ratio, 3), f"{r.peak_force_n:.0f}",
+             str(r.violations)] for r in rows]
+    return md_table(head, body, right=(3, 4, 5, 6, 7, 8, 9, 10))

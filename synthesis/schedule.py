@@ -42,7 +42,8 @@ import numpy as np
 from suspension_core.errors import ArtifactError
 from synthesis.artifact import GainArtifact, canonical_checksum, read_gain
 
-__all__ = ["FORMAT", "SchedulePoint", "GainSchedule", "interpolation_weights", "write_schedule", "read_schedule"]
+__all__ = ["FORMAT", "SchedulePoint", "GainSchedule", "interpolation_weights", "write_schedule", "read_schedule",
+           "is_schedule_file"]
 
 FORMAT = "suspension-schedule/1"
 _REGEN = "regenerate it with `suspension synth --speeds ...`"
@@ -237,3 +238,14 @@ def read_schedule(path: str | Path) -> GainSchedule:
         raise _fail(path, f"grid {sched.speeds_kmh[0]:g}..{sched.speeds_kmh[-1]:g} km/h does not cover "
                           f"speed_range_kmh {lo:g}..{hi:g}; {_REGEN}")
     return sched
+
+
+def is_schedule_file(path: str | Path) -> bool:
+    """Whether ``path`` is a file whose JSON ``format`` is :data:`FORMAT` (a schedule, not a ``gain.json``); an
+    unreadable or non-JSON file is not (its reader then says why)."""
+    try:
+        with open(path, encoding="utf-8") as f:
+            doc = json.load(f)
+    except (OSError, UnicodeDecodeError, ValueError):
+        return False
+    return isinstance(doc, dict) and doc.get("format") == FORMAT

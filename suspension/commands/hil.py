@@ -19,6 +19,10 @@ def register(sub) -> None:
     p.add_argument("--controller", default="I", choices=["I", "II", "III", "none"],
                    help="controller (its build/pang2019_<C>/gain.json), or none: no force (default: %(default)s)")
     p.add_argument("--gain", type=Path, help="gain.json to use instead of build/<name>_<C>/gain.json")
+    p.add_argument("--schedule", type=Path,
+                   help="a speed schedule's schedule.json (suspension synth --speeds; export it with suspension export "
+                        "--schedule) instead of a gain: the firmware interpolates its gains at the VehicleSpeed of "
+                        "each sample (the nodes engine, firmware in-process)")
     p.add_argument("--build-dir", type=Path, default=Path("build"), help="where synth wrote the gains (default: build)")
     p.add_argument("--road", default="bump", choices=["bump", "random"], help="road (default: %(default)s)")
     p.add_argument("--class", dest="road_class", default="B", help="ISO 8608 class A-H (default: %(default)s)")
@@ -82,7 +86,17 @@ def run(args: argparse.Namespace) -> int:
     faults = parse_faults(args.faults, seed=args.seed) if args.faults is not None else None
     check_output_dir(args.runs_dir, "--runs-dir")
     controller: str | Path
-    if args.controller == "none":
+    if args.schedule is not None:
+        from codegen.export_schedule import load_scheduled_design
+        from suspension_core.errors import ConfigError
+
+        if args.gain is not None or args.controller == "none":
+            raise ConfigError("--schedule replaces the gain: give it without --gain and --controller none")
+        # refused here, before anything is written: a corrupt or edited schedule or gain, a schedule made for another
+        # configuration or DBC, or a stale export beside it
+        load_scheduled_design(args.schedule, cfg, config_label=args.config)
+        controller, label = args.schedule, "sched"
+    elif args.controller == "none":
         controller, label = UNCONTROLLED, None
     else:
         # refused here, before anything is written: a corrupt, old-format or edited gain, or one made for

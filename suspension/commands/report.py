@@ -46,6 +46,10 @@ def register(sub) -> None:
                         "<out>/speed.md and speed.png")
     p.add_argument("--schedule", type=Path,
                    help="with --speeds: the schedule.json (default: <build-dir>/<name>_I-ride-sched/schedule.json)")
+    p.add_argument("--hil", action="store_true",
+                   help="with --speeds: add the HIL-measured rows (constant speeds of the table, --random-duration s "
+                        "each, the schedule's firmware reading VehicleSpeed) and the varying-speed drives (20 -> 120 "
+                        "km/h over 30 s and braking 100 -> 30 km/h at 6 m/s^2, class B and C) into <runs-dir>/")
     p.set_defaults(func=run)
 
 
@@ -56,10 +60,10 @@ def run(args: argparse.Namespace) -> int:
     cfg = load_project(args.config)
     if args.speeds:
         return _speeds(cfg, args)
-    if args.schedule is not None:
+    if args.schedule is not None or args.hil:
         from suspension_core.errors import ConfigError
 
-        raise ConfigError(f"--schedule {args.schedule}: only with --speeds")
+        raise ConfigError(f"{'--schedule' if args.schedule is not None else '--hil'}: only with --speeds")
     t0 = time.perf_counter()
     with StageProgress("report") as progress:
         path = make_report(cfg, build_dir=args.build_dir, runs_dir=args.runs_dir, out_dir=args.out, bus=args.bus,
@@ -92,7 +96,16 @@ def _speeds(cfg, args: argparse.Namespace) -> int:
     sched = read_schedule(sp)
     gp = gain_path(args.build_dir, cfg.name, "I", "ride")
     single = read_gain(gp) if gp.exists() else None
-    md, rows = write_speed_report(cfg, out, sched, single)
+    measured, drives = [], []
+    if args.hil:
+        from studies.speed_report import measured_drive_rows, measured_speed_rows
+
+        check_output_dir(args.runs_dir, "--runs-dir")
+        with StageProgress("report --speeds --hil") as progress:
+            measured = measured_speed_rows(cfg, sp, gp if single else None, runs_dir=args.runs_dir,
+                                           duration=args.random_duration, on_run=progress)
+            drives = measured_drive_rows(cfg, sp, gp if single else None, runs_dir=args.runs_dir, on_run=progress)
+    md, rows = write_speed_report(cfg, out, sched, single, measured=measured, drives=drives)
     print(f"report against speed ({len(rows)} rows; single design: {gp if single else 'none, not built'}): {md}")
     print(f"  {md.with_name('speed.png')}")
     return 0
