@@ -138,3 +138,37 @@ def test_measured_rows_of_the_speed_report(toy_schedule, cfg, tmp_path):
     text = md.read_text()
     assert sum("| HIL " in line for line in text.splitlines()) == len(rows)     # every measured row in the table
     assert "## Drives with a varying speed (HIL)" in text and "ramp30-90" in text
+
+
+SHIPPED = DATA / "schedule_pang2019_I-ride" / "schedule.json"
+
+
+def test_shipped_schedule_is_certified_at_every_point():
+    """tests/data's schedule is `suspension synth --speeds 20:130` of the packaged configuration: every grid gain
+    passed its independent certificate at its own speed, and the interpolated controller its fine-grid check."""
+    from synthesis.schedule import read_schedule
+
+    s = read_schedule(SHIPPED)
+    assert len(s.points) >= 5 and s.speed_range_kmh == (20.0, 130.0)
+    assert all(p.gain.certificate["passed"] for p in s.points)
+    assert s.check["passed"] is True
+
+
+@pytest.mark.parametrize("drive, road_class", [("ramp:20:120:10", "B"), ("brake:100:30:6:1", "B")])
+def test_varying_speed_drive_with_the_schedule_meets_the_requirements(cfg, tmp_path, drive, road_class):
+    """Accelerating 20 -> 120 km/h and braking 100 -> 30 km/h over an ISO 8608 class B road (the road by position,
+    the sine delay 5-10 ms): the scheduled firmware keeps every sample within the travel, tyre-load and force
+    limits, stays ACTIVE, and rides better than the passive car on the same drive."""
+    from hil.scenario import UNCONTROLLED
+
+    prof = parse_speed(drive).profile
+    got = {}
+    for ctrl in (SHIPPED, UNCONTROLLED):
+        sc = Scenario(controller=ctrl, road="random", road_class=road_class, speed_profile=prof, duration=10.0)
+        got[ctrl] = run_scenario(sc, config=cfg, runs_dir=tmp_path, can_log="none")
+    r, p = got[SHIPPED].metrics["ride"], got[UNCONTROLLED].metrics["ride"]
+    for k in ("deflection_violations", "tyre_load_violations", "force_violations"):
+        assert list(r[k]) == [0, 0], k
+    assert max(abs(f) for f in r["peak_force"]) <= cfg.design.umax
+    assert got[SHIPPED].metrics["e2e"]["firmware"]["mode"] == "ACTIVE"
+    assert r["rms_d2zc"] < p["rms_d2zc"] and r["rms_d2phi"] < p["rms_d2phi"]
