@@ -55,7 +55,7 @@ from pathlib import Path
 from typing import Any
 
 from studies.batch_spec import MAX_TASKS, check_distinct, check_numbers, load_variant, read_spec
-from studies.dask_batch import BatchReport, BatchTask, ResultStore, one_blas_thread, open_client, run_batch, task_digest
+from studies.dask_batch import BatchReport, BatchTask, ResultStore, one_blas_thread, run_batch, task_digest
 from suspension_core.config import ProjectConfig
 from suspension_core.errors import ConfigError, SuspensionError
 from suspension_core.schema import build
@@ -399,7 +399,6 @@ class CampaignOutcome:
     rows: tuple[dict[str, Any], ...]
     batch: BatchReport
     gain: Path
-    scheduler: str
 
     @property
     def failures(self) -> tuple[dict[str, Any], ...]:
@@ -427,9 +426,8 @@ def run_mc_campaign(spec: CampaignSpec, gain: str | Path, out_dir: str | Path, *
     runs = campaign_tasks(spec, Path(gain))
     tasks = [BatchTask(task_digest("campaign-run", r.describe()), r.case, run_campaign_case, r) for r in runs]
     store = ResultStore(Path(out_dir) / "results")
-    with open_client(scheduler, n_workers) as client:
-        address = str(client.scheduler.address)
-        rep = run_batch(tasks, client, store, retries=retries, force=force, on_progress=on_progress)
+    rep = run_batch(tasks, store, scheduler=scheduler, n_workers=n_workers, retries=retries, force=force,
+                    on_progress=on_progress)
     passive = {(r.seed, r.road_class, r.speed_kmh, r.mass_factor): rep.rows[t.digest]
                for r, t in zip(runs, tasks) if r.gain_text is None}
     rows = []
@@ -444,7 +442,7 @@ def run_mc_campaign(spec: CampaignSpec, gain: str | Path, out_dir: str | Path, *
             mine = row.get(k)
             row[f"ratio_{k[4:]}"] = mine / base if base and mine is not None else None
         rows.append(row)
-    return CampaignOutcome(tuple(rows), rep, Path(gain), address)
+    return CampaignOutcome(tuple(rows), rep, Path(gain))
 
 
 #: the metrics whose distributions and worst cases the plots show: (column, label)

@@ -46,7 +46,8 @@ from typing import Any
 
 from suspension_core.errors import ConfigError
 
-__all__ = ["BLAS_ENV", "ERROR_COLUMNS", "TASK_FORMAT", "BatchReport", "BatchTask", "ResultStore", "one_blas_thread",
+__all__ = ["BLAS_ENV", "ERROR_COLUMNS", "TASK_FORMAT", "BatchReport", "BatchTask", "ResultStore", "check_cluster_args",
+           "one_blas_thread",
            "open_client", "run_batch", "task_digest"]
 
 log = logging.getLogger(__name__)
@@ -169,6 +170,25 @@ def one_blas_thread() -> Iterator[None]:
         yield
 
 
+def check_cluster_args(scheduler: str | None, n_workers: int | None) -> None:
+    """Refuse a bad ``n_workers``, or one given with a ``scheduler`` (an existing cluster has its own workers).
+
+    Raises
+    ------
+    ConfigError
+        one line naming the value.
+    """
+    if n_workers is not None and (isinstance(n_workers, bool) or not isinstance(n_workers, int) or
+                                  not 1 <= n_workers <= 256):
+        raise ConfigError(f"workers = {n_workers!r}: expected an integer in 1..256")
+    if scheduler is not None:
+        if n_workers is not None:
+            raise ConfigError(f"workers = {n_workers} with scheduler {scheduler!r}: an existing cluster has its own "
+                              "workers (give one or the other)")
+        if not isinstance(scheduler, str) or not scheduler.strip():
+            raise ConfigError(f"scheduler = {scheduler!r}: expected an address such as tcp://127.0.0.1:8786")
+
+
 @contextlib.contextmanager
 def open_client(scheduler: str | None = None, n_workers: int | None = None) -> Iterator[Any]:
     """A :class:`distributed.Client`: on the scheduler at ``scheduler``, or (None) on an embedded
@@ -182,15 +202,8 @@ def open_client(scheduler: str | None = None, n_workers: int | None = None) -> I
     """
     from dask.distributed import Client, LocalCluster
 
-    if n_workers is not None and (isinstance(n_workers, bool) or not isinstance(n_workers, int) or
-                                  not 1 <= n_workers <= 256):
-        raise ConfigError(f"workers = {n_workers!r}: expected an integer in 1..256")
+    check_cluster_args(scheduler, n_workers)
     if scheduler is not None:
-        if n_workers is not None:
-            raise ConfigError(f"workers = {n_workers} with scheduler {scheduler!r}: an existing cluster has its own "
-                              "workers (give one or the other)")
-        if not isinstance(scheduler, str) or not scheduler.strip():
-            raise ConfigError(f"scheduler = {scheduler!r}: expected an address such as tcp://127.0.0.1:8786")
         try:
             client = Client(scheduler.strip(), timeout="20s")
         except (OSError, TimeoutError) as exc:
@@ -199,8 +212,10 @@ def open_client(scheduler: str | None = None, n_workers: int | None = None) -> I
             yield client
         return
     n = n_workers or max(1, os.cpu_count() or 1)
+    # the scheduler's HTTP routes (health, metrics) on a free loopback port too, not 8787
     with LocalCluster(n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1", dashboard_address=None,
-                      env=dict(BLAS_ENV), silence_logs=logging.ERROR) as cluster, Client(cluster) as client:
+                      scheduler_kwargs={"dashboard_address": "127.0.0.1:0"}, env=dict(BLAS_ENV),
+                      silence_logs=logging.ERROR) as cluster, Client(cluster) as client:
         yield client
 
 
@@ -217,7 +232,9 @@ class BatchReport:
     wall_s : float
         wall time of the batch (submission to the last result), s.
     workers : int
-        workers of the cluster when the batch started.
+        workers of the cluster when the batch started (0: nothing to run, no cluster used).
+    scheduler : str
+        the scheduler's address ("" when no cluster was used).
     """
 
     rows: dict[str, dict[str, Any]]
@@ -226,18 +243,21 @@ class BatchReport:
     failed: int
     wall_s: float
     workers: int
+    scheduler: str = ""
 
 
-def run_batch(tasks: Sequence[BatchTask], client: Any, store: ResultStore, *, retries: int = 2, force: bool = False,
+def run_batch(tasks: Sequence[BatchTask], store: ResultStore, *, scheduler: str | None = None,
+              n_workers: int | None = None, retries: int = 2, force: bool = False,
               on_progress: Callable[[int, int, str], None] | None = None) -> BatchReport:
-    """Run the tasks that are not in ``store`` on ``client``'s cluster and store each row as it arrives.
+    """Run the tasks that are not in ``store`` on Dask and store each row as it arrives.
 
     Parameters
     ----------
     tasks : sequence of BatchTask
-        digests must be unique (the same task twice is one task).
-    client : distributed.Client
+        the same digest twice is one task.
     store : ResultStore
+    scheduler, n_workers :
+        :func:`open_client`'s; no cluster is started (nor connected to) when every task is stored.
     retries : int
         how many times Dask runs a task again whose function raised (``Client.submit(retries=...)``); a
         worker that dies mid-task is handled by the scheduler (the task goes to another worker) whatever this is.
@@ -250,8 +270,7 @@ def run_batch(tasks: Sequence[BatchTask], client: Any, store: ResultStore, *, re
     -------
     BatchReport
     """
-    from dask.distributed import as_completed
-
+    check_cluster_args(scheduler, n_workers)
     t0 = time.perf_counter()
     unique: dict[str, BatchTask] = {}
     for t in tasks:
@@ -267,10 +286,25 @@ def run_batch(tasks: Sequence[BatchTask], client: Any, store: ResultStore, *, re
     total, reused = len(unique), len(rows)
     if on_progress is not None:
         on_progress(reused, total, f"{reused} stored, {len(todo)} to run")
-    workers = len(client.scheduler_info(n_workers=-1).get("workers", {})) if todo else 0
+    failed = sum(1 for r in rows.values() if r.get("error"))
+    if not todo:
+        return BatchReport(rows=rows, ran=0, reused=reused, failed=failed, wall_s=time.perf_counter() - t0, workers=0)
+    with open_client(scheduler, n_workers) as client:
+        address = str(client.scheduler.address)
+        workers = len(client.scheduler_info(n_workers=-1).get("workers", {}))
+        failed += _gather(client, todo, store, rows, total, retries, on_progress)
+    return BatchReport(rows=rows, ran=len(todo), reused=reused, failed=failed, wall_s=time.perf_counter() - t0,
+                       workers=workers, scheduler=address)
+
+
+def _gather(client: Any, todo: Sequence[BatchTask], store: ResultStore, rows: dict[str, dict[str, Any]], total: int,
+            retries: int, on_progress: Callable[[int, int, str], None] | None) -> int:
+    """Submit ``todo``, store and collect each row as it completes; the number of rows with an error."""
+    from dask.distributed import as_completed
+
     futures = {client.submit(t.fn, t.arg, key=f"{t.label}-{t.digest[:16]}", retries=retries, pure=False): t
                for t in todo}
-    failed = sum(1 for r in rows.values() if r.get("error"))
+    failed = 0
     for fut in as_completed(list(futures)):
         t = futures[fut]
         try:
@@ -289,5 +323,4 @@ def run_batch(tasks: Sequence[BatchTask], client: Any, store: ResultStore, *, re
         fut.release()
         if on_progress is not None:
             on_progress(len(rows), total, t.label)
-    return BatchReport(rows=rows, ran=len(todo), reused=reused, failed=failed, wall_s=time.perf_counter() - t0,
-                       workers=workers)
+    return failed

@@ -21,7 +21,7 @@ from suspension_core.errors import SuspensionError
 __all__ = ["main", "COMMANDS", "EXIT_CODES", "plain_text"]
 
 #: subcommand modules, in the order of the pipeline
-COMMANDS = ["init", "synth", "certify", "export", "hil", "faults", "report", "demo", "bus"]
+COMMANDS = ["init", "synth", "certify", "export", "hil", "faults", "sweep", "campaign", "report", "demo", "bus"]
 
 #: exit status -> meaning (the table of :mod:`suspension_core.errors`, shown by ``suspension --help``)
 EXIT_CODES = {

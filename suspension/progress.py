@@ -3,7 +3,8 @@
 * :class:`StageProgress` -- ``on_progress(i, n, what)`` of a staged library call (the report, the fault
   campaign): the stage, ``i/n``, the time elapsed and an estimate of the time left;
 * :class:`StepProgress` -- ``on_step(k, n)`` of a HIL run: a bar over the steps with elapsed and estimate;
-* :class:`Ticker` -- a long call that reports no stages (one design): a spinner with the elapsed time.
+* :class:`Ticker` -- a long call that reports no stages (one design): a spinner with the elapsed time;
+* :class:`TaskProgress` -- ``on_progress(done, total, what)`` of a batch of tasks on Dask (a sweep, a campaign).
 
 On a terminal the line is live (rich); in a log (stderr not a terminal) a line is printed per stage (per 5 s
 for a HIL run, at the end of a :class:`Ticker`), so that CI logs show where a run is.
@@ -15,7 +16,7 @@ import sys
 import time
 from typing import IO, Any
 
-__all__ = ["StageProgress", "StepProgress", "Ticker"]
+__all__ = ["StageProgress", "StepProgress", "TaskProgress", "Ticker"]
 
 
 def _is_tty(stream: IO[str]) -> bool:
@@ -154,3 +155,50 @@ class Ticker:
             self._progress.stop()
         elif exc[0] is None:
             print(f"{self.label}: done in {time.perf_counter() - self._t0:.1f} s", file=self.stream, flush=True)
+
+
+class TaskProgress:
+    """``on_progress(done, total, what)`` of a batch of tasks (a sweep, a campaign): a live bar ``<prefix>  ━━━
+    done/total  elapsed  eta`` on a terminal; in a log, a line every ``every_s`` seconds and at the end.
+
+    Use it as a context manager around the call.
+    """
+
+    def __init__(self, prefix: str, stream: IO[str] | None = None, every_s: float = 5.0) -> None:
+        self.prefix = prefix
+        self.stream = stream if stream is not None else sys.stderr
+        self.tty = _is_tty(self.stream)
+        self.every = every_s
+        self.t0 = time.perf_counter()
+        self.next = self.t0
+        self.last: tuple[int, int] = (0, 0)
+        self._progress: Any = _rich(self.stream, bar=True, counts=True) if self.tty else None
+        self._task: Any = None
+
+    def __enter__(self) -> TaskProgress:
+        self.t0 = self.next = time.perf_counter()
+        if self._progress is not None:
+            self._progress.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        if self._progress is not None:
+            self._progress.stop()
+        elif exc[0] is None and self.last[1]:
+            self._line(*self.last, "done")
+
+    def _line(self, done: int, total: int, what: str) -> None:
+        el = time.perf_counter() - self.t0
+        print(f"{self.prefix}: {done}/{total} tasks ({el:.0f} s elapsed) {what}", file=self.stream, flush=True)
+
+    def __call__(self, done: int, total: int, what: str) -> None:
+        self.last = (done, total)
+        if self._progress is not None:
+            if self._task is None:
+                self._task = self._progress.add_task(self.prefix, total=total)
+            self._progress.update(self._task, completed=done, total=total, description=f"{self.prefix}: {what}")
+            return
+        now = time.perf_counter()
+        if now >= self.next and done < total:
+            self.next = now + self.every
+            self._line(done, total, what)
