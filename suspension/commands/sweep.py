@@ -44,10 +44,12 @@ def quiet_dask(args: argparse.Namespace) -> None:
 
 
 def check_batch_args(args: argparse.Namespace, kind: str) -> Path:
-    """The output folder, checked; --retries checked."""
+    """The output folder, checked; --retries, --workers and --scheduler checked (before any work)."""
+    from studies.dask_batch import check_cluster_args
     from suspension_core.errors import ConfigError
     from suspension_core.paths import check_output_dir
 
+    check_cluster_args(args.scheduler, args.workers)
     if not 0 <= args.retries <= 20:
         raise ConfigError(f"--retries {args.retries}: expected 0..20")
     return check_output_dir(args.out or Path(f"{kind}s") / args.spec.stem, "--out")
