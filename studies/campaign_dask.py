@@ -62,8 +62,8 @@ from suspension_core.schema import build
 from suspension_core.schema import field as sfield
 
 __all__ = ["CAMPAIGN_COLUMNS", "CHECKS", "CampaignOutcome", "CampaignRun", "CampaignSpec", "DISTRIBUTION_METRICS",
-           "WORST_METRICS", "campaign_markdown", "campaign_tasks", "failure_counts", "load_campaign_spec", "parse_campaign_spec", "resolve_gain", "run_campaign_case", "run_mc_campaign",
-           "write_mc_campaign"]
+           "WORST_METRICS", "campaign_markdown", "campaign_tasks", "failure_counts", "load_campaign_spec",
+           "parse_campaign_spec", "resolve_gain", "run_campaign_case", "run_mc_campaign", "write_mc_campaign"]
 
 log = logging.getLogger(__name__)
 
@@ -323,8 +323,8 @@ def run_campaign_case(task: CampaignRun) -> dict[str, Any]:
     A :class:`~suspension_core.errors.SuspensionError` (the run refused, a value a frame cannot carry) is the
     row's ``error``; anything else escapes (Dask retries the task)."""
     from codegen.export import load_design
-    from hil.faults import parse_faults
     from hil.fastlock import run_compiled
+    from hil.faults import parse_faults
     from hil.scenario import UNCONTROLLED, Scenario, parse_delay
     from studies.campaign import FaultCase, evaluate
 
@@ -461,7 +461,6 @@ def campaign_markdown(outcome: CampaignOutcome, spec: CampaignSpec, files: dict[
 
     rows, b = outcome.rows, outcome.batch
     n_ok = sum(1 for r in rows if r.get("ok") and not r.get("error"))
-    run_rows = [r for r in rows if not r.get("reused")]
     lines = [
         f"# Campaign: {spec.config.name}, {len(rows)} compiled HIL runs of {spec.duration_s:g} s", "",
         f"Configuration `{spec.config_ref}`, gain `{outcome.gain.name}` "

@@ -159,13 +159,10 @@ class ResultStore:
 
 @contextlib.contextmanager
 def one_blas_thread() -> Iterator[None]:
-    """Inside a task: limit the BLAS / OpenMP pools of this process to one thread (threadpoolctl, where it is
-    installed; the embedded cluster's workers already start with :data:`BLAS_ENV`)."""
-    try:
-        from threadpoolctl import threadpool_limits
-    except ImportError:
-        yield
-        return
+    """Inside a task: limit the BLAS / OpenMP pools of this process to one thread (:mod:`threadpoolctl`), also on
+    the workers of a cluster this package did not start (the embedded cluster's start with :data:`BLAS_ENV`)."""
+    from threadpoolctl import threadpool_limits
+
     with threadpool_limits(limits=1):
         yield
 

@@ -29,7 +29,7 @@ Examples
 >>> parse_sweep_spec({"axes": {"delay_bounds_ms": [[10, 5]]}}, Path("."))
 Traceback (most recent call last):
     ...
-suspension_core.errors.ConfigError: axes.delay_bounds_ms[0] = [10, 5]: expected [tau_min, tau_max] with tau_min <= tau_max
+suspension_core.errors.ConfigError: axes.delay_bounds_ms[0] = [10, 5]: expected [tau_min, tau_max], tau_min <= tau_max
 """
 
 from __future__ import annotations
@@ -128,7 +128,7 @@ def parse_sweep_spec(data: dict[str, Any], base: Path) -> SweepSpec:
     for i, (lo, hi) in enumerate(delays):
         if lo > hi or hi <= 0:
             raise ConfigError(f"axes.delay_bounds_ms[{i}] = {list(a.delay_bounds_ms[i])!r}: expected [tau_min, "
-                              "tau_max] with tau_min <= tau_max")
+                              "tau_max], tau_min <= tau_max")
     check_distinct("axes.delay_bounds_ms", delays, empty_ok=True)
     masses = check_numbers("axes.mass_factors", a.mass_factors, 0.0, 10.0, "(of the nominal body mass)", size=2)
     for i, (lo, hi) in enumerate(masses):
@@ -137,7 +137,7 @@ def parse_sweep_spec(data: dict[str, Any], base: Path) -> SweepSpec:
                               "lo <= 1 <= hi (the range must contain the nominal mass)")
     check_distinct("axes.mass_factors", masses, empty_ok=True)
     spec = SweepSpec(controller=s.controller, method=method, solver=None if s.solver == "default" else s.solver,
-                     variants=variants, speeds_kmh=speeds, delay_bounds_ms=delays, mass_factors=masses)  # type: ignore[arg-type]
+                     variants=variants, speeds_kmh=speeds, delay_bounds_ms=delays, mass_factors=masses)
     n = len(variants) * max(1, len(speeds)) * max(1, len(delays)) * max(1, len(masses))
     if n > MAX_TASKS:
         raise ConfigError(f"axes: {n} designs: expected at most {MAX_TASKS}")
@@ -299,6 +299,7 @@ def sweep_markdown(outcome: SweepOutcome, spec: SweepSpec, files: dict[str, Path
 
     rows, b = outcome.rows, outcome.batch
     designed = [r for r in rows if not r.get("error")]
+    n_ok = sum(1 for r in designed if r.get("certificate_passed"))
     lines = [f"# Sweep: {len(rows)} designs of Controller {spec.controller} ({spec.method})", "",
              f"Variants {', '.join(ref for ref, _ in spec.variants)}; speeds "
              f"{', '.join(f'{v:g}' for v in spec.speeds_kmh) or 'each variant’s own'} km/h; delay bounds "
@@ -306,7 +307,7 @@ def sweep_markdown(outcome: SweepOutcome, spec: SweepSpec, files: dict[str, Path
              f"ranges {', '.join(f'[{a:g}, {c:g}]' for a, c in spec.mass_factors) or 'each variant’s own'} x nominal.",
              "",
              f"Tasks: {b.ran + b.reused} ({b.ran} designed now on {b.workers} worker(s), {b.reused} reused from "
-             f"results/), {b.wall_s:.1f} s wall. Designed and certified: **{sum(1 for r in designed if r.get('certificate_passed'))} "
+             f"results/), {b.wall_s:.1f} s wall. Designed and certified: **{n_ok} "
              f"of {len(rows)}**.", ""]
     lines.append(md_table(
         ["case", "gamma", "cert. worst", "passed", "pred. heave", "pred. pitch", "time s", "gain"],

@@ -54,14 +54,15 @@ def test_a_bad_campaign_spec_is_refused_in_one_line(tmp_path, text, message):
 
 @pytest.mark.parametrize("text, message", [
     ("[axes]\ndelay_bounds_ms = [[10, 5]]\n",
-     "axes.delay_bounds_ms[0] = [10, 5]: expected [tau_min, tau_max] with tau_min <= tau_max"),
+     "axes.delay_bounds_ms[0] = [10, 5]: expected [tau_min, tau_max], tau_min <= tau_max"),
     ("[axes]\ndelay_bounds_ms = [[5]]\n", "axes.delay_bounds_ms[0] = [5]: expected a list of 2 numbers (ms)"),
     ("[axes]\nmass_factors = [[1.1, 1.2]]\n",
      "axes.mass_factors[0] = [1.1, 1.2]: expected [lo, hi] with lo <= 1 <= hi (the range must contain the nominal"),
     ("[axes]\nspeeds_kmh = [45, 45]\n", "axes.speeds_kmh[1] = 45.0: listed twice"),
     ("[axes]\nspeeds_kmh = [400]\n", "axes.speeds_kmh[0] = 400: expected a number in (0, 300] km/h"),
     ("[axes]\nvariants = []\n", "axes.variants = []: expected at least one value"),
-    ("[axes]\nvariants = ['pang2019.toml', 'mine.toml']\n", "axes.variants[1] = 'mine.toml': not a packaged configuration"),
+    ("[axes]\nvariants = ['pang2019.toml', 'mine.toml']\n",
+     "axes.variants[1] = 'mine.toml': not a packaged configuration"),
     ("[sweep]\ncontroller = 'IV'\n", "sweep.controller = 'IV': expected one of 'I', 'II', 'III'"),
     ("[sweep]\ncontroller = 'II'\nmethod = 'ride'\n",
      "sweep.method = 'ride' with sweep.controller = 'II': expected controller 'I'"),
@@ -79,7 +80,8 @@ def test_a_bad_spec_exits_2_with_one_line_and_writes_nothing(tmp_path, capsys):
     out = tmp_path / "out"
     assert main(["campaign", str(spec), "--out", str(out)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
-    assert err == ["suspension campaign: error: ConfigError: axes.road_classes[0] = 'Q': expected an ISO 8608 class A-H"]
+    assert err == ["suspension campaign: error: ConfigError: axes.road_classes[0] = 'Q': expected an ISO 8608 "
+                   "class A-H"]
     assert not out.exists()
     assert main(["sweep", str(tmp_path / "missing.toml"), "--out", str(out)]) == 2
     assert "cannot read" in capsys.readouterr().err and not out.exists()

@@ -35,7 +35,7 @@ PACKAGE_FILES = (
     "hil/csrc/lockstep.c", "hil/csrc/plant_core.c",
     "firmware_model/qemu_harness/harness.c", "firmware_model/qemu_harness/mps2_an386.ld",
     "firmware_model/qemu_harness/semihost.h", "firmware_model/qemu_harness/startup.c",
-    "umlrun/vcan_up.sh",
+    "umlrun/vcan_up.sh", "studies/specs/sweep.toml", "studies/specs/campaign.toml",
 )
 
 

@@ -51,5 +51,6 @@ def run(args: argparse.Namespace) -> int:
     rate = f", {b.ran / b.wall_s:.1f} runs/s" if b.ran and b.wall_s > 0 else ""
     print(f"campaign: {len(res.rows)} runs ({b.ran} tasks run now, {b.reused} reused, with the passive references), "
           f"{len(res.rows) - len(res.failures)} met every applicable requirement; {b.wall_s:.1f} s on "
-          f"{b.scheduler or 'no cluster (all stored)'}{rate}; table {files['parquet']} and {files['csv']}, summary {files['summary']}")
+          f"{b.scheduler or 'no cluster (all stored)'}{rate}; table {files['parquet']} and {files['csv']}, "
+          f"summary {files['summary']}")
     return 4 if res.failures else 0

@@ -74,9 +74,10 @@ def run(args: argparse.Namespace) -> int:
     files = write_sweep(res, spec, out)
     b = res.batch
     for r in res.rows:
-        state = r["error"] or (f"gamma {r['gamma']:.4f}, certificate {'passed' if r.get('certificate_passed') else 'FAILED'}"
-                               f" (worst {r['certificate_worst']:.4f})")
+        verdict = "passed" if r.get("certificate_passed") else "FAILED"
+        state = r["error"] or f"gamma {r['gamma']:.4f}, certificate {verdict} (worst {r['certificate_worst']:.4f})"
         print(f"  {r['case']:<44} {state}")
     print(f"sweep: {len(res.rows)} designs ({b.ran} designed now, {b.reused} reused), {len(res.failures)} failed; "
-          f"{b.wall_s:.1f} s on {b.scheduler or 'no cluster (all stored)'}; table {files['parquet']} and {files['csv']}, summary {files['summary']}")
+          f"{b.wall_s:.1f} s on {b.scheduler or 'no cluster (all stored)'}; table {files['parquet']} and "
+          f"{files['csv']}, summary {files['summary']}")
     return 4 if res.failures else 0
