@@ -16,7 +16,8 @@ temporary folder with ``force=True``, so that nothing is reused):
   >= 1.7 on this 2-core machine).
 * ``campaign``: ``--runs`` controlled runs (seeds x classes B, C x delays sine, random:5:10 x faults none,
   loss-1; rounded up to a multiple of 8) plus their passive reference runs, on ``--workers`` workers (default 2),
-  warmed first: tasks, wall time, runs/s, how many cases met every requirement.
+  warmed first: tasks, wall time, runs/s, how many cases met every requirement, the failures counted by reason
+  (:func:`studies.campaign_dask.failure_counts`) and by road class, and three of them in words.
 
 The machine is shared with other sessions: ``load_average`` (1, 5, 15 min, before and after each part) says how
 busy it was; the figures vary run to run.  Results go under the keys ``scaling`` and ``campaign`` of
@@ -40,7 +41,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from studies.campaign_dask import parse_campaign_spec, run_mc_campaign  # noqa: E402
+from studies.campaign_dask import failure_counts, parse_campaign_spec, run_mc_campaign  # noqa: E402
 from studies.dask_batch import open_client  # noqa: E402
 
 log = logging.getLogger("bench_dask")
@@ -63,6 +64,10 @@ def _timed(spec, scheduler: str, out: Path) -> dict:
             "call_wall_s": round(wall, 3), "runs_per_s": round(b.ran / b.wall_s, 3), "workers": b.workers,
             "failed_tasks": b.failed, "cases_ok": sum(1 for r in res.rows if r.get("ok") and not r.get("error")),
             "mean_task_wall_s": round(sum(r["wall_s"] for r in b.rows.values()) / max(1, b.ran), 4),
+            "failures_by_reason": failure_counts(res.rows),
+            "failed_cases_by_road_class": {c: sum(1 for r in res.failures if r["road_class"] == c)
+                                           for c in sorted({r["road_class"] for r in res.rows})},
+            "failure_examples": [f"{r['case']}: {r.get('error') or r.get('why')}" for r in res.failures[:3]],
             "load_average_before": [round(x, 2) for x in load0],
             "load_average_after": [round(x, 2) for x in os.getloadavg()]}
 

@@ -113,7 +113,7 @@ class ResultStore:
     >>> import tempfile
     >>> with tempfile.TemporaryDirectory() as d:
     ...     s = ResultStore(d)
-    ...     s.put("ab" * 32, "demo", {"x": 1.5})
+    ...     _ = s.put("ab" * 32, "demo", {"x": 1.5})
     ...     s.get("ab" * 32), s.get("cd" * 32)
     ({'x': 1.5}, None)
     """
