@@ -14,7 +14,7 @@ from studies.campaign_dask import campaign_tasks, load_campaign_spec, parse_camp
 from studies.dask_batch import ResultStore, task_digest
 from studies.sweep import load_sweep_spec, parse_sweep_spec, sweep_points
 from suspension.cli import main
-from suspension_core.errors import ConfigError
+from suspension_core.errors import ArtifactError, ConfigError
 
 ROOT = Path(__file__).resolve().parent.parent
 GAIN = ROOT / "tests" / "data" / "gain_pang2019_I-ride.json"
@@ -150,3 +150,19 @@ def test_the_result_store_ignores_a_damaged_record(tmp_path):
     store.path(d).write_text('{"digest": "other", "row": {}}', encoding="utf-8")
     assert store.get(d) is None
     assert [p.name for p in tmp_path.iterdir()] == [f"{d}.json"]      # no temporary file left
+
+
+def test_the_shipped_gain_is_designed_once_into_the_output_folder(tmp_path):
+    from studies.campaign_dask import resolve_gain
+
+    spec = parse_campaign_spec({}, tmp_path)
+    assert spec.gain == "shipped"
+    built = tmp_path / "out" / "build" / "pang2019_I-ride" / "gain.json"
+    built.parent.mkdir(parents=True)
+    shutil.copy(GAIN, built)          # the shipped design, as `suspension synth` writes it: reused, not solved again
+    assert resolve_gain(spec, tmp_path / "out") == built
+    assert built.read_bytes() == GAIN.read_bytes()
+    other = parse_campaign_spec({"campaign": {"config": "sedan_heavy.toml", "gain": str(GAIN)}}, tmp_path)
+    with pytest.raises(ArtifactError) as ei:    # the spec's gain file is checked against its configuration
+        resolve_gain(other, tmp_path / "out")
+    assert "\n" not in str(ei.value) and GAIN.name in str(ei.value)
