@@ -200,9 +200,10 @@ def sweep_points(spec: SweepSpec) -> list[SweepPoint]:
                 for mlo, mhi in spec.mass_factors or ((cfg.design.ms_min / cfg.vehicle.ms,
                                                        cfg.design.ms_max / cfg.vehicle.ms),):
                     ms = cfg.vehicle.ms
+                    # to the microgram: 1.1 x 690 kg is 759 kg, not 759.0000000000001 (another spec hash)
                     design = replace(cfg.design, tau_min_ms=lo, tau_max_ms=hi,
-                                     ms_min=cfg.design.ms_min if spec.mass_factors == () else mlo * ms,
-                                     ms_max=cfg.design.ms_max if spec.mass_factors == () else mhi * ms)
+                                     ms_min=cfg.design.ms_min if spec.mass_factors == () else round(mlo * ms, 9),
+                                     ms_max=cfg.design.ms_max if spec.mass_factors == () else round(mhi * ms, 9))
                     point = replace(cfg, vehicle=replace(cfg.vehicle, speed_kmh=v), design=design)
                     point = revalidate(point, f"sweep point {ref} at {v:g} km/h, tau [{lo:g}, {hi:g}] ms, "
                                               f"mass [{mlo:g}, {mhi:g}]")

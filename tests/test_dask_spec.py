@@ -14,6 +14,7 @@ from studies.campaign_dask import campaign_tasks, load_campaign_spec, parse_camp
 from studies.dask_batch import ResultStore, task_digest
 from studies.sweep import load_sweep_spec, parse_sweep_spec, sweep_points
 from suspension.cli import main
+from suspension_core.config import load_config
 from suspension_core.errors import ArtifactError, ConfigError
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -94,6 +95,8 @@ def test_the_example_specs_ship_and_parse():
     sweep = load_sweep_spec(example_spec("sweep.toml"))
     points = sweep_points(sweep)
     assert [p.speed_kmh for p in points] == [30.0, 45.0, 60.0, 90.0, 120.0]     # at least 5 speeds
+    # the 45 km/h point is the packaged configuration itself (mass factors 0.9, 1.1 of 690 kg: 621, 759 kg)
+    assert points[1].config.spec_hash() == load_config().spec_hash()
     assert {(p.config.design.tau_min_ms, p.config.design.tau_max_ms) for p in points} == {(5.0, 10.0)}
     camp = load_campaign_spec(example_spec("campaign.toml"))
     assert camp.gain == "shipped" and camp.duration_s == 20.0
