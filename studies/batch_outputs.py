@@ -126,7 +126,7 @@ def _figure(n: int) -> tuple[Any, list[Any]]:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    cols = min(3, max(1, n))
+    cols = 2 if n == 4 else min(3, max(1, n))
     rows = math.ceil(n / cols)
     fig, axes = plt.subplots(rows, cols, figsize=(4.2 * cols, 3.2 * rows), squeeze=False)
     flat = [ax for line in axes for ax in line]
