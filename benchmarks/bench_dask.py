@@ -1,6 +1,6 @@
 """Campaign throughput on Dask: compiled HIL runs per second with 1 and 2 workers, and a campaign of >= 1000 runs.
 
-    python benchmarks/bench_dask.py [--batch 120] [--duration 20]          # the scaling: 1 worker, then 2
+    python benchmarks/bench_dask.py [--batch 120] [--duration 20] [--repeat 1]   # the scaling: 1 worker, then 2
     python benchmarks/bench_dask.py --runs 1000 --duration 20 [--workers 2]  # the large campaign
 
 What is measured (:func:`studies.campaign_dask.run_mc_campaign` on an embedded
@@ -13,7 +13,8 @@ temporary folder with ``force=True``, so that nothing is reused):
   fault, no passive runs) on a cluster of 1 worker and on one of 2, in this one process; each cluster is warmed
   first (one run per worker outside the timing: the imports and the C libraries' load).  ``runs_per_s`` =
   runs / the batch's wall time (submission to the last row gathered); ``ratio`` = 2 workers over 1 (target
-  >= 1.7 on this 2-core machine).
+  >= 1.7 on this 2-core machine); with ``--repeat R`` the two are alternated R times and ``ratio`` is the
+  median of the rounds' ratios (each round is in ``rounds``).
 * ``campaign``: ``--runs`` controlled runs (seeds x classes B, C x delays sine, random:5:10 x faults none,
   loss-1; rounded up to a multiple of 8) plus their passive reference runs, on ``--workers`` workers (default 2),
   warmed first: tasks, wall time, runs/s, how many cases met every requirement, the failures counted by reason
@@ -81,16 +82,21 @@ def _on_cluster(n: int, spec, tmp: Path, duration: float) -> dict:
         return _timed(spec, address, tmp / f"batch-{n}")
 
 
-def scaling(batch: int, duration: float, tmp: Path) -> dict:
+def scaling(batch: int, duration: float, tmp: Path, repeat: int = 1) -> dict:
     spec = _spec(tmp, duration, seeds=batch)
-    one = _on_cluster(1, spec, tmp, duration)
-    log.info("  1 worker: %.2f runs/s (%.1f s)", one["runs_per_s"], one["wall_s"])
-    two = _on_cluster(2, spec, tmp, duration)
-    log.info("  2 workers: %.2f runs/s (%.1f s)", two["runs_per_s"], two["wall_s"])
-    ratio = two["runs_per_s"] / one["runs_per_s"]
-    log.info("  ratio %.2f (target >= 1.7)", ratio)
-    return {"runs": batch, "duration_s": duration, "workers_1": one, "workers_2": two, "ratio": round(ratio, 3),
-            "target_ratio": 1.7, "target_met": ratio >= 1.7}
+    rounds = []
+    for i in range(repeat):      # 1 worker, then 2, alternated: a change of the machine's load hits both
+        one = _on_cluster(1, spec, tmp / f"r{i}", duration)
+        log.info("  1 worker: %.2f runs/s (%.1f s)", one["runs_per_s"], one["wall_s"])
+        two = _on_cluster(2, spec, tmp / f"r{i}", duration)
+        log.info("  2 workers: %.2f runs/s (%.1f s)", two["runs_per_s"], two["wall_s"])
+        rounds.append({"workers_1": one, "workers_2": two, "ratio": round(two["runs_per_s"] / one["runs_per_s"], 3)})
+        log.info("  ratio %.2f (target >= 1.7)", rounds[-1]["ratio"])
+    ratios = sorted(r["ratio"] for r in rounds)
+    ratio = ratios[len(ratios) // 2] if len(ratios) % 2 else 0.5 * (ratios[len(ratios) // 2 - 1] +
+                                                                     ratios[len(ratios) // 2])
+    return {"runs": batch, "duration_s": duration, "rounds": rounds, "ratio": round(ratio, 3),
+            "ratio_is": "median over the rounds", "target_ratio": 1.7, "target_met": ratio >= 1.7}
 
 
 def campaign(runs: int, duration: float, workers: int, tmp: Path) -> dict:
@@ -109,6 +115,8 @@ def campaign(runs: int, duration: float, workers: int, tmp: Path) -> dict:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--batch", type=int, default=120, help="runs of the 1-vs-2-worker batch (default: %(default)s)")
+    ap.add_argument("--repeat", type=int, default=1,
+                    help="rounds of 1 worker then 2, alternated; the ratio is their median (default: %(default)s)")
     ap.add_argument("--runs", type=int, help="run the large campaign of at least this many runs instead")
     ap.add_argument("--duration", type=float, default=20.0, help="simulated time per run, s (default: %(default)s)")
     ap.add_argument("--workers", type=int, default=2, help="workers of the large campaign (default: %(default)s)")
@@ -128,7 +136,7 @@ def main(argv=None) -> int:
             old["campaign"] = campaign(a.runs, a.duration, a.workers, tmp)
         else:
             log.info("scaling: %d runs of %g s with 1 worker, then 2", a.batch, a.duration)
-            old["scaling"] = scaling(a.batch, a.duration, tmp)
+            old["scaling"] = scaling(a.batch, a.duration, tmp, max(1, a.repeat))
         a.out.parent.mkdir(parents=True, exist_ok=True)
         a.out.write_text(json.dumps(old, indent=2, sort_keys=True) + "\n", encoding="utf-8")
         log.info("wrote %s", a.out)

@@ -318,7 +318,8 @@ def _cell(ok: bool | None) -> str:
 
 
 def run_campaign_case(task: CampaignRun) -> dict[str, Any]:
-    """Run one case in the compiled engine (in a temporary folder, removed after) and return its row.
+    """Run one case in the compiled engine (in a temporary folder, on ``/dev/shm`` where it is writable, removed
+    after) and return its row.
 
     A :class:`~suspension_core.errors.SuspensionError` (the run refused, a value a frame cannot carry) is the
     row's ``error``; anything else escapes (Dask retries the task)."""
@@ -336,7 +337,9 @@ def run_campaign_case(task: CampaignRun) -> dict[str, Any]:
                            "delay": task.delay, "faults": task.faults, "fault_spec": task.fault_spec,
                            "duration_s": task.duration_s, "design_expected": task.design_expected,
                            "worker": f"{socket.gethostname()}:{os.getpid()}", "error": ""}
-    with one_blas_thread(), tempfile.TemporaryDirectory(prefix="suspension-campaign-") as tmp:
+    # the run's folder (signals.csv, about 10 MB for 20 s) is only read back here: in memory where there is a tmpfs
+    shm = "/dev/shm" if os.path.isdir("/dev/shm") and os.access("/dev/shm", os.W_OK | os.X_OK) else None
+    with one_blas_thread(), tempfile.TemporaryDirectory(prefix="suspension-campaign-", dir=shm) as tmp:
         try:
             controller: str | Path = UNCONTROLLED
             if task.gain_text is not None:
