@@ -78,7 +78,7 @@ def synthesize(cfg, controller: str, build_dir: Path = Path("build"), *, force: 
                solver: str | None = None, form: str = "reduced", verbose: bool = False,
                method: str | None = None, dbc: dict,
                on_progress: Callable[[int, int, str], None] | None = None,
-               ride_options=None) -> tuple[GainArtifact, Path, bool]:
+               ride_options=None, ride_warm_start=None) -> tuple[GainArtifact, Path, bool]:
     """Design, certify and write the gain; returns ``(artifact, path, reused)``.
 
     ``dbc`` is the record of the frames the gain's inputs and outputs travel in
@@ -88,6 +88,8 @@ def synthesize(cfg, controller: str, build_dir: Path = Path("build"), *, force: 
     the others: the solve) and before the independent certificate.  ``ride_options``
     (:class:`synthesis.ride.RideOptions`, ``method="ride"`` only; default the shipped design's) are recorded in
     the gain's ``solver.options``; an existing gain is reused only if its record has the same values.
+    ``ride_warm_start``: a second start gain of the ride tuning (:func:`synthesis.ride.design_ride`'s
+    ``K_warm``); its origin must be named in ``ride_options.warm_start_kmh``, which decides reuse.
 
     ``method``: ``"paper"`` (Theorem 2 / the BRL, default solver SUSPENSION_IPM, written to
     ``build/<name>_<controller>/``), ``"rcc"`` or ``"ride"`` (default solver CLARABEL, written to
@@ -141,7 +143,8 @@ def synthesize(cfg, controller: str, build_dir: Path = Path("build"), *, force: 
         if method != "ride":
             design_stage(1, 1, f"{method} LMIs ({solver})")
         d = design_method(cfg.vehicle, cfg.design, controller, method, solver=solver, verbose=verbose,
-                          on_progress=design_stage, ride_options=ride_options)
+                          on_progress=design_stage, ride_options=ride_options,
+                          ride_warm_start=ride_warm_start)
         label = f"{CONTROLLERS[controller]['label'].split(' (')[0]} ({METHODS[method]})"
     if on_progress is not None:
         on_progress(stages[0] + 1, stages[0] + 1, "independent certificate (exact delays)")

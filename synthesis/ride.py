@@ -38,7 +38,7 @@ import numpy as np
 from suspension_core.errors import InfeasibleSpecError, SolverError
 from suspension_core.params import DesignSpec, VehicleParams
 from synthesis import lmi
-from synthesis.certificate import certify
+from synthesis.certificate import certify, delay_stability
 from synthesis.channel import certify_channel, k_step
 from synthesis.design import GainDesign, SolveInfo
 from synthesis.polytope import vertex_models
@@ -72,6 +72,8 @@ class RideOptions:
     bump_speed_kmh: float | None = None  # speed over the bump of the bump rows; None: the vehicle's (a speed
     #                                    schedule caps it at the configured speed: the paper's 10 cm bump at
     #                                    130 km/h lifts the passive car's front tyre, 2.2 x the static load)
+    warm_start_kmh: float | None = None  # the speed of the warm-start gain ``design_ride(K_warm=...)`` (a speed
+    #                                    schedule's neighbour; recorded so that it decides gain.json reuse)
 
 
 def _to_scaled_grad(sc: lmi.Scaling, G: np.ndarray, shape) -> np.ndarray:
@@ -107,7 +109,7 @@ _TIGHT_CLARABEL = dict(tol_gap_rel=1e-8, tol_gap_abs=1e-8, tol_feas=1e-9, static
 
 
 def design_ride(p: VehicleParams, spec: DesignSpec, controller: str = "I", *, options: RideOptions | None = None,
-                solver: str = "CLARABEL", K0: np.ndarray | None = None,
+                solver: str = "CLARABEL", K0: np.ndarray | None = None, K_warm: np.ndarray | None = None,
                 on_progress: Callable[[int, int, str], None] | None = None) -> GainDesign:
     """The ``ride`` design (module docstring).
 
@@ -123,6 +125,11 @@ def design_ride(p: VehicleParams, spec: DesignSpec, controller: str = "I", *, op
         the certification SDPs' solver (default Clarabel).
     K0
         start gain (default the passive car, ``K = 0``).
+    K_warm
+        a second start gain (e.g. a speed schedule's neighbour, ``options.warm_start_kmh`` its speed): the
+        tuning runs from ``K0`` and from ``K_warm`` and keeps the better result (closed-loop stable for the
+        delays of the tuning and the masses first, then the lower H-infinity cap tried, then the lower tuning
+        objective).
     on_progress
         ``on_progress(i, n, what)`` before each stage: the tuning, its certification, then each descent step
         (``n`` counts them all; the descent may stop early, once gamma is below the target).
@@ -172,33 +179,62 @@ def design_ride(p: VehicleParams, spec: DesignSpec, controller: str = "I", *, op
 
     stage(1, "tuning (exact-gradient ride objective)")
     K_start = np.zeros((2, n)) if K0 is None else np.asarray(K0, float)
-    relaxed = []
-    for relax in o.cap_relax:
-        # the H-infinity cap is relaxed (continuation) until the tuned gain rides better than the passive car
-        # with its bump rows met: on a vehicle whose passive gain is far above the cap the penalty otherwise
-        # trades comfort for the cap (the paper's car needs no relaxation)
-        settings = replace(settings, hinf_cap=round(settings.hinf_cap * relax, 2)) if relax != 1.0 else settings
-        pb = TuneProblem(p, spec, settings)
-        tr = tune_gain(p, spec, K_start, settings, problem=pb)
-        rz0, rp0 = pb.ride_ratios(tr.K)
-        ft = pb.comfort_terms(tr.K)
-        relaxed.append(dict(hinf_cap=settings.hinf_cap, rz=float(rz0.mean()), rp=float(rp0.mean()),
-                            bump=[float(x) for x in ft[1:]]))
-        if rz0.mean() < 1.0 and rp0.mean() < 1.0 and bool(np.all(ft[1:] <= 1.0 + 1e-3)):
-            break
-        log.info("ride: tuned gain with H-inf cap %.2f rides no better than passive (rz %.3f, rp %.3f): relaxing",
-                 settings.hinf_cap, rz0.mean(), rp0.mean())
+    base_settings = settings
+    cands: list[tuple] = []
+    for k_init in [K_start] + ([] if K_warm is None else [np.asarray(K_warm, float)]):
+        settings, relaxed = base_settings, []
+        for relax in o.cap_relax:
+            # the H-infinity cap is relaxed (continuation) until the tuned gain rides better than the passive car
+            # with its bump rows met: on a vehicle whose passive gain is far above the cap the penalty otherwise
+            # trades comfort for the cap (the paper's car needs no relaxation)
+            settings = replace(settings, hinf_cap=round(settings.hinf_cap * relax, 2)) if relax != 1.0 else settings
+            pb = TuneProblem(p, spec, settings)
+            tr = tune_gain(p, spec, k_init, settings, problem=pb)
+            rz0, rp0 = pb.ride_ratios(tr.K)
+            ft = pb.comfort_terms(tr.K)
+            relaxed.append(dict(hinf_cap=settings.hinf_cap, rz=float(rz0.mean()), rp=float(rp0.mean()),
+                                bump=[float(x) for x in ft[1:]]))
+            if rz0.mean() < 1.0 and rp0.mean() < 1.0 and bool(np.all(ft[1:] <= 1.0 + 1e-3)):
+                break
+            log.info("ride: tuned gain with H-inf cap %.2f rides no better than passive (rz %.3f, rp %.3f): "
+                     "relaxing", settings.hinf_cap, rz0.mean(), rp0.mean())
+        # the tuning's terms are frequency responses, blind to a slow unstable pole (measured at 31.9 km/h: a real
+        # pole at +0.32 rad/s, which the channel LMI's solver still called "optimal" at gamma 8.9 and only the
+        # numpy re-check refused): the stability of the delayed loop is checked here, before any certification
+        stable = _stable(models, tr.K, settings.taus_hinf)
+        cands.append((not stable, settings.hinf_cap, float(tr.objective), len(cands), tr, pb, settings, relaxed))
+        if K_warm is not None:
+            log.info("ride: tuned from the %s gain: objective %.4f, H-inf cap %.2f, %s",
+                     "warm-start" if len(cands) == 2 else "start", tr.objective, settings.hinf_cap,
+                     "stable" if stable else "UNSTABLE")
+    best = min(cands, key=lambda c: c[:4])
+    unstable, _, _, i_best, tr, pb, settings, relaxed = best
+    tune_start = "warm" if i_best == 1 else "start"
     t_tune = time.perf_counter() - t1
 
     t2 = time.perf_counter()
     K = tr.K
     stage(2, "certification (channel LMI)")
+    top = 1.0
+    if unstable:
+        # the largest stable scale of the tuned gain (bisection on the exact delayed-loop Nyquist test; the
+        # passive car, scale 0, is stable): the pull-back below starts there instead of at 1
+        lo_s, hi_s = 0.0, 1.0
+        for _ in range(7):
+            mid = 0.5 * (lo_s + hi_s)
+            lo_s, hi_s = (mid, hi_s) if _stable(models, mid * tr.K, settings.taus_hinf) else (lo_s, mid)
+        top = 0.95 * lo_s
+        K = top * tr.K
+        log.info("ride: the tuned gain is unstable for the delayed loop; largest stable scale %.3f, starting at %.3f",
+                 lo_s, top)
     a = certify_channel(p, spec, K, solver=solver)
-    trace = [dict(stage="tune", evaluations=tr.n_eval, time_s=tr.time_s, gamma=a.gamma, verified=a.verified)]
+    trace = [dict(stage="tune", evaluations=tr.n_eval, time_s=tr.time_s, gamma=a.gamma, verified=a.verified,
+                  **({} if K_warm is None and not unstable else
+                     {"start": tune_start, "stable": not unstable, "scale": top}))]
     # a tuned gain the LMI cannot certify (not robustly stable for the time-varying delay, or a point that fails
     # the numpy re-check) is pulled back towards the passive car, which the LMI always certifies (the open loop is
     # stable): the first certified gain of K * 2^-j is the descent's start
-    scale = 1.0
+    scale = top
     while not (a.verified and math.isfinite(a.gamma)) and scale > 1 / 64:
         scale *= 0.5
         K = scale * tr.K
@@ -305,6 +341,12 @@ def design_ride(p: VehicleParams, spec: DesignSpec, controller: str = "I", *, op
                       gamma=float(a.gamma), preview=True, delay_certified=(spec.tau_min, spec.tau_max),
                       masses=(spec.ms_min, spec.ms_max), w_l2_bound=None, solve=info, lmi_margins=a.margins,
                       method="ride", extra=_json_safe(extra))
+
+
+def _stable(models, K: np.ndarray, taus) -> bool:
+    """The delayed loop ``u = K xg(t - tau)`` is stable at every vertex model and every constant ``tau`` of
+    ``taus`` (:func:`synthesis.certificate.delay_stability`, exact delay)."""
+    return all(delay_stability(mo, K, float(t)).stable for mo in models for t in taus)
 
 
 def _json_safe(x):

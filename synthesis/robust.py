@@ -101,10 +101,11 @@ def _val(x):
 def design_method(p: VehicleParams, spec: DesignSpec, controller: str = "I", method: str = "rcc", *,
                   solver: str = "CLARABEL", options: dict | None = None, opts: MethodOptions | None = None,
                   verbose: bool = False, on_progress: Callable[[int, int, str], None] | None = None,
-                  ride_options=None) -> GainDesign:
+                  ride_options=None, ride_warm_start=None) -> GainDesign:
     """Solve the ``rcc`` design (module docstring) for a delayed controller (``I`` or ``II``); ``ride`` is
     passed to :func:`synthesis.ride.design_ride` (Controller I) with ``on_progress`` (its stages) and
-    ``ride_options`` (:class:`synthesis.ride.RideOptions`, default the shipped design).
+    ``ride_options`` (:class:`synthesis.ride.RideOptions`, default the shipped design) and ``ride_warm_start``
+    (its ``K_warm``: a second start gain of the tuning).
 
     Every LMI is recomputed in numpy from the returned variables (``lmi_margins``, negative = holds).
 
@@ -117,7 +118,8 @@ def design_method(p: VehicleParams, spec: DesignSpec, controller: str = "I", met
     if method == "ride":
         from synthesis.ride import design_ride
 
-        return design_ride(p, spec, controller, solver=solver, on_progress=on_progress, options=ride_options)
+        return design_ride(p, spec, controller, solver=solver, on_progress=on_progress, options=ride_options,
+                           K_warm=ride_warm_start)
     if method != "rcc":
         raise ValueError(f"method = {method!r}: expected 'rcc' or 'ride' "
                          f"(or 'paper' via synthesis.design)")

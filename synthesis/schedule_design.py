@@ -18,7 +18,11 @@
    ``<build>/<name>_<C>-<method>-sched/<name>-vNNN.N_<C>-<method>/gain.json``.  Above the configured speed the
    ``ride`` design's bump rows keep the bump at the configured speed (``RideOptions.bump_speed_kmh``): the
    paper's 10 cm, 5 m bump is a low-speed obstacle; taken at 130 km/h it lifts the passive car's front tyre
-   (2.2 x the static load, 1.04 x at 81 km/h), so no gain meets those rows and the design refuses.
+   (2.2 x the static load, 1.04 x at 81 km/h), so no gain meets those rows and the design refuses.  The grid
+   speeds are designed nearest the configured speed first; each later one is **warm-started** from the designed
+   grid gain nearest it (``RideOptions.warm_start_kmh``): its tuning runs from the passive car and from that
+   gain and keeps the better (stable first, then the tuning objective), so that gammas and ride follow the
+   speed smoothly instead of each point landing in its own local minimum.
 3. **Fine-grid check** of every interval ``[v_i, v_i+1]``: at ``fine_per_interval`` interior speeds (default 4,
    uniform in ``v``: the interpolation is linear in ``v``) ``K(v)`` and the ECU's filter are the schedule's
    interpolation (:meth:`synthesis.schedule.GainSchedule.gain_at`, ``filter_at``) and
@@ -276,15 +280,29 @@ def schedule_dir(build_dir: Path, config_name: str, controller: str = "I", metho
     return Path(build_dir) / f"{artifact_name(config_name, controller, method)}-sched"
 
 
-def _ride_options(method: str, v: float, nominal_kmh: float):
+def _ride_options(method: str, v: float, nominal_kmh: float, warm_kmh: float | None = None):
     """The ``ride`` design above the configured speed keeps the bump rows at the configured speed (the paper's
     10 cm bump is a low-speed obstacle: at 130 km/h it lifts the passive car's front tyre, 2.2 x the static load,
-    so no gain meets the rows there); at or below it the plain design at ``v``."""
-    if method != "ride" or v <= nominal_kmh:
+    so no gain meets the rows there); at or below it the plain design at ``v``.  ``warm_kmh``: the grid speed
+    whose gain seeds the tuning (``RideOptions.warm_start_kmh``, so that it decides reuse)."""
+    if method != "ride" or (v <= nominal_kmh and warm_kmh is None):
         return None
     from synthesis.ride import RideOptions
 
-    return RideOptions(bump_speed_kmh=nominal_kmh)
+    return RideOptions(bump_speed_kmh=nominal_kmh if v > nominal_kmh else None, warm_start_kmh=warm_kmh)
+
+
+def _design_order(todo: Sequence[float], nominal_kmh: float) -> list[float]:
+    """The grid speeds to design, nearest the configured speed (in ``log v``) first, so that each one after the
+    first can be warm-started from a designed neighbour nearer the configured speed."""
+    return sorted(todo, key=lambda v: (abs(math.log(v / nominal_kmh)), v))
+
+
+def _warm_neighbour(v: float, designed: Sequence[float], nominal_kmh: float) -> float | None:
+    """The designed grid speed nearest ``v`` in ``log v`` (ties: the one nearer the configured speed), or None."""
+    if not designed:
+        return None
+    return min(designed, key=lambda u: (abs(math.log(u / v)), abs(math.log(u / nominal_kmh))))
 
 
 def _point_name(config_name: str, v: float) -> str:
@@ -349,12 +367,15 @@ def design_schedule(cfg, speed_range_kmh: Sequence[float], *, controller: str = 
         todo = [v for v in speeds if v not in gains]
         intervals = list(zip(speeds[:-1], speeds[1:]))
         n_checks = sum(o.fine_per_interval for iv in intervals if iv not in checks)
-        for k, v in enumerate(todo):
+        nominal = cfg.vehicle.speed_kmh
+        for k, v in enumerate(_design_order(todo, nominal)):
             progress(len(todo) - k - 1 + n_checks, f"design at {v:g} km/h")
             c = replace(cfg, vehicle=replace(cfg.vehicle, speed_kmh=v), name=_point_name(cfg.name, v))
+            warm = _warm_neighbour(v, list(gains), nominal) if method == "ride" else None
             try:
                 art, path, reused = synthesize(c, controller, out_dir, force=force, solver=solver, method=method,
-                                               dbc=dbc, ride_options=_ride_options(method, v, cfg.vehicle.speed_kmh))
+                                               dbc=dbc, ride_options=_ride_options(method, v, nominal, warm),
+                                               ride_warm_start=None if warm is None else gains[warm][0].K)
             except (InfeasibleSpecError, SolverError, CertificateError) as exc:   # name the grid speed
                 raise type(exc)(f"speed schedule, grid speed {v:g} km/h: {exc}") from exc
             log.info("schedule: %s gain at %g km/h, gamma %.4f (%s)", method, v, art.gamma,
