@@ -205,6 +205,9 @@ def test_ride_options_decide_the_reuse_of_a_stored_gain(tmp_path, cfg):
     with pytest.raises(Designing):
         synthesize(cfg, "I", tmp_path, method="ride", dbc=dbc_record(), on_progress=stop,
                    ride_options=RideOptions(bump_speed_kmh=30.0))
+    with pytest.raises(Designing):        # a warm start (a schedule's neighbour) is part of what decides reuse
+        synthesize(cfg, "I", tmp_path, method="ride", dbc=dbc_record(), on_progress=stop,
+                   ride_options=RideOptions(warm_start_kmh=31.9), ride_warm_start=np.zeros((2, 10)))
     with pytest.raises(ConfigError, match="ride options are for method 'ride'"):
         synthesize(cfg, "I", tmp_path, method="rcc", dbc=dbc_record(), ride_options=RideOptions())
 
