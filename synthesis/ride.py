@@ -128,8 +128,7 @@ def design_ride(p: VehicleParams, spec: DesignSpec, controller: str = "I", *, op
     K_warm
         a second start gain (e.g. a speed schedule's neighbour, ``options.warm_start_kmh`` its speed): the
         tuning runs from ``K0`` and from ``K_warm`` and keeps the better result (closed-loop stable for the
-        delays of the tuning and the masses first, then the lower H-infinity cap tried, then the lower tuning
-        objective).
+        delays of the tuning and the masses first, then the lower tuning objective).
     on_progress
         ``on_progress(i, n, what)`` before each stage: the tuning, its certification, then each descent step
         (``n`` counts them all; the descent may stop early, once gamma is below the target).
@@ -202,13 +201,13 @@ def design_ride(p: VehicleParams, spec: DesignSpec, controller: str = "I", *, op
         # pole at +0.32 rad/s, which the channel LMI's solver still called "optimal" at gamma 8.9 and only the
         # numpy re-check refused): the stability of the delayed loop is checked here, before any certification
         stable = _stable(models, tr.K, settings.taus_hinf)
-        cands.append((not stable, settings.hinf_cap, float(tr.objective), len(cands), tr, pb, settings, relaxed))
+        cands.append((not stable, float(tr.objective), len(cands), tr, pb, settings, relaxed))
         if K_warm is not None:
             log.info("ride: tuned from the %s gain: objective %.4f, H-inf cap %.2f, %s",
                      "warm-start" if len(cands) == 2 else "start", tr.objective, settings.hinf_cap,
                      "stable" if stable else "UNSTABLE")
-    best = min(cands, key=lambda c: c[:4])
-    unstable, _, _, i_best, tr, pb, settings, relaxed = best
+    best = min(cands, key=lambda c: c[:3])
+    unstable, _, i_best, tr, pb, settings, relaxed = best
     tune_start = "warm" if i_best == 1 else "start"
     t_tune = time.perf_counter() - t1
 
