@@ -160,6 +160,9 @@ class SweepPoint:
     method: str
     solver: str | None
     dbc: dict[str, Any]
+    #: the variant's own speed (km/h): a ``ride`` point above it keeps the bump rows at it, as the speed schedule
+    #: does (:func:`synthesis.schedule_design.ride_options_at`)
+    nominal_speed_kmh: float | None = None
 
     @property
     def speed_kmh(self) -> float:
@@ -174,7 +177,7 @@ class SweepPoint:
     def describe(self) -> dict[str, Any]:
         """What the digest hashes: the whole configuration, the design settings and the DBC record."""
         return {"config": asdict(self.config), "controller": self.controller, "method": self.method,
-                "solver": self.solver, "dbc": self.dbc}
+                "solver": self.solver, "dbc": self.dbc, "nominal_speed_kmh": self.nominal_speed_kmh}
 
 
 def _dbc_record(cfg: ProjectConfig) -> dict[str, Any]:
@@ -207,7 +210,8 @@ def sweep_points(spec: SweepSpec) -> list[SweepPoint]:
                     point = replace(cfg, vehicle=replace(cfg.vehicle, speed_kmh=v), design=design)
                     point = revalidate(point, f"sweep point {ref} at {v:g} km/h, tau [{lo:g}, {hi:g}] ms, "
                                               f"mass [{mlo:g}, {mhi:g}]")
-                    out.append(SweepPoint(ref, point, spec.controller, spec.method, spec.solver, dbc))
+                    out.append(SweepPoint(ref, point, spec.controller, spec.method, spec.solver, dbc,
+                                          float(cfg.vehicle.speed_kmh)))
     return out
 
 
@@ -226,8 +230,12 @@ def run_sweep_point(point: SweepPoint) -> dict[str, Any]:
                            "ms_max_kg": d.ms_max, "worker": f"{socket.gethostname()}:{os.getpid()}", "error": ""}
     with one_blas_thread(), tempfile.TemporaryDirectory(prefix="suspension-sweep-") as tmp:
         try:
+            from synthesis.schedule_design import ride_options_at
+
+            nominal = point.nominal_speed_kmh if point.nominal_speed_kmh is not None else point.speed_kmh
             art, path, _ = synthesize(cfg, point.controller, Path(tmp), solver=point.solver, method=point.method,
-                                      dbc=point.dbc)
+                                      dbc=point.dbc,
+                                      ride_options=ride_options_at(point.method, point.speed_kmh, nominal))
         except SuspensionError as exc:
             row["error"] = f"{type(exc).__name__}: {' '.join(str(exc).split())}"
         else:

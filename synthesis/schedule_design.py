@@ -80,7 +80,7 @@ from synthesis.schedule import GainSchedule, SchedulePoint, write_schedule
 from vehicle.halfcar import PreviewModel, half_car, preview_model
 
 __all__ = ["GRID_RULES", "ScheduleOptions", "grid_speeds", "ecu_filter", "as_run_model", "as_run_gain",
-           "ride_ratios", "check_speed", "schedule_dir", "design_schedule"]
+           "ride_ratios", "check_speed", "schedule_dir", "design_schedule", "ride_options_at"]
 
 log = logging.getLogger(__name__)
 
@@ -280,11 +280,13 @@ def schedule_dir(build_dir: Path, config_name: str, controller: str = "I", metho
     return Path(build_dir) / f"{artifact_name(config_name, controller, method)}-sched"
 
 
-def _ride_options(method: str, v: float, nominal_kmh: float, warm_kmh: float | None = None):
+def ride_options_at(method: str, v: float, nominal_kmh: float, warm_kmh: float | None = None) -> Any:
     """The ``ride`` design above the configured speed keeps the bump rows at the configured speed (the paper's
     10 cm bump is a low-speed obstacle: at 130 km/h it lifts the passive car's front tyre, 2.2 x the static load,
     so no gain meets the rows there); at or below it the plain design at ``v``.  ``warm_kmh``: the grid speed
-    whose gain seeds the tuning (``RideOptions.warm_start_kmh``, so that it decides reuse)."""
+    whose gain seeds the tuning (``RideOptions.warm_start_kmh``, so that it decides reuse).  None: the method's
+    defaults (any method but ``ride``, or ``ride`` at or below the configured speed without a warm start).  The
+    design sweep (:mod:`studies.sweep`) uses the same rule for its points above a variant's speed."""
     if method != "ride" or (v <= nominal_kmh and warm_kmh is None):
         return None
     from synthesis.ride import RideOptions
@@ -374,7 +376,7 @@ def design_schedule(cfg, speed_range_kmh: Sequence[float], *, controller: str = 
             warm = _warm_neighbour(v, list(gains), nominal) if method == "ride" else None
             try:
                 art, path, reused = synthesize(c, controller, out_dir, force=force, solver=solver, method=method,
-                                               dbc=dbc, ride_options=_ride_options(method, v, nominal, warm),
+                                               dbc=dbc, ride_options=ride_options_at(method, v, nominal, warm),
                                                ride_warm_start=None if warm is None else gains[warm][0].K)
             except (InfeasibleSpecError, SolverError, CertificateError) as exc:   # name the grid speed
                 raise type(exc)(f"speed schedule, grid speed {v:g} km/h: {exc}") from exc

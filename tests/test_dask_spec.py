@@ -169,3 +169,18 @@ def test_the_shipped_gain_is_designed_once_into_the_output_folder(tmp_path):
     with pytest.raises(ArtifactError) as ei:    # the spec's gain file is checked against its configuration
         resolve_gain(other, tmp_path / "out")
     assert "\n" not in str(ei.value) and GAIN.name in str(ei.value)
+
+
+def test_sweep_points_above_a_variant_speed_keep_the_bump_at_it():
+    """A ride point above its variant's own speed is designed with the bump rows at that speed, as the speed
+    schedule's grid points are (synthesis.schedule_design.ride_options_at); at or below it, the plain design."""
+    from pathlib import Path
+
+    from synthesis.schedule_design import ride_options_at
+
+    spec = parse_sweep_spec({"axes": {"speeds_kmh": [30.0, 45.0, 90.0]}}, Path("."))
+    points = sweep_points(spec)
+    assert [(p.speed_kmh, p.nominal_speed_kmh) for p in points] == [(30.0, 45.0), (45.0, 45.0), (90.0, 45.0)]
+    assert [ride_options_at(p.method, p.speed_kmh, p.nominal_speed_kmh) for p in points[:2]] == [None, None]
+    assert ride_options_at(points[2].method, 90.0, 45.0).bump_speed_kmh == 45.0
+    assert len({p.describe()["nominal_speed_kmh"] for p in points}) == 1
