@@ -47,7 +47,7 @@ from codegen.build import ArmBuild, HostBuild
 from codegen.fixedpoint import FixedPointDesign, QRow
 from suspension_core.config import ProjectConfig
 from suspension_core.errors import ArtifactError, ConfigError
-from suspension_core.paths import check_replaceable_dir
+from suspension_core.paths import check_replaceable_dir, write_text_atomic
 
 __all__ = ["FIXEDPOINT_FORMAT", "FIXEDPOINT_FILE", "ExportResult", "ExportRecord", "LoadedDesign", "export_gain",
            "fixed_point_to_json", "fixed_point_from_json", "write_export", "load_export", "load_fixed_point",
@@ -187,12 +187,7 @@ def write_export(path: Path, d: FixedPointDesign, gain: dict, dbc: dict) -> Path
     path = Path(path)
     doc = {"format": FIXEDPOINT_FORMAT, "gain": {k: gain[k] for k in _PROVENANCE["gain"]},
            "dbc": {k: dbc[k] for k in _PROVENANCE["dbc"]}, "design": fixed_point_to_json(d)}
-    text = json.dumps(doc, indent=1, allow_nan=False) + "\n"
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
-    with os.fdopen(fd, "w", encoding="utf-8") as fh:
-        fh.write(text)
-    os.replace(tmp, path)
-    return path
+    return write_text_atomic(path, json.dumps(doc, indent=1, allow_nan=False) + "\n")
 
 
 def load_export(path: str | Path) -> ExportRecord:

@@ -44,7 +44,7 @@ from codegen.build import ArmBuild, HostBuild
 from codegen.schedule import ScheduledDesign
 from suspension_core.config import ProjectConfig
 from suspension_core.errors import ArtifactError, ConfigError
-from suspension_core.paths import check_replaceable_dir
+from suspension_core.paths import check_replaceable_dir, write_text_atomic
 
 __all__ = ["SCHEDULE_FIXEDPOINT_FORMAT", "SCHEDULE_FIXEDPOINT_FILE", "ScheduleExportResult", "ScheduleExportRecord",
            "LoadedScheduledDesign", "scheduled_to_json", "scheduled_from_json", "write_schedule_export",
@@ -160,12 +160,7 @@ def write_schedule_export(path: Path, d: ScheduledDesign, schedule: dict, dbc: d
     path = Path(path)
     doc = {"format": SCHEDULE_FIXEDPOINT_FORMAT, "schedule": {k: schedule[k] for k in ("file", "name", "checksum")},
            "dbc": {k: dbc[k] for k in ("file", "frames", "sha256")}, "design": scheduled_to_json(d)}
-    text = json.dumps(doc, indent=1, allow_nan=False) + "\n"
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
-    with os.fdopen(fd, "w", encoding="utf-8") as fh:
-        fh.write(text)
-    os.replace(tmp, path)
-    return path
+    return write_text_atomic(path, json.dumps(doc, indent=1, allow_nan=False) + "\n")
 
 
 def load_schedule_export(path: str | Path) -> ScheduleExportRecord:

@@ -30,7 +30,7 @@ from can_bus.frames import CtrlMode
 from codegen.fixedpoint import FixedPointDesign
 from firmware_model.replica import ReplicaState
 
-__all__ = ["CCore", "state_struct", "render_and_build", "cached_library"]
+__all__ = ["CCore", "state_struct", "render_and_build", "cached_host_library", "cached_library"]
 
 log = logging.getLogger(__name__)
 
@@ -83,8 +83,39 @@ def render_and_build(design: FixedPointDesign, out_dir: str | Path,
     return lib
 
 
+def cached_host_library(kind: str, files: Mapping[str, str], build: Callable[[Path], Path],
+                        extra_flags: Sequence[str] = ()) -> Path:
+    """The host shared library built from the rendered C ``files`` (name -> text) into the per-user build cache
+    (:mod:`codegen.cache`, entries of ``kind``): ``build(folder)`` builds it the first time and returns the
+    library; it is keyed on the sources, the host flags (``extra_flags`` too), the compiler and its version.
+
+    Returns
+    -------
+    Path
+        the shared library inside the cache.
+    """
+    from codegen.build import HOST_FLAGS, host_cflags, host_compiler
+    from codegen.cache import cached_build, compiler_version
+
+    inputs = [x for name in sorted(files) for x in (name, files[name])]
+    cc = host_compiler()
+    inputs += ["flags", *HOST_FLAGS, *extra_flags, *host_cflags(), "cc", *cc, compiler_version(cc)]
+    names: list[str] = []
+
+    def run(d: Path) -> None:
+        names.append(str(build(d).relative_to(d)))
+
+    folder = cached_build(kind, inputs, run)
+    if names:
+        return folder / names[0]
+    libs = sorted((folder / "host").glob("*.so"))
+    if len(libs) != 1:   # pragma: no cover - a cache folder someone edited
+        raise RuntimeError(f"build cache {folder}: expected one shared library in host/, found {len(libs)}")
+    return libs[0]
+
+
 def cached_library(design: FixedPointDesign, rules: Any = None, extra_flags: Sequence[str] = ()) -> Path:
-    """:func:`render_and_build` into the per-user build cache (:mod:`codegen.cache`): the host library
+    """:func:`render_and_build` into the per-user build cache (:func:`cached_host_library`): the host library
     of ``design``'s generated C, built once per distinct rendered source, flags and compiler.
 
     Returns
@@ -92,27 +123,11 @@ def cached_library(design: FixedPointDesign, rules: Any = None, extra_flags: Seq
     Path
         ``libsuspension_ctrl.so`` inside the cache.
     """
-    from codegen.build import HOST_FLAGS, host_cflags, host_compiler
-    from codegen.cache import cached_build, compiler_version
     from codegen.render import render_all
 
-    files = dict(render_all(design, rules=rules))
-    inputs = [x for name in sorted(files) for x in (name, files[name])]
-    cc = host_compiler()
-    inputs += ["flags", *HOST_FLAGS, *extra_flags, *host_cflags(), "cc", *cc, compiler_version(cc)]
-    names: list[str] = []
-
-    def build(d: Path) -> None:
-        lib = render_and_build(design, d, rules=rules, extra_flags=extra_flags)
-        names.append(str(lib.relative_to(d)))
-
-    folder = cached_build("fw", inputs, build)
-    if names:
-        return folder / names[0]
-    libs = sorted((folder / "host").glob("*.so"))
-    if len(libs) != 1:   # pragma: no cover - a cache folder someone edited
-        raise RuntimeError(f"build cache {folder}: expected one shared library in host/, found {len(libs)}")
-    return libs[0]
+    return cached_host_library("fw", dict(render_all(design, rules=rules)),
+                               lambda d: render_and_build(design, d, rules=rules, extra_flags=extra_flags),
+                               extra_flags)
 
 
 class CCore:

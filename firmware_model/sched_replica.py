@@ -149,29 +149,14 @@ def render_and_build_schedule(design: ScheduledDesign, out_dir: str | Path,
 def cached_schedule_library(design: ScheduledDesign, build_dir: str | Path | None = None) -> Path:
     """The host library of ``design``'s scheduled C: built into ``build_dir`` (:func:`render_and_build_schedule`),
     or, without one, once per distinct rendered source, flags and compiler into the per-user build cache
-    (:mod:`codegen.cache`, as :func:`firmware_model.c_core.cached_library` for a fixed-gain design)."""
-    from codegen.build import HOST_FLAGS, host_cflags, host_compiler
-    from codegen.cache import cached_build, compiler_version
+    (:func:`firmware_model.c_core.cached_host_library`, as for a fixed-gain design)."""
     from codegen.render_schedule import render_schedule
+    from firmware_model.c_core import cached_host_library
 
     if build_dir is not None:
         return render_and_build_schedule(design, build_dir)
-    files = dict(render_schedule(design))
-    inputs = [x for name in sorted(files) for x in (name, files[name])]
-    cc = host_compiler()
-    inputs += ["flags", *HOST_FLAGS, *host_cflags(), "cc", *cc, compiler_version(cc)]
-    names: list[str] = []
-
-    def build(d: Path) -> None:
-        names.append(str(render_and_build_schedule(design, d).relative_to(d)))
-
-    folder = cached_build("sched", inputs, build)
-    if names:
-        return folder / names[0]
-    libs = sorted((folder / "host").glob("*.so"))
-    if len(libs) != 1:   # pragma: no cover - a cache folder someone edited
-        raise RuntimeError(f"build cache {folder}: expected one shared library in host/, found {len(libs)}")
-    return libs[0]
+    return cached_host_library("sched", dict(render_schedule(design)),
+                               lambda d: render_and_build_schedule(design, d))
 
 
 class ScheduledCCore:

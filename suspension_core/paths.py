@@ -3,11 +3,12 @@
 from __future__ import annotations
 
 import os
+import tempfile
 from pathlib import Path
 
 from suspension_core.errors import ConfigError
 
-__all__ = ["check_output_dir", "check_replaceable_dir"]
+__all__ = ["check_output_dir", "check_replaceable_dir", "write_text_atomic"]
 
 
 def check_output_dir(path: str | Path, what: str) -> Path:
@@ -55,3 +56,28 @@ def check_replaceable_dir(path: str | Path, what: str, *, files: tuple[str, ...]
             raise ConfigError(f"{what} {str(p)!r}: holds {e.name!r}, which this command did not write: "
                               "choose a new or empty directory")
     return p
+
+
+def write_text_atomic(path: str | Path, text: str, *, prefix: str | None = None) -> Path:
+    """Write ``text`` (UTF-8) to ``path`` through a temporary file in the same folder and :func:`os.replace`, so
+    that a reader never sees half a file; the temporary file is removed if anything fails.  The folder is made
+    if missing.  ``prefix``: the temporary file's name prefix (default ``.<name>.``).
+
+    Examples
+    --------
+    >>> import tempfile
+    >>> d = Path(tempfile.mkdtemp())
+    >>> write_text_atomic(d / "a" / "x.json", "{}").read_text(), sorted(p.name for p in (d / "a").iterdir())
+    ('{}', ['x.json'])
+    """
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=prefix or f".{path.name}.", dir=path.parent)
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8", newline="\n") as f:
+            f.write(text)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return path

@@ -23,7 +23,6 @@ import math
 import os
 import platform
 import re
-import tempfile
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -32,6 +31,7 @@ import numpy as np
 
 from suspension_core.config import config_argument
 from suspension_core.errors import ArtifactError
+from suspension_core.paths import write_text_atomic
 
 __all__ = ["FORMAT", "GainArtifact", "write_gain", "read_gain", "check_gain_matches", "canonical_checksum",
            "package_versions", "artifact_name", "gain_path", "checked_gain"]
@@ -124,17 +124,8 @@ def write_gain(path: Path, art: GainArtifact) -> Path:
     parsed = json.loads(json.dumps(d, allow_nan=False))
     _validate(parsed, path)   # never write a file that read_gain would refuse
     d["checksum"] = canonical_checksum(parsed)
-    text = json.dumps(d, indent=2, sort_keys=False, allow_nan=False) + "\n"
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=".gain-", suffix=".json", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as f:
-            f.write(text)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return path
+    return write_text_atomic(path, json.dumps(d, indent=2, sort_keys=False, allow_nan=False) + "\n",
+                             prefix=".gain-")
 
 
 # ------------------------------------------------------------------------------------------------ reading

@@ -30,8 +30,6 @@ from __future__ import annotations
 import bisect
 import json
 import math
-import os
-import tempfile
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -40,6 +38,7 @@ from typing import Any
 import numpy as np
 
 from suspension_core.errors import ArtifactError
+from suspension_core.paths import write_text_atomic
 from synthesis.artifact import GainArtifact, canonical_checksum, read_gain
 
 __all__ = ["FORMAT", "SchedulePoint", "GainSchedule", "interpolation_weights", "write_schedule", "read_schedule",
@@ -164,17 +163,7 @@ def write_schedule(path: str | Path, sched: GainSchedule) -> Path:
     d = sched.to_json()
     parsed = json.loads(json.dumps(d, allow_nan=False))
     d["checksum"] = canonical_checksum(parsed)
-    text = json.dumps(d, indent=2, allow_nan=False) + "\n"
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=".schedule-", suffix=".json", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as f:
-            f.write(text)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return path
+    return write_text_atomic(path, json.dumps(d, indent=2, allow_nan=False) + "\n", prefix=".schedule-")
 
 
 def _field(d: dict, key: str, path: Path, kind: type | tuple[type, ...]) -> Any:
