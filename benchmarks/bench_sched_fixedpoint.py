@@ -43,12 +43,8 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from can_bus.fingerprint import dbc_record  # noqa: E402
-from codegen.schedule import (  # noqa: E402
-    BatchScheduledStep,
-    design_scheduled,
-    eta_bound_check,
-    scheduled_output_error_bound,
-)
+from codegen.sched_step import BatchScheduledStep, eta_bound_check  # noqa: E402
+from codegen.schedule import design_scheduled, scheduled_output_error_bound  # noqa: E402
 from firmware_model.sched_replica import ScheduledCCore, ScheduledFloatLaw, ScheduledReplica  # noqa: E402
 from synthesis.artifact import read_gain, write_gain  # noqa: E402
 from synthesis.schedule import GainSchedule, SchedulePoint, read_schedule, write_schedule  # noqa: E402

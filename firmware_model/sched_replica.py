@@ -7,11 +7,11 @@ C (``suspension_sched.c``)                     here
 ``suspension_sched_init(&s)``                  :meth:`ScheduledReplica.init`, :meth:`ScheduledCCore.init`
 ``suspension_sched_step(&s, in, v, f)``        :meth:`ScheduledReplica.step`, :meth:`ScheduledCCore.step`
 ``suspension_sched_fail_safe(&s, f)``          ``fail_safe()`` of both
-``suspension_sched_coefficients(v, g, f)``     :func:`codegen.schedule.coefficients_at`,
+``suspension_sched_coefficients(v, g, f)``     :func:`codegen.sched_step.coefficients_at`,
                                                :meth:`ScheduledCCore.coefficients`
 =============================================  ==========================================================
 
-The replica's arithmetic is :func:`codegen.schedule.scheduled_step` (the one Python copy of the scheduled step);
+The replica's arithmetic is :func:`codegen.sched_step.scheduled_step` (the one Python copy of the scheduled step);
 this module adds the state and the modes exactly as :class:`firmware_model.replica.Replica` does for the
 fixed-speed controller (the state struct ``{int32 eta[2]; int16 force[2]; uint8 mode}`` has the same layout).
 :class:`ScheduledFloatLaw` is the float law of :class:`synthesis.schedule.GainSchedule` (``gain_at``,
@@ -37,7 +37,8 @@ import numpy as np
 from can_bus.frames import CtrlMode
 from codegen.fixedpoint import INT32_MAX, INT32_MIN, RoundingRule, round_shift
 from codegen.fxstep import ramp_to_zero
-from codegen.schedule import ScheduledDesign, scheduled_step
+from codegen.sched_step import scheduled_step
+from codegen.schedule import ScheduledDesign
 from codegen.sizing import SENSOR_SIGNALS
 from firmware_model.c_core import state_struct
 from firmware_model.replica import ReplicaState

@@ -12,7 +12,7 @@ generator, :meth:`~hil.plant.DelaySchedule.tau`) and the :class:`~hil.plant.Plan
 
 Roads: ``vehicle.road.RandomRoad`` (ISO 8608, piecewise-constant velocity on its knot grid),
 ``vehicle.road.Bump`` (a smooth window, integrated in ``max_substep`` first-order-hold sub-steps) and
-``vehicle.road.DrivenRoad`` over either (a varying speed: each wheel's road at its own position, the
+``vehicle.drive.DrivenRoad`` over either (a varying speed: each wheel's road at its own position, the
 breakpoints of both wheels precomputed here with the road's own formulas, at most 64 smooth windows);
 any other profile is refused with a :class:`~suspension_core.errors.ConfigError` (use the Python
 emulator).  A road velocity requested outside a random road's profile raises the road's own
@@ -217,7 +217,8 @@ class CPlantEmulator:
 
     def __init__(self, vehicle: VehicleParams, road: Any, delay: DelaySchedule, Ts: float, umax: float,
                  ms: float | None = None, max_substep: float = 2.5e-4, x0: np.ndarray | None = None) -> None:
-        from vehicle.road import Bump, DrivenRoad, RandomRoad
+        from vehicle.drive import DrivenRoad
+        from vehicle.road import Bump, RandomRoad
 
         if type(road) is DrivenRoad and not isinstance(road.surface, (RandomRoad, Bump)):   # pragma: no cover
             raise ConfigError(f"CPlantEmulator: a driven road over {type(road.surface).__qualname__} is not supported")
@@ -405,7 +406,7 @@ class CPlantEmulator:
 
 
 def _driven_data(road: Any, wheelbase: float) -> tuple[np.ndarray, np.ndarray]:
-    """``(road_par, data)`` of a ``vehicle.road.DrivenRoad`` for the core (``plant_core.c`` ``driven_setup``): the
+    """``(road_par, data)`` of a ``vehicle.drive.DrivenRoad`` for the core (``plant_core.c`` ``driven_setup``): the
     speed profile's knots, speeds, accelerations and knot positions, the surface (grid slopes and range, or the
     bump), the rear wheel's offset, and every breakpoint of both wheels -- the numbers the Python emulator
     evaluates the same formulas with (``DrivenRoad.velocity1`` / ``breakpoint_list``)."""

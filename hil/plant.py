@@ -9,7 +9,7 @@ The emulator is a discrete-event simulation that is exact for its inputs:
   that keeps the most recent setpoint: a command older than the one applied is dropped.
 * **Road.** The front wheel sees ``dzrf(t)`` from the road profile; the rear wheel sees exactly the
   same road ``d = (a + b)/v`` later (no Pade filter here: the filter lives in the controller only).
-  At a varying speed (a ``vehicle.road.DrivenRoad``) each wheel has its own road: the front at ``s(t)``,
+  At a varying speed (a ``vehicle.drive.DrivenRoad``) each wheel has its own road: the front at ``s(t)``,
   the rear at ``s(t) - (a + b)``, with its own breakpoints and smooth windows.
 * **Integration.** Between events (sample instants, force arrivals, the road's breakpoints under
   either wheel) the force is constant and the road velocity is affine in time; the half-car is
@@ -254,7 +254,7 @@ class PlantEmulator:
 
     def speed_kmh(self, t: float) -> float:
         """The vehicle speed at time ``t`` in km/h (what ``PlantSensors.VehicleSpeed`` reports): the road's speed
-        profile (a ``vehicle.road.DrivenRoad``), else the vehicle's constant ``speed_kmh``."""
+        profile (a ``vehicle.drive.DrivenRoad``), else the vehicle's constant ``speed_kmh``."""
         if self._rear_road is None:
             return self._speed_const
         return vehicle_speed_kmh(self.vehicle, self.road, t)
@@ -282,7 +282,7 @@ class PlantEmulator:
             for b in bps(t0 - d, t1 - d):
                 b += d
                 ev.add(t0 if b < t0 else (t1 if b > t1 else b))
-        else:   # a varying speed: the rear wheel's own road (vehicle.road.DrivenRoad)
+        else:   # a varying speed: the rear wheel's own road (vehicle.drive.DrivenRoad)
             for b in self._rear_breakpoints(t0, t1):
                 ev.add(t0 if b < t0 else (t1 if b > t1 else b))
         edges = sorted(ev)
@@ -571,7 +571,9 @@ class PlantEmulator:
     def _setup_fast_paths(self) -> None:
         """Scalar road evaluation and breakpoints without numpy overhead (same formulas as vehicle.road)."""
         road = self.road
-        from vehicle.road import Bump, DrivenRoad, RandomRoad
+        #: a varying speed (DrivenRoad): the rear wheel's own road velocity and breakpoints, else None (the rear
+        from vehicle.drive import DrivenRoad
+        from vehicle.road import Bump, RandomRoad
 
         #: a varying speed (DrivenRoad): the rear wheel's own road velocity and breakpoints, else None (the rear
         #: is the front ``d`` later)
@@ -681,9 +683,9 @@ def bump_constants(road) -> tuple[float, float, float, float]:
 
 
 def vehicle_speed_kmh(vehicle: VehicleParams, road: Any, t: float) -> float:
-    """The vehicle speed at ``t`` in km/h: ``3.6 v(t)`` of a ``vehicle.road.DrivenRoad``'s speed profile, else
+    """The vehicle speed at ``t`` in km/h: ``3.6 v(t)`` of a ``vehicle.drive.DrivenRoad``'s speed profile, else
     ``vehicle.speed_kmh`` (a constant-speed run: exactly the configuration's or the scenario's value)."""
-    from vehicle.road import DrivenRoad
+    from vehicle.drive import DrivenRoad
 
     if type(road) is DrivenRoad:
         return float(road.profile.speed(t)) * 3.6
@@ -692,7 +694,7 @@ def vehicle_speed_kmh(vehicle: VehicleParams, road: Any, t: float) -> float:
 
 def vehicle_speed_steps(vehicle: VehicleParams, road: Any, Ts: float, n: int) -> np.ndarray:
     """:func:`vehicle_speed_kmh` at ``k Ts`` for ``k = 0 .. n - 1`` (for the compiled engine)."""
-    from vehicle.road import DrivenRoad
+    from vehicle.drive import DrivenRoad
 
     if type(road) is DrivenRoad:
         return np.array([vehicle_speed_kmh(vehicle, road, k * Ts) for k in range(n)], dtype=float)

@@ -137,7 +137,8 @@ def build_world(scenario: Scenario, cfg: Any) -> tuple[Any, Any, Any, Constraint
     (:class:`codegen.export.LoadedDesign` from :func:`codegen.export.load_design`, for a schedule
     :class:`codegen.export_schedule.LoadedScheduledDesign`; None uncontrolled) and the
     constraint limits at the scenario's mass."""
-    from vehicle.road import Bump, DrivenRoad, RandomRoad
+    from vehicle.drive import DrivenRoad
+    from vehicle.road import Bump, RandomRoad
 
     vehicle = cfg.vehicle
     road: Bump | RandomRoad | DrivenRoad

@@ -26,7 +26,7 @@ import numpy as np
 
 from hil.plant import DelaySchedule
 from suspension_core.errors import ConfigError
-from vehicle.road import SpeedProfile
+from vehicle.drive import SpeedProfile
 
 __all__ = ["MAX_DURATION_S", "ROADS", "ROAD_CLASSES", "SPEED_SYNTAX", "UNCONTROLLED", "RunResult", "Scenario",
            "SpeedSpec", "parse_delay", "parse_speed"]
@@ -63,9 +63,9 @@ class Scenario:
     speed : float, optional
         constant forward speed, m/s (default: the configuration's).  A fixed-gain firmware keeps the preview
         delay it was exported for (nominal speed); a scheduled one follows ``PlantSensors.VehicleSpeed``.
-    speed_profile : vehicle.road.SpeedProfile, optional
+    speed_profile : vehicle.drive.SpeedProfile, optional
         a speed that varies during the run (:func:`parse_speed`; not with ``speed``): the road is then a
-        function of position (``vehicle.road.DrivenRoad``: the rear wheel at ``s(t) - (a + b)``) and
+        function of position (``vehicle.drive.DrivenRoad``: the rear wheel at ``s(t) - (a + b)``) and
         ``PlantSensors.VehicleSpeed`` follows it.  A constant profile runs exactly as ``speed`` would.
     mass : float, optional
         actual body mass, kg (default: the nominal one).
@@ -104,7 +104,7 @@ class Scenario:
         if self.speed_profile is not None:
             if not isinstance(self.speed_profile, SpeedProfile):
                 raise ConfigError(f"scenario speed profile = {self.speed_profile!r}: expected a "
-                                  "vehicle.road.SpeedProfile")
+                                  "vehicle.drive.SpeedProfile")
             if self.speed is not None:
                 raise ConfigError(f"scenario speed = {self.speed!r} and speed profile {self.speed_profile.label!r}: "
                                   "expected one of them")

@@ -19,17 +19,8 @@ import pytest
 from can_bus.fingerprint import dbc_record
 from codegen.fixedpoint import INPUT_ABS_MAX, INT32_MAX, INT64_MAX
 from codegen.fxstep import reference_step
-from codegen.schedule import (
-    W_ONE,
-    BatchScheduledStep,
-    coefficients_at,
-    design_scheduled,
-    eta_bound_check,
-    point_design,
-    schedule_weight,
-    scheduled_output_error_bound,
-    scheduled_step,
-)
+from codegen.sched_step import BatchScheduledStep, coefficients_at, eta_bound_check, schedule_weight, scheduled_step
+from codegen.schedule import W_ONE, design_scheduled, point_design, scheduled_output_error_bound
 from firmware_model.sched_replica import ScheduledCCore, ScheduledFloatLaw, ScheduledReplica
 from suspension_core.errors import FixedPointError
 from synthesis.artifact import read_gain, write_gain

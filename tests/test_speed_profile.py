@@ -1,8 +1,8 @@
 """A vehicle speed that varies during a HIL run (issue 17, the plant side of the speed-scheduled controller).
 
-* :class:`vehicle.road.SpeedProfile`: ramp, braking and piecewise-linear profiles, the position integral
+* :class:`vehicle.drive.SpeedProfile`: ramp, braking and piecewise-linear profiles, the position integral
   exact (against quadrature and the closed forms), its inverse;
-* :class:`vehicle.road.DrivenRoad`: the rear wheel's road is the front's at the earlier time when the front
+* :class:`vehicle.drive.DrivenRoad`: the rear wheel's road is the front's at the earlier time when the front
   was where the rear is now (checked against an interpolation of the front's own samples), road
   velocities ``dz/ds * v``;
 * the plant integrates a driven road exactly: at constant speed it agrees with the constant-delay road, at
@@ -34,8 +34,9 @@ from hil.runner import run_scenario
 from hil.scenario import Scenario, parse_speed
 from suspension_core.config import load_config
 from suspension_core.errors import ConfigError
+from vehicle.drive import DrivenRoad, SpeedProfile
 from vehicle.halfcar import half_car
-from vehicle.road import Bump, DrivenRoad, RandomRoad, SpeedProfile, wheel_inputs
+from vehicle.road import Bump, RandomRoad, wheel_inputs
 
 GAIN_I = Path(__file__).parent / "data" / "gain_pang2019_I.json"
 KMH = 1 / 3.6
