@@ -21,11 +21,11 @@ Three classes of interface:
   allows them (the CLI's ``--allow-hardware``, or ``[can] allow_hardware = true``; the policy in force reaches
   the processes started meanwhile, such as the HIL's firmware node, through :data:`POLICY_ENV`); without it, a
   one-line :class:`~suspension_core.errors.ConfigError` (exit 2);
-* **network** (:data:`NETWORK_INTERFACES`: udp_multicast, socketcand; serial interfaces given a URL such as
-  ``socket://`` or ``rfc2217://`` instead of a device path; PEAK's PCAN-LAN channels; ETAS devices not on
-  USB; connection options such as ``host`` / ``port``; interfaces from third-party python-can plugins, which
-  cannot be vetted): always refused, whatever the opt-in and whichever source names them (the spec, keyword
-  arguments, ``can.rc``, the environment, python-can's configuration files), before any bus is created.
+* **network** (:data:`NETWORK_INTERFACES`: python-can's multicast-UDP and socketcand transports; serial interfaces
+  given a URL such as ``socket://`` or ``rfc2217://`` instead of a device path; PEAK's PCAN-LAN channels; ETAS devices
+  not on USB; connection options such as ``host`` / ``port``; interfaces from third-party python-can plugins, which
+  cannot be vetted): always refused, whatever the opt-in and whichever source names them (the spec, keyword arguments,
+  ``can.rc``, the environment, python-can's configuration files), before any bus is created.
 
 A hardware bus takes python-can's ``bitrate``, ``fd`` and ``data_bitrate``: the policy's explicit options (the
 command line's ``-b`` / ``--fd`` / ``--data-bitrate``) first, then python-can's configuration, then the
@@ -44,10 +44,10 @@ Examples
 bytearray(b'\\x01')
 >>> open_buses()
 ()
->>> resolve_spec("udp_multicast:239.74.163.2")
+>>> resolve_spec("socketcand:127.0.0.1")
 Traceback (most recent call last):
 ...
-suspension_core.errors.ConfigError: CAN interface 'udp_multicast' (spec 'udp_multicast:239.74.163.2') refused: ...
+suspension_core.errors.ConfigError: CAN interface 'socketcand' (spec 'socketcand:127.0.0.1') refused: ...
 >>> resolve_spec("kvaser:0")
 Traceback (most recent call last):
 ...
@@ -86,12 +86,16 @@ DEFAULT_VCAN = "vcan0"
 DEFAULT_VIRTUAL_CHANNEL = "suspension"
 #: the python-can interfaces opened without the hardware opt-in (a real SocketCAN adapter still needs it)
 ALLOWED_INTERFACES = frozenset({"socketcan", "virtual"})
-#: python-can interfaces that carry frames over a network: always refused
-NETWORK_INTERFACES = frozenset({"udp_multicast", "socketcand"})
-#: python-can's own local hardware backends (its built-in interfaces, less the two above and the network ones)
-HARDWARE_INTERFACES = frozenset(
+#: python-can's own local hardware backends (USB / PCI / serial adapters), those of this python-can that exist
+HARDWARE_INTERFACES = frozenset({
+    "canalystii", "cantact", "etas", "gs_usb", "iscan", "ixxat", "kvaser", "neousys", "neovi", "nican", "nixnet",
+    "pcan", "robotell", "seeedstudio", "serial", "slcan", "systec", "usb2can", "vector",
+}) & frozenset(can.interfaces.BACKENDS)
+#: every other interface built into python-can: its network transports (multicast UDP, socketcand), always refused
+#: -- derived, so that a transport a later python-can adds is refused too until it is vetted
+NETWORK_INTERFACES = frozenset(
     name for name, (module, _cls) in can.interfaces.BACKENDS.items()
-    if module.startswith("can.interfaces.") and name not in ALLOWED_INTERFACES | NETWORK_INTERFACES)
+    if module.startswith("can.interfaces.") and name not in ALLOWED_INTERFACES | HARDWARE_INTERFACES)
 #: hardware interfaces reached through a serial port (pyserial would also open a network URL: refused)
 SERIAL_INTERFACES = frozenset({"slcan", "serial", "robotell", "seeedstudio"}) & HARDWARE_INTERFACES
 #: bus options that only a network transport takes: always refused
