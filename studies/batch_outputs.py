@@ -135,16 +135,33 @@ def _figure(n: int) -> tuple[Any, list[Any]]:
     return fig, flat[:n]
 
 
-def _close(fig: Any) -> None:
+def _finish(fig: Any, path: Path, title: str, *, keep: bool = True) -> Path | None:
+    """Title and lay out ``fig``, save it to ``path`` (unless not ``keep``: None) and close it."""
     import matplotlib.pyplot as plt
 
-    plt.close(fig)
+    fig.suptitle(title)
+    fig.tight_layout()
+    try:
+        return _save(fig, path) if keep else None
+    finally:
+        plt.close(fig)
+
+
+def _with_values(rows: Sequence[Mapping[str, Any]], metrics: Sequence[tuple[str, str]]) -> list[tuple[str, str]]:
+    """The ``(key, label)`` of ``metrics`` whose column has a number."""
+    return [(k, lab) for k, lab in metrics if _numbers(rows, k)]
+
+
+def _ratio_line(ax: Any, key: str) -> None:
+    """A dashed line at 1 on a ratio's axis (``ratio_*``, ``*_ratio``)."""
+    if key.startswith("ratio_") or key.endswith("_ratio"):
+        ax.axvline(1.0, color="k", lw=0.8, ls="--")
 
 
 def plot_distributions(rows: Sequence[Mapping[str, Any]], metrics: Sequence[tuple[str, str]], path: Path,
                        title: str) -> Path | None:
     """Histograms of the numeric columns ``metrics`` (``(key, axis label)``) that have values; None if none has."""
-    have = [(k, lab) for k, lab in metrics if _numbers(rows, k)]
+    have = _with_values(rows, metrics)
     if not have:
         return None
     fig, axes = _figure(len(have))
@@ -153,20 +170,14 @@ def plot_distributions(rows: Sequence[Mapping[str, Any]], metrics: Sequence[tupl
         ax.hist(xs, bins=min(40, max(5, int(math.sqrt(len(xs))) + 1)), color="tab:blue", alpha=0.8)
         ax.set_xlabel(lab)
         ax.set_ylabel("runs")
-        if k.startswith("ratio_") or k.endswith("_ratio"):
-            ax.axvline(1.0, color="k", lw=0.8, ls="--")
-    fig.suptitle(title)
-    fig.tight_layout()
-    try:
-        return _save(fig, path)
-    finally:
-        _close(fig)
+        _ratio_line(ax, k)
+    return _finish(fig, path, title)
 
 
 def plot_worst(rows: Sequence[Mapping[str, Any]], metrics: Sequence[tuple[str, str]], path: Path, title: str,
                n: int = 12) -> Path | None:
     """For each metric, the ``n`` cases with the largest value (horizontal bars labelled by ``case``)."""
-    have = [(k, lab) for k, lab in metrics if _numbers(rows, k)]
+    have = _with_values(rows, metrics)
     if not have:
         return None
     fig, axes = _figure(len(have))
@@ -179,14 +190,8 @@ def plot_worst(rows: Sequence[Mapping[str, Any]], metrics: Sequence[tuple[str, s
                                                   for r in ranked][::-1])
         ax.set_yticks(range(len(vals)), names, fontsize=7)
         ax.set_xlabel(lab)
-        if k.startswith("ratio_") or k.endswith("_ratio"):
-            ax.axvline(1.0, color="k", lw=0.8, ls="--")
-    fig.suptitle(title)
-    fig.tight_layout()
-    try:
-        return _save(fig, path)
-    finally:
-        _close(fig)
+        _ratio_line(ax, k)
+    return _finish(fig, path, title)
 
 
 def plot_failures(counts: Mapping[str, int], path: Path, title: str) -> Path | None:
@@ -199,12 +204,7 @@ def plot_failures(counts: Mapping[str, int], path: Path, title: str) -> Path | N
     ax.barh(range(len(names)), [counts[k] for k in names[::-1]], color="tab:red")
     ax.set_yticks(range(len(names)), names[::-1], fontsize=8)
     ax.set_xlabel("cases")
-    fig.suptitle(title)
-    fig.tight_layout()
-    try:
-        return _save(fig, path)
-    finally:
-        _close(fig)
+    return _finish(fig, path, title)
 
 
 def plot_lines(series: Mapping[str, Sequence[Mapping[str, Any]]], panels: Sequence[tuple[str, str]],
@@ -224,9 +224,4 @@ def plot_lines(series: Mapping[str, Sequence[Mapping[str, Any]]], panels: Sequen
         ax.set_ylabel(lab)
     if any_point:
         axes[0].legend(fontsize=7)
-    fig.suptitle(title)
-    fig.tight_layout()
-    try:
-        return _save(fig, path) if any_point else None
-    finally:
-        _close(fig)
+    return _finish(fig, path, title, keep=any_point)
