@@ -1,8 +1,10 @@
 """Reading the TOML specifications of sweeps and campaigns: the file, its configurations, the axes' values.
 
-Shared by :mod:`studies.sweep` and :mod:`studies.campaign_dask`.  Each table is built strictly with
-:func:`suspension_core.schema.build` (unknown and missing keys, types, bounds: one line naming the key and the
-value); the axes are then checked value by value here (``axes.speeds_kmh[2] = -5.0: expected ...``).  A
+Shared by :mod:`studies.sweep` and :mod:`studies.campaign_dask`: a specification is a file
+(:func:`load_spec`) of two tables, its own (``[sweep]``, ``[campaign]``) and ``[axes]``, built strictly with
+:func:`suspension_core.schema.build` (:func:`spec_tables`: unknown and missing keys, types, bounds, one line
+naming the key and the value); the axes are then checked value by value here (``axes.speeds_kmh[2] = -5.0:
+expected ...``) and their product against :data:`MAX_TASKS` (:func:`check_task_count`).  A
 configuration is named as a packaged one (``"pang2019.toml"``, :func:`suspension_core.config.packaged_configs`)
 or as a path, relative to the specification's folder.  The example specifications ship in ``studies/specs/``
 (:func:`example_specs`).
@@ -21,20 +23,25 @@ from __future__ import annotations
 import math
 import os
 import tomllib
-from collections.abc import Sequence
-from dataclasses import asdict
+from collections.abc import Callable, Sequence
+from dataclasses import asdict, field, make_dataclass
 from importlib import resources
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 from suspension_core.config import PackagedConfig, ProjectConfig, load_config, packaged_configs, parse_config
 from suspension_core.errors import ConfigError
+from suspension_core.schema import build
 
-__all__ = ["MAX_TASKS", "check_distinct", "check_numbers", "example_spec", "example_specs", "load_variant",
-           "read_spec", "revalidate"]
+__all__ = ["MAX_TASKS", "check_distinct", "check_numbers", "check_task_count", "example_spec", "example_specs",
+           "load_spec", "load_variant", "read_spec", "revalidate", "spec_tables"]
 
 #: the most tasks one specification may expand to
 MAX_TASKS = 200_000
+
+_Spec = TypeVar("_Spec")
+_Own = TypeVar("_Own")
+_Axes = TypeVar("_Axes")
 
 
 def example_specs() -> tuple[str, ...]:
@@ -68,6 +75,48 @@ def read_spec(path: str | Path) -> dict[str, Any]:
         return tomllib.loads(raw.decode("utf-8"))
     except ValueError as exc:
         raise ConfigError(f"spec {str(p)!r}: not valid TOML ({' '.join(str(exc).split())})") from None
+
+
+def load_spec(path: str | Path, parse: Callable[[dict[str, Any], Path], _Spec]) -> _Spec:
+    """``parse(document, folder)`` of the TOML file at ``path`` (:func:`read_spec`): the paths the document
+    names are relative to the file's folder.
+
+    Raises
+    ------
+    ConfigError
+        as :func:`read_spec`, or as ``parse`` refuses the document.
+    """
+    p = Path(path)
+    return parse(read_spec(p), p.parent)
+
+
+def spec_tables(data: dict[str, Any], own: str, own_table: type[_Own],
+                axes_table: type[_Axes]) -> tuple[_Own, _Axes]:
+    """The document's tables ``[<own>]`` and ``[axes]``, each a dataclass of :func:`suspension_core.schema.field`
+    built by :func:`suspension_core.schema.build`; a table left out is its defaults.
+
+    Raises
+    ------
+    ConfigError
+        a key neither table has (``axis = {...}: unknown key (expected one of axes, <own>)``), or a value its
+        field refuses (``<own>.key = value: expected ...``).
+    """
+    doc = make_dataclass("SpecFile", [(own, own_table, field(default=own_table())),
+                                      ("axes", axes_table, field(default=axes_table()))], frozen=True)
+    f: Any = build(doc, data, "")
+    return getattr(f, own), f.axes
+
+
+def check_task_count(n: int, what: str, hint: str = "") -> None:
+    """A specification expands to ``n`` ``what`` (``"designs"``, ``"runs"``): at most :data:`MAX_TASKS`.
+
+    Raises
+    ------
+    ConfigError
+        ``axes: <n> <what>: expected at most <MAX_TASKS>`` and the ``hint`` (`` (split the campaign)``).
+    """
+    if n > MAX_TASKS:
+        raise ConfigError(f"axes: {n} {what}: expected at most {MAX_TASKS}{hint}")
 
 
 def load_variant(ref: str, base: Path, key: str = "config") -> tuple[ProjectConfig, str]:

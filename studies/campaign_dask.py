@@ -54,11 +54,18 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
-from studies.batch_spec import MAX_TASKS, check_distinct, check_numbers, load_variant, read_spec
+from studies.batch_spec import (
+    MAX_TASKS,
+    check_distinct,
+    check_numbers,
+    check_task_count,
+    load_spec,
+    load_variant,
+    spec_tables,
+)
 from studies.dask_batch import BatchReport, BatchTask, ResultStore, one_blas_thread, run_batch, task_digest
 from suspension_core.config import ProjectConfig
 from suspension_core.errors import ConfigError, SuspensionError
-from suspension_core.schema import build
 from suspension_core.schema import field as sfield
 
 __all__ = ["CAMPAIGN_COLUMNS", "CHECKS", "CampaignOutcome", "CampaignRun", "CampaignSpec", "DISTRIBUTION_METRICS",
@@ -104,12 +111,6 @@ class _AxesTable:
     mass_factors: tuple[float, ...] = sfield(default=(1.0,))
     delays: tuple[str, ...] = sfield(default=("sine",))
     faults: tuple[str, ...] = sfield(default=(_NONE,))
-
-
-@dataclass(frozen=True)
-class _CampaignFile:
-    campaign: _CampaignTable = _CampaignTable()
-    axes: _AxesTable = _AxesTable()
 
 
 @dataclass(frozen=True)
@@ -168,8 +169,7 @@ def parse_campaign_spec(data: dict[str, Any], base: Path) -> CampaignSpec:
     from hil.scenario import ROAD_CLASSES, parse_delay
     from studies.campaign import CASES
 
-    f = build(_CampaignFile, data, "")
-    c, a = f.campaign, f.axes
+    c, a = spec_tables(data, "campaign", _CampaignTable, _AxesTable)
     cfg, ref = load_variant(c.config, base, "campaign.config")
     gain = c.gain
     if gain != "shipped":
@@ -226,15 +226,14 @@ def parse_campaign_spec(data: dict[str, Any], base: Path) -> CampaignSpec:
     spec_ = CampaignSpec(config=cfg, config_ref=ref, gain=gain, duration_s=float(c.duration_s), passive=c.passive,
                          seeds=seeds, road_classes=tuple(classes), speeds_kmh=speeds, mass_factors=masses,
                          delays=tuple(delays), faults=tuple(faults))
-    if spec_.n_cases > MAX_TASKS:
-        raise ConfigError(f"axes: {spec_.n_cases} runs: expected at most {MAX_TASKS} (split the campaign)")
+    check_task_count(spec_.n_cases, "runs", " (split the campaign)")
     return spec_
 
 
 def load_campaign_spec(path: str | Path) -> CampaignSpec:
-    """:func:`parse_campaign_spec` of the TOML file at ``path`` (relative paths in it: from its folder)."""
-    p = Path(path)
-    return parse_campaign_spec(read_spec(p), p.parent)
+    """:func:`parse_campaign_spec` of the TOML file at ``path`` (relative paths in it: from its folder;
+    :func:`studies.batch_spec.load_spec`)."""
+    return load_spec(path, parse_campaign_spec)
 
 
 # ------------------------------------------------------------------------------------------ the tasks

@@ -44,11 +44,18 @@ from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any
 
-from studies.batch_spec import MAX_TASKS, check_distinct, check_numbers, load_variant, read_spec, revalidate
+from studies.batch_spec import (
+    check_distinct,
+    check_numbers,
+    check_task_count,
+    load_spec,
+    load_variant,
+    revalidate,
+    spec_tables,
+)
 from studies.dask_batch import BatchReport, BatchTask, ResultStore, one_blas_thread, run_batch, task_digest
 from suspension_core.config import ProjectConfig
 from suspension_core.errors import ConfigError, SuspensionError
-from suspension_core.schema import build
 from suspension_core.schema import field as sfield
 
 __all__ = ["SWEEP_COLUMNS", "SweepOutcome", "SweepPoint", "SweepSpec", "load_sweep_spec", "parse_sweep_spec",
@@ -83,12 +90,6 @@ class _AxesTable:
 
 
 @dataclass(frozen=True)
-class _SweepFile:
-    sweep: _SweepTable = _SweepTable()
-    axes: _AxesTable = _AxesTable()
-
-
-@dataclass(frozen=True)
 class SweepSpec:
     """A sweep, as :func:`parse_sweep_spec` read it.  An empty axis means "each variant's own value"."""
 
@@ -112,8 +113,7 @@ def parse_sweep_spec(data: dict[str, Any], base: Path) -> SweepSpec:
     """
     from synthesis.pipeline import DEFAULT_METHOD
 
-    f = build(_SweepFile, data, "")
-    s, a = f.sweep, f.axes
+    s, a = spec_tables(data, "sweep", _SweepTable, _AxesTable)
     method = DEFAULT_METHOD[s.controller] if s.method == "default" else s.method
     if method != "paper" and s.controller == "III":
         raise ConfigError(f"sweep.method = {s.method!r} with sweep.controller = 'III': expected 'paper' (the "
@@ -136,18 +136,14 @@ def parse_sweep_spec(data: dict[str, Any], base: Path) -> SweepSpec:
             raise ConfigError(f"axes.mass_factors[{i}] = {list(a.mass_factors[i])!r}: expected [lo, hi] with "
                               "lo <= 1 <= hi (the range must contain the nominal mass)")
     check_distinct("axes.mass_factors", masses, empty_ok=True)
-    spec = SweepSpec(controller=s.controller, method=method, solver=None if s.solver == "default" else s.solver,
+    check_task_count(len(variants) * max(1, len(speeds)) * max(1, len(delays)) * max(1, len(masses)), "designs")
+    return SweepSpec(controller=s.controller, method=method, solver=None if s.solver == "default" else s.solver,
                      variants=variants, speeds_kmh=speeds, delay_bounds_ms=delays, mass_factors=masses)
-    n = len(variants) * max(1, len(speeds)) * max(1, len(delays)) * max(1, len(masses))
-    if n > MAX_TASKS:
-        raise ConfigError(f"axes: {n} designs: expected at most {MAX_TASKS}")
-    return spec
 
 
 def load_sweep_spec(path: str | Path) -> SweepSpec:
-    """:func:`parse_sweep_spec` of the TOML file at ``path``."""
-    p = Path(path)
-    return parse_sweep_spec(read_spec(p), p.parent)
+    """:func:`parse_sweep_spec` of the TOML file at ``path`` (:func:`studies.batch_spec.load_spec`)."""
+    return load_spec(path, parse_sweep_spec)
 
 
 @dataclass(frozen=True)
