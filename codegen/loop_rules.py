@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import math
 import types
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -60,7 +60,8 @@ MAX_DELTA_COUNTER = 3
 COUNTER_SATURATION = 0xFFFF
 
 
-def sensor_raw_limits(codec: Any = None, margin: float = PLAUSIBILITY_MARGIN) -> dict[str, tuple[int, int]]:
+def sensor_raw_limits(codec: Any = None, margin: float = PLAUSIBILITY_MARGIN,
+                      extra: Sequence[str] = ()) -> dict[str, tuple[int, int]]:
     """Accepted raw range of each sensor signal: the DBC range intersected with ``+-margin * ENVELOPE``.
 
     Parameters
@@ -68,6 +69,9 @@ def sensor_raw_limits(codec: Any = None, margin: float = PLAUSIBILITY_MARGIN) ->
     codec : Codec or cantools Database, optional
         where the DBC comes from (default: the packaged database).
     margin : float
+    extra : sequence of str
+        PlantSensors signals beyond the nine controller inputs (a speed-scheduled step's ``VehicleSpeed``):
+        accepted over their DBC range.
 
     Returns
     -------
@@ -77,13 +81,15 @@ def sensor_raw_limits(codec: Any = None, margin: float = PLAUSIBILITY_MARGIN) ->
     db = load_database() if codec is None else getattr(codec, "db", codec)
     msg = db.get_message_by_name("PlantSensors")
     out = {}
-    for name in SENSOR_SIGNALS:
+    for name in (*SENSOR_SIGNALS, *extra):
         sig = msg.get_signal_by_name(name)
         smin, smax = signal_limits(sig)
         lo = math.ceil((smin - sig.offset) / sig.scale - 1e-6)
         hi = math.floor((smax - sig.offset) / sig.scale + 1e-6)
-        env = math.floor(margin * ENVELOPE[name] / sig.scale * (1.0 + 1e-12))
-        out[name] = (max(lo, -env), min(hi, env))
+        if name in ENVELOPE:
+            env = math.floor(margin * ENVELOPE[name] / sig.scale * (1.0 + 1e-12))
+            lo, hi = max(lo, -env), min(hi, env)
+        out[name] = (lo, hi)
     return out
 
 

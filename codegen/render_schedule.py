@@ -14,7 +14,17 @@ import logging
 from typing import Any
 
 from codegen.fixedpoint import INT64_MAX
-from codegen.render import CAN_DATABASE_NAME, CAN_HEADER_NAME, Constant, cantools_sources, environment, header_context
+from codegen.render import (
+    CAN_DATABASE_NAME,
+    CAN_HEADER_NAME,
+    SCHED_HEADER_NAME,
+    SCHED_SOURCE_NAME,
+    Constant,
+    cantools_sources,
+    environment,
+    header_context,
+    render_firmware,
+)
 from codegen.schedule import RECIP_SHIFT, W_BITS, W_ONE, ScheduledDesign, point_design
 
 __all__ = ["SCHED_HEADER_NAME", "SCHED_SOURCE_NAME", "sched_header_context", "sched_source_context",
@@ -22,8 +32,6 @@ __all__ = ["SCHED_HEADER_NAME", "SCHED_SOURCE_NAME", "sched_header_context", "sc
 
 log = logging.getLogger(__name__)
 
-SCHED_HEADER_NAME = "suspension_sched.h"
-SCHED_SOURCE_NAME = "suspension_sched.c"
 _P = "SUSPENSION_SCHED_"
 _CTRL = "SUSPENSION_CTRL_"
 
@@ -141,8 +149,11 @@ def sched_source_context(design: ScheduledDesign, db: Any = None) -> dict[str, A
     }
 
 
-def render_schedule(design: ScheduledDesign, db: Any = None, dbc_name: str = "suspension.dbc") -> dict[str, str]:
-    """The scheduled controller's files: ``suspension_sched.h``, ``suspension_sched.c`` and the cantools
+def render_schedule(design: ScheduledDesign, db: Any = None, dbc_name: str = "suspension.dbc",
+                    rules: Any = None) -> dict[str, str]:
+    """The scheduled controller's files: ``suspension_sched.h``, ``suspension_sched.c``, the firmware loop around
+    it (``suspension_fw.h`` / ``suspension_fw.c``, :func:`codegen.render.render_firmware`, the same loop as the
+    fixed-gain controller's with the speed held with the sample; ``rules`` its thresholds) and the cantools
     ``suspension_can.h`` / ``suspension_can.c`` (file name -> text)."""
     env = environment()
     out = {
@@ -150,5 +161,6 @@ def render_schedule(design: ScheduledDesign, db: Any = None, dbc_name: str = "su
             **sched_header_context(design, db, dbc_name)),
         SCHED_SOURCE_NAME: env.get_template(SCHED_SOURCE_NAME + ".j2").render(**sched_source_context(design, db)),
     }
+    out.update(render_firmware(design, db, rules))
     out.update(cantools_sources(db))
     return out

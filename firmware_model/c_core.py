@@ -28,9 +28,10 @@ from typing import Any
 
 from can_bus.frames import CtrlMode
 from codegen.fixedpoint import FixedPointDesign
+from codegen.schedule import ScheduledDesign
 from firmware_model.replica import ReplicaState
 
-__all__ = ["CCore", "state_struct", "render_and_build", "cached_host_library", "cached_library"]
+__all__ = ["CCore", "state_struct", "rendered_sources", "render_and_build", "cached_host_library", "cached_library"]
 
 log = logging.getLogger(__name__)
 
@@ -42,11 +43,12 @@ def state_struct(n_eta: int) -> type[ctypes.Structure]:
     return type(f"SuspensionCtrlState{n_eta}", (ctypes.Structure,), {"_fields_": fields})
 
 
-def render_and_build(design: FixedPointDesign, out_dir: str | Path,
+def render_and_build(design: FixedPointDesign | ScheduledDesign, out_dir: str | Path,
                      patch: Callable[[Mapping[str, str]], Mapping[str, str]] | None = None,
                      extra_sources: Mapping[str, str] | None = None, rules: Any = None,
                      extra_flags: Sequence[str] = ()) -> Path:
-    """Render the C of ``design`` into ``out_dir/c`` and build the host shared library.
+    """Render the C of ``design`` (a fixed-gain or a speed schedule's design, :func:`rendered_sources`) into
+    ``out_dir/c`` and build the host shared library.
 
     Parameters
     ----------
@@ -66,9 +68,8 @@ def render_and_build(design: FixedPointDesign, out_dir: str | Path,
         ``libsuspension_ctrl.so``.
     """
     from codegen.build import build_host
-    from codegen.render import render_all
 
-    files = dict(render_all(design, rules=rules))
+    files = rendered_sources(design, rules)
     if patch is not None:
         files = dict(patch(files))
     files.update(extra_sources or {})
@@ -81,6 +82,19 @@ def render_and_build(design: FixedPointDesign, out_dir: str | Path,
     if lib is None:  # pragma: no cover - build_host(shared=True) always links one
         raise RuntimeError("build_host returned no shared library")
     return lib
+
+
+def rendered_sources(design: FixedPointDesign | ScheduledDesign, rules: Any = None) -> dict[str, str]:
+    """The generated C of ``design`` (file name -> text): :func:`codegen.render.render_all` of a fixed-gain design,
+    :func:`codegen.render_schedule.render_schedule` of a speed schedule's; both with the firmware loop
+    (``rules`` its thresholds)."""
+    if isinstance(design, ScheduledDesign):
+        from codegen.render_schedule import render_schedule
+
+        return dict(render_schedule(design, rules=rules))
+    from codegen.render import render_all
+
+    return dict(render_all(design, rules=rules))
 
 
 def cached_host_library(kind: str, files: Mapping[str, str], build: Callable[[Path], Path],
@@ -114,7 +128,8 @@ def cached_host_library(kind: str, files: Mapping[str, str], build: Callable[[Pa
     return libs[0]
 
 
-def cached_library(design: FixedPointDesign, rules: Any = None, extra_flags: Sequence[str] = ()) -> Path:
+def cached_library(design: FixedPointDesign | ScheduledDesign, rules: Any = None,
+                   extra_flags: Sequence[str] = ()) -> Path:
     """:func:`render_and_build` into the per-user build cache (:func:`cached_host_library`): the host library
     of ``design``'s generated C, built once per distinct rendered source, flags and compiler.
 
@@ -123,9 +138,8 @@ def cached_library(design: FixedPointDesign, rules: Any = None, extra_flags: Seq
     Path
         ``libsuspension_ctrl.so`` inside the cache.
     """
-    from codegen.render import render_all
-
-    return cached_host_library("fw", dict(render_all(design, rules=rules)),
+    return cached_host_library("fw" if isinstance(design, FixedPointDesign) else "sched",
+                               rendered_sources(design, rules),
                                lambda d: render_and_build(design, d, rules=rules, extra_flags=extra_flags),
                                extra_flags)
 

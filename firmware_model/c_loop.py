@@ -40,6 +40,7 @@ from can_bus.codec import Codec
 from can_bus.frames import CodecMessage, CtrlMode
 from codegen.fixedpoint import FixedPointDesign
 from codegen.loop_rules import LoopRules
+from codegen.schedule import ScheduledDesign
 from firmware_model.c_core import render_and_build, state_struct
 from firmware_model.loop import FaultReason, LoopStatus
 from firmware_model.replica import ReplicaState
@@ -98,10 +99,12 @@ class CFirmwareLoop:
 
     Parameters
     ----------
-    design : FixedPointDesign
-        the design the library was rendered from (``Ts``, the controller state layout).
+    design : FixedPointDesign or ScheduledDesign
+        the design the library was rendered from (``Ts``, the controller state layout): a fixed-gain one, or a
+        speed schedule's (the loop around ``suspension_sched_step``, run at each sample's ``VehicleSpeed``).
     library : path or ctypes.CDLL
-        ``libsuspension_ctrl.so`` with the firmware loop.
+        the host library of the design's generated C with the firmware loop (``libsuspension_ctrl.so``:
+        :func:`firmware_model.firmware.firmware_library`).
     rules : LoopRules, optional
         the rules it was rendered with (informative; default the constants).
     codec : Codec, optional
@@ -109,7 +112,7 @@ class CFirmwareLoop:
         identifiers a node serving this loop waits for (the C itself never uses it).
     """
 
-    def __init__(self, design: FixedPointDesign, library: str | Path | ctypes.CDLL,
+    def __init__(self, design: FixedPointDesign | ScheduledDesign, library: str | Path | ctypes.CDLL,
                  rules: LoopRules | None = None, codec: Codec | None = None) -> None:
         self.design = design
         self.codec = codec if codec is not None else Codec()
@@ -156,7 +159,8 @@ class CFirmwareLoop:
     @classmethod
     def build(cls, design: FixedPointDesign, out_dir: str | Path, rules: LoopRules | None = None,
               codec: Codec | None = None, **kwargs: Any) -> CFirmwareLoop:
-        """Render, compile (:func:`~firmware_model.c_core.render_and_build`, ``kwargs`` passed on) and load."""
+        """Render, compile (:func:`~firmware_model.c_core.render_and_build`, ``kwargs`` passed on) and load a
+        fixed-gain design's loop (a schedule's: :func:`firmware_model.firmware.firmware_loop`)."""
         return cls(design, render_and_build(design, out_dir, rules=rules, **kwargs), rules, codec=codec)
 
     def _grow(self, n: int) -> None:

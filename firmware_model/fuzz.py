@@ -57,7 +57,9 @@ from can_bus.e2e import COUNTER_BYTE, CRC_BYTE, crc8
 from can_bus.frames import CtrlMode
 from codegen.fixedpoint import INT32_MAX, INT32_MIN, FixedPointDesign
 from codegen.loop_rules import sensor_raw_limits
+from codegen.schedule import ScheduledDesign
 from codegen.sizing import SENSOR_SIGNALS
+from firmware_model.firmware import firmware_loop
 from firmware_model.loop import FirmwareLoop, LoopStatus
 
 __all__ = ["SANITIZE_FLAGS", "Finding", "FuzzReport", "FuzzTick", "generate_corpus", "main", "run_fuzz"]
@@ -147,7 +149,7 @@ class FuzzReport:
 class _Gen:
     """The corpus generator's state: a seeded generator and the plant side's codec (E2E sender)."""
 
-    def __init__(self, seed: int) -> None:
+    def __init__(self, seed: int, speed: bool = False) -> None:
         self.rng = random.Random(seed)
         self.codec = Codec()
         db = self.codec.db
@@ -160,15 +162,35 @@ class _Gen:
         self.last: can.Message | None = None
         # plausible-signal scale of each input (a tenth of the accepted range)
         self.scale = {n: hi // 10 for n, (lo, hi) in self.limits.items()}
+        #: a varying VehicleSpeed (for a speed schedule's firmware) from a stream of its own, so that the rest of
+        #: the corpus is the one without it; the walk starts at 45 km/h
+        self.speed_rng = random.Random(seed + 0x5BEED) if speed else None
+        self.speed_raw = 4500
+        self.speed_max = sensor_raw_limits(self.codec, extra=("VehicleSpeed",))["VehicleSpeed"][1]
 
     def _msg(self, data: bytes, aid: int | None = None, ext: bool = False, remote: bool = False,
              error: bool = False, fd: bool = True) -> can.Message:
         return can.Message(arbitration_id=self.sid if aid is None else aid, data=data, is_extended_id=ext,
                            is_remote_frame=remote, is_error_frame=error, is_fd=fd, bitrate_switch=fd)
 
+    def _speed(self) -> int:
+        """The next raw VehicleSpeed: a random walk of up to 3 km/h a frame, now and then a jump anywhere or to an
+        end of the range (0 without a speed stream: the fixed-gain firmware ignores it)."""
+        r = self.speed_rng
+        if r is None:
+            return 0
+        x = r.random()
+        if x < 0.02:
+            self.speed_raw = r.randint(0, self.speed_max)
+        elif x < 0.03:
+            self.speed_raw = r.choice((0, 1, self.speed_max - 1, self.speed_max))
+        else:
+            self.speed_raw = min(self.speed_max, max(0, self.speed_raw + r.randint(-300, 300)))
+        return self.speed_raw
+
     def _encode(self, raw: dict[str, int], counter: int | None = None) -> can.Message:
         raw["SampleStep"] = self.step & _UINT32_MAX
-        raw.setdefault("VehicleSpeed", 0)   # the fixed-gain firmware ignores it: the payload as before the signal
+        raw.setdefault("VehicleSpeed", self._speed())
         self.step += 1
         m = self.codec.encode_raw("PlantSensors", raw, counter)
         self.last = m
@@ -269,7 +291,7 @@ class _Gen:
         return self.foreign()
 
 
-def generate_corpus(n_frames: int, seed: int = 0) -> list[FuzzTick]:
+def generate_corpus(n_frames: int, seed: int = 0, speed: bool = False) -> list[FuzzTick]:
     """A deterministic corpus of at least ``n_frames`` frames (see the module docstring).
 
     Parameters
@@ -278,10 +300,13 @@ def generate_corpus(n_frames: int, seed: int = 0) -> list[FuzzTick]:
         stop once this many frames are in the corpus (silent ticks carry none).
     seed : int
         seed of the generator; the same seed gives the same corpus.
+    speed : bool
+        vary ``VehicleSpeed`` (random walk and jumps over the DBC range, a stream of its own: the frames are
+        otherwise those without it), for a speed schedule's firmware; else it is 0.
     """
     if n_frames < 0:
         raise ValueError(f"n_frames = {n_frames}: expected >= 0")
-    g = _Gen(seed)
+    g = _Gen(seed, speed)
     r = g.rng
     ticks: list[FuzzTick] = []
     n = 0
@@ -317,13 +342,15 @@ def _key(msgs: Sequence[can.Message]) -> list[tuple[Any, ...]]:
              m.timestamp) for m in msgs]
 
 
-def run_fuzz(design: FixedPointDesign, corpus: Sequence[FuzzTick], c_loop: Any = None, *,
+def run_fuzz(design: FixedPointDesign | ScheduledDesign, corpus: Sequence[FuzzTick], c_loop: Any = None, *,
              checkpoint_every: int = 1000, max_findings: int = 20, Ts: float | None = None) -> FuzzReport:
     """Feed ``corpus`` to a new replica loop of ``design`` and to ``c_loop`` (reset first), check every tick.
 
     Parameters
     ----------
-    design : FixedPointDesign
+    design : FixedPointDesign or ScheduledDesign
+        a fixed-gain design, or a speed schedule's (its replica loop steps at each sample's ``VehicleSpeed``:
+        fuzz it with a corpus of varying speed, :func:`generate_corpus` ``speed=True``).
     corpus : sequence of FuzzTick
     c_loop : CFirmwareLoop, optional
         the C loop of the same design; None fuzzes the replica alone.
@@ -337,7 +364,7 @@ def run_fuzz(design: FixedPointDesign, corpus: Sequence[FuzzTick], c_loop: Any =
     FuzzReport
     """
     ts = float(design.Ts if Ts is None else Ts)
-    fw = FirmwareLoop(design)
+    fw = firmware_loop(design)
     profiles = fw.codec.profiles
     cmd_id = fw.codec.db.get_message_by_name("ActuatorCmd").frame_id
     by_id = {fw.codec.db.get_message_by_name(n).frame_id: profiles[n] for n in ("ActuatorCmd", "CtrlStatus")}
@@ -441,6 +468,13 @@ def _design_from_gain(path: Path, config: Path | None) -> FixedPointDesign:
     return load_design(path, cfg, config_label=config or DEFAULT_CONFIG).design
 
 
+def _design_from_schedule(path: Path, config: Path | None) -> ScheduledDesign:
+    from codegen.export_schedule import load_scheduled_design
+    from suspension_core.config import DEFAULT_CONFIG, load_config
+
+    return load_scheduled_design(path, load_config(config or DEFAULT_CONFIG)).design
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """``python -m firmware_model.fuzz``: fuzz, print a one-line summary; 0 when clean, 1 on a finding."""
     ap = argparse.ArgumentParser(prog="python -m firmware_model.fuzz", description=__doc__.split("\n")[0])
@@ -448,22 +482,35 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--seed", type=int, default=0, help="corpus seed (default 0)")
     ap.add_argument("--gain", type=Path, default=None,
                     help="gain.json of the design (default: a built-in no-preview design)")
-    ap.add_argument("--config", type=Path, default=None, help="configuration for --gain (default: the packaged one)")
+    ap.add_argument("--schedule", type=Path, default=None,
+                    help="a schedule.json instead of --gain: its firmware, with a varying VehicleSpeed")
+    ap.add_argument("--config", type=Path, default=None,
+                    help="configuration for --gain / --schedule (default: the packaged one)")
     ap.add_argument("--no-c", action="store_true", help="fuzz the replica only (no compiler needed)")
     ap.add_argument("--no-sanitize", action="store_true", help="build the C without UBSan")
     args = ap.parse_args(argv)
     if args.frames < 1:
         ap.error(f"--frames {args.frames}: expected >= 1")
-    design = _design_from_gain(args.gain, args.config) if args.gain is not None else _default_design()
-    corpus = generate_corpus(args.frames, args.seed)
+    if args.gain is not None and args.schedule is not None:
+        ap.error("--gain and --schedule: expected one of them")
+    design: FixedPointDesign | ScheduledDesign
+    if args.schedule is not None:
+        design = _design_from_schedule(args.schedule, args.config)
+    else:
+        design = _design_from_gain(args.gain, args.config) if args.gain is not None else _default_design()
+    scheduled = isinstance(design, ScheduledDesign)
+    corpus = generate_corpus(args.frames, args.seed, speed=scheduled)
     with tempfile.TemporaryDirectory(prefix="suspension-fuzz-") as tmp:
         c_loop = None
         if not args.no_c:
+            from firmware_model.c_core import render_and_build
             from firmware_model.c_loop import CFirmwareLoop
 
-            c_loop = CFirmwareLoop.build(design, tmp, extra_flags=() if args.no_sanitize else SANITIZE_FLAGS)
+            flags = () if args.no_sanitize else SANITIZE_FLAGS
+            c_loop = CFirmwareLoop(design, render_and_build(design, tmp, extra_flags=flags))
         report = run_fuzz(design, corpus, c_loop)
-    print(f"{report.summary()} [seed {args.seed}, design {design.gain_name}]")
+    name = design.name if isinstance(design, ScheduledDesign) else design.gain_name
+    print(f"{report.summary()} [seed {args.seed}, {'schedule' if scheduled else 'design'} {name}]")
     return 0 if report.ok else 1
 
 

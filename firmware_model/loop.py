@@ -76,7 +76,6 @@ from __future__ import annotations
 
 import collections
 import logging
-import math
 import operator
 import time
 import types
@@ -89,7 +88,6 @@ import can
 from can_bus.codec import Codec
 from can_bus.e2e import E2EMonitor, E2EStatus
 from can_bus.frames import CtrlMode
-from can_bus.layout import signal_limits
 from codegen.fixedpoint import FixedPointDesign
 from codegen.loop_rules import (
     COUNTER_SATURATION,
@@ -253,13 +251,9 @@ class FirmwareLoop:
         self._pick_sensors = operator.itemgetter(*(names.index(n) for n in self.input_signals))
         #: a codec whose decode() is overridden (e.g. fault injection) is called through decode()
         self._decode_ints = type(self.codec).decode is Codec.decode
-        limits = dict(sensor_raw_limits(self.codec, self.rules.plausibility_margin))
-        sensors = self.codec.db.get_message_by_name("PlantSensors")
-        for n in self.input_signals[len(SENSOR_SIGNALS):]:   # beyond the controller inputs: the DBC's range
-            sig = sensors.get_signal_by_name(n)
-            lo_phys, hi_phys = signal_limits(sig)
-            limits[n] = (math.ceil((lo_phys - sig.offset) / sig.scale - 1e-6),
-                         math.floor((hi_phys - sig.offset) / sig.scale + 1e-6))
+        # beyond the controller inputs: the DBC's range
+        limits = sensor_raw_limits(self.codec, self.rules.plausibility_margin,
+                                   extra=self.input_signals[len(SENSOR_SIGNALS):])
         self._lo = tuple(limits[n][0] for n in self.input_signals)
         self._hi = tuple(limits[n][1] for n in self.input_signals)
         self.raw_limits: Mapping[str, tuple[int, int]] = types.MappingProxyType(limits)

@@ -44,6 +44,7 @@ from typing import Any
 
 import can
 
+from firmware_model.firmware import FIRMWARE_IMPLS
 from suspension_core.errors import BusError, BusTimeoutError, SuspensionError
 
 __all__ = ["LockstepServer", "FirmwareProcess", "serve_lockstep", "serve_realtime", "status_dict", "load_firmware",
@@ -57,7 +58,6 @@ READY_LINE = "READY"
 WATCHDOG_FACTOR = 1.5
 #: which firmware a node runs: the Python replica, or the generated C loop (``suspension_fw.c``,
 #: compiled for the host and called through ctypes: :class:`firmware_model.c_loop.CFirmwareLoop`)
-FIRMWARE_IMPLS = ("replica", "c")
 
 
 def status_dict(fw: Any) -> dict[str, Any]:
@@ -90,40 +90,14 @@ def load_firmware(design: str | Path, impl: str = "replica", build_dir: str | Pa
 
 def make_firmware(design: Any, impl: str = "replica", build_dir: str | Path | None = None,
                   codec: Any = None) -> Any:
-    """The firmware loop of a :class:`~codegen.fixedpoint.FixedPointDesign`: see :func:`load_firmware`.
-
-    A speed schedule's :class:`~codegen.schedule.ScheduledDesign` runs in the Python loop
-    (:class:`~firmware_model.loop.FirmwareLoop`) with its scheduled core fed the frame's ``VehicleSpeed``
-    (:class:`~firmware_model.sched_replica.SpeedFedCore`): the replica (``impl="replica"``) or the generated
-    scheduled C step through ctypes (``impl="c"``, built into ``build_dir`` or a per-user cache).
+    """The firmware loop of a :class:`~codegen.fixedpoint.FixedPointDesign` or of a speed schedule's
+    :class:`~codegen.schedule.ScheduledDesign` (:func:`firmware_model.firmware.firmware_loop`): the replica
+    (``impl="replica"``) or the generated C loop (``impl="c"``, built into ``build_dir`` or a per-user cache);
+    a schedule's step runs at each sample's ``VehicleSpeed``.
     """
-    from codegen.schedule import ScheduledDesign
+    from firmware_model.firmware import firmware_loop
 
-    if isinstance(design, ScheduledDesign):
-        from firmware_model.loop import FirmwareLoop
-        from firmware_model.sched_replica import ScheduledCCore, ScheduledReplica, SpeedFedCore, cached_schedule_library
-
-        if impl not in FIRMWARE_IMPLS:
-            from suspension_core.errors import ConfigError
-
-            raise ConfigError(f"firmware implementation {impl!r}: expected one of {', '.join(FIRMWARE_IMPLS)}")
-        core = ScheduledReplica(design) if impl == "replica" else \
-            ScheduledCCore(cached_schedule_library(design, build_dir), design)
-        return FirmwareLoop(design, core=SpeedFedCore(core), codec=codec)
-    if impl == "replica":
-        from firmware_model.loop import FirmwareLoop
-
-        return FirmwareLoop(design) if codec is None else FirmwareLoop(design, codec=codec)
-    if impl == "c":
-        from firmware_model.c_core import cached_library
-        from firmware_model.c_loop import CFirmwareLoop
-
-        if build_dir is None:
-            return CFirmwareLoop(design, cached_library(design), codec=codec)
-        return CFirmwareLoop.build(design, build_dir, codec=codec)
-    from suspension_core.errors import ConfigError
-
-    raise ConfigError(f"firmware implementation {impl!r}: expected one of {', '.join(FIRMWARE_IMPLS)}")
+    return firmware_loop(design, impl, build_dir, codec)
 
 
 class LockstepServer:

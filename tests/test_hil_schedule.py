@@ -91,11 +91,32 @@ def test_refused_placements(toy_schedule, cfg, tmp_path, kw, match):
     assert not list(tmp_path.iterdir())
 
 
-def test_compiled_engine_refuses_a_schedule(toy_schedule, cfg, tmp_path):
+def test_compiled_engine_runs_the_schedule_as_the_nodes_do(toy_schedule, cfg, tmp_path):
+    """The compiled engine steps the generated C firmware loop around the scheduled step (suspension_fw.c around
+    suspension_sched.c): over a 20 -> 120 km/h ramp it writes the nodes engine's signals and CAN frames byte for
+    byte (the nodes engine: the same C loop and C plant through ctypes, over the virtual bus)."""
     from hil.fastlock import run_compiled
 
-    with pytest.raises(ConfigError, match="compiled engine with the speed schedule"):
-        run_compiled(Scenario(controller=toy_schedule, road="bump", duration=0.5), config=cfg, runs_dir=tmp_path)
+    prof = parse_speed("ramp:20:120:2").profile
+    sc = Scenario(controller=toy_schedule, road="random", road_class="B", speed_profile=prof, duration=2.0)
+    fast = run_compiled(sc, config=cfg, runs_dir=tmp_path, name="compiled")
+    slow = run_scenario(sc, config=cfg, runs_dir=tmp_path, name="nodes", firmware_impl="c", plant_impl="c")
+    assert fast.metrics["timing"]["engine"] == "compiled" and fast.steps == slow.steps == 2000
+    assert fast.files["signals"].read_bytes() == slow.files["signals"].read_bytes()
+
+    def frames(path):
+        return path.read_text().splitlines()[4:]        # after the header and its wall-clock date
+    assert frames(fast.files["can_log"]) == frames(slow.files["can_log"])
+    assert fast.metrics["ride"] == slow.metrics["ride"]
+    assert fast.metrics["e2e"]["firmware"]["mode"] == "ACTIVE"
+
+
+def test_compiled_engine_over_socketcan_refuses_a_schedule(toy_schedule, cfg, tmp_path):
+    from hil.fastlock import run_compiled
+
+    with pytest.raises(ConfigError, match="firmware process serves a fixed-gain design"):
+        run_compiled(Scenario(controller=toy_schedule, road="bump", duration=0.5), config=cfg, runs_dir=tmp_path,
+                     bus="socketcan:vcan0")
     assert not list(tmp_path.iterdir())
 
 

@@ -327,11 +327,12 @@ def test_export_schedule_builds_with_both_compilers_and_loads_back(tmp_path, cap
     assert main(["export", "--schedule", str(path)]) == 0
     out = capsys.readouterr().out
     c = path.parent / "c"
-    assert sorted(p.name for p in c.iterdir()) == ["suspension_can.c", "suspension_can.h", "suspension_sched.c",
-                                                   "suspension_sched.h"]
+    assert sorted(p.name for p in c.iterdir()) == ["suspension_can.c", "suspension_can.h", "suspension_fw.c",
+                                                   "suspension_fw.h", "suspension_sched.c", "suspension_sched.h"]
     assert re.search(r"Cortex-M4 .*flash \d+ B", out) and "7 grid speeds 20, 35, 50, 65, 80, 100, 130 km/h" in out
     assert (path.parent / "obj" / "host" / "libsuspension_ctrl.so").is_file()
     assert (path.parent / "obj" / "arm" / "suspension_sched.o").is_file()
+    assert (path.parent / "obj" / "arm" / "suspension_fw.o").is_file()      # the firmware loop around it
     loaded = load_scheduled_design(path, load_project(DEFAULT_CONFIG))
     assert loaded.export is not None
     fresh = design_scheduled(loaded.schedule, Ts=1e-3, umax=1500.0)

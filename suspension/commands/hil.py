@@ -22,7 +22,7 @@ def register(sub) -> None:
     p.add_argument("--schedule", type=Path,
                    help="a speed schedule's schedule.json (suspension synth --speeds; export it with suspension export "
                         "--schedule) instead of a gain: the firmware interpolates its gains at the VehicleSpeed of "
-                        "each sample (the nodes engine, firmware in-process)")
+                        "each sample (either engine, firmware in-process)")
     p.add_argument("--build-dir", type=Path, default=Path("build"), help="where synth wrote the gains (default: build)")
     p.add_argument("--road", default="bump", choices=["bump", "random"], help="road (default: %(default)s)")
     p.add_argument("--class", dest="road_class", default="B", help="ISO 8608 class A-H (default: %(default)s)")
@@ -33,8 +33,8 @@ def register(sub) -> None:
                    help="vehicle speed: a plain number is a constant m/s; const:<km/h>, "
                         "ramp:<from km/h>:<to km/h>:<over s>[:<start s>] (e.g. ramp:20:120:30), "
                         "brake:<from km/h>:<to km/h>:<decel m/s^2>[:<start s>] (e.g. brake:100:30:6), "
-                        "pwl:<t s>:<km/h>,<t s>:<km/h>,... (piecewise linear); a varying speed needs the Python "
-                        "plant and the nodes engine (default: the configuration's constant speed)")
+                        "pwl:<t s>:<km/h>,<t s>:<km/h>,... (piecewise linear) (default: the configuration's constant "
+                        "speed)")
     p.add_argument("--delay", default="sine",
                    help="sine | zero | constant:<ms> | random[:<lo>:<hi> ms] (default: %(default)s)")
     add_bus_options(p, default="auto")
