@@ -8,7 +8,8 @@ A specification (TOML, :func:`load_campaign_spec`)::
     [campaign]
     config = "pang2019.toml"   # a packaged configuration, or a path relative to this file
     gain = "shipped"           # the configuration's shipped Controller I (ride), designed once into
-                               # <out>/build/; or a gain.json path (e.g. one a sweep wrote: <sweep out>/gains/...)
+                               # <out>/build/; or a gain.json path (e.g. one a sweep wrote: <sweep out>/gains/...);
+                               # or a speed schedule's schedule.json (suspension synth --speeds)
     duration_s = 20.0          # simulated time per run
     passive = true             # also run the passive car on each road (RMS ratios against it)
 
@@ -26,7 +27,9 @@ suspension-travel and tyre-load ratios (to their limits), the violation counts, 
 (``pass`` / ``FAIL`` / ``n/a``: completed, force limit, fail-safe, recovery, E2E counters, design
 requirements), ``ok`` and, for a case that failed, which checks and why.  The design check is *expected*
 (``design_expected``) where the delay range and the mass lie inside what the gain is certified for and the
-speed is the configuration's; elsewhere it is reported but does not fail the case.
+speed is the one it was designed at -- the configuration's for a gain, anywhere in the schedule's speed range for a
+speed schedule that passed its check between the grid points (its firmware interpolates at each sample's
+``VehicleSpeed``); elsewhere it is reported but does not fail the case.
 
 Examples
 --------
@@ -70,7 +73,8 @@ from suspension_core.schema import field as sfield
 
 __all__ = ["CAMPAIGN_COLUMNS", "CHECKS", "CampaignOutcome", "CampaignRun", "CampaignSpec", "DISTRIBUTION_METRICS",
            "WORST_METRICS", "campaign_markdown", "campaign_tasks", "failure_counts", "load_campaign_spec",
-           "parse_campaign_spec", "resolve_gain", "run_campaign_case", "run_mc_campaign", "write_mc_campaign"]
+           "parse_campaign_spec", "resolve_gain", "run_campaign_case", "run_mc_campaign", "write_mc_campaign",
+           "controller_files"]
 
 log = logging.getLogger(__name__)
 
@@ -98,7 +102,7 @@ _NONE = "none"
 @dataclass(frozen=True)
 class _CampaignTable:
     config: str = sfield(default="pang2019.toml", doc="packaged configuration or path")
-    gain: str = sfield(default="shipped", doc="'shipped' or a gain.json path")
+    gain: str = sfield(default="shipped", doc="'shipped', a gain.json or a schedule.json path")
     duration_s: float = sfield(unit="s", gt=0, le=3600, default=20.0, doc="simulated time per run")
     passive: bool = sfield(default=True, doc="run the passive car too (the ratios)")
 
@@ -123,7 +127,7 @@ class CampaignSpec:
     config_ref : str
         the configuration as the specification names it.
     gain : str
-        ``"shipped"`` or the gain.json path (resolved against the specification's folder).
+        ``"shipped"``, or the gain.json or schedule.json path (resolved against the specification's folder).
     duration_s : float
     passive : bool
     seeds, road_classes, speeds_kmh, mass_factors, delays :
@@ -175,8 +179,8 @@ def parse_campaign_spec(data: dict[str, Any], base: Path) -> CampaignSpec:
     if gain != "shipped":
         p = Path(gain) if Path(gain).is_absolute() else base / gain
         if not p.is_file():
-            raise ConfigError(f"campaign.gain = {gain!r}: expected 'shipped' or a gain.json file (looked for "
-                              f"{str(p)!r})")
+            raise ConfigError(f"campaign.gain = {gain!r}: expected 'shipped', a gain.json or a schedule.json file "
+                              f"(looked for {str(p)!r})")
         gain = str(p)
     if isinstance(a.seeds, int):
         if a.seeds < 1 or a.seeds > MAX_TASKS:
@@ -239,11 +243,15 @@ def load_campaign_spec(path: str | Path) -> CampaignSpec:
 # ------------------------------------------------------------------------------------------ the tasks
 @dataclass(frozen=True)
 class CampaignRun:
-    """One run of the campaign (a controlled case, or the passive car's reference run: ``gain_text`` None)."""
+    """One run of the campaign (a controlled case, or the passive car's reference run: ``controller_files`` empty).
+
+    ``controller_files`` are the controller's files as ``(name, text)``, the one to run first: a ``gain.json``, or a
+    ``schedule.json`` and its grid points' gains (names relative to it), so that a worker on another machine needs
+    nothing but the task; ``controller_sha256`` hashes them (what the task's digest holds of them)."""
 
     config: ProjectConfig
-    gain_text: str | None
-    gain_sha256: str
+    controller_files: tuple[tuple[str, str], ...]
+    controller_sha256: str
     tau_range_ms: tuple[float, float]
     road_class: str
     seed: int
@@ -256,16 +264,20 @@ class CampaignRun:
     design_expected: bool
 
     @property
+    def controlled(self) -> bool:
+        return bool(self.controller_files)
+
+    @property
     def case(self) -> str:
         """A readable name of the case, e.g. ``B-s3-45kmh-m1-sine-none``."""
-        who = "passive-" if self.gain_text is None else ""
-        tail = "" if self.gain_text is None else f"-{self.delay}-{self.faults}"
+        who = "" if self.controlled else "passive-"
+        tail = f"-{self.delay}-{self.faults}" if self.controlled else ""
         return f"{who}{self.road_class}-s{self.seed}-{self.speed_kmh:g}kmh-m{self.mass_factor:g}{tail}"
 
     def describe(self) -> dict[str, Any]:
-        """Every input of the run as JSON values (what the digest hashes; the gain by its SHA-256)."""
+        """Every input of the run as JSON values (what the digest hashes; the controller by its SHA-256)."""
         d = asdict(self)
-        d.pop("gain_text")
+        d.pop("controller_files")
         d["config"] = asdict(self.config)
         d["engine"] = "compiled"
         return d
@@ -282,32 +294,65 @@ def _delay_range_ms(delay: str) -> tuple[float, float]:
     return 1e3 * s.tau(0.0), 1e3 * s.tau(0.0)
 
 
-def campaign_tasks(spec: CampaignSpec, gain: Path) -> list[CampaignRun]:
-    """The runs of the campaign, controlled cases first (in the axes' order), then the passive references."""
-    from synthesis.artifact import read_gain
+@dataclass(frozen=True)
+class _Certified:
+    """What a controller is certified for: delays (ms), masses (kg), speeds (km/h; ``exact``: only that one)."""
 
-    art = read_gain(gain)
-    text = gain.read_text(encoding="utf-8")
-    sha = hashlib.sha256(text.encode()).hexdigest()
-    lo, hi = (1e3 * art.tau_certified_s[0], 1e3 * art.tau_certified_s[1])
-    mlo, mhi = art.masses_kg
+    tau_ms: tuple[float, float]
+    masses_kg: tuple[float, float]
+    speeds_kmh: tuple[float, float]
+    exact_speed: bool
+
+
+def controller_files(path: Path) -> tuple[tuple[tuple[str, str], ...], _Certified, str]:
+    """The controller of a campaign: its files (``(name, text)``, the entry first), what it is certified for and
+    its kind (``"gain"`` or ``"schedule"``)."""
+    from synthesis.artifact import read_gain
+    from synthesis.schedule import is_schedule_file, read_schedule
+
+    if not is_schedule_file(path):
+        art = read_gain(path)
+        return ((("gain.json", path.read_text(encoding="utf-8")),),
+                _Certified((1e3 * art.tau_certified_s[0], 1e3 * art.tau_certified_s[1]),
+                           (float(art.masses_kg[0]), float(art.masses_kg[1])),
+                           (math.nan, math.nan), True), "gain")
+    s = read_schedule(path)
+    files = [("schedule.json", path.read_text(encoding="utf-8"))]
+    files += [(p.gain_file, (path.parent / p.gain_file).read_text(encoding="utf-8")) for p in s.points]
+    tau = (max(1e3 * p.gain.tau_certified_s[0] for p in s.points),
+           min(1e3 * p.gain.tau_certified_s[1] for p in s.points))
+    mass = (max(p.gain.masses_kg[0] for p in s.points), min(p.gain.masses_kg[1] for p in s.points))
+    # between the grid points the interpolated controller is certified only when the schedule's check passed
+    v = tuple(s.speed_range_kmh) if s.check.get("passed") is True else (math.nan, math.nan)
+    return tuple(files), _Certified(tau, mass, (float(v[0]), float(v[1])), False), "schedule"
+
+
+def campaign_tasks(spec: CampaignSpec, gain: Path) -> list[CampaignRun]:
+    """The runs of the campaign, controlled cases first (in the axes' order), then the passive references.
+    ``gain`` is a gain.json or a speed schedule's schedule.json (:func:`controller_files`)."""
+    files, cert, _kind = controller_files(gain)
+    sha = hashlib.sha256("\0".join(f"{n}\0{x}" for n, x in files).encode()).hexdigest()
+    lo, hi = cert.tau_ms
+    mlo, mhi = cert.masses_kg
     cfg = spec.config
     runs: list[CampaignRun] = []
     passive: dict[tuple, CampaignRun] = {}
     for seed in spec.seeds:
         for rc in spec.road_classes:
             for v in spec.speeds_kmh:
+                at_speed = (abs(v - cfg.vehicle.speed_kmh) < 1e-9 if cert.exact_speed else
+                            cert.speeds_kmh[0] - 1e-9 <= v <= cert.speeds_kmh[1] + 1e-9)
                 for mf in spec.mass_factors:
                     mass = mf * cfg.vehicle.ms
                     for delay in spec.delays:
                         dlo, dhi = _delay_range_ms(delay)
                         expected = (lo - 1e-9 <= dlo and dhi <= hi + 1e-9 and mlo - 1e-9 <= mass <= mhi + 1e-9
-                                    and abs(v - cfg.vehicle.speed_kmh) < 1e-9)
+                                    and at_speed)
                         for label, fspec in spec.faults:
-                            runs.append(CampaignRun(cfg, text, sha, (lo, hi), rc, seed, v, mf, delay, label, fspec,
+                            runs.append(CampaignRun(cfg, files, sha, (lo, hi), rc, seed, v, mf, delay, label, fspec,
                                                     spec.duration_s, expected))
                     if spec.passive:
-                        passive[(seed, rc, v, mf)] = CampaignRun(cfg, None, "", (lo, hi), rc, seed, v, mf, "zero",
+                        passive[(seed, rc, v, mf)] = CampaignRun(cfg, (), "", (lo, hi), rc, seed, v, mf, "zero",
                                                                  _NONE, "", spec.duration_s, True)
     return runs + list(passive.values())
 
@@ -316,13 +361,23 @@ def _cell(ok: bool | None) -> str:
     return "n/a" if ok is None else ("pass" if ok else "FAIL")
 
 
+def _firmware_design(path: Path, cfg: ProjectConfig, scheduled: bool) -> Any:
+    """The fixed-point design the run's firmware ran (for the checks' timing: Ts, the fail-safe ramp)."""
+    if scheduled:
+        from codegen.export_schedule import load_scheduled_design
+
+        return load_scheduled_design(path, cfg).design
+    from codegen.export import load_design
+
+    return load_design(path, cfg).design
+
+
 def run_campaign_case(task: CampaignRun) -> dict[str, Any]:
     """Run one case in the compiled engine (in a temporary folder, on ``/dev/shm`` where it is writable, removed
     after) and return its row.
 
     A :class:`~suspension_core.errors.SuspensionError` (the run refused, a value a frame cannot carry) is the
     row's ``error``; anything else escapes (Dask retries the task)."""
-    from codegen.export import load_design
     from hil.fastlock import run_compiled
     from hil.faults import parse_faults
     from hil.scenario import UNCONTROLLED, Scenario, parse_delay
@@ -341,9 +396,11 @@ def run_campaign_case(task: CampaignRun) -> dict[str, Any]:
     with one_blas_thread(), tempfile.TemporaryDirectory(prefix="suspension-campaign-", dir=shm) as tmp:
         try:
             controller: str | Path = UNCONTROLLED
-            if task.gain_text is not None:
-                controller = Path(tmp) / "gain.json"
-                controller.write_text(task.gain_text, encoding="utf-8")
+            for i, (fname, text) in enumerate(task.controller_files):
+                p = Path(tmp) / "controller" / fname
+                p.parent.mkdir(parents=True, exist_ok=True)
+                p.write_text(text, encoding="utf-8")
+                controller = p if i == 0 else controller
             sc = Scenario(controller=controller, road="random", road_class=task.road_class, seed=task.seed,
                           speed=task.speed_kmh / 3.6, mass=mass, delay=parse_delay(task.delay, seed=task.seed),
                           duration=task.duration_s, label="I")
@@ -358,8 +415,8 @@ def run_campaign_case(task: CampaignRun) -> dict[str, Any]:
                        deflection_violations=int(sum(r.get("deflection_violations", (0,)))),
                        tyre_load_violations=int(sum(r.get("tyre_load_violations", (0,)))),
                        force_violations=int(sum(r.get("force_violations", (0,)))))
-            if task.gain_text is not None:
-                design = load_design(controller, cfg).design
+            if task.controlled:
+                design = _firmware_design(Path(controller), cfg, sc.scheduled)
                 fc = FaultCase(task.case, task.faults, task.fault_spec or None, task.delay, task.design_expected)
                 cr = evaluate(res, fc, cfg, design)
                 failed = [c for c in cr.checks if c.ok is False and (c.name != "design" or task.design_expected)]
@@ -377,17 +434,23 @@ def run_campaign_case(task: CampaignRun) -> dict[str, Any]:
 # ------------------------------------------------------------------------------------------ the campaign
 def resolve_gain(spec: CampaignSpec, out_dir: str | Path,
                  on_progress: Callable[[int, int, str], None] | None = None) -> Path:
-    """The gain the campaign runs: the specification's file (checked against its configuration and the DBC),
-    or, for ``"shipped"``, the configuration's Controller I ride design (:func:`synthesis.pipeline.synthesize`
-    into ``<out_dir>/build/``, reused when it is there already)."""
+    """The controller the campaign runs: the specification's gain.json or schedule.json (checked against its
+    configuration and the DBC, a schedule's grid gains too), or, for ``"shipped"``, the configuration's Controller I
+    ride design (:func:`synthesis.pipeline.synthesize` into ``<out_dir>/build/``, reused when it is there already)."""
     from can_bus.fingerprint import dbc_record
     from synthesis.artifact import check_gain_matches, read_gain
     from synthesis.pipeline import synthesize
+    from synthesis.schedule import is_schedule_file
 
     dbc = dbc_record()
     if spec.gain != "shipped":
         p = Path(spec.gain)
-        check_gain_matches(read_gain(p), p, spec_hash=spec.config.spec_hash(), config=spec.config_ref, dbc=dbc)
+        if is_schedule_file(p):
+            from codegen.export_schedule import load_scheduled_design
+
+            load_scheduled_design(p, spec.config, config_label=spec.config_ref)
+        else:
+            check_gain_matches(read_gain(p), p, spec_hash=spec.config.spec_hash(), config=spec.config_ref, dbc=dbc)
         return p
     _art, path, _reused = synthesize(spec.config, "I", Path(out_dir) / "build", method="ride", dbc=dbc,
                                      on_progress=on_progress)
@@ -431,10 +494,10 @@ def run_mc_campaign(spec: CampaignSpec, gain: str | Path, out_dir: str | Path, *
     rep = run_batch(tasks, store, scheduler=scheduler, n_workers=n_workers, retries=retries, force=force,
                     on_progress=on_progress)
     passive = {(r.seed, r.road_class, r.speed_kmh, r.mass_factor): rep.rows[t.digest]
-               for r, t in zip(runs, tasks) if r.gain_text is None}
+               for r, t in zip(runs, tasks) if not r.controlled}
     rows = []
     for r, t in zip(runs, tasks):
-        if r.gain_text is None:
+        if not r.controlled:
             continue
         row = dict(rep.rows[t.digest])
         ref = passive.get((r.seed, r.road_class, r.speed_kmh, r.mass_factor))

@@ -153,3 +153,24 @@ def test_suspension_campaign_end_to_end(tmp_path, gain, capsys):
         assert (out / "plots" / f).read_bytes()[:4] == b"\x89PNG"
     assert main(["campaign", str(spec), "--out", str(out)]) == 4
     assert "(0 tasks run now, 9 reused" in capsys.readouterr().out
+
+
+def test_a_campaign_over_speeds_runs_the_speed_schedule(scheduler, tmp_path):
+    """The shipped speed schedule as the campaign's controller, on the loopback cluster: each case is the compiled
+    engine's run of the schedule at its speed (the same RMS as a run of that scenario here), every requirement met
+    on class B at 30 and 110 km/h, the design check expected there."""
+    from hil.fastlock import run_compiled
+    from hil.scenario import Scenario, parse_delay
+
+    shutil.copytree(ROOT / "tests" / "data" / "schedule_pang2019_I-ride", tmp_path / "sched")
+    spec = parse_campaign_spec({"campaign": {"gain": "sched/schedule.json", "duration_s": 2.0},
+                                "axes": {"seeds": [2], "speeds_kmh": [30.0, 110.0]}}, tmp_path)
+    out = run_mc_campaign(spec, Path(spec.gain), tmp_path / "out", scheduler=scheduler)
+    assert [r["speed_kmh"] for r in out.rows] == [30.0, 110.0]
+    for r in out.rows:
+        assert r["error"] == "" and r["ok"] and r["design_expected"] and r["check_design"] == "pass", r
+        assert 0 < r["ratio_d2zc"] < 1
+        sc = Scenario(controller=tmp_path / "sched" / "schedule.json", road="random", road_class="B", seed=2,
+                      speed=r["speed_kmh"] / 3.6, delay=parse_delay("sine", seed=2), duration=2.0, label="I")
+        here = run_compiled(sc, config=spec.config, runs_dir=tmp_path / "here", can_log="none")
+        assert here.metrics["ride"]["rms_d2zc"] == r["rms_d2zc"]

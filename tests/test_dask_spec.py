@@ -40,7 +40,8 @@ def _write(tmp_path: Path, text: str) -> Path:
     ("[campaign]\nduration_s = 2.0\n[axes]\nfaults = ['burst:3:0.1']\n",
      "axes.faults[0] = 'burst:3:0.1': its last window ends at 3.1 s, expected before campaign.duration_s = 2 s"),
     ("[campaign]\nduration_s = 0\n", "campaign.duration_s = 0: expected > 0 s"),
-    ("[campaign]\ngain = 'nowhere.json'\n", "campaign.gain = 'nowhere.json': expected 'shipped' or a gain.json file"),
+    ("[campaign]\ngain = 'nowhere.json'\n",
+     "campaign.gain = 'nowhere.json': expected 'shipped', a gain.json or a schedule.json file"),
     ("[campaign]\nconfig = 'no_such_car.toml'\n", "campaign.config = 'no_such_car.toml': not a packaged configuration"),
     ("[campaign]\nspeed = 3\n", "campaign.speed = 3: unknown key (expected one of config, duration_s, gain, passive)"),
     ("[axis]\nseeds = 3\n", "axis = {'seeds': 3}: unknown key (expected one of axes, campaign)"),
@@ -127,8 +128,8 @@ def test_campaign_tasks_expand_the_axes_and_name_what_is_certified(tmp_path):
                                          "delays": ["sine", "constant:15"], "faults": ["none", "crc:0.01"]}},
                                tmp_path)
     runs = campaign_tasks(spec, Path(spec.gain))
-    controlled = [r for r in runs if r.gain_text is not None]
-    passive = [r for r in runs if r.gain_text is None]
+    controlled = [r for r in runs if r.controlled]
+    passive = [r for r in runs if not r.controlled]
     assert len(controlled) == spec.n_cases == 2 * 2 * 2 * 2 * 2
     assert len(passive) == 2 * 2 * 2              # one per road, speed and mass, whatever the delay and faults
     # the design requirements are expected inside the certified ranges only (tau [5, 10] ms, mass +-10 %,
@@ -140,7 +141,7 @@ def test_campaign_tasks_expand_the_axes_and_name_what_is_certified(tmp_path):
     other = tmp_path / "other.json"
     other.write_text(GAIN.read_text(encoding="utf-8") + "\n", encoding="utf-8")
     again = campaign_tasks(spec, other)            # another gain file: every controlled task is another task
-    assert not digests & {task_digest("campaign-run", r.describe()) for r in again if r.gain_text is not None}
+    assert not digests & {task_digest("campaign-run", r.describe()) for r in again if r.controlled}
 
 
 def test_the_result_store_ignores_a_damaged_record(tmp_path):
@@ -184,3 +185,25 @@ def test_sweep_points_above_a_variant_speed_keep_the_bump_at_it():
     assert [ride_options_at(p.method, p.speed_kmh, p.nominal_speed_kmh) for p in points[:2]] == [None, None]
     assert ride_options_at(points[2].method, 90.0, 45.0).bump_speed_kmh == 45.0
     assert len({p.describe()["nominal_speed_kmh"] for p in points}) == 1
+
+
+SCHEDULE_DIR = ROOT / "tests" / "data" / "schedule_pang2019_I-ride"
+
+
+def test_campaign_tasks_of_a_speed_schedule_expect_the_design_over_its_speed_range(tmp_path):
+    """A schedule.json as the campaign's controller: its files travel in the task (no shared disk needed), the design
+    check is expected at every speed of the schedule's checked range (and certified delay and mass), not beyond."""
+    shutil.copytree(SCHEDULE_DIR, tmp_path / "sched")
+    spec = parse_campaign_spec({"campaign": {"gain": "sched/schedule.json", "duration_s": 2.0},
+                                "axes": {"speeds_kmh": [30, 100, 150], "mass_factors": [1.0, 1.2]}}, tmp_path)
+    runs = campaign_tasks(spec, Path(spec.gain))
+    controlled = [r for r in runs if r.controlled]
+    assert {n for n, _ in controlled[0].controller_files} == {"schedule.json"} | {
+        f"{p.name}/gain.json" for p in SCHEDULE_DIR.iterdir() if p.is_dir()}
+    assert controlled[0].controller_files[0][0] == "schedule.json"
+    assert {(r.speed_kmh, r.mass_factor) for r in controlled if r.design_expected} == {(30.0, 1.0), (100.0, 1.0)}
+    digests = {task_digest("campaign-run", r.describe()) for r in controlled}
+    grid = tmp_path / "sched" / "pang2019-v081.4_I-ride" / "gain.json"
+    grid.write_text(grid.read_text(encoding="utf-8") + "\n", encoding="utf-8")     # one grid gain changed
+    again = campaign_tasks(spec, Path(spec.gain))
+    assert not digests & {task_digest("campaign-run", r.describe()) for r in again if r.controlled}

@@ -16,7 +16,8 @@ DESCRIPTION = """suspension campaign: the Monte-Carlo HIL campaign. Every case o
 compiled engine (the C plant and the generated C firmware over the same CAN frames), its requirements checked
 as `suspension faults` checks them, each run a Dask task: on an embedded local cluster (127.0.0.1, one process
 per worker) or, with --scheduler, on an existing one. The gain is the specification's, by default the
-configuration's shipped Controller I (designed once into OUT/build/). Each finished run is stored in
+configuration's shipped Controller I (designed once into OUT/build/); a speed schedule's schedule.json runs the
+scheduled firmware at each case's speed. Each finished run is stored in
 OUT/results/ under the hash of its specification, so a re-run runs only what changed. The table goes to
 OUT/campaign.parquet and OUT/campaign.csv (RMS heave and pitch and their ratios to the passive car, peak force,
 travel and tyre-load ratios, violations, each check and why it failed), plots and summary.md beside them.
