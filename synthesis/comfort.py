@@ -8,7 +8,10 @@ Two independent checks that use neither the LMIs nor a Pade approximant of the *
   wheel sees the front road **exactly** delayed by the wheelbase time ``d`` (``e^{-j omega d}``), as in
   the HIL plant emulator; the controller's preview filter (the Pade model ``eta``) is driven by the
   front road velocity, as on the ECU.  So this is the stationary RMS the HIL run estimates from a
-  finite record (up to the 1 ms sample-and-hold, which ``extra_delay`` can add as ``Ts/2``).
+  finite record (up to the 1 ms sample-and-hold, which ``extra_delay`` can add as ``Ts/2``).  The ECU's
+  sampling of the road is not in it.  The HIL road has content above the ECU's Nyquist frequency, and the
+  samples fold it into the preview path: at 130 km/h that doubles the pitch.
+  :func:`synthesis.sampled_ride.sampled_ride` is the sampled-data prediction that carries it.
 * :func:`h2_norm` - the H2 norm from the design model's input ``w`` to ``z1`` (the quantity the mixed
   design bounds), ``||H||_2^2 = (1/pi) int_0^inf ||H(j omega)||_F^2 d omega`` with the exact
   ``e^{-j omega tau}``.  Meaningful only for a stable loop (see :func:`synthesis.certificate.delay_stability`).

@@ -176,7 +176,13 @@ def rms_continuous(model: PreviewModel, K: np.ndarray, tau: float, w_max: float 
 
 
 def rms_sampled(model: PreviewModel, K: np.ndarray, Ts: float, tau: float) -> float:
-    """RMS of z1 at the sampling instants under the same white road (sample variance 1/Ts)."""
+    """RMS of z1 at the sampling instants under the same white road (sample variance 1/Ts).
+
+    This is the sampled H2 norm of the *design model*.  The rear road is its Pade filter, and the road is a
+    white noise held over each period for the car and the ECU alike.  So it is near :func:`rms_continuous` and
+    is not the HIL's ride.  The ride the HIL measures (exact wheelbase delay, the HIL road's spectrum, the ECU
+    reading the road at the sample instants) is :func:`synthesis.sampled_ride.sampled_ride`.
+    """
     F, Gw, Cz = _sampled_loop(model, K, Ts, tau)
     X = sla.solve_discrete_lyapunov(F, Gw @ Gw.T / Ts)
     return float(np.sqrt(np.trace(Cz @ X @ Cz.T)))
