@@ -17,7 +17,8 @@ and its state struct ``{int32 eta[N_ETA]; int16 force[2]; uint8 mode}`` is reada
 
 Arithmetic: :func:`codegen.fxstep.reference_step`, the one Python copy of the C step (the same
 integers as the C; see :mod:`codegen.fixedpoint` for the formats and the overflow proofs, which make
-Python's unbounded integers and C's ``int64_t`` agree); this module adds the state and the modes:
+Python's unbounded integers and C's ``int64_t`` agree); this module adds the state and the modes
+(:class:`ReplicaBase`, which the speed-scheduled replica shares):
 
 * ``u_r = clamp(round_shift(sum_j K_rj in_j + sum_l K_r(8+l) eta_l, K_SHIFT_r), -UMAX_RAW, UMAX_RAW)``
 * then ``eta_i' = round_shift(sum_l AD_il eta_l + BD_i in[ROAD_VEL_F], ETA_SHIFT_i)`` from the *old* eta
@@ -50,6 +51,7 @@ from __future__ import annotations
 import logging
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Generic, Protocol, TypeVar
 
 import numpy as np
 
@@ -57,11 +59,24 @@ from can_bus.frames import CtrlMode
 from codegen.fixedpoint import INT32_MAX, INT32_MIN, FixedPointDesign, RoundingRule, round_shift
 from codegen.fxstep import BatchStep, ramp_to_zero, ramp_to_zero_array, reference_step
 
-__all__ = ["ReplicaState", "Replica", "BatchReplica", "floor_shift", "truncate_shift"]
+__all__ = ["ReplicaState", "ReplicaBase", "Replica", "BatchReplica", "floor_shift", "truncate_shift"]
 
 log = logging.getLogger(__name__)
 
 _INT16_MIN, _INT16_MAX = -(1 << 15), (1 << 15) - 1
+
+
+class _ControllerDesign(Protocol):
+    """What :class:`ReplicaBase` reads of a design (FixedPointDesign, ScheduledDesign)."""
+
+    @property
+    def n_eta(self) -> int: ...
+
+    @property
+    def ramp_raw(self) -> int: ...
+
+
+_D = TypeVar("_D", bound=_ControllerDesign)
 
 
 def floor_shift(acc: int, s: int) -> int:
@@ -92,26 +107,31 @@ class ReplicaState:
     mode: CtrlMode
 
 
-class Replica:
-    """The generated C step in exact Python integers, with its state.
+class ReplicaBase(Generic[_D]):
+    """The state and the modes of a generated C controller in exact Python integers: what the fixed-gain
+    (:class:`Replica`) and the speed-scheduled (:class:`firmware_model.sched_replica.ScheduledReplica`)
+    controllers share, around the one step interface ``step(inputs, speed_raw=None)``.
+
+    The state struct ``{int32 eta[n_eta]; int16 force[2]; uint8 mode}`` is the same for both; INIT after
+    :meth:`init`, ACTIVE after any :meth:`step` outside FAIL_SAFE, and in FAIL_SAFE (entered by
+    :meth:`fail_safe`, left only by :meth:`init`) every step or fail-safe call ramps each force towards 0 by
+    ``design.ramp_raw`` and freezes eta.  A subclass gives the arithmetic of one ACTIVE period,
+    :meth:`_law`.
 
     Parameters
     ----------
-    design : FixedPointDesign
-        the design the C was rendered from.
+    design : FixedPointDesign or ScheduledDesign
+        the design the C was rendered from (its ``n_eta`` and ``ramp_raw``).
     rounding : callable, optional
         the rounding rule of every row (default: the C's, :func:`codegen.fixedpoint.round_shift`).
         Anything else makes the replica disagree with the C; only tests pass another one.
     """
 
-    def __init__(self, design: FixedPointDesign, rounding: RoundingRule = round_shift) -> None:
+    def __init__(self, design: _D, rounding: RoundingRule = round_shift) -> None:
         self.design = design
         self.rounding = rounding
         self.n_eta = design.n_eta
-        self.n_in = design.n_in
         self._ramp = int(design.ramp_raw)
-        if len(design.gain_rows) != 2:
-            raise ValueError(f"expected 2 force rows, got {len(design.gain_rows)}")
         self.init()
 
     # -- state ---------------------------------------------------------------------------------
@@ -153,13 +173,13 @@ class Replica:
 
     # -- the C functions -----------------------------------------------------------------------
     def init(self) -> None:
-        """``suspension_ctrl_init``: eta = 0, force = 0, mode INIT."""
+        """``*_init``: eta = 0, force = 0, mode INIT."""
         self._eta = [0] * self.n_eta
         self._force = (0, 0)
         self._mode = 0
 
     def fail_safe(self) -> tuple[CtrlMode, tuple[int, int]]:
-        """``suspension_ctrl_fail_safe``: enter FAIL_SAFE and ramp each force one step towards 0.
+        """``*_fail_safe``: enter FAIL_SAFE and ramp each force one step towards 0.
 
         Returns
         -------
@@ -170,14 +190,17 @@ class Replica:
         self._force = (ramp_to_zero(f0, self._ramp), ramp_to_zero(f1, self._ramp))
         return CtrlMode.FAIL_SAFE, self._force
 
-    def step(self, inputs: Sequence[int]) -> tuple[CtrlMode, tuple[int, int]]:
-        """``suspension_ctrl_step``: one control period (:func:`codegen.fxstep.reference_step` on the state).
+    def step(self, inputs: Sequence[int], speed_raw: int | None = None) -> tuple[CtrlMode, tuple[int, int]]:
+        """``*_step``: one control period (:meth:`_law` on the state; in FAIL_SAFE the ramp instead).
 
         Parameters
         ----------
         inputs : sequence of int
             the nine raw int32 ``PlantSensors`` integers (``SUSPENSION_CTRL_IN_*`` order).  Values are
             used as Python ints; the caller guarantees the int32 range, as the C's types do.
+        speed_raw : int, optional
+            the raw ``VehicleSpeed`` (uint16, 0.01 km/h) of the same frame: the scheduled controller's
+            operating point; the fixed-gain controller's law does not depend on it.
 
         Returns
         -------
@@ -187,13 +210,47 @@ class Replica:
         Raises
         ------
         ValueError
-            ``inputs`` not of length nine (the state is left as it was).
+            ``inputs`` not of length nine, or a speed the controller needs missing or outside uint16
+            (the state is left as it was).
         """
         if self._mode == 2:
             return self.fail_safe()
-        _, self._force, self._eta = reference_step(self.design, self._eta, inputs, self.rounding)
+        self._force, self._eta = self._law(self._eta, inputs, speed_raw)
         self._mode = 1
         return CtrlMode.ACTIVE, self._force
+
+    def _law(self, eta: Sequence[int], inputs: Sequence[int],
+             speed_raw: int | None) -> tuple[tuple[int, int], Sequence[int]]:
+        """One ACTIVE period: ``(force, eta')`` from the old ``eta`` (the subclass's arithmetic)."""
+        raise NotImplementedError
+
+
+class Replica(ReplicaBase[FixedPointDesign]):
+    """The generated C step (``suspension_ctrl_*``) in exact Python integers, with its state.
+
+    The state and the modes are :class:`ReplicaBase`'s; the period is
+    :func:`codegen.fxstep.reference_step`.  ``step(inputs)``: the fixed-gain law takes no speed (a
+    ``speed_raw`` given changes nothing).
+
+    Parameters
+    ----------
+    design : FixedPointDesign
+        the design the C was rendered from.
+    rounding : callable, optional
+        the rounding rule of every row (default: the C's, :func:`codegen.fixedpoint.round_shift`).
+        Anything else makes the replica disagree with the C; only tests pass another one.
+    """
+
+    def __init__(self, design: FixedPointDesign, rounding: RoundingRule = round_shift) -> None:
+        self.n_in = design.n_in
+        if len(design.gain_rows) != 2:
+            raise ValueError(f"expected 2 force rows, got {len(design.gain_rows)}")
+        super().__init__(design, rounding)
+
+    def _law(self, eta: Sequence[int], inputs: Sequence[int],
+             speed_raw: int | None) -> tuple[tuple[int, int], Sequence[int]]:
+        _, force, eta_next = reference_step(self.design, eta, inputs, self.rounding)
+        return force, eta_next
 
 
 class BatchReplica:

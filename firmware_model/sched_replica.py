@@ -12,8 +12,9 @@ C (``suspension_sched.c``)                     here
 =============================================  ==========================================================
 
 The replica's arithmetic is :func:`codegen.sched_step.scheduled_step` (the one Python copy of the scheduled step);
-this module adds the state and the modes exactly as :class:`firmware_model.replica.Replica` does for the
-fixed-speed controller (the state struct ``{int32 eta[2]; int16 force[2]; uint8 mode}`` has the same layout).
+the state and the modes are :class:`firmware_model.replica.ReplicaBase`'s, the same code as the fixed-speed
+controller's :class:`~firmware_model.replica.Replica` (the state struct ``{int32 eta[2]; int16 force[2]; uint8 mode}``
+has the same layout).
 :class:`ScheduledFloatLaw` is the float law of :class:`synthesis.schedule.GainSchedule` (``gain_at``,
 ``filter_at``) on the physical values of the same raw integers: the ``u_float`` of
 :func:`codegen.schedule.scheduled_output_error_bound`.
@@ -35,24 +36,24 @@ from typing import Any
 import numpy as np
 
 from can_bus.frames import CtrlMode
-from codegen.fixedpoint import INT32_MAX, INT32_MIN, RoundingRule, round_shift
-from codegen.fxstep import ramp_to_zero
 from codegen.sched_step import scheduled_step
 from codegen.schedule import ScheduledDesign
 from codegen.sizing import SENSOR_SIGNALS
 from firmware_model.c_core import state_struct
-from firmware_model.replica import ReplicaState
+from firmware_model.replica import ReplicaBase, ReplicaState
 
 __all__ = ["ScheduledReplica", "ScheduledCCore", "ScheduledFloatLaw", "SpeedFedCore", "render_and_build_schedule",
            "cached_schedule_library"]
 
 log = logging.getLogger(__name__)
 
-_INT16_MIN, _INT16_MAX = -(1 << 15), (1 << 15) - 1
 
+class ScheduledReplica(ReplicaBase[ScheduledDesign]):
+    """The generated scheduled C step (``suspension_sched_*``) in exact Python integers, with its state.
 
-class ScheduledReplica:
-    """The generated scheduled C step in exact Python integers, with its state.
+    The state and the modes are :class:`firmware_model.replica.ReplicaBase`'s (the fixed-gain replica's);
+    the period is :func:`codegen.sched_step.scheduled_step` at the raw speed ``step(inputs, speed_raw)``
+    is given (uint16, 0.01 km/h; required).
 
     Parameters
     ----------
@@ -61,72 +62,12 @@ class ScheduledReplica:
         the rounding rule of the dot products (default the C's); only tests pass another.
     """
 
-    def __init__(self, design: ScheduledDesign, rounding: RoundingRule = round_shift) -> None:
-        self.design = design
-        self.rounding = rounding
-        self.n_eta = design.n_eta
-        self._ramp = int(design.ramp_raw)
-        self.init()
-
-    @property
-    def eta(self) -> tuple[int, ...]:
-        return tuple(self._eta)
-
-    @property
-    def force(self) -> tuple[int, int]:
-        return self._force
-
-    @property
-    def mode(self) -> CtrlMode:
-        return CtrlMode(self._mode)
-
-    @property
-    def state(self) -> ReplicaState:
-        """A frozen snapshot of the state (the same struct as the fixed-speed controller's)."""
-        return ReplicaState(tuple(self._eta), self._force, CtrlMode(self._mode))
-
-    def load_state(self, state: ReplicaState) -> None:
-        """Overwrite the state (as a test harness may write the C struct).
-
-        Raises
-        ------
-        ValueError
-            a field does not fit its C type or has the wrong length.
-        """
-        if len(state.eta) != self.n_eta or not all(INT32_MIN <= int(v) <= INT32_MAX for v in state.eta):
-            raise ValueError(f"eta = {state.eta!r}: expected {self.n_eta} int32 values")
-        if len(state.force) != 2 or not all(_INT16_MIN <= int(v) <= _INT16_MAX for v in state.force):
-            raise ValueError(f"force = {state.force!r}: expected 2 int16 values")
-        self._eta: Sequence[int] = [int(v) for v in state.eta]
-        self._force = (int(state.force[0]), int(state.force[1]))
-        self._mode = int(CtrlMode(state.mode))
-
-    def init(self) -> None:
-        """``suspension_sched_init``: eta = 0, force = 0, mode INIT."""
-        self._eta = [0] * self.n_eta
-        self._force = (0, 0)
-        self._mode = 0
-
-    def fail_safe(self) -> tuple[CtrlMode, tuple[int, int]]:
-        """``suspension_sched_fail_safe``: enter FAIL_SAFE and ramp each force one step towards 0."""
-        self._mode = 2
-        f0, f1 = self._force
-        self._force = (ramp_to_zero(f0, self._ramp), ramp_to_zero(f1, self._ramp))
-        return CtrlMode.FAIL_SAFE, self._force
-
-    def step(self, inputs: Sequence[int], speed_raw: int) -> tuple[CtrlMode, tuple[int, int]]:
-        """``suspension_sched_step``: one control period at raw speed ``speed_raw`` (uint16).
-
-        Raises
-        ------
-        ValueError
-            ``inputs`` not of length nine or a speed outside uint16 (the state is left as it was).
-        """
-        if self._mode == 2:
-            return self.fail_safe()
-        _, self._force, self._eta = scheduled_step(self.design, self._eta, inputs, int(speed_raw), self.rounding)
-        self._mode = 1
-        return CtrlMode.ACTIVE, self._force
+    def _law(self, eta: Sequence[int], inputs: Sequence[int],
+             speed_raw: int | None) -> tuple[tuple[int, int], Sequence[int]]:
+        if speed_raw is None:
+            raise ValueError("the scheduled step needs the raw VehicleSpeed: step(inputs, speed_raw)")
+        _, force, eta_next = scheduled_step(self.design, eta, inputs, int(speed_raw), self.rounding)
+        return force, eta_next
 
 
 def render_and_build_schedule(design: ScheduledDesign, out_dir: str | Path,

@@ -440,3 +440,27 @@ def test_speed_fed_core_runs_in_the_firmware_loop_interface(design, core):
         assert fed.step(x) == core.step(x, v)
         assert fed.state == core.state
     assert fed.fail_safe() == core.fail_safe()
+
+
+def test_the_scheduled_and_the_fixed_replica_share_one_step_interface(design):
+    """``step(inputs, speed_raw=None)`` for both: at a grid speed the scheduled replica runs as the fixed-gain
+    replica of that point (modes and fail-safe ramp included) on physical inputs, which keep the filter inside its
+    proven bound; the fixed-gain law takes no speed; a scheduled step without a speed is refused and leaves the
+    state as it was."""
+    from firmware_model.replica import Replica
+
+    p = design.n_points // 2
+    sched, fixed, plain = ScheduledReplica(design), Replica(point_design(design, p)), Replica(point_design(design, p))
+    rng = np.random.default_rng(9)
+    x = raw_inputs(rng, 300, design, full_range_share=0.0).tolist()
+    for k, xk in enumerate(x):
+        if k == 150:
+            assert sched.fail_safe() == fixed.fail_safe() == plain.fail_safe()
+        if k == 200:
+            sched.init(), fixed.init(), plain.init()
+        assert sched.step(xk, design.speed_raw[p]) == fixed.step(xk, 12_345) == plain.step(xk)
+        assert sched.state == fixed.state == plain.state
+    before = sched.state
+    with pytest.raises(ValueError, match="needs the raw VehicleSpeed"):
+        sched.step(x[0])
+    assert sched.state == before
