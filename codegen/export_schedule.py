@@ -31,31 +31,42 @@ import json
 import logging
 import math
 import os
-import shutil
-import tempfile
 from collections.abc import Callable
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from codegen.build import ArmBuild, HostBuild
+from codegen.export import (
+    DBC_KEYS,
+    DesignFile,
+    check_export_current,
+    design_from_json,
+    design_to_json,
+    export_slots,
+    install_export,
+    progress,
+)
 from codegen.schedule import ScheduledDesign
 from suspension_core.config import ProjectConfig
-from suspension_core.errors import ArtifactError, ConfigError
-from suspension_core.paths import check_replaceable_dir, write_text_atomic
+from suspension_core.errors import ArtifactError
 
-__all__ = ["SCHEDULE_FIXEDPOINT_FORMAT", "SCHEDULE_FIXEDPOINT_FILE", "ScheduleExportResult", "ScheduleExportRecord",
-           "LoadedScheduledDesign", "scheduled_to_json", "scheduled_from_json", "write_schedule_export",
-           "load_schedule_export", "check_schedule_matches", "load_scheduled_design", "export_schedule"]
+__all__ = ["SCHEDULE_FIXEDPOINT_FORMAT", "SCHEDULE_FIXEDPOINT_FILE", "SCHEDULE_FIXEDPOINT", "ScheduleExportResult",
+           "ScheduleExportRecord", "LoadedScheduledDesign", "scheduled_to_json", "scheduled_from_json",
+           "write_schedule_export", "load_schedule_export", "check_schedule_matches", "load_scheduled_design",
+           "export_schedule"]
 
 log = logging.getLogger(__name__)
 
 SCHEDULE_FIXEDPOINT_FORMAT = "suspension-schedule-fixedpoint/1"
 SCHEDULE_FIXEDPOINT_FILE = "schedule_fixedpoint.json"
+#: the scheduled export's design file (the envelope of :mod:`codegen.export`'s, with the schedule's record)
+SCHEDULE_FIXEDPOINT = DesignFile(SCHEDULE_FIXEDPOINT_FORMAT, SCHEDULE_FIXEDPOINT_FILE,
+                                 (("schedule", ("file", "name", "checksum")), ("dbc", DBC_KEYS)),
+                                 "suspension export --schedule")
 _ARRAYS = ("K", "Ad", "Bd", "gain_ideal", "filter_ideal")
-_NESTED = ("gain_coeffs", "filter_coeffs")
 
 
 @dataclass(frozen=True)
@@ -99,21 +110,9 @@ class LoadedScheduledDesign:
     export: ScheduleExportRecord | None
 
 
-def _tuples(v: Any) -> Any:
-    return tuple(_tuples(x) for x in v) if isinstance(v, list) else v
-
-
 def scheduled_to_json(d: ScheduledDesign) -> dict[str, Any]:
     """The JSON object of ``d``'s fields (declaration order, exact integers)."""
-    out: dict[str, Any] = {}
-    for f in fields(d):
-        v = getattr(d, f.name)
-        if f.name in _ARRAYS:
-            v = np.asarray(v, dtype=float).tolist()
-        elif isinstance(v, tuple):
-            v = json.loads(json.dumps(v))
-        out[f.name] = v
-    return out
+    return design_to_json(d, _ARRAYS)
 
 
 def scheduled_from_json(doc: Any, source: str = "<schedule fixedpoint>") -> ScheduledDesign:
@@ -124,26 +123,7 @@ def scheduled_from_json(doc: Any, source: str = "<schedule fixedpoint>") -> Sche
     ArtifactError
         not an object, a missing or unknown field, a value of the wrong shape.
     """
-    if not isinstance(doc, dict):
-        raise ArtifactError(f"{source}: design is {type(doc).__name__}, expected an object")
-    names = [f.name for f in fields(ScheduledDesign)]
-    extra = sorted(set(doc) - set(names))
-    missing = [n for n in names if n not in doc]
-    if extra or missing:
-        raise ArtifactError(f"{source}: design fields {'missing ' + ', '.join(missing) if missing else ''}"
-                            f"{'; ' if extra and missing else ''}{'unknown ' + ', '.join(extra) if extra else ''}")
-    kw: dict[str, Any] = {}
-    for f in fields(ScheduledDesign):
-        v = doc[f.name]
-        if f.name in _ARRAYS:
-            try:
-                v = np.asarray(v, dtype=float)
-            except (TypeError, ValueError) as exc:
-                raise ArtifactError(f"{source}: field {f.name}: {exc}") from None
-        elif isinstance(v, list):
-            v = _tuples(v)
-        kw[f.name] = v
-    d = ScheduledDesign(**kw)
+    d = design_from_json(doc, ScheduledDesign, source, _ARRAYS)
     n = len(d.speed_raw)
     shapes = {"K": (n, 2, 10), "Ad": (n, 2, 2), "Bd": (n, 2, 1), "gain_ideal": (n, 2, 10), "filter_ideal": (n, 2, 3)}
     for name, shape in shapes.items():
@@ -157,10 +137,7 @@ def scheduled_from_json(doc: Any, source: str = "<schedule fixedpoint>") -> Sche
 
 def write_schedule_export(path: Path, d: ScheduledDesign, schedule: dict, dbc: dict) -> Path:
     """Write ``schedule_fixedpoint.json`` atomically."""
-    path = Path(path)
-    doc = {"format": SCHEDULE_FIXEDPOINT_FORMAT, "schedule": {k: schedule[k] for k in ("file", "name", "checksum")},
-           "dbc": {k: dbc[k] for k in ("file", "frames", "sha256")}, "design": scheduled_to_json(d)}
-    return write_text_atomic(path, json.dumps(doc, indent=1, allow_nan=False) + "\n")
+    return SCHEDULE_FIXEDPOINT.write(path, {"schedule": schedule, "dbc": dbc}, scheduled_to_json(d))
 
 
 def load_schedule_export(path: str | Path) -> ScheduleExportRecord:
@@ -171,24 +148,7 @@ def load_schedule_export(path: str | Path) -> ScheduleExportRecord:
     ArtifactError
         missing, unreadable, not JSON, another format, a field missing or of the wrong shape.
     """
-    p = Path(path)
-    if p.is_dir():
-        p = p / SCHEDULE_FIXEDPOINT_FILE
-    try:
-        doc = json.loads(p.read_text(encoding="utf-8"))
-    except OSError as exc:
-        raise ArtifactError(f"{p}: cannot read ({exc.strerror or exc}): run `suspension export --schedule` "
-                            "first") from None
-    except ValueError as exc:
-        raise ArtifactError(f"{p}: not JSON ({exc})") from None
-    if not isinstance(doc, dict) or doc.get("format") != SCHEDULE_FIXEDPOINT_FORMAT:
-        got = doc.get("format") if isinstance(doc, dict) else type(doc).__name__
-        raise ArtifactError(f"{p}: format {got!r}, expected {SCHEDULE_FIXEDPOINT_FORMAT!r}: run `suspension export "
-                            "--schedule` again")
-    for key, keys in (("schedule", {"file", "name", "checksum"}), ("dbc", {"file", "frames", "sha256"})):
-        if not isinstance(doc.get(key), dict) or set(doc[key]) != keys:
-            raise ArtifactError(f"{p}: {key} = {json.dumps(doc.get(key))[:60]}: expected an object with "
-                                f"{', '.join(sorted(keys))}")
+    doc, p = SCHEDULE_FIXEDPOINT.read(path)
     return ScheduleExportRecord(scheduled_from_json(doc.get("design"), str(p)), doc["schedule"], doc["dbc"], p)
 
 
@@ -253,24 +213,9 @@ def load_scheduled_design(schedule_path: str | Path, cfg: ProjectConfig, *, expo
     if rec.schedule["checksum"] != _schedule_checksum(schedule_path):
         raise ArtifactError(f"{rec.path}: exported from schedule {rec.schedule['name']!r} checksum "
                             f"{str(rec.schedule['checksum'])[:12]}..., not from {schedule_path}" + again)
-    if rec.dbc["sha256"] != dbc["sha256"]:
-        raise ArtifactError(f"{rec.path}: exported for DBC sha256 {str(rec.dbc['sha256'])[:12]}..., but "
-                            f"{dbc['file']!r} is sha256 {dbc['sha256'][:12]}..." + again)
-    for name, have, want in (("Ts", rec.design.Ts, cfg.controller.Ts), ("umax", rec.design.umax, cfg.design.umax)):
-        if have != want:
-            raise ArtifactError(f"{rec.path}: exported at {name} = {have!r}, but {config_label} has {want!r}" + again)
+    check_export_current(rec.path, rec.dbc, dbc, (("Ts", rec.design.Ts, cfg.controller.Ts),
+                                                  ("umax", rec.design.umax, cfg.design.umax)), config_label, again)
     return LoadedScheduledDesign(rec.design, sched, rec)
-
-
-def _replace_dir(src: Path, dst: Path) -> None:
-    if dst.exists():
-        old = dst.with_name(f".{dst.name}.old")
-        shutil.rmtree(old, ignore_errors=True)
-        dst.rename(old)
-        src.rename(dst)
-        shutil.rmtree(old, ignore_errors=True)
-    else:
-        src.rename(dst)
 
 
 def export_schedule(schedule_path: str | Path, cfg: ProjectConfig, out: str | Path | None = None, *, arm: bool = True,
@@ -303,7 +248,6 @@ def export_schedule(schedule_path: str | Path, cfg: ProjectConfig, out: str | Pa
         a compiler is missing or refused the code.
     """
     from can_bus.fingerprint import dbc_record
-    from codegen.build import build_arm, build_host
     from codegen.render_schedule import render_schedule
     from codegen.schedule import design_scheduled
     from synthesis.schedule import read_schedule
@@ -313,55 +257,16 @@ def export_schedule(schedule_path: str | Path, cfg: ProjectConfig, out: str | Pa
     dbc = dbc_record()
     check_schedule_matches(sched, schedule_path, cfg, dbc, config_label)
     c_dir = Path(out) if out is not None else schedule_path.resolve().parent / "c"
-    obj_dir = c_dir.with_name("obj")
-    fp_path = c_dir.with_name(SCHEDULE_FIXEDPOINT_FILE)
-    check_replaceable_dir(c_dir, "--out", suffixes=(".c", ".h"))
-    check_replaceable_dir(obj_dir, "object directory (beside --out)", subdirs=("host", "arm"))
-    if fp_path.is_symlink() or (fp_path.exists() and not fp_path.is_file()):
-        raise ConfigError(f"{str(fp_path)!r}: exists and is not a previous export's {SCHEDULE_FIXEDPOINT_FILE}")
-    if fp_path.exists():
-        try:
-            fmt = json.loads(fp_path.read_text(encoding="utf-8")).get("format")
-        except (OSError, ValueError, AttributeError):
-            fmt = None
-        if fmt != SCHEDULE_FIXEDPOINT_FORMAT:
-            raise ConfigError(f"{str(fp_path)!r}: holds a file this command did not write: choose a new or empty "
-                              "directory")
-    n_stages = 4 if arm else 3
-
-    def announce(i: int, what: str) -> None:
-        if on_progress is not None:
-            on_progress(i, n_stages, what)
-
+    _, fp_path = export_slots(c_dir, SCHEDULE_FIXEDPOINT)
+    announce = progress(on_progress, 4 if arm else 3)
     announce(1, f"the fixed-point table ({len(sched.points)} grid speeds) and its proofs")
     design = design_scheduled(sched, Ts=cfg.controller.Ts, umax=cfg.design.umax)
     announce(2, "the C (templates, cantools)")
     files = render_schedule(design)
-    try:
-        c_dir.parent.mkdir(parents=True, exist_ok=True)
-        stage = Path(tempfile.mkdtemp(prefix=".export-", dir=c_dir.parent))
-    except OSError as exc:
-        raise ConfigError(f"--out {str(c_dir)!r}: cannot write ({exc.strerror or exc})") from None
-    try:
-        s_c, s_obj = stage / "c", stage / "obj"
-        s_c.mkdir()
-        for name, text in files.items():
-            (s_c / name).write_text(text, encoding="utf-8")
-        announce(3, "host build")
-        host = build_host(s_c, s_obj / "host")
-        if arm:
-            announce(4, "Cortex-M4 build")
-        arm_build = build_arm(s_c, s_obj / "arm") if arm else None
-        write_schedule_export(stage / SCHEDULE_FIXEDPOINT_FILE, design,
-                              {"file": schedule_path.name, "name": sched.name,
-                               "checksum": _schedule_checksum(schedule_path)}, dbc)
-        _replace_dir(s_c, c_dir)
-        _replace_dir(s_obj, obj_dir)
-        os.replace(stage / SCHEDULE_FIXEDPOINT_FILE, fp_path)
-    finally:
-        shutil.rmtree(stage, ignore_errors=True)
-    host = type(host)(host.compiler, host.flags, tuple(obj_dir / "host" / p.name for p in host.objects),
-                      obj_dir / "host" / host.shared_library.name if host.shared_library else None)
+    host, arm_build = install_export(
+        c_dir, fp_path, files, lambda p: write_schedule_export(p, design, {
+            "file": schedule_path.name, "name": sched.name, "checksum": _schedule_checksum(schedule_path)}, dbc),
+        arm, announce)
     log.info("export: %s -> %s (%d files, %s)", schedule_path, c_dir, len(files), fp_path.name)
     return ScheduleExportResult(c_dir=c_dir, files=tuple(sorted(files)), design=design, fixedpoint=fp_path,
                                 host=host, arm=arm_build)
