@@ -186,18 +186,13 @@ def main() -> int:
         from firmware_model.qemu import missing_tools
 
         if not missing_tools():
-            from codegen.render_schedule import render_schedule
-            from firmware_model.qemu_sched import build_sched_image, sched_instructions_per_step
+            from firmware_model.qemu import build_image, image_instructions_per_step, write_sources
 
-            c_dir = Path(tmp) / "qemu" / "c"
-            c_dir.mkdir(parents=True)
-            for name, text in render_schedule(d).items():
-                (c_dir / name).write_text(text, encoding="utf-8")
-            image = build_sched_image(c_dir, Path(tmp) / "qemu" / "obj", d)
+            image = build_image(write_sources(d, Path(tmp) / "qemu" / "c"), Path(tmp) / "qemu" / "obj", d)
             xq = np.round(rng.uniform(-0.3, 0.3, (1200, 9)) * np.r_[X_RANGE, 2.0] / np.asarray(d.input_lsb))
             walk = np.clip(3000 + np.cumsum(rng.integers(-40, 41, 1200)), 0, 65535)
             out["cortex_m4_instructions_per_step"] = {
-                name: sched_instructions_per_step(image, xq.astype(np.int64), vq, Path(tmp) / "qemu" / name)
+                name: image_instructions_per_step(image, xq.astype(np.int64), Path(tmp) / "qemu" / name, speeds=vq)
                 for name, vq in (("27.5 km/h", np.full(1200, 2750)), ("speed walk", walk),
                                  ("200 km/h (above the grid)", np.full(1200, 20000)))}
         core = ScheduledCCore.build(d, Path(tmp) / "c")

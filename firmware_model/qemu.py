@@ -1,4 +1,5 @@
-"""Run the generated controller step as a Cortex-M4 build under ``qemu-system-arm`` and compare it.
+"""Run a generated controller step (the fixed-gain ``suspension_ctrl_step`` or the speed-scheduled
+``suspension_sched_step``) as a Cortex-M4 build under ``qemu-system-arm`` and compare it.
 
 The image
 ---------
@@ -10,8 +11,9 @@ the stack from the top down).  ``qemu_harness/`` holds the parts:
 
 * ``startup.c``: the vector table (initial SP, reset and fault handlers), ``.data`` copy, ``.bss``
   clear, ``main()``, exit;
-* ``mps2_an386.ld``: the linker script; the controller's code (``suspension_ctrl.o``) is placed
-  between ``_sctrl_text`` and ``_ectrl_text`` so its instructions can be counted by address;
+* ``mps2_an386.ld``: the linker script; the controller's code (``suspension_ctrl.o`` or
+  ``suspension_sched.o``) is placed between ``_sctrl_text`` and ``_ectrl_text`` so its instructions can be
+  counted by address;
 * ``semihost.h``: ARM semihosting by ``bkpt 0xAB`` (no library): ``SYS_OPEN``, ``SYS_READ``,
   ``SYS_WRITE``, ``SYS_CLOSE``, ``SYS_WRITE0`` and ``SYS_EXIT_EXTENDED`` with
   ``ADP_Stopped_ApplicationExit`` (qemu exits with ``main()``'s return value);
@@ -19,7 +21,9 @@ the stack from the top down).  ``qemu_harness/`` holds the parts:
   through one controller state (:data:`OP_STEP`), a fresh one (:data:`OP_INIT_STEP`) or the fail-safe
   (:data:`OP_FAIL_SAFE`), and writes the returned forces and mode and the whole state (``force``,
   ``eta``, ``mode``) to ``results.bin`` (:data:`RESULT_DTYPE`; the vectors and the models they are
-  checked against: :mod:`firmware_model.vectors`).
+  checked against: :mod:`firmware_model.vectors`).  One harness for both controllers: built for a
+  :class:`~codegen.schedule.ScheduledDesign` it is compiled with ``-DHARNESS_SCHEDULED`` and each record
+  carries the raw VehicleSpeed as one more word, which :func:`run_image` appends from its ``speeds``.
 
 The generated files are compiled with the project's Cortex-M4 flags (:data:`codegen.build.ARM_FLAGS`,
 through :func:`codegen.build.build_arm`); the harness with the same warnings, ``-mcpu=cortex-m4 -mthumb
@@ -34,7 +38,8 @@ counter nor a cycle-exact clock.  :func:`count_instructions` therefore runs qemu
 instruction per translation block (``-singlestep``, or ``-accel tcg,one-insn-per-tb=on`` from qemu
 8.1) and ``-d exec,nochain`` restricted by ``-dfilter`` to the controller's code: every executed
 instruction there logs one ``Trace`` line.  :func:`qemu_instructions_per_step` takes two runs of
-``n1`` and ``n2`` steps and returns the difference per step.
+``n1`` and ``n2`` steps and returns the difference per step (:func:`image_instructions_per_step` for an image
+already built, the scheduled one included).
 
 Examples
 --------
@@ -60,13 +65,14 @@ import numpy as np
 
 from codegen import build, render
 from codegen.fixedpoint import INT32_MAX, INT32_MIN, FixedPointDesign
+from codegen.schedule import ScheduledDesign
 from firmware_model.vectors import OP_STEP, RESULT_DTYPE, first_mismatch, make_vectors, model_results, vector_block
 from suspension_core.errors import ToolchainError
 
 __all__ = [
     "QEMU", "MACHINE", "HARNESS_DIR", "INSTALL_HINT", "QemuError", "QemuImage", "qemu_available", "missing_tools",
     "write_sources", "build_image", "write_vectors", "read_results", "run_image", "count_instructions",
-    "qemu_instructions_per_step", "main",
+    "image_instructions_per_step", "qemu_instructions_per_step", "main",
 ]
 
 log = logging.getLogger(__name__)
@@ -82,10 +88,12 @@ HARNESS_SOURCES = ("startup.c", "harness.c")
 VECTORS_FILE = "vectors.bin"
 RESULTS_FILE = "results.bin"
 HARNESS_MAGIC = 0x49565153  # "SQVI"
+#: the harness's define that selects the speed-scheduled controller
+SCHEDULED_DEFINE = "-DHARNESS_SCHEDULED"
 
 _HARNESS_EXIT = {2: "cannot open vectors.bin", 3: "bad vectors.bin header", 4: "short read of vectors.bin",
                  5: "cannot open results.bin", 6: "short write of results.bin", 7: "vectors.bin n_in differs from "
-                 "SUSPENSION_CTRL_N_IN", 8: "unknown op in vectors.bin", 100: "processor fault",
+                 "the controller's inputs", 8: "unknown op in vectors.bin", 100: "processor fault",
                  101: "unexpected exception"}
 _HARNESS_FLAGS = build.WARNING_FLAGS + ("-mcpu=cortex-m4", "-mthumb", "-Os", "-ffunction-sections",
                                         "-fdata-sections", "-ffreestanding", "-fno-tree-loop-distribute-patterns")
@@ -130,9 +138,12 @@ class QemuImage:
     arm : codegen.build.ArmBuild
         the build of the generated files (project flags).
     ctrl_text : (int, int)
-        ``[start, end)`` addresses of the controller's code (``suspension_ctrl.o``).
+        ``[start, end)`` addresses of the controller's code (``suspension_ctrl.o`` or ``suspension_sched.o``).
     n_in, n_eta : int
-        inputs per vector and filter states of the design it was built for.
+        words per vector (the scheduled harness's include the speed) and filter states of the design it was
+        built for.
+    scheduled : bool
+        the speed-scheduled controller's image (:func:`run_image` then needs the speeds).
     """
 
     elf: Path
@@ -140,41 +151,51 @@ class QemuImage:
     ctrl_text: tuple[int, int]
     n_in: int
     n_eta: int
+    scheduled: bool = False
 
 
-def write_sources(design: FixedPointDesign, c_dir: Path) -> Path:
-    """Render the generated C of ``design`` (:func:`codegen.render.render_all`) into ``c_dir``."""
+def write_sources(design: FixedPointDesign | ScheduledDesign, c_dir: Path) -> Path:
+    """Render the generated C of ``design`` (:func:`codegen.render.render_all`, or
+    :func:`codegen.render_schedule.render_schedule` for a schedule) into ``c_dir``."""
+    from codegen.render_schedule import render_schedule
+
     c_dir = Path(c_dir)
     c_dir.mkdir(parents=True, exist_ok=True)
-    for name, text in render.render_all(design).items():
+    files = render_schedule(design) if isinstance(design, ScheduledDesign) else render.render_all(design)
+    for name, text in files.items():
         (c_dir / name).write_text(text, encoding="utf-8")
     return c_dir
 
 
-def build_image(c_dir: Path, out_dir: Path, design: FixedPointDesign, timeout: float = 120.0) -> QemuImage:
+def build_image(c_dir: Path, out_dir: Path, design: FixedPointDesign | ScheduledDesign,
+                timeout: float = 120.0) -> QemuImage:
     """Compile the generated C in ``c_dir`` (project ARM flags) and the harness, and link the image.
 
     Parameters
     ----------
     c_dir : Path
-        the generated files (``suspension_ctrl.c/.h``, the cantools pair), e.g. from :func:`write_sources`.
+        the generated files (``suspension_ctrl.c/.h`` or ``suspension_sched.c/.h``, the cantools pair), e.g.
+        from :func:`write_sources`.
     out_dir : Path
         objects and ``image.elf`` go here.
-    design : FixedPointDesign
-        the design they were rendered from (its ``n_in``, ``n_eta``).
+    design : FixedPointDesign or ScheduledDesign
+        the design they were rendered from (its ``n_in``, ``n_eta``; a schedule's selects the scheduled
+        harness).
 
     Raises
     ------
     ToolchainError
         a compiler is missing or failed.
     """
+    scheduled = isinstance(design, ScheduledDesign)
     c_dir, out_dir = Path(c_dir).resolve(), Path(out_dir).resolve()
     arm = build.build_arm(c_dir, out_dir / "generated")
     cc = build.arm_compiler()
+    defines = (SCHEDULED_DEFINE,) if scheduled else ()
     hobjs = []
     for src in HARNESS_SOURCES:
         obj = out_dir / (Path(src).stem + ".o")
-        _run([*cc, *_HARNESS_FLAGS, *build.arm_cflags(), "-I", str(HARNESS_DIR), "-I", str(c_dir), "-c",
+        _run([*cc, *_HARNESS_FLAGS, *defines, *build.arm_cflags(), "-I", str(HARNESS_DIR), "-I", str(c_dir), "-c",
               str(HARNESS_DIR / src),
               "-o", str(obj)], out_dir, timeout, f"{build.ARM_CC} {src}")
         hobjs.append(obj)
@@ -186,7 +207,7 @@ def build_image(c_dir: Path, out_dir: Path, design: FixedPointDesign, timeout: f
     if not end > start:
         raise ToolchainError(f"{elf}: the controller's code is empty ({start:#x}..{end:#x})")
     log.debug("qemu image %s: controller code %#x..%#x (%d B)", elf, start, end, end - start)
-    return QemuImage(elf, arm, (start, end), design.n_in, design.n_eta)
+    return QemuImage(elf, arm, (start, end), design.n_in + int(scheduled), design.n_eta, scheduled)
 
 
 def _symbols(elf: Path, cwd: Path, timeout: float) -> dict[str, int]:
@@ -241,10 +262,20 @@ def _qemu_path() -> str:
     return path
 
 
+def _words(image: QemuImage, inputs: np.ndarray, speeds: np.ndarray | None) -> np.ndarray:
+    """The input words of each vector: the inputs, then (scheduled image) the raw speed."""
+    if not image.scheduled:
+        return inputs
+    if speeds is None:
+        raise ValueError(f"{image.elf.name} is the scheduled controller's image: give the raw speeds")
+    return np.concatenate([np.asarray(inputs, np.int64), np.asarray(speeds, np.int64)[:, None]], axis=1)
+
+
 def _run_qemu(image: QemuImage, ops: np.ndarray, inputs: np.ndarray, workdir: Path, timeout: float,
-              extra: Sequence[str] = ()) -> np.ndarray:
+              extra: Sequence[str] = (), speeds: np.ndarray | None = None) -> np.ndarray:
     workdir = Path(workdir)
     workdir.mkdir(parents=True, exist_ok=True)
+    inputs = _words(image, inputs, speeds)
     if np.asarray(inputs).shape[1:] != (image.n_in,):
         raise ValueError(f"inputs of shape {np.asarray(inputs).shape}: the image takes {image.n_in} per vector")
     write_vectors(workdir / VECTORS_FILE, ops, inputs)
@@ -264,15 +295,21 @@ def _run_qemu(image: QemuImage, ops: np.ndarray, inputs: np.ndarray, workdir: Pa
 
 
 def run_image(image: QemuImage, ops: np.ndarray, inputs: np.ndarray, workdir: Path,
-              timeout: float = 120.0) -> np.ndarray:
-    """Run the vectors through the image under qemu; return one :data:`RESULT_DTYPE` record per vector.
+              timeout: float = 120.0, speeds: np.ndarray | None = None) -> np.ndarray:
+    """Run the vectors ``(ops[k], inputs[k])`` through the image under qemu; return one :data:`RESULT_DTYPE`
+    record per vector.
+
+    ``speeds`` (the raw VehicleSpeed of each vector) is the scheduled image's operating point, required for it;
+    the fixed-gain controller's step takes no speed (given, it is not used).
 
     Raises
     ------
     QemuError
         qemu is missing, timed out, or the harness exited with an error (named).
+    ValueError
+        inputs of the wrong width, or a scheduled image without ``speeds``.
     """
-    return _run_qemu(image, ops, inputs, workdir, timeout)
+    return _run_qemu(image, np.asarray(ops, np.uint32), inputs, workdir, timeout, speeds=speeds)
 
 
 # ---- instruction counts ----------------------------------------------------------------------------
@@ -289,8 +326,9 @@ _TRACE = re.compile(r"^Trace \d+: ", re.M)
 
 
 def count_instructions(image: QemuImage, ops: np.ndarray, inputs: np.ndarray, workdir: Path,
-                       timeout: float = 300.0) -> int:
-    """Guest instructions executed inside the controller's code (``suspension_ctrl.o``) over the vectors.
+                       timeout: float = 300.0, speeds: np.ndarray | None = None) -> int:
+    """Guest instructions executed inside the controller's code (``suspension_ctrl.o`` or
+    ``suspension_sched.o``) over the vectors (``speeds`` as for :func:`run_image`).
 
     One instruction per translation block, no block chaining, and ``-d exec`` logging restricted by
     ``-dfilter`` to ``[_sctrl_text, _ectrl_text)``: each executed controller instruction (a skipped one
@@ -302,7 +340,7 @@ def count_instructions(image: QemuImage, ops: np.ndarray, inputs: np.ndarray, wo
     logfile.unlink(missing_ok=True)
     start, end = image.ctrl_text
     extra = [*_one_insn_per_tb(), "-d", "exec,nochain", "-dfilter", f"{start:#x}..{end - 1:#x}", "-D", str(logfile)]
-    _run_qemu(image, ops, inputs, workdir, timeout, extra)
+    _run_qemu(image, ops, inputs, workdir, timeout, extra, speeds)
     n = 0
     with open(logfile, encoding="utf-8", errors="replace") as fh:
         while chunk := fh.read(1 << 22):
@@ -311,13 +349,33 @@ def count_instructions(image: QemuImage, ops: np.ndarray, inputs: np.ndarray, wo
     return n
 
 
+def image_instructions_per_step(image: QemuImage, inputs: np.ndarray, workdir: Path, n1: int = 200,
+                                n2: int = 1200, speeds: np.ndarray | None = None) -> float:
+    """Cortex-M4 instructions of one ACTIVE step of ``image``'s controller under qemu: two runs of the first
+    ``n1`` and ``n2`` vectors of ``inputs`` (and ``speeds``, the scheduled image's) as steps through one state;
+    the instructions executed in the controller's code (:func:`count_instructions`) differ by ``n2 - n1`` steps,
+    so the result excludes the harness and the one-off init.
+
+    Raises
+    ------
+    ValueError
+        not ``0 <= n1 < n2``.
+    """
+    if not 0 <= n1 < n2:
+        raise ValueError(f"need 0 <= n1 < n2, got {n1}, {n2}")
+    counts = []
+    for n in (n1, n2):
+        counts.append(count_instructions(image, np.full(n, OP_STEP, np.uint32), inputs[:n], Path(workdir) / f"run{n}",
+                                         speeds=None if speeds is None else speeds[:n]))
+    return (counts[1] - counts[0]) / (n2 - n1)
+
+
 def qemu_instructions_per_step(design: FixedPointDesign, n1: int = 200, n2: int = 1200, seed: int = 0,
                                workdir: Path | None = None) -> float:
     """Cortex-M4 instructions of one ACTIVE ``suspension_ctrl_step`` under qemu (``-Os`` build).
 
     Two runs of ``n1`` and ``n2`` steps on physical-envelope inputs through one state (one init at the
-    start); the instructions executed in the controller's code (:func:`count_instructions`) differ by
-    ``(n2 - n1)`` steps, so the result excludes the harness and the one-off init.
+    start): :func:`image_instructions_per_step` on the image of ``design``.
 
     Parameters
     ----------
@@ -338,14 +396,8 @@ def qemu_instructions_per_step(design: FixedPointDesign, n1: int = 200, n2: int 
         root = Path(workdir) if workdir is not None else Path(tmp)
         image = build_image(write_sources(design, root / "c"), root / "obj", design)
         rng = np.random.default_rng(seed)
-        inputs = vector_block("envelope", n2, design, rng)
-        counts = []
-        for n in (n1, n2):
-            ops = np.full(n, OP_STEP, np.uint32)
-            counts.append(count_instructions(image, ops, inputs[:n], root / f"run{n}"))
-    per = (counts[1] - counts[0]) / (n2 - n1)
-    log.info("%s: %d and %d controller instructions for %d and %d steps: %.2f per step", design.gain_name,
-             counts[0], counts[1], n1, n2, per)
+        per = image_instructions_per_step(image, vector_block("envelope", n2, design, rng), root, n1, n2)
+    log.info("%s: %.2f controller instructions per step (%d and %d steps)", design.gain_name, per, n1, n2)
     return per
 
 

@@ -6,7 +6,8 @@ record (the returned forces and mode and the whole state after the call).  The s
 
 * :func:`model_results`: the Python integer model (:func:`codegen.fxstep.reference_step`, the modes
   and the fail-safe ramp as ``suspension_ctrl.c`` does them) -- the reference;
-* :func:`replica_results`: the firmware replica (:class:`firmware_model.replica.Replica`);
+* :func:`replica_results`: the firmware replica (:class:`firmware_model.replica.Replica`; for a speed schedule
+  :class:`firmware_model.sched_replica.ScheduledReplica`, each vector with its raw speed);
 * :func:`host_results`: the host gcc build of the generated C, through ctypes;
 * the Cortex-M4 build under qemu (:func:`firmware_model.qemu.run_image`).
 
@@ -27,6 +28,7 @@ import numpy as np
 
 from codegen.fixedpoint import INT32_MAX, INT32_MIN, FixedPointDesign
 from codegen.fxstep import BatchStep, ramp_to_zero, reference_step
+from codegen.schedule import ScheduledDesign
 
 __all__ = ["OP_STEP", "OP_INIT_STEP", "OP_FAIL_SAFE", "RESULT_DTYPE", "Mismatch", "vector_block", "make_vectors",
            "sensitivity_vectors", "perturb", "model_results", "core_results", "replica_results", "host_results",
@@ -297,15 +299,20 @@ def model_results(design: FixedPointDesign, ops: np.ndarray, inputs: np.ndarray,
     return out
 
 
-def core_results(core: Any, ops: np.ndarray, inputs: np.ndarray) -> np.ndarray:
+def core_results(core: Any, ops: np.ndarray, inputs: np.ndarray, speeds: np.ndarray | None = None) -> np.ndarray:
     """The records of any controller with the replica's interface (``init``, ``step``, ``fail_safe``,
-    ``state``): called as the harness calls the C, its state read after each call."""
+    ``state``): called as the harness calls the C, its state read after each call; with ``speeds``, each step
+    is ``step(inputs[k], speeds[k])`` (the raw VehicleSpeed: the scheduled controller's)."""
     out = np.zeros(len(ops), RESULT_DTYPE)
     rows = np.asarray(inputs).tolist()
+    speed = None if speeds is None else np.asarray(speeds).tolist()
     for k, op in enumerate(np.asarray(ops).tolist()):
         if op == OP_INIT_STEP:
             core.init()
-        mode, force = core.fail_safe() if op == OP_FAIL_SAFE else core.step(rows[k])
+        if op == OP_FAIL_SAFE:
+            mode, force = core.fail_safe()
+        else:
+            mode, force = core.step(rows[k]) if speed is None else core.step(rows[k], speed[k])
         st = core.state
         r = out[k]
         r["force"] = force
@@ -316,11 +323,15 @@ def core_results(core: Any, ops: np.ndarray, inputs: np.ndarray) -> np.ndarray:
     return out
 
 
-def replica_results(design: FixedPointDesign, ops: np.ndarray, inputs: np.ndarray) -> np.ndarray:
-    """The same records from the firmware replica (:class:`firmware_model.replica.Replica`)."""
+def replica_results(design: FixedPointDesign | ScheduledDesign, ops: np.ndarray, inputs: np.ndarray,
+                    speeds: np.ndarray | None = None) -> np.ndarray:
+    """The same records from the firmware replica (:class:`firmware_model.replica.Replica`, or for a schedule
+    :class:`firmware_model.sched_replica.ScheduledReplica` stepped at ``speeds``)."""
     from firmware_model.replica import Replica
+    from firmware_model.sched_replica import ScheduledReplica
 
-    return core_results(Replica(design), ops, inputs)
+    core = ScheduledReplica(design) if isinstance(design, ScheduledDesign) else Replica(design)
+    return core_results(core, ops, inputs, speeds)
 
 
 def host_results(shared_library: Path, design: FixedPointDesign, ops: np.ndarray, inputs: np.ndarray) -> np.ndarray:

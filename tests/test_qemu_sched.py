@@ -10,12 +10,10 @@ import numpy as np
 import pytest
 from test_sched_fixedpoint import make_schedule, raw_inputs, speed_sequence
 
-from codegen.render_schedule import render_schedule
 from codegen.schedule import design_scheduled
 from firmware_model import qemu
-from firmware_model.qemu_sched import build_sched_image, replica_results, run_sched_image
 from firmware_model.sched_replica import ScheduledCCore
-from firmware_model.vectors import OP_FAIL_SAFE, OP_INIT_STEP, OP_STEP, first_mismatch
+from firmware_model.vectors import OP_FAIL_SAFE, OP_INIT_STEP, OP_STEP, first_mismatch, replica_results
 from synthesis.schedule import read_schedule
 
 MISSING = qemu.missing_tools()
@@ -26,18 +24,14 @@ N = 100_000
 
 def test_qemu_cortex_m4_bit_exact_with_the_replica_and_host_gcc(tmp_path):
     design = design_scheduled(read_schedule(make_schedule(tmp_path / "sched")), Ts=1e-3, umax=1500.0)
-    c_dir = tmp_path / "c"
-    c_dir.mkdir()
-    for name, text in render_schedule(design).items():
-        (c_dir / name).write_text(text, encoding="utf-8")
-    image = build_sched_image(c_dir, tmp_path / "obj", design)
+    image = qemu.build_image(qemu.write_sources(design, tmp_path / "c"), tmp_path / "obj", design)
     rng = np.random.default_rng(23)
     inputs = raw_inputs(rng, N, design)
     speeds = speed_sequence(rng, N, design)
     ev = rng.random(N)
     ops = np.where(ev < 1e-3, OP_FAIL_SAFE, np.where(ev < 2e-3, OP_INIT_STEP, OP_STEP)).astype(np.uint32)
     ops[0] = OP_INIT_STEP
-    got = run_sched_image(image, ops, inputs, speeds, tmp_path / "run")
+    got = qemu.run_image(image, ops, inputs, tmp_path / "run", speeds=speeds)
     expected = replica_results(design, ops, inputs, speeds)
     assert first_mismatch(expected, got) is None, first_mismatch(expected, got)
     # the host build agrees as well

@@ -23,6 +23,7 @@ SECTIONS
         . = ALIGN(4);
         _sctrl_text = .;
         *suspension_ctrl.o(.text .text.*)
+        *suspension_sched.o(.text .text.*)
         _ectrl_text = .;
         *(.text*)
         *(.rodata*)
