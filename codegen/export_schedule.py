@@ -103,11 +103,25 @@ class LoadedScheduledDesign:
         the float law it implements.
     export : ScheduleExportRecord or None
         the export it was loaded from; None: derived in memory (no export beside the schedule).
+    path : Path
+        the ``schedule.json``.
     """
 
     design: ScheduledDesign
     schedule: Any
     export: ScheduleExportRecord | None
+    path: Path
+
+    def design_file(self, folder: str | Path) -> Path:
+        """A ``schedule_fixedpoint.json`` of this design for another process to load (:func:`load_schedule_export`,
+        :func:`hil.firmware_node.load_firmware`): the export's own file, or (derived in memory) one written into
+        ``folder`` with the schedule's and the DBC's record, as :func:`export_schedule` writes it."""
+        if self.export is not None:
+            return self.export.path
+        from can_bus.fingerprint import dbc_record
+
+        return write_schedule_export(Path(folder) / SCHEDULE_FIXEDPOINT_FILE, self.design, _schedule_record(self.path),
+                                     dbc_record())
 
 
 def scheduled_to_json(d: ScheduledDesign) -> dict[str, Any]:
@@ -152,9 +166,10 @@ def load_schedule_export(path: str | Path) -> ScheduleExportRecord:
     return ScheduleExportRecord(scheduled_from_json(doc.get("design"), str(p)), doc["schedule"], doc["dbc"], p)
 
 
-def _schedule_checksum(path: Path) -> str:
+def _schedule_record(path: Path) -> dict[str, str]:
+    """The ``schedule`` provenance record of an export of the schedule at ``path``."""
     doc = json.loads(Path(path).read_text(encoding="utf-8"))
-    return str(doc.get("checksum"))
+    return {"file": Path(path).name, "name": str(doc.get("name")), "checksum": str(doc.get("checksum"))}
 
 
 def check_schedule_matches(sched: Any, path: str | Path, cfg: ProjectConfig, dbc: dict,
@@ -207,15 +222,16 @@ def load_scheduled_design(schedule_path: str | Path, cfg: ProjectConfig, *, expo
     folder = Path(export) if export is not None else schedule_path.parent
     if export is None and not (folder / SCHEDULE_FIXEDPOINT_FILE).exists():
         log.info("%s: no export beside it: scheduled fixed-point design derived in memory", schedule_path)
-        return LoadedScheduledDesign(design_scheduled(sched, Ts=cfg.controller.Ts, umax=cfg.design.umax), sched, None)
+        return LoadedScheduledDesign(design_scheduled(sched, Ts=cfg.controller.Ts, umax=cfg.design.umax), sched, None,
+                                     schedule_path)
     rec = load_schedule_export(folder)
     again = f": run `suspension export --schedule {schedule_path}` again"
-    if rec.schedule["checksum"] != _schedule_checksum(schedule_path):
+    if rec.schedule["checksum"] != _schedule_record(schedule_path)["checksum"]:
         raise ArtifactError(f"{rec.path}: exported from schedule {rec.schedule['name']!r} checksum "
                             f"{str(rec.schedule['checksum'])[:12]}..., not from {schedule_path}" + again)
     check_export_current(rec.path, rec.dbc, dbc, (("Ts", rec.design.Ts, cfg.controller.Ts),
                                                   ("umax", rec.design.umax, cfg.design.umax)), config_label, again)
-    return LoadedScheduledDesign(rec.design, sched, rec)
+    return LoadedScheduledDesign(rec.design, sched, rec, schedule_path)
 
 
 def export_schedule(schedule_path: str | Path, cfg: ProjectConfig, out: str | Path | None = None, *, arm: bool = True,
@@ -264,8 +280,7 @@ def export_schedule(schedule_path: str | Path, cfg: ProjectConfig, out: str | Pa
     announce(2, "the C (templates, cantools)")
     files = render_schedule(design)
     host, arm_build = install_export(
-        c_dir, fp_path, files, lambda p: write_schedule_export(p, design, {
-            "file": schedule_path.name, "name": sched.name, "checksum": _schedule_checksum(schedule_path)}, dbc),
+        c_dir, fp_path, files, lambda p: write_schedule_export(p, design, _schedule_record(schedule_path), dbc),
         arm, announce)
     log.info("export: %s -> %s (%d files, %s)", schedule_path, c_dir, len(files), fp_path.name)
     return ScheduleExportResult(c_dir=c_dir, files=tuple(sorted(files)), design=design, fixedpoint=fp_path,

@@ -39,11 +39,10 @@ from can_bus.frames import CtrlMode
 from codegen.sched_step import scheduled_step
 from codegen.schedule import ScheduledDesign
 from codegen.sizing import SENSOR_SIGNALS
-from firmware_model.c_core import state_struct
+from firmware_model.c_core import render_and_build, state_struct
 from firmware_model.replica import ReplicaBase, ReplicaState
 
-__all__ = ["ScheduledReplica", "ScheduledCCore", "ScheduledFloatLaw", "SpeedFedCore", "render_and_build_schedule",
-           "cached_schedule_library"]
+__all__ = ["ScheduledReplica", "ScheduledCCore", "ScheduledFloatLaw", "SpeedFedCore"]
 
 log = logging.getLogger(__name__)
 
@@ -70,44 +69,13 @@ class ScheduledReplica(ReplicaBase[ScheduledDesign]):
         return force, eta_next
 
 
-def render_and_build_schedule(design: ScheduledDesign, out_dir: str | Path,
-                              extra_sources: dict[str, str] | None = None) -> Path:
-    """Render the scheduled C of ``design`` into ``out_dir/c`` and build the host shared library (returned)."""
-    from codegen.build import build_host
-    from codegen.render_schedule import render_schedule
-
-    files = dict(render_schedule(design))
-    files.update(extra_sources or {})
-    c_dir = Path(out_dir) / "c"
-    c_dir.mkdir(parents=True, exist_ok=True)
-    for name, text in files.items():
-        (c_dir / name).write_text(text, encoding="utf-8")
-    lib = build_host(c_dir, Path(out_dir) / "host").shared_library
-    if lib is None:  # pragma: no cover - build_host(shared=True) always links one
-        raise RuntimeError("build_host returned no shared library")
-    return lib
-
-
-def cached_schedule_library(design: ScheduledDesign, build_dir: str | Path | None = None) -> Path:
-    """The host library of ``design``'s scheduled C: built into ``build_dir`` (:func:`render_and_build_schedule`),
-    or, without one, once per distinct rendered source, flags and compiler into the per-user build cache
-    (:func:`firmware_model.c_core.cached_host_library`, as for a fixed-gain design)."""
-    from codegen.render_schedule import render_schedule
-    from firmware_model.c_core import cached_host_library
-
-    if build_dir is not None:
-        return render_and_build_schedule(design, build_dir)
-    return cached_host_library("sched", dict(render_schedule(design)),
-                               lambda d: render_and_build_schedule(design, d))
-
-
 class ScheduledCCore:
     """``suspension_sched_*`` of a compiled shared library, with :class:`ScheduledReplica`'s interface.
 
     Parameters
     ----------
     library : path or ctypes.CDLL
-        the host library of this design's generated C (:func:`render_and_build_schedule`).
+        the host library of this design's generated C (:func:`firmware_model.c_core.render_and_build`).
     design : ScheduledDesign
     """
 
@@ -137,7 +105,7 @@ class ScheduledCCore:
     @classmethod
     def build(cls, design: ScheduledDesign, out_dir: str | Path) -> ScheduledCCore:
         """Render, compile and load the scheduled C of ``design``."""
-        return cls(render_and_build_schedule(design, out_dir), design)
+        return cls(render_and_build(design, out_dir), design)
 
     @property
     def state(self) -> ReplicaState:

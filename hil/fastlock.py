@@ -293,9 +293,6 @@ def run_compiled(scenario: Scenario, *, config: Any = None, runs_dir: str | Path
         raise ConfigError(f"scenario = {scenario!r}: expected a hil.scenario.Scenario")
     if scenario.gain_path is not None and not scenario.gain_path.is_file():
         raise ConfigError(f"gain file {str(scenario.gain_path)!r} not found")
-    if scenario.scheduled and split:
-        raise ConfigError(f"compiled engine over {spec!r} with the speed schedule {str(scenario.gain_path)!r}: the "
-                          "firmware process serves a fixed-gain design; run the schedule over the virtual bus")
     if faults is not None:
         if not isinstance(faults, FaultPlan):
             raise ConfigError(f"faults = {faults!r}: expected a FaultPlan (hil.faults.parse_faults)")

@@ -70,9 +70,12 @@ def status_dict(fw: Any) -> dict[str, Any]:
 
 
 def load_firmware(design: str | Path, impl: str = "replica", build_dir: str | Path | None = None) -> Any:
-    """The firmware of an export: ``design`` is the export folder or its ``fixedpoint.json``
-    (:func:`codegen.export.load_export`; the HIL runner hands its node the one it loaded, see
-    :meth:`codegen.export.LoadedDesign.design_file`).
+    """The firmware of an export: ``design`` is the export folder or its design file, a fixed gain's
+    ``fixedpoint.json`` (:func:`codegen.export.load_export`) or a speed schedule's ``schedule_fixedpoint.json``
+    (:func:`codegen.export_schedule.load_schedule_export`; a folder is the schedule's when it holds that file and
+    no ``fixedpoint.json``).  The HIL runner hands its node the one it loaded
+    (:meth:`codegen.export.LoadedDesign.design_file`,
+    :meth:`codegen.export_schedule.LoadedScheduledDesign.design_file`).
 
     Parameters
     ----------
@@ -83,9 +86,14 @@ def load_firmware(design: str | Path, impl: str = "replica", build_dir: str | Pa
         where the C is rendered and built (``impl="c"`` only); default: the per-user build cache
         (:func:`firmware_model.c_core.cached_library`), so that it is compiled once per design.
     """
-    from codegen.export import load_fixed_point
+    from codegen.export import FIXEDPOINT_FILE, load_fixed_point
+    from codegen.export_schedule import SCHEDULE_FIXEDPOINT_FILE, load_schedule_export
 
-    return make_firmware(load_fixed_point(design), impl, build_dir)
+    p = Path(design)
+    scheduled = p.name == SCHEDULE_FIXEDPOINT_FILE if not p.is_dir() else \
+        (p / SCHEDULE_FIXEDPOINT_FILE).is_file() and not (p / FIXEDPOINT_FILE).exists()
+    fp = load_schedule_export(p).design if scheduled else load_fixed_point(p)
+    return make_firmware(fp, impl, build_dir)
 
 
 def make_firmware(design: Any, impl: str = "replica", build_dir: str | Path | None = None,
@@ -337,7 +345,8 @@ def node_parser(prog: str, description: str, bus_help: str, timeout_help: str) -
     """The arguments every node process takes (:class:`FirmwareProcess`'s command line)."""
     p = argparse.ArgumentParser(prog=prog, description=description)
     p.add_argument("--design", type=Path, required=True,
-                   help="the firmware's export: its folder or fixedpoint.json (`suspension export`)")
+                   help="the firmware's export: its folder, fixedpoint.json or schedule_fixedpoint.json "
+                        "(`suspension export`)")
     p.add_argument("--bus", required=True, help=bus_help)
     p.add_argument("--steps", type=int, required=True, help="sensor frames to serve")
     p.add_argument("--timeout", type=float, default=2.0, help=timeout_help)

@@ -260,9 +260,6 @@ def run_scenario(scenario: Scenario, *, config: Any = None, bus: str | None = "v
     if firmware != "external" and _hardware(spec) and scenario.controlled:
         raise ConfigError(f"firmware = {firmware!r} over the adapter {spec!r}: on a real bus the firmware is the ECU "
                           "connected to it (firmware = 'external'); an emulated one would command the same actuators")
-    if scenario.scheduled and firmware == "process":
-        raise ConfigError(f"firmware = 'process' with the speed schedule {str(scenario.gain_path)!r}: the firmware "
-                          "node process runs a fixed-gain design; run the schedule in-process (--firmware inprocess)")
     if faults is not None:
         if not isinstance(faults, FaultPlan):
             raise ConfigError(f"faults = {faults!r}: expected a FaultPlan (hil.faults.parse_faults)")

@@ -304,9 +304,15 @@ class _Certified:
     exact_speed: bool
 
 
-def controller_files(path: Path) -> tuple[tuple[tuple[str, str], ...], _Certified, str]:
+def controller_files(path: Path, cfg: ProjectConfig) -> tuple[tuple[tuple[str, str], ...], _Certified, str]:
     """The controller of a campaign: its files (``(name, text)``, the entry first), what it is certified for and
-    its kind (``"gain"`` or ``"schedule"``)."""
+    its kind (``"gain"`` or ``"schedule"``).
+
+    A schedule travels with its fixed-point table, ``schedule_fixedpoint.json`` (the export beside it, or derived
+    here once under ``cfg``: :meth:`codegen.export_schedule.LoadedScheduledDesign.design_file`), so that each run
+    loads the table (checked against the schedule, the DBC and ``cfg``) instead of deriving it and its proofs
+    again (seconds per run)."""
+    from codegen.export_schedule import load_scheduled_design
     from synthesis.artifact import read_gain
     from synthesis.schedule import is_schedule_file, read_schedule
 
@@ -319,6 +325,9 @@ def controller_files(path: Path) -> tuple[tuple[tuple[str, str], ...], _Certifie
     s = read_schedule(path)
     files = [("schedule.json", path.read_text(encoding="utf-8"))]
     files += [(p.gain_file, (path.parent / p.gain_file).read_text(encoding="utf-8")) for p in s.points]
+    with tempfile.TemporaryDirectory(prefix="suspension-campaign-") as tmp:
+        table = load_scheduled_design(path, cfg).design_file(tmp)
+        files.append((table.name, table.read_text(encoding="utf-8")))
     tau = (max(1e3 * p.gain.tau_certified_s[0] for p in s.points),
            min(1e3 * p.gain.tau_certified_s[1] for p in s.points))
     mass = (max(p.gain.masses_kg[0] for p in s.points), min(p.gain.masses_kg[1] for p in s.points))
@@ -330,7 +339,7 @@ def controller_files(path: Path) -> tuple[tuple[tuple[str, str], ...], _Certifie
 def campaign_tasks(spec: CampaignSpec, gain: Path) -> list[CampaignRun]:
     """The runs of the campaign, controlled cases first (in the axes' order), then the passive references.
     ``gain`` is a gain.json or a speed schedule's schedule.json (:func:`controller_files`)."""
-    files, cert, _kind = controller_files(gain)
+    files, cert, _kind = controller_files(gain, spec.config)
     sha = hashlib.sha256("\0".join(f"{n}\0{x}" for n, x in files).encode()).hexdigest()
     lo, hi = cert.tau_ms
     mlo, mhi = cert.masses_kg

@@ -9,6 +9,7 @@ from pathlib import Path
 
 import pytest
 
+from codegen.export_schedule import load_scheduled_design
 from studies.batch_spec import example_spec, example_specs
 from studies.campaign_dask import campaign_tasks, load_campaign_spec, parse_campaign_spec
 from studies.dask_batch import ResultStore, task_digest
@@ -198,9 +199,15 @@ def test_campaign_tasks_of_a_speed_schedule_expect_the_design_over_its_speed_ran
                                 "axes": {"speeds_kmh": [30, 100, 150], "mass_factors": [1.0, 1.2]}}, tmp_path)
     runs = campaign_tasks(spec, Path(spec.gain))
     controlled = [r for r in runs if r.controlled]
-    assert {n for n, _ in controlled[0].controller_files} == {"schedule.json"} | {
+    assert {n for n, _ in controlled[0].controller_files} == {"schedule.json", "schedule_fixedpoint.json"} | {
         f"{p.name}/gain.json" for p in SCHEDULE_DIR.iterdir() if p.is_dir()}
     assert controlled[0].controller_files[0][0] == "schedule.json"
+    # a worker loads the fixed-point table that travels with the schedule (checked against it), not a derived one
+    for name, text in controlled[0].controller_files:
+        (tmp_path / "worker" / name).parent.mkdir(parents=True, exist_ok=True)
+        (tmp_path / "worker" / name).write_text(text, encoding="utf-8")
+    loaded = load_scheduled_design(tmp_path / "worker" / "schedule.json", spec.config)
+    assert loaded.export is not None and loaded.export.path.name == "schedule_fixedpoint.json"
     assert {(r.speed_kmh, r.mass_factor) for r in controlled if r.design_expected} == {(30.0, 1.0), (100.0, 1.0)}
     digests = {task_digest("campaign-run", r.describe()) for r in controlled}
     grid = tmp_path / "sched" / "pang2019-v081.4_I-ride" / "gain.json"

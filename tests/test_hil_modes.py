@@ -124,4 +124,4 @@ def test_hil_over_vcan0_with_separate_processes_through_uml():
                            "-p", "no:cacheprovider", "-rs"], cwd=ROOT, capture_output=True, text=True, timeout=400,
                           stdin=subprocess.DEVNULL)
     assert proc.returncode == 0, f"stdout:\n{proc.stdout}\nstderr:\n{proc.stderr}"
-    assert "11 passed" in proc.stdout and "skipped" not in proc.stdout, proc.stdout
+    assert "12 passed" in proc.stdout and "skipped" not in proc.stdout, proc.stdout

@@ -14,12 +14,12 @@ import cantools
 import pytest
 
 from can_bus.layout import DBC_PATH
-from codegen.export_schedule import load_scheduled_design
+from codegen.export_schedule import load_scheduled_design, scheduled_to_json
+from codegen.schedule import ScheduledDesign
 from codegen.sizing import SENSOR_SIGNALS
 from firmware_model.sched_replica import ScheduledReplica
 from hil.runner import run_scenario
 from hil.scenario import Scenario, parse_speed
-from suspension_core.errors import ConfigError
 from synthesis.artifact import read_gain, write_gain
 from synthesis.schedule import GainSchedule, SchedulePoint, write_schedule
 
@@ -81,14 +81,20 @@ def test_the_speed_changes_the_force(toy_schedule, cfg, tmp_path):
     assert outs[0] != outs[1]
 
 
-@pytest.mark.parametrize("kw, match", [
-    (dict(firmware="process"), "firmware = 'process' with the speed schedule"),
-])
-def test_refused_placements(toy_schedule, cfg, tmp_path, kw, match):
-    sc = Scenario(controller=toy_schedule, road="bump", duration=0.5)
-    with pytest.raises(ConfigError, match=match):
-        run_scenario(sc, config=cfg, runs_dir=tmp_path, bus="socketcan:vcan0", **kw)
-    assert not list(tmp_path.iterdir())
+def test_a_firmware_process_loads_the_schedule_it_is_handed(toy_schedule, cfg, tmp_path):
+    """What the runner hands a firmware node process for a schedule (``design_file``: the export's
+    ``schedule_fixedpoint.json``, or one written from the design derived in memory) is what the node loads
+    (``load_firmware``, by file or folder): the same scheduled design, in the replica and in the C loop.  Over
+    vcan0 the node processes run it (tests/test_hil_vcan.py)."""
+    from hil.firmware_node import load_firmware
+
+    loaded = load_scheduled_design(toy_schedule, cfg)
+    assert loaded.export is None
+    path = loaded.design_file(tmp_path)
+    assert path == tmp_path / "schedule_fixedpoint.json"
+    want = scheduled_to_json(loaded.design)
+    for fw in (load_firmware(path), load_firmware(tmp_path), load_firmware(path, "c", build_dir=tmp_path / "c")):
+        assert isinstance(fw.design, ScheduledDesign) and scheduled_to_json(fw.design) == want
 
 
 def test_compiled_engine_runs_the_schedule_as_the_nodes_do(toy_schedule, cfg, tmp_path):
@@ -109,15 +115,6 @@ def test_compiled_engine_runs_the_schedule_as_the_nodes_do(toy_schedule, cfg, tm
     assert frames(fast.files["can_log"]) == frames(slow.files["can_log"])
     assert fast.metrics["ride"] == slow.metrics["ride"]
     assert fast.metrics["e2e"]["firmware"]["mode"] == "ACTIVE"
-
-
-def test_compiled_engine_over_socketcan_refuses_a_schedule(toy_schedule, cfg, tmp_path):
-    from hil.fastlock import run_compiled
-
-    with pytest.raises(ConfigError, match="firmware process serves a fixed-gain design"):
-        run_compiled(Scenario(controller=toy_schedule, road="bump", duration=0.5), config=cfg, runs_dir=tmp_path,
-                     bus="socketcan:vcan0")
-    assert not list(tmp_path.iterdir())
 
 
 def test_cli_schedule(toy_schedule, tmp_path):

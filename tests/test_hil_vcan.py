@@ -146,3 +146,29 @@ def test_cli_hil_compiled_over_vcan0(tmp_path, capsys):
     assert rc == 0, out
     m = json.loads(next(tmp_path.glob("*/metrics.json")).read_text())
     assert m["timing"]["engine"] == "compiled" and m["timing"]["firmware"] == "process" and m["steps"] == 300
+
+
+SCHEDULE = DATA / "schedule_pang2019_I-ride" / "schedule.json"
+
+
+def test_speed_schedule_over_vcan0_in_both_firmware_processes_equals_the_in_process_runs(cfg, tmp_path):
+    """A speed schedule over vcan0: the replica node (``python -m hil.firmware_node``) and the compiled engine's C
+    node (``python -m hil.fastnode``) load the schedule's ``schedule_fixedpoint.json`` and, over a 30 -> 110 km/h
+    ramp, give the in-process runs byte for byte (the VehicleSpeed signal crosses the bus to the scheduled step)."""
+    from hil.fastlock import run_compiled
+    from hil.scenario import parse_speed
+
+    sc = Scenario(controller=SCHEDULE, road="random", road_class="B", duration=0.6, delay=parse_delay("sine"),
+                  speed_profile=parse_speed("ramp:30:110:0.6").profile)
+    assert sc.scheduled
+    a = run_scenario(sc, config=cfg, bus="virtual", runs_dir=tmp_path / "virtual")
+    b = run_scenario(sc, config=cfg, bus=f"socketcan:{IFACE}", runs_dir=tmp_path / "vcan")
+    assert b.metrics["timing"]["firmware"] == "process" and not b.partial
+    assert a.files["signals"].read_bytes() == b.files["signals"].read_bytes()
+    assert _log_lines(a) == _log_lines(b) and b.metrics["e2e"] == a.metrics["e2e"]
+    c = run_compiled(sc, config=cfg, runs_dir=tmp_path / "compiled")
+    d = run_compiled(sc, config=cfg, bus=f"socketcan:{IFACE}", runs_dir=tmp_path / "split")
+    assert d.metrics["timing"]["firmware"] == "process" and d.metrics["timing"]["engine"] == "compiled"
+    assert c.files["signals"].read_bytes() == d.files["signals"].read_bytes()
+    assert _log_lines(c) == _log_lines(d) and d.metrics["e2e"] == c.metrics["e2e"]
+    assert d.metrics["e2e"]["firmware"]["mode"] == "ACTIVE" and d.metrics["e2e"]["firmware"]["ticks"] == 600

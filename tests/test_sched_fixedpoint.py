@@ -381,8 +381,8 @@ def test_fixed_speed_c_is_unchanged(tmp_path):
 def test_the_agreement_checks_catch_a_wrong_rounding_and_a_changed_constant(design, tmp_path):
     """The bit-exact comparison can fail: a floor-rounding replica, and a C whose table has one coefficient
     changed by one LSB (an interior grid point's, seen only between its neighbours), both disagree."""
+    from firmware_model.c_core import render_and_build
     from firmware_model.replica import floor_shift
-    from firmware_model.sched_replica import render_and_build_schedule
 
     rng = np.random.default_rng(2)
     x = raw_inputs(rng, 3000, design).tolist()
@@ -394,7 +394,7 @@ def test_the_agreement_checks_catch_a_wrong_rounding_and_a_changed_constant(desi
     table = list(design.gain_coeffs)
     table[2] = (tuple(old), design.gain_coeffs[2][1])
     changed = dataclasses.replace(design, gain_coeffs=tuple(table))
-    lib = ScheduledCCore(render_and_build_schedule(changed, tmp_path), design)
+    lib = ScheduledCCore(render_and_build(changed, tmp_path), design)
     # sensitivity vectors: a large BodyVelF b, and the input of the largest coefficient chosen so that the sum
     # sits just below the rounding boundary 2^(s-1): the one-LSB change (+b) crosses it
     g, sh = design.gain_coeffs[2][0], design.gain_shift[0]
