@@ -418,17 +418,18 @@ def fw_header_context(design: Any, db: Any = None, rules: Any = None) -> dict[st
     faults = [Constant(f"{p}FAULT_{n}", f"{v}u", c) for n, v, c in (
         ("NONE", 0, "no fault yet"), ("TIMEOUT", 1, "sensor timeout"), ("E2E", 2, "E2E errors within the window"),
         ("OUT_OF_RANGE", 3, "out-of-range (implausible) sensor frame"))]
-    limits = sensor_raw_limits(db, r.plausibility_margin, extra=fw_controller(design).extra_signals)
+    ctl = fw_controller(design)
+    limits = sensor_raw_limits(db, r.plausibility_margin, extra=ctl.extra_signals)
     sensors = db.get_message_by_name("PlantSensors")
     raw_limits = []
-    for name in SENSOR_SIGNALS:
+    # the nine inputs' plausibility range, then the extra signals' DBC range
+    for name, note in [(n, "") for n in SENSOR_SIGNALS] + [(n, " (DBC)") for n in ctl.extra_signals]:
         sig = sensors.get_signal_by_name(name)
         lo, hi = limits[name]
         unit = f" {sig.unit}" if sig.unit else ""
         base = f"{p}RAW_{_snake_upper(name)}"
-        raw_limits.append(Constant(f"{base}_MIN", _i32(lo), f"{name} >= {_g(lo * sig.scale + sig.offset)}{unit}"))
-        raw_limits.append(Constant(f"{base}_MAX", _i32(hi), f"{name} <= {_g(hi * sig.scale + sig.offset)}{unit}"))
-    ctl = fw_controller(design)
+        raw_limits.append(Constant(f"{base}_MIN", _i32(lo), f"{name} >= {_g(lo * sig.scale + sig.offset)}{unit}{note}"))
+        raw_limits.append(Constant(f"{base}_MAX", _i32(hi), f"{name} <= {_g(hi * sig.scale + sig.offset)}{unit}{note}"))
     sample = []
     for i, name in enumerate(ctl.extra_signals):
         sample.append(Constant(f"{p}IN_{_snake_upper(name)}", f"{ctl.macro}N_IN + {i}u",
@@ -437,13 +438,6 @@ def fw_header_context(design: Any, db: Any = None, rules: Any = None) -> dict[st
         sample.append(Constant(ctl.n_sample, f"{ctl.macro}N_IN + {len(ctl.extra_signals)}u",
                                "integers in a sample: the controller inputs, then "
                                + ", ".join(ctl.extra_signals)))
-    for name in ctl.extra_signals:
-        sig = sensors.get_signal_by_name(name)
-        lo, hi = limits[name]
-        unit = f" {sig.unit}" if sig.unit else ""
-        base = f"{p}RAW_{_snake_upper(name)}"
-        raw_limits.append(Constant(f"{base}_MIN", _i32(lo), f"{name} >= {_g(lo * sig.scale + sig.offset)}{unit} (DBC)"))
-        raw_limits.append(Constant(f"{base}_MAX", _i32(hi), f"{name} <= {_g(hi * sig.scale + sig.offset)}{unit} (DBC)"))
     checked = "the nine inputs" + "".join(f" or {n}" for n in ctl.extra_signals)
     return {
         "header_name": FW_HEADER_NAME, "ctrl_header_name": ctl.header_name, "generator_version": _generator_version(),

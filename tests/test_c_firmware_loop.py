@@ -6,12 +6,12 @@ from __future__ import annotations
 
 import re
 import shutil
-import subprocess
 from pathlib import Path
 
 import can
 import numpy as np
 import pytest
+from fwbuild import check_arm_firmware_build
 
 from can_bus.codec import Codec
 from can_bus.e2e import PROFILES, crc8
@@ -441,19 +441,4 @@ def test_fw_header_constants_are_exact_literals_from_the_dbc_and_rules(built):
 @pytest.mark.skipif(not HAVE_ARM, reason=f"{build.ARM_CC} not installed (CI installs it with .ci/install-cross)")
 def test_fw_builds_for_cortex_m4_without_warnings_or_static_ram(built, tmp_path):
     design, _ = built
-    c = tmp_path / "c"
-    c.mkdir()
-    for name, text in render.render_all(design).items():
-        (c / name).write_text(text, encoding="utf-8")
-    res = build.build_arm(c, tmp_path / "arm")                     # -Werror: a warning fails the build
-    fw = res.size_of("suspension_fw.o")
-    assert 0 < fw.text < 4096 and fw.data == 0 and fw.bss == 0
-    assert dict(res.stack_bytes)["suspension_fw_tick"] < 512
-    nm = shutil.which("arm-none-eabi-nm")
-    if nm:
-        undefined = set(subprocess.run([nm, "-u", str(tmp_path / "arm" / "suspension_fw.o")], check=True,
-                                       capture_output=True, text=True).stdout.split()) - {"U"}
-        allowed = {"suspension_ctrl_init", "suspension_ctrl_step", "suspension_ctrl_fail_safe",
-                   "suspension_actuator_cmd_pack", "suspension_ctrl_status_pack", "suspension_plant_sensors_unpack",
-                   "memset", "memcpy"}
-        assert undefined <= allowed, undefined - allowed
+    check_arm_firmware_build(render.render_all(design), tmp_path, "suspension_ctrl")

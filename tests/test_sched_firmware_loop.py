@@ -13,6 +13,7 @@ import sys
 from pathlib import Path
 
 import pytest
+from fwbuild import check_arm_firmware_build
 
 from can_bus.codec import Codec
 from codegen import build
@@ -96,22 +97,7 @@ def test_fixed_gain_loop_has_no_speed(cfg):
 
 @pytest.mark.skipif(not HAVE_ARM, reason=f"{build.ARM_CC} not installed (CI installs it with .ci/install-cross)")
 def test_scheduled_firmware_builds_for_cortex_m4_without_warnings_or_static_ram(design, tmp_path):
-    c_dir = tmp_path / "c"
-    c_dir.mkdir()
-    for name, text in render_schedule(design).items():
-        (c_dir / name).write_text(text, encoding="utf-8")
-    res = build.build_arm(c_dir, tmp_path / "arm")                 # -Werror: a warning fails the build
-    fw = res.size_of("suspension_fw.o")
-    assert 0 < fw.text < 4096 and fw.data == 0 and fw.bss == 0
-    assert dict(res.stack_bytes)["suspension_fw_tick"] < 512
-    nm = shutil.which("arm-none-eabi-nm")
-    if nm:
-        undefined = set(subprocess.run([nm, "-u", str(tmp_path / "arm" / "suspension_fw.o")], check=True,
-                                       capture_output=True, text=True).stdout.split()) - {"U"}
-        allowed = {"suspension_sched_init", "suspension_sched_step", "suspension_sched_fail_safe",
-                   "suspension_actuator_cmd_pack", "suspension_ctrl_status_pack", "suspension_plant_sensors_unpack",
-                   "memset", "memcpy"}
-        assert undefined <= allowed, undefined - allowed
+    check_arm_firmware_build(render_schedule(design), tmp_path, "suspension_sched")
 
 
 def test_fuzz_cli_takes_a_schedule():
