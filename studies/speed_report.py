@@ -14,6 +14,14 @@ RMS on the road class at ``v``, with the exact wheelbase delay ``d(v)`` at the r
   preview is mistimed;
 * **passive**: ``K = 0``.
 
+For the two controllers a second prediction, ``source="sampled"``, is the sampled-data one
+(:func:`synthesis.sampled_ride.sampled_ride`): the ECU's sample and hold and the fractional delay ``tau_c``
+exactly, the interpolated *discrete* filter (:meth:`synthesis.schedule.GainSchedule.filter_at`) or the single
+design's ZOH filter, outputs at the sample instants, and the HIL road's spectrum with its content above the
+ECU's Nyquist frequency, which the samples of the front road velocity fold into the preview path.  It is what
+the HIL measures at every speed; the continuous prediction misses the pitch above about 80 km/h (docs/hil.md).
+Its ratios are over the passive car's continuous prediction (sampling the passive car changes nothing).
+
 The constraint ratios are **3-sigma** values of the stationary Gaussian responses over their limits, the worse of
 front and rear: suspension travel ``3 sigma / zmax``, dynamic tyre load ``3 sigma / static load``, actuator force
 ``3 sigma / umax`` (a ratio below 1: the limit is exceeded about 0.3 % of the time).
@@ -41,6 +49,7 @@ import numpy as np
 from studies.markdown import fmt, md_table
 from synthesis.artifact import GainArtifact
 from synthesis.comfort import predicted_ride
+from synthesis.sampled_ride import sampled_ride
 from synthesis.schedule import GainSchedule
 from synthesis.schedule_design import ecu_filter
 
@@ -58,6 +67,7 @@ class SpeedRow:
     """One controller at one speed on one road class: predicted (``source="predicted"``) or measured."""
 
     controller: str          # "scheduled", "single <v> km/h", "passive" (or any label for measured rows)
+    #                          source: "predicted" (continuous), "sampled" (sampled-data prediction) or a measurement
     speed_kmh: float
     road_class: str
     rms_d2zc: float          # RMS body heave acceleration (m/s^2)
@@ -81,7 +91,7 @@ def speed_rows(cfg, schedule: GainSchedule | None, single: GainArtifact | None, 
                speeds_kmh: Sequence[float] = DEFAULT_SPEEDS_KMH, road_classes: Sequence[str] = ("B", "C"),
                measured: Sequence[SpeedRow] = ()) -> list[SpeedRow]:
     """The predicted rows (module notes) for the schedule and the single design (either may be None) and the
-    passive car, at every speed and road class, followed by ``measured``.
+    passive car, at every speed and road class, then the controllers' sampled-data rows, then ``measured``.
 
     Raises
     ------
@@ -92,9 +102,11 @@ def speed_rows(cfg, schedule: GainSchedule | None, single: GainArtifact | None, 
         raise ValueError(f"single gain {single.name}: K of shape {np.asarray(single.K).shape}, expected (2, 10)")
     spec, Ts = cfg.design, cfg.controller.Ts
     ms = cfg.vehicle.ms
-    tau = 0.5 * (spec.tau_min + spec.tau_max) + Ts
+    tau_c = 0.5 * (spec.tau_min + spec.tau_max)
+    tau = tau_c + Ts
     single_label = f"single {cfg.vehicle.speed_kmh:g} km/h"
     rows: list[SpeedRow] = []
+    sampled: list[SpeedRow] = []
     for v in speeds_kmh:
         if not (0 < float(v) <= 300):
             raise ValueError(f"speed {v!r} km/h: expected in (0, 300]")
@@ -105,12 +117,17 @@ def speed_rows(cfg, schedule: GainSchedule | None, single: GainArtifact | None, 
                 r = predicted_ride(veh, spec, schedule.gain_at(v), tau, ms, road_class=cls,
                                    preview_filter=ecu_filter(schedule, v, Ts))
                 rows.append(_row("scheduled", v, cls, r, p.rms, spec))
+                s = sampled_ride(veh, spec, schedule.gain_at(v), tau_c, ms, Ts=Ts, road_class=cls,
+                                 preview_filter=schedule.filter_at(v, Ts))
+                sampled.append(replace(_row("scheduled", v, cls, s, p.rms, spec), source="sampled"))
             if single is not None:
                 # the single design's ECU filter is the one of its own speed: the configured vehicle, driven at v
                 r = predicted_ride(cfg.vehicle, spec, single.K, tau, ms, road_class=cls, speed=veh.speed)
                 rows.append(_row(single_label, v, cls, r, p.rms, spec))
+                s = sampled_ride(cfg.vehicle, spec, single.K, tau_c, ms, Ts=Ts, road_class=cls, speed=veh.speed)
+                sampled.append(replace(_row(single_label, v, cls, s, p.rms, spec), source="sampled"))
             rows.append(_row("passive", v, cls, p, p.rms, spec))
-    return rows + list(measured)
+    return rows + sampled + list(measured)
 
 
 def speed_table(rows: Sequence[SpeedRow]) -> str:
@@ -146,17 +163,20 @@ def plot_speed_rows(path: Path, rows: Sequence[SpeedRow], title: str = "") -> Pa
               ("tyre_ratio", "dynamic tyre load 3σ / static"), ("force_ratio", "force 3σ / umax")]
     labels = sorted({r.controller for r in rows if r.source == "predicted"})
     colours = {c: f"C{k}" for k, c in enumerate(labels)}
-    styles = {"B": "-", "C": "--"}
+    styles = {("predicted", "B"): "-", ("predicted", "C"): "--", ("sampled", "B"): ":", ("sampled", "C"): "-."}
+    lines = ("predicted", "sampled")
     for ax, (key, name) in zip(axes.flat, panels):
         for c in labels:
             for cls in sorted({r.road_class for r in rows}):
-                pts = sorted((r.speed_kmh, getattr(r, key)) for r in rows
-                             if r.controller == c and r.road_class == cls and r.source == "predicted")
-                if pts:
-                    x, y = zip(*pts)
-                    ax.plot(x, y, styles.get(cls, ":"), color=colours[c], label=f"{c}, class {cls}")
+                for src in lines:
+                    pts = sorted((r.speed_kmh, getattr(r, key)) for r in rows
+                                 if r.controller == c and r.road_class == cls and r.source == src)
+                    if pts:
+                        x, y = zip(*pts)
+                        ax.plot(x, y, styles.get((src, cls), ":"), color=colours[c],
+                                label=f"{c}, class {cls}" + (" (sampled)" if src == "sampled" else ""))
         for r in rows:
-            if r.source != "predicted":
+            if r.source not in lines:
                 ax.plot(r.speed_kmh, getattr(r, key), "o", color=colours.get(r.controller, "k"),
                         label=f"{r.controller}, class {r.road_class} ({r.source})")
         if key.endswith("_ratio") and key != "heave_ratio":
@@ -192,7 +212,8 @@ def write_speed_report(cfg, out_dir: Path, schedule: GainSchedule | None, single
     out_dir.mkdir(parents=True, exist_ok=True)
     png = plot_speed_rows(out_dir / "speed.png", rows,
                           title=f"{cfg.name}: predicted ride and constraints against speed")
-    tau = 0.5 * (cfg.design.tau_min + cfg.design.tau_max) + cfg.controller.Ts
+    tau_c = 0.5 * (cfg.design.tau_min + cfg.design.tau_max)
+    tau = tau_c + cfg.controller.Ts
     what = []
     if schedule is not None:
         what.append(f"**scheduled**: {schedule.name}, grid {', '.join(f'{v:g}' for v in schedule.speeds_kmh)} km/h "
@@ -207,8 +228,11 @@ def write_speed_report(cfg, out_dir: Path, schedule: GainSchedule | None, single
         "Predicted stationary responses (synthesis.comfort.predicted_ride: exact wheelbase and actuator delays) on "
         f"ISO 8608 class {' and '.join(road_classes)} roads, nominal body mass {cfg.vehicle.ms:g} kg, constant "
         f"actuator delay {tau * 1e3:g} ms (mean delay plus the ECU's sample-and-hold). Constraint ratios are "
-        "3σ of the stationary response over the limit, the worse of front and rear. Rows with source other than "
-        "`predicted` are measured.", "",
+        "3σ of the stationary response over the limit, the worse of front and rear. Rows with source `sampled` are "
+        "the sampled-data prediction (synthesis.sampled_ride.sampled_ride: the ECU's sample and hold, the "
+        f"{tau_c * 1e3:g} ms delay and its discrete preview filter exactly, on the HIL's road, whose content above "
+        "the ECU's Nyquist frequency the samples of the road velocity fold into the preview path); other sources "
+        "are measured.", "",
         *[f"* {w}" for w in what], "",
         speed_table(rows), "",
         f"![ride and constraints against speed]({png.name})", "",

@@ -20,6 +20,7 @@ from suspension.cli import main
 from suspension_core.errors import ConfigError
 from synthesis.artifact import read_gain
 from synthesis.comfort import predicted_ride
+from synthesis.sampled_ride import sampled_ride
 from synthesis.schedule import read_schedule
 from synthesis.schedule_design import ScheduleOptions, design_schedule, grid_speeds
 
@@ -154,7 +155,15 @@ def test_the_report_against_speed(refined, cfg, tmp_path):
     hil = SpeedRow("scheduled", 50.0, "B", 0.2, 0.3, 0.5, 0.6, 0.4, 0.3, 0.2, source="HIL")
     md, rows = write_speed_report(cfg, tmp_path, sched, single, speeds_kmh=(20.0, 50.0), road_classes=("B", "C"),
                                   measured=[hil])
-    assert len(rows) == 2 * 2 * 3 + 1 and rows[-1] is hil
+    # 2 speeds x 2 classes: 3 continuous predictions, 2 sampled-data ones (the controllers), then the measured row
+    assert len(rows) == 2 * 2 * 3 + 2 * 2 * 2 + 1 and rows[-1] is hil
+    sampled = {(r.controller, r.speed_kmh, r.road_class): r for r in rows if r.source == "sampled"}
+    assert {c for c, _, _ in sampled} == {"scheduled", "single 45 km/h"}
+    veh20 = dataclasses.replace(cfg.vehicle, speed_kmh=20.0)
+    tau_c = 0.5 * (cfg.design.tau_min + cfg.design.tau_max)
+    ref_s = sampled_ride(veh20, cfg.design, sched.points[0].gain.K, tau_c, cfg.vehicle.ms, Ts=cfg.controller.Ts,
+                         road_class="C", preview_filter=sched.filter_at(20.0, cfg.controller.Ts))
+    assert sampled[("scheduled", 20.0, "C")].rms_d2phi == pytest.approx(ref_s.rms["d2phi"], rel=1e-9)
     by = {(r.controller, r.speed_kmh, r.road_class): r for r in rows if r.source == "predicted"}
     ms = cfg.vehicle.ms
     tau = 0.5 * (cfg.design.tau_min + cfg.design.tau_max) + cfg.controller.Ts
