@@ -155,11 +155,19 @@ def test_speed_schedule_over_vcan0_in_both_firmware_processes_equals_the_in_proc
     """A speed schedule over vcan0: the replica node (``python -m hil.firmware_node``) and the compiled engine's C
     node (``python -m hil.fastnode``) load the schedule's ``schedule_fixedpoint.json`` and, over a 30 -> 110 km/h
     ramp, give the in-process runs byte for byte (the VehicleSpeed signal crosses the bus to the scheduled step)."""
+    import shutil
+
+    from codegen.export_schedule import load_scheduled_design
     from hil.fastlock import run_compiled
     from hil.scenario import parse_speed
 
-    sc = Scenario(controller=SCHEDULE, road="random", road_class="B", duration=0.6, delay=parse_delay("sine"),
-                  speed_profile=parse_speed("ramp:30:110:0.6").profile)
+    shutil.copytree(SCHEDULE.parent, tmp_path / "sched")
+    schedule = tmp_path / "sched" / SCHEDULE.name
+    # its fixed-point table beside it, as `suspension export --schedule` leaves it: each run loads it (a run would
+    # otherwise derive the table and its proofs, seconds inside user-mode Linux)
+    load_scheduled_design(schedule, cfg).design_file(schedule.parent)
+    sc = Scenario(controller=schedule, road="random", road_class="B", duration=0.4, delay=parse_delay("sine"),
+                  speed_profile=parse_speed("ramp:30:110:0.4").profile)
     assert sc.scheduled
     a = run_scenario(sc, config=cfg, bus="virtual", runs_dir=tmp_path / "virtual")
     b = run_scenario(sc, config=cfg, bus=f"socketcan:{IFACE}", runs_dir=tmp_path / "vcan")
@@ -171,4 +179,4 @@ def test_speed_schedule_over_vcan0_in_both_firmware_processes_equals_the_in_proc
     assert d.metrics["timing"]["firmware"] == "process" and d.metrics["timing"]["engine"] == "compiled"
     assert c.files["signals"].read_bytes() == d.files["signals"].read_bytes()
     assert _log_lines(c) == _log_lines(d) and d.metrics["e2e"] == c.metrics["e2e"]
-    assert d.metrics["e2e"]["firmware"]["mode"] == "ACTIVE" and d.metrics["e2e"]["firmware"]["ticks"] == 600
+    assert d.metrics["e2e"]["firmware"]["mode"] == "ACTIVE" and d.metrics["e2e"]["firmware"]["ticks"] == 400

@@ -22,18 +22,22 @@ from synthesis.ride import design_ride
 
 @pytest.mark.slow
 def test_an_unstable_tuned_gain_is_pulled_back_to_a_stable_scale(cfg):
+    """Two descent steps instead of the default budget (CI time): the tuning and its pull-back are the design's,
+    the descent only lowers gamma further (8.9034 after 2 steps, 8.5841 after the default budget)."""
+    from synthesis.ride import RideOptions
+
     veh = replace(cfg.vehicle, speed_kmh=31.9)
-    d = design_ride(veh, cfg.design)
+    d = design_ride(veh, cfg.design, options=RideOptions(steps=2))
     first = d.extra["trace"][0]
     assert first["stage"] == "tune" and first["stable"] is False and 0.5 < first["scale"] < 1.0
     assert first["verified"] and math.isfinite(first["gamma"])
-    assert d.verified and d.gamma < 9.0            # measured 8.5841 (13.2358 with the halving pull-back)
+    assert d.verified and d.gamma < 9.0            # measured 8.9034 (13.2358 with the halving pull-back)
     for mo in vertex_models(veh, cfg.design, True):
         assert all(delay_stability(mo, d.K, t).stable for t in (cfg.design.tau_min, cfg.design.tau_max))
     c = certify(veh, cfg.design, d.K, d.gamma, controller="I", preview=True)
     assert c.passed, c.failure()
     rz, rp = d.extra["predicted_rms_ratio_mean"]["d2zc"], d.extra["predicted_rms_ratio_mean"]["d2phi"]
-    assert rz < 0.7 and rp < 0.7                   # measured 0.578 / 0.628
+    assert rz < 0.7 and rp < 0.7                   # measured 0.565 / 0.631
 
 
 def test_a_warm_start_that_is_the_passive_car_changes_nothing_but_the_record(cfg):
