@@ -22,7 +22,7 @@ def register(sub) -> None:
     p.add_argument("--schedule", type=Path,
                    help="a speed schedule's schedule.json (suspension synth --speeds; export it with suspension export "
                         "--schedule) instead of a gain: the firmware interpolates its gains at the VehicleSpeed of "
-                        "each sample (either engine, firmware in-process)")
+                        "each sample (either engine; over SocketCAN the firmware process loads it too)")
     p.add_argument("--build-dir", type=Path, default=Path("build"), help="where synth wrote the gains (default: build)")
     p.add_argument("--road", default="bump", choices=["bump", "random"], help="road (default: %(default)s)")
     p.add_argument("--class", dest="road_class", default="B", help="ISO 8608 class A-H (default: %(default)s)")
