@@ -54,15 +54,8 @@ from typing import Any
 
 import numpy as np
 
-from hil.plant import (
-    DelaySchedule,
-    PlantEmulator,
-    PlantSample,
-    bump_constants,
-    random_road_constants,
-    vehicle_speed_kmh,
-    vehicle_speed_steps,
-)
+from hil.plant import DelaySchedule, PlantEmulator, PlantSample
+from hil.road_inputs import bump_constants, random_road_constants, vehicle_speed_kmh, vehicle_speed_steps
 from suspension_core.errors import ConfigError, SuspensionError, ToolchainError
 from suspension_core.params import VehicleParams
 
