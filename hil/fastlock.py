@@ -324,9 +324,9 @@ def run_compiled(scenario: Scenario, *, config: Any = None, runs_dir: str | Path
     lib = load_library()
     fw = None
     if scenario.controlled and not split:
-        from hil.firmware_node import make_firmware
+        from firmware_model.firmware import firmware_loop
 
-        fw = make_firmware(firmware_design.design, "c", codec=Codec())
+        fw = firmware_loop(firmware_design.design, "c", codec=Codec())
     elif scenario.controlled:
         from firmware_model.c_core import cached_library
 

@@ -48,7 +48,7 @@ from firmware_model.firmware import FIRMWARE_IMPLS
 from suspension_core.errors import BusError, BusTimeoutError, SuspensionError
 
 __all__ = ["LockstepServer", "FirmwareProcess", "serve_lockstep", "serve_realtime", "status_dict", "load_firmware",
-           "make_firmware", "main", "node_parser", "run_node", "FIRMWARE_IMPLS", "READY_LINE", "WATCHDOG_FACTOR"]
+           "main", "node_parser", "run_node", "READY_LINE", "WATCHDOG_FACTOR"]
 
 log = logging.getLogger(__name__)
 
@@ -56,8 +56,6 @@ log = logging.getLogger(__name__)
 READY_LINE = "READY"
 #: real time: tick without a sensor frame after this many periods of silence (then every period)
 WATCHDOG_FACTOR = 1.5
-#: which firmware a node runs: the Python replica, or the generated C loop (``suspension_fw.c``,
-#: compiled for the host and called through ctypes: :class:`firmware_model.c_loop.CFirmwareLoop`)
 
 
 def status_dict(fw: Any) -> dict[str, Any]:
@@ -93,19 +91,9 @@ def load_firmware(design: str | Path, impl: str = "replica", build_dir: str | Pa
     scheduled = p.name == SCHEDULE_FIXEDPOINT_FILE if not p.is_dir() else \
         (p / SCHEDULE_FIXEDPOINT_FILE).is_file() and not (p / FIXEDPOINT_FILE).exists()
     fp = load_schedule_export(p).design if scheduled else load_fixed_point(p)
-    return make_firmware(fp, impl, build_dir)
-
-
-def make_firmware(design: Any, impl: str = "replica", build_dir: str | Path | None = None,
-                  codec: Any = None) -> Any:
-    """The firmware loop of a :class:`~codegen.fixedpoint.FixedPointDesign` or of a speed schedule's
-    :class:`~codegen.schedule.ScheduledDesign` (:func:`firmware_model.firmware.firmware_loop`): the replica
-    (``impl="replica"``) or the generated C loop (``impl="c"``, built into ``build_dir`` or a per-user cache);
-    a schedule's step runs at each sample's ``VehicleSpeed``.
-    """
     from firmware_model.firmware import firmware_loop
 
-    return firmware_loop(design, impl, build_dir, codec)
+    return firmware_loop(fp, impl, build_dir)
 
 
 class LockstepServer:

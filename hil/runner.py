@@ -54,9 +54,10 @@ import numpy as np
 
 from can_bus.codec import Codec
 from can_bus.factory import open_bus, resolve_spec
+from firmware_model.firmware import FIRMWARE_IMPLS, firmware_loop
 from hil.drive import Rows, RunState, lockstep, realtime
 from hil.faults import FaultPlan
-from hil.firmware_node import FIRMWARE_IMPLS, make_firmware, status_dict
+from hil.firmware_node import status_dict
 from hil.injector import FaultInjector
 from hil.nodes import LOCKSTEP_TIMEOUT_S, FirmwareNode, PlantNode
 from hil.outputs import (
@@ -291,7 +292,7 @@ def run_scenario(scenario: Scenario, *, config: Any = None, bus: str | None = "v
         if scenario.controlled and firmware == "inprocess":
             # set-up, as the plant's above, before the timed run: the C firmware is rendered and loaded from
             # the build cache (tens of ms), the replica built
-            fw = make_firmware(firmware_design.design, firmware_impl, codec=codec_factory())
+            fw = firmware_loop(firmware_design.design, firmware_impl, codec=codec_factory())
     except Exception:
         shutil.rmtree(run_dir, ignore_errors=True)   # leave no empty run folder behind
         raise
