@@ -311,6 +311,17 @@ class FwController:
     n_sample: str = _FW_PREFIX + "N_SAMPLE"
     export_command: str = "suspension export"
 
+    @property
+    def sample_count(self) -> str:
+        """The constant the loop sizes a sample with: :attr:`n_sample` with extra signals, else the step's
+        ``N_IN``."""
+        return self.n_sample if self.extra_signals else f"{self.macro}N_IN"
+
+    @property
+    def macro_name(self) -> str:
+        """:attr:`macro` without its trailing underscore (``SUSPENSION_CTRL``)."""
+        return self.macro.rstrip("_")
+
 
 def fw_controller(design: Any) -> FwController:
     """The :class:`FwController` of a :class:`~codegen.fixedpoint.FixedPointDesign` or of a
@@ -443,8 +454,8 @@ def fw_header_context(design: Any, db: Any = None, rules: Any = None) -> dict[st
         "header_name": FW_HEADER_NAME, "ctrl_header_name": ctl.header_name, "generator_version": _generator_version(),
         "gain_name": ctl.name, "margin": _g(r.plausibility_margin),
         "rules": rule_consts, "e2e": e2e, "frame_flags": frame_flags, "faults": faults, "raw_limits": raw_limits,
-        "status_fields": _FW_STATUS_FIELDS, "ctrl": ctl.prefix, "CTRL": ctl.macro.rstrip("_"),
-        "n_sample": ctl.n_sample if ctl.extra_signals else f"{ctl.macro}N_IN", "sample": sample,
+        "status_fields": _FW_STATUS_FIELDS, "ctrl": ctl.prefix, "CTRL": ctl.macro_name,
+        "n_sample": ctl.sample_count, "sample": sample,
         "export_command": ctl.export_command, "checked_inputs": checked,
         "extra_range_note": "".join(f"; {n}: the DBC range" for n in ctl.extra_signals),
         "sample_note": "".join(f" The step runs at the sample's {n}\n *    (held with the sample)."
@@ -483,8 +494,8 @@ def fw_source_context(design: Any, db: Any = None, rules: Any = None) -> dict[st
     return {
         "source_name": FW_SOURCE_NAME, "header_name": FW_HEADER_NAME, "ctrl_header_name": ctl.header_name,
         "can_header_name": CAN_HEADER_NAME, "generator_version": _generator_version(), "gain_name": ctl.name,
-        "crc_table": table, "data_ids": data_ids, "inputs": inputs, "ctrl": ctl.prefix, "CTRL": ctl.macro.rstrip("_"),
-        "n_sample": ctl.n_sample if ctl.extra_signals else f"{ctl.macro}N_IN", "speed_arg": speed_arg,
+        "crc_table": table, "data_ids": data_ids, "inputs": inputs, "ctrl": ctl.prefix, "CTRL": ctl.macro_name,
+        "n_sample": ctl.sample_count, "speed_arg": speed_arg,
     }
 
 

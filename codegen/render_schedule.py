@@ -27,7 +27,7 @@ from codegen.render import (
 )
 from codegen.schedule import RECIP_SHIFT, W_BITS, W_ONE, ScheduledDesign, point_design
 
-__all__ = ["SCHED_HEADER_NAME", "SCHED_SOURCE_NAME", "sched_header_context", "sched_source_context",
+__all__ = ["sched_header_context", "sched_source_context",
            "render_schedule"]
 
 log = logging.getLogger(__name__)

@@ -10,7 +10,8 @@ import pytest
 from test_misra import CPPCHECK, PLATFORMS, RECORD, recorded_rules, rule_categories, run_cppcheck
 from test_sched_fixedpoint import make_schedule
 
-from codegen.render_schedule import SCHED_HEADER_NAME, SCHED_SOURCE_NAME, render_schedule
+from codegen.render import SCHED_HEADER_NAME, SCHED_SOURCE_NAME
+from codegen.render_schedule import render_schedule
 from codegen.schedule import design_scheduled
 from synthesis.schedule import read_schedule
 
