@@ -47,7 +47,7 @@ from codegen.build import ArmBuild, HostBuild
 from codegen.fixedpoint import FixedPointDesign, QRow
 from suspension_core.config import ProjectConfig
 from suspension_core.errors import ArtifactError, ConfigError
-from suspension_core.paths import check_replaceable_dir, write_text_atomic
+from suspension_core.paths import check_replaceable_dir, read_json_object, write_text_atomic
 
 __all__ = ["FIXEDPOINT_FORMAT", "FIXEDPOINT_FILE", "ExportResult", "ExportRecord", "LoadedDesign", "export_gain",
            "fixed_point_to_json", "fixed_point_from_json", "write_export", "load_export", "load_fixed_point",
@@ -110,15 +110,10 @@ class DesignFile:
         p = Path(path)
         if p.is_dir():
             p = p / self.file
-        try:
-            doc = json.loads(p.read_text(encoding="utf-8"))
-        except OSError as exc:
-            raise ArtifactError(f"{p}: cannot read ({exc.strerror or exc}): run `{self.command}` first") from None
-        except ValueError as exc:
-            raise ArtifactError(f"{p}: not JSON ({exc})") from None
-        if not isinstance(doc, dict) or doc.get("format") != self.format:
-            got = doc.get("format") if isinstance(doc, dict) else type(doc).__name__
-            raise ArtifactError(f"{p}: format {got!r}, expected {self.format!r}: run `{self.command}` again")
+        doc = read_json_object(p, missing_hint=f": run `{self.command}` first")
+        if doc.get("format") != self.format:
+            raise ArtifactError(f"{p}: format {doc.get('format')!r}, expected {self.format!r}: "
+                                f"run `{self.command}` again")
         extra = sorted(set(doc) - {"format", "design", *(key for key, _ in self.provenance)})
         if extra:
             raise ArtifactError(f"{p}: unknown fields {', '.join(extra)}")

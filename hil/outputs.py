@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import json
 import logging
-import os
 import re
 import time
 from collections.abc import Callable, Sequence
@@ -30,6 +29,7 @@ import numpy as np
 
 from hil.scenario import Scenario
 from suspension_core.errors import ConfigError
+from suspension_core.paths import write_text_atomic
 from vehicle.metrics import ConstraintLimits, RideMetrics
 from vehicle.road import rear_profile
 
@@ -117,13 +117,9 @@ def make_run_dir(runs_dir: str | Path, run_id: str, *, user_given: bool) -> Path
 
 
 def atomic_write_text(path: Path, text: str) -> None:
-    """Write ``text`` to ``path`` through a temporary file and :func:`os.replace`."""
-    tmp = path.with_name(f".{path.name}.tmp")
-    with open(tmp, "w", encoding="utf-8", newline="\n") as f:
-        f.write(text)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
+    """Write ``text`` to ``path`` through a temporary file, flushed to the disk, and :func:`os.replace`
+    (:func:`suspension_core.paths.write_text_atomic`)."""
+    write_text_atomic(path, text, fsync=True)
 
 
 def write_json(path: Path, obj: Any) -> None:

@@ -2,13 +2,13 @@
 
 from __future__ import annotations
 
-import json
 import logging
 from pathlib import Path
 
 import numpy as np
 
 from suspension_core.errors import ArtifactError
+from suspension_core.paths import read_json_object
 
 __all__ = ["PLOT_FILE", "load_signals", "plot_run"]
 
@@ -49,7 +49,7 @@ def plot_run(run_dir: Path, config=None) -> Path:
     meta = {}
     mpath = run_dir / "metrics.json"
     if mpath.is_file():
-        meta = json.loads(mpath.read_text(encoding="utf-8"))
+        meta = read_json_object(mpath)
     mass = (meta.get("scenario") or {}).get("mass") or cfg.vehicle.ms
     zmax, umax = cfg.design.zmax, cfg.design.umax
     ft = cfg.vehicle.static_tyre_loads(mass)

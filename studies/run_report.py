@@ -13,13 +13,13 @@ PosixPath('runs/I-1a2b3c4d/report.md')
 
 from __future__ import annotations
 
-import json
 import logging
 from pathlib import Path
 
 from hil.outputs import METRICS_FILE, atomic_write_text
 from studies.markdown import fmt, md_table
 from suspension_core.errors import ArtifactError
+from suspension_core.paths import read_json_object
 
 __all__ = ["RUN_REPORT_FILE", "write_run_report"]
 
@@ -50,15 +50,9 @@ def write_run_report(run_dir: Path) -> Path:
     """
     run_dir = Path(run_dir)
     mpath = run_dir / METRICS_FILE
-    try:
-        m = json.loads(mpath.read_text(encoding="utf-8"))
-    except OSError as exc:
-        raise ArtifactError(f"{mpath}: cannot read ({exc.strerror or exc})") from None
-    except ValueError as exc:
-        raise ArtifactError(f"{mpath}: not valid JSON ({exc})") from None
-    if not isinstance(m, dict) or not str(m.get("format", "")).startswith("suspension-hil-metrics/"):
-        fmt_ = m.get("format") if isinstance(m, dict) else None
-        raise ArtifactError(f"{mpath}: not a HIL metrics file (format {fmt_!r})")
+    m = read_json_object(mpath)
+    if not str(m.get("format", "")).startswith("suspension-hil-metrics/"):
+        raise ArtifactError(f"{mpath}: not a HIL metrics file (format {m.get('format')!r})")
     sc = m.get("scenario") or {}
     L: list[str] = []
     add = L.append
