@@ -321,7 +321,8 @@ def test_fixed_point_artifact_refuses_what_it_did_not_write(tmp_path):
             "dbc": dbc_record(), "design": fixed_point_to_json(_design("pang2019_I"))}
     f.write_text(json.dumps(good))
     _same_design(load_fixed_point(f), _design("pang2019_I"))
-    for text, needle in (("{", "not valid JSON"), ("[1]", "expected a JSON object, found list"), ('{"format": "other/9"}', "format 'other/9'"),
+    for text, needle in (("{", "not valid JSON"), ("[1]", "expected a JSON object, found list"),
+                         ('{"format": "other/9"}', "format 'other/9'"),
                          (json.dumps({**good, "extra": 1}), "unknown fields extra"),
                          (json.dumps({**good, "design": {**good["design"], "extra": 1}}), "unknown extra"),
                          (json.dumps({**good, "gain": {"file": "gain.json"}}), "gain = .*expected an object with")):
