@@ -326,6 +326,13 @@ def checked_gain(cfg: Any, config: str | os.PathLike[str], controller: str, gain
     """
     path = Path(gain) if gain is not None else gain_path(Path(build_dir), cfg.name, controller)
     if not path.exists():
-        raise ArtifactError(f"{path} not found: run `suspension synth --controller {controller}` first")
+        # the paper's design of this controller is the default here; `synth` gives Controller I the ride design
+        # unless told --method paper, so the hint says so, and names the ride design when it is there
+        method = " --method paper" if gain is None and controller == "I" else ""
+        ride = gain_path(Path(build_dir), cfg.name, controller, "ride")
+        other = f", or give --gain {ride} (the ride design)" if method and ride.exists() else ""
+        where = "" if Path(build_dir) == Path("build") else f" --build-dir {build_dir}"
+        raise ArtifactError(f"{path} not found: run `suspension synth --controller {controller}{method}"
+                            f"{config_argument(config)}{where}` first{other}")
     check_gain_matches(read_gain(path), path, spec_hash=cfg.spec_hash(), config=config, dbc=dbc)
     return path

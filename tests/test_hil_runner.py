@@ -169,6 +169,16 @@ def test_cli_hil(tmp_path, capsys):
     rc = main(["hil", "--controller", "III", "--build-dir", str(tmp_path / "none"), "--runs-dir", str(tmp_path)])
     err = capsys.readouterr().err
     assert rc == 2 and "suspension synth --controller III" in err and len(err.strip().splitlines()) == 1
+    # Controller I: `synth` writes the ride design unless told --method paper, so the hint says so and names the
+    # ride design's gain when it is there (following the hint must give the file asked for)
+    ride = tmp_path / "b" / "pang2019_I-ride" / "gain.json"
+    ride.parent.mkdir(parents=True)
+    ride.write_text("{}")
+    rc = main(["hil", "--build-dir", str(tmp_path / "b"), "--runs-dir", str(tmp_path / "r")])
+    err = capsys.readouterr().err
+    assert rc == 2 and len(err.strip().splitlines()) == 1 and not (tmp_path / "r").exists()
+    assert f"run `suspension synth --controller I --method paper --build-dir {tmp_path / 'b'}` first" in err
+    assert f"or give --gain {ride} (the ride design)" in err
 
 
 def test_progress_line_writes_to_the_current_stderr(capsys):
