@@ -16,6 +16,7 @@ config   the ``[can]`` table of a configuration file
 This package knows nothing about control; see ``CAN.md`` for the frame design and bus choice.
 """
 
+import suspension_core  # noqa: F401  (first: the numerics pin, suspension_core.numerics, before numpy)
 from can_bus.codec import Codec
 from can_bus.factory import open_bus
 from can_bus.layout import DBC_PATH, load_database

@@ -14,4 +14,6 @@ Modules
     :class:`~firmware_model.c_core.CCore`: the compiled C step through ctypes, with the replica's interface.
 """
 
+import suspension_core  # noqa: F401  (first: the numerics pin, suspension_core.numerics, before numpy)
+
 __all__: list[str] = []

@@ -5,3 +5,5 @@ the paper's gains (:mod:`studies.paper_gains`), the figures (:mod:`studies.figur
 the fault campaign and soak (:mod:`studies.campaign`), and the sweeps and campaigns on Dask (:mod:`studies.sweep`,
 :mod:`studies.campaign_dask`, on :mod:`studies.dask_batch`, :mod:`studies.batch_spec`, :mod:`studies.batch_outputs`).
 Nothing below this package imports it."""
+
+import suspension_core  # noqa: F401  (first: the numerics pin, suspension_core.numerics, before numpy)

@@ -1,1 +1,3 @@
 """vehicle package."""
+
+import suspension_core  # noqa: F401  (first: the numerics pin, suspension_core.numerics, before numpy)
