@@ -21,7 +21,7 @@ Three classes of interface:
   allows them (the CLI's ``--allow-hardware``, or ``[can] allow_hardware = true``; the policy in force reaches
   the processes started meanwhile, such as the HIL's firmware node, through :data:`POLICY_ENV`); without it, a
   one-line :class:`~suspension_core.errors.ConfigError` (exit 2);
-* **network** (:data:`NETWORK_INTERFACES`: python-can's multicast-UDP and socketcand transports; serial interfaces
+* **network** (:data:`NETWORK_INTERFACES`: python-can's socket transports; serial interfaces
   given a URL such as ``socket://`` or ``rfc2217://`` instead of a device path; PEAK's PCAN-LAN channels; ETAS devices
   not on USB; connection options such as ``host`` / ``port``; interfaces from third-party python-can plugins, which
   cannot be vetted): always refused, whatever the opt-in and whichever source names them (the spec, keyword arguments,
@@ -91,7 +91,7 @@ HARDWARE_INTERFACES = frozenset({
     "canalystii", "cantact", "etas", "gs_usb", "iscan", "ixxat", "kvaser", "neousys", "neovi", "nican", "nixnet",
     "pcan", "robotell", "seeedstudio", "serial", "slcan", "systec", "usb2can", "vector",
 }) & frozenset(can.interfaces.BACKENDS)
-#: every other interface built into python-can: its network transports (multicast UDP, socketcand), always refused
+#: every other interface built into python-can: its network (socket) transports, always refused
 #: -- derived, so that a transport a later python-can adds is refused too until it is vetted
 NETWORK_INTERFACES = frozenset(
     name for name, (module, _cls) in can.interfaces.BACKENDS.items()

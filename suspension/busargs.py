@@ -27,7 +27,7 @@ def add_bus_options(p: argparse.ArgumentParser, *, default: str, positional: boo
     """Add ``--bus`` (or a positional ``SPEC`` with ``positional``), ``-i``, ``-c``, ``-b``, ``--fd``,
     ``--data-bitrate`` and ``--allow-hardware`` to ``p``; ``default`` is the bus without any of them."""
     g = p.add_argument_group("CAN bus", "python-can's options; a real adapter needs --allow-hardware, network "
-                                        "transports (multicast UDP, socketcand, socket:// ...) are always refused")
+                                        "transports (socketcand, socket:// URLs, host/port ...) are always refused")
     forms = ("virtual | vcan0 (= socketcan:vcan0) | socketcan:<if> | virtual:<name> | <adapter>:<channel> "
              "(pcan:PCAN_USBBUS1, kvaser:0, slcan:/dev/ttyACM0@115200, ...) | auto (python-can's configuration, "
              f"else vcan0 when up, else virtual) (default: {default})")

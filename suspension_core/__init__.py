@@ -6,6 +6,6 @@ with its loader (:mod:`suspension_core.config`).  It imports nothing of the proj
 Importing it pins numpy's SIMD dispatch and OpenBLAS's kernels to one level on every x86-64 machine, when numpy
 is not imported yet (:func:`suspension_core.numerics.pin_numerics`: designs reproduce across machines)."""
 
-from suspension_core.numerics import pin_numerics as _pin_numerics
+from suspension_core.numerics import pin_numerics
 
-_pin_numerics()
+pin_numerics()

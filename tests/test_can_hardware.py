@@ -47,9 +47,11 @@ from suspension_core.errors import BusError, ConfigError
 
 ALLOW = HardwarePolicy(allowed=True, defaults=BusOptions(bitrate=1_000_000, fd=True, data_bitrate=2_000_000))
 GAIN = "tests/data/gain_pang2019_I.json"
-#: a network transport of python-can to give as refused input, taken from the derived set (not named here): the
-#: one other than socketcand (a UDP multicast bus); no test opens it, the tripwire fails any that would
-NET = min(NETWORK_INTERFACES - {"socketcand"})
+#: the network transport given as refused input: socketcand (a TCP client), aimed at loopback; no test opens it,
+#: the tripwire fails any that would
+NET = "socketcand"
+#: the channel and host given with it: loopback only, so that nothing could leave the machine even if it were opened
+NET_CHANNEL = "127.0.0.1"
 
 
 def _channel(interface: str) -> str:
@@ -97,7 +99,7 @@ def test_hardware_interfaces_are_python_cans_own_local_backends():
     assert {"pcan", "kvaser", "vector", "ixxat", "slcan", "gs_usb", "neovi", "nican", "cantact", "seeedstudio",
             "usb2can", "canalystii", "systec", "etas", "nixnet"} <= HARDWARE_INTERFACES
     assert HARDWARE_INTERFACES <= can.interfaces.VALID_INTERFACES
-    # the network transports: python-can's two socket backends (a UDP multicast bus and socketcand), none other
+    # the network transports: python-can's two socket backends (socketcand and one other), none other
     assert len(NETWORK_INTERFACES) == 2 and "socketcand" in NETWORK_INTERFACES
     for name in NETWORK_INTERFACES:           # the module defining each one's bus class opens sockets
         module, cls = can.interfaces.BACKENDS[name]
@@ -145,17 +147,17 @@ def test_policy_is_scoped_off_by_default_and_reaches_child_processes(isolated_ca
 
 
 @pytest.mark.parametrize("spec, match", [
-    (f"{NET}:239.74.163.2", f"'{NET}'.*network"),
-    (f"{NET}:ff15:7079:7468:6f6e:6465:6d6f:6d63:6173", f"'{NET}'.*network"),
+    (f"{NET}:{NET_CHANNEL}", f"'{NET}'.*network"),
+    (f"{NET}:::1", f"'{NET}'.*network"),
     ("socketcand:can0", "'socketcand'.*network"),
-    ("slcan:socket://192.0.2.1:2000", "URL"),
-    ("slcan:rfc2217://192.0.2.1:2217", "URL"),
-    ("serial:rfc2217://192.0.2.1:2217", "URL"),
-    ("robotell:socket://192.0.2.1:2000@115200", "URL"),
+    ("slcan:socket://127.0.0.1:2000", "URL"),
+    ("slcan:rfc2217://127.0.0.1:2217", "URL"),
+    ("serial:rfc2217://127.0.0.1:2217", "URL"),
+    ("robotell:socket://127.0.0.1:2000@115200", "URL"),
     ("seeedstudio:loop://", "URL"),
     ("slcan:hwgrep://ACM", "URL"),
     ("slcan:ttyACM0", "serial device path"),
-    ("kvaser:socket://192.0.2.1:1", "URL"),
+    ("kvaser:socket://127.0.0.1:1", "URL"),
     ("pcan:PCAN_LANBUS1", "PCAN-LAN"),
     ("pcan:pcan_lanbus16", "PCAN-LAN"),
     ("etas:ETAS://ETH/ES910:1234/CAN:1", "Ethernet"),
@@ -168,13 +170,13 @@ def test_network_specs_are_refused_even_with_the_opt_in(spec, match, tripwire):
 
 
 @pytest.mark.parametrize("env", [
-    {"CAN_INTERFACE": NET, "CAN_CHANNEL": "239.74.163.2"},
+    {"CAN_INTERFACE": NET, "CAN_CHANNEL": NET_CHANNEL},
     {"CAN_INTERFACE": NET},
     {"CAN_INTERFACE": "socketcand", "CAN_CHANNEL": "can0"},
-    {"CAN_CONFIG": json.dumps({"interface": NET, "channel": "239.74.163.2"})},
-    {"CAN_CONFIG": json.dumps({"bustype": "socketcand", "channel": "can0", "host": "192.0.2.1"})},
-    {"CAN_INTERFACE": "slcan", "CAN_CHANNEL": "socket://192.0.2.1:2000"},
-    {"CAN_INTERFACE": "virtual", "CAN_CHANNEL": "x", "CAN_CONFIG": json.dumps({"host": "192.0.2.1"})},
+    {"CAN_CONFIG": json.dumps({"interface": NET, "channel": NET_CHANNEL})},
+    {"CAN_CONFIG": json.dumps({"bustype": "socketcand", "channel": "can0", "host": "127.0.0.1"})},
+    {"CAN_INTERFACE": "slcan", "CAN_CHANNEL": "socket://127.0.0.1:2000"},
+    {"CAN_INTERFACE": "virtual", "CAN_CHANNEL": "x", "CAN_CONFIG": json.dumps({"host": "127.0.0.1"})},
 ])
 def test_network_from_the_environment_is_refused(env, tripwire, monkeypatch):
     for k, v in env.items():
@@ -187,9 +189,9 @@ def test_network_from_the_environment_is_refused(env, tripwire, monkeypatch):
 
 
 @pytest.mark.parametrize("name", ["can.conf", ".canrc", ".can", "can.ini"])
-@pytest.mark.parametrize("body", [f"interface = {NET}\nchannel = 239.74.163.2\n",
-                                  "bustype = socketcand\nchannel = can0\nhost = 192.0.2.1\n",
-                                  "interface = slcan\nchannel = rfc2217://192.0.2.1:2217\n",
+@pytest.mark.parametrize("body", [f"interface = {NET}\nchannel = {NET_CHANNEL}\n",
+                                  "bustype = socketcand\nchannel = can0\nhost = 127.0.0.1\n",
+                                  "interface = slcan\nchannel = rfc2217://127.0.0.1:2217\n",
                                   "interface = pcan\nchannel = PCAN_LANBUS1\n"])
 def test_network_from_python_can_files_is_refused(name, body, tripwire):
     (tripwire / name).write_text("[default]\n" + body)
@@ -199,7 +201,7 @@ def test_network_from_python_can_files_is_refused(name, body, tripwire):
 
 
 def test_network_from_can_rc_is_refused(tripwire, monkeypatch):
-    monkeypatch.setattr(can, "rc", {"interface": NET, "channel": "239.74.163.2"})
+    monkeypatch.setattr(can, "rc", {"interface": NET, "channel": NET_CHANNEL})
     with pytest.raises(ConfigError, match=f"'{NET}' \\(can.rc\\) refused"):
         open_bus(None, policy=ALLOW)
 
@@ -207,7 +209,7 @@ def test_network_from_can_rc_is_refused(tripwire, monkeypatch):
 @pytest.mark.parametrize("kwargs, match", [
     (dict(interface=NET), "keyword arguments"),
     (dict(bustype="socketcand"), "keyword arguments"),
-    (dict(host="192.0.2.1"), "'host'"),
+    (dict(host="127.0.0.1"), "'host'"),
     (dict(port=29536), "'port'"),
     (dict(device_id=0x801), "'device_id'"),
 ])
@@ -220,7 +222,7 @@ def test_network_from_keyword_arguments_is_refused(kwargs, match, tripwire):
 def test_a_third_party_plugin_is_refused(tripwire, monkeypatch):
     monkeypatch.setitem(can.interfaces.BACKENDS, "remote", ("can_remote", "RemoteBus"))
     with pytest.raises(ConfigError, match="'remote'.*third-party python-can plugin \\(can_remote\\)"):
-        open_bus("remote:ws://192.0.2.1:54701/", policy=ALLOW)
+        open_bus("remote:ws://127.0.0.1:54701/", policy=ALLOW)
 
 
 def test_the_project_config_key_is_a_strict_boolean(tmp_path):
@@ -350,14 +352,14 @@ def test_cli_hardware_with_the_opt_in_and_no_adapter_exits_5(tmp_path, capsys, m
 
 
 def test_cli_network_is_refused_from_every_source(tmp_path, capsys, monkeypatch, tripwire):
-    cases = [(["--bus", f"{NET}:239.74.163.2", "--allow-hardware"], {}, None),
-             (["-i", NET, "-c", "239.74.163.2", "--allow-hardware"], {}, None),
+    cases = [(["--bus", f"{NET}:{NET_CHANNEL}", "--allow-hardware"], {}, None),
+             (["-i", NET, "-c", NET_CHANNEL, "--allow-hardware"], {}, None),
              (["-i", "socketcand", "-c", "can0", "--allow-hardware"], {}, None),
-             (["-i", "slcan", "-c", "socket://192.0.2.1:2000", "--allow-hardware"], {}, None),
+             (["-i", "slcan", "-c", "socket://127.0.0.1:2000", "--allow-hardware"], {}, None),
              (["--bus", "auto", "--allow-hardware"], {"CAN_INTERFACE": NET}, None),
              (["--bus", "auto"], {"CAN_CONFIG": '{"interface": "socketcand", "channel": "can0"}'}, None),
-             (["--bus", "auto", "--allow-hardware"], {}, f"interface = {NET}\nchannel = 239.74.163.2\n"),
-             (["-i", "pcan", "-c", "PCAN_USBBUS1", "--allow-hardware"], {"CAN_CONFIG": '{"host": "192.0.2.1"}'}, None)]
+             (["--bus", "auto", "--allow-hardware"], {}, f"interface = {NET}\nchannel = {NET_CHANNEL}\n"),
+             (["-i", "pcan", "-c", "PCAN_USBBUS1", "--allow-hardware"], {"CAN_CONFIG": '{"host": "127.0.0.1"}'}, None)]
     for args, env, canrc in cases:
         with monkeypatch.context() as m:
             for k, v in env.items():
