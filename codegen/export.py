@@ -134,8 +134,8 @@ class DesignFile:
             raise ConfigError(f"{str(path)!r}: exists and is not a previous export's {self.file}")
         if path.exists():
             try:
-                fmt = json.loads(path.read_text(encoding="utf-8")).get("format")
-            except (OSError, ValueError, AttributeError):
+                fmt = read_json_object(path).get("format")
+            except ArtifactError:
                 fmt = None
             if not (isinstance(fmt, str) and fmt.startswith(self.format.split("/")[0] + "/")):
                 raise ConfigError(f"{str(path)!r}: holds a file this command did not write: choose a new or empty "

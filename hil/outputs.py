@@ -34,7 +34,7 @@ from vehicle.metrics import ConstraintLimits, RideMetrics
 from vehicle.road import rear_profile
 
 __all__ = ["SIGNALS_FILE", "CAN_LOG_FILE", "CAN_LOG_FORMATS", "DEFAULT_CAN_LOG", "CAN_LOG_CHANNEL", "METRICS_FILE",
-           "SIGNAL_COLUMNS", "INT_COLUMNS", "SPEED_COLUMN", "make_run_dir", "atomic_write_text", "write_json",
+           "SIGNAL_COLUMNS", "INT_COLUMNS", "SPEED_COLUMN", "make_run_dir", "write_json",
            "write_signals_csv", "can_log_file", "CanLog", "ride_metrics", "write_outputs"]
 
 log = logging.getLogger(__name__)
@@ -116,15 +116,9 @@ def make_run_dir(runs_dir: str | Path, run_id: str, *, user_given: bool) -> Path
     raise ConfigError(f"run folder {str(root / run_id)!r}: too many runs of that name")  # pragma: no cover
 
 
-def atomic_write_text(path: Path, text: str) -> None:
-    """Write ``text`` to ``path`` through a temporary file, flushed to the disk, and :func:`os.replace`
-    (:func:`suspension_core.paths.write_text_atomic`)."""
-    write_text_atomic(path, text, fsync=True)
-
-
 def write_json(path: Path, obj: Any) -> None:
     """Atomic, deterministic (sorted keys, 2-space indent) JSON."""
-    atomic_write_text(path, json.dumps(obj, indent=2, sort_keys=True, allow_nan=True) + "\n")
+    write_text_atomic(path, json.dumps(obj, indent=2, sort_keys=True, allow_nan=True) + "\n", fsync=True)
 
 
 def write_signals_csv(path: Path, columns: Sequence[str], data: np.ndarray, int_columns: Sequence[str] = ()) -> None:
@@ -138,7 +132,7 @@ def write_signals_csv(path: Path, columns: Sequence[str], data: np.ndarray, int_
     if data.shape[0]:
         row_fmt = ",".join(fmt)
         lines.extend(row_fmt % tuple(r) for r in data.tolist())
-    atomic_write_text(path, "\n".join(lines) + "\n")
+    write_text_atomic(path, "\n".join(lines) + "\n", fsync=True)
 
 
 class CanLog:

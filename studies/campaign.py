@@ -58,10 +58,11 @@ from firmware_model.loop import (
 )
 from hil.fates import expected_e2e, unpack_fates
 from hil.faults import FaultPlan, parse_faults
-from hil.outputs import SIGNAL_COLUMNS, atomic_write_text, can_log_file, write_json
+from hil.outputs import SIGNAL_COLUMNS, can_log_file, write_json
 from hil.runner import run_scenario
 from hil.scenario import RunResult, Scenario, parse_delay
 from suspension_core.errors import ConfigError
+from suspension_core.paths import write_text_atomic
 
 __all__ = [
     "CASES",
@@ -463,7 +464,7 @@ def write_campaign(result: CampaignResult, out_dir: str | Path) -> dict[str, Pat
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     md, js = out / "faults.md", out / "faults.json"
-    atomic_write_text(md, "# Fault campaign\n\n" + campaign_markdown(result))
+    write_text_atomic(md, "# Fault campaign\n\n" + campaign_markdown(result), fsync=True)
     write_json(js, result.to_dict())
     return {"markdown": md, "json": js}
 
@@ -629,5 +630,5 @@ def write_soak(s: SoakResult, path: str | Path) -> Path:
     """``soak.json``."""
     p = Path(path)
     p.parent.mkdir(parents=True, exist_ok=True)
-    atomic_write_text(p, json.dumps(s.to_dict(), indent=2, sort_keys=True) + "\n")
+    write_text_atomic(p, json.dumps(s.to_dict(), indent=2, sort_keys=True) + "\n", fsync=True)
     return p

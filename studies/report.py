@@ -43,12 +43,13 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
-from hil.outputs import atomic_write_text, write_json
+from hil.outputs import write_json
 from studies.report_data import REPORT_FORMAT, beyond_rows, report_data
 from studies.report_designs import CONTROLLERS, UNC, find_designs, gain_paths
 from studies.report_markdown import comparison_markdown
 from studies.report_runs import DELAYS, paper_runs_to_make, run_hil
 from suspension_core.errors import ConfigError
+from suspension_core.paths import write_text_atomic
 
 __all__ = ["REPORT_FILE", "REPORT_JSON", "make_report"]
 
@@ -296,5 +297,5 @@ def _build(cfg, staging: Path, out_dir: Path, gains: dict[str, Path], runs_dir: 
     text = comparison_markdown(cfg, data, labels, runs, paper, paper_hil, ss, fig3_label, out_dir, wall, timings,
                                time.perf_counter() - t_start, runs_dir, campaign)
     path = staging / REPORT_FILE
-    atomic_write_text(path, text)
+    write_text_atomic(path, text, fsync=True)
     return path

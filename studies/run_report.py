@@ -16,10 +16,10 @@ from __future__ import annotations
 import logging
 from pathlib import Path
 
-from hil.outputs import METRICS_FILE, atomic_write_text
+from hil.outputs import METRICS_FILE
 from studies.markdown import fmt, md_table
 from suspension_core.errors import ArtifactError
-from suspension_core.paths import read_json_object
+from suspension_core.paths import read_json_object, write_text_atomic
 
 __all__ = ["RUN_REPORT_FILE", "write_run_report"]
 
@@ -139,6 +139,6 @@ def write_run_report(run_dir: Path) -> Path:
             + (f" ({rtf:.2f}× real time, {tm.get('us_per_step', 0):.0f} µs/step)" if rtf else "") + ".")
         add("")
     out = run_dir / RUN_REPORT_FILE
-    atomic_write_text(out, "\n".join(L))
+    write_text_atomic(out, "\n".join(L), fsync=True)
     log.info("wrote %s", out)
     return out
