@@ -44,8 +44,8 @@ from synthesis.polytope import model_at
 from vehicle.halfcar import PreviewModel, half_car, pade_filter
 from vehicle.road import N0, N00_DEFAULT, iso8608_g0
 
-__all__ = ["RIDE_KEYS", "RideResponse", "road_velocity_psd", "ride_frequency_response", "predicted_ride",
-           "h2_norm", "ride_grid"]
+__all__ = ["RIDE_KEYS", "RideResponse", "road_velocity_psd", "ride_output_maps", "ride_frequency_response",
+           "predicted_ride", "h2_norm", "ride_grid"]
 
 log = logging.getLogger(__name__)
 
@@ -64,6 +64,21 @@ def road_velocity_psd(f: np.ndarray, road_class: str = "B", speed: float = 12.5,
     f = np.asarray(f, dtype=float)
     g0 = iso8608_g0(road_class)
     return (2 * math.pi * f) ** 2 * g0 * N0**2 * speed / (f**2 + (n00 * speed) ** 2)
+
+
+def ride_output_maps(vehicle: VehicleParams, car) -> tuple[np.ndarray, np.ndarray]:
+    """``(Cy, Dy)``: :data:`RIDE_KEYS` as ``Cy x + Dy u`` of the half-car ``car``'s state ``x`` and applied force
+    ``u`` (body heave / pitch acceleration, the two deflections, the tyre-load ratios ``kt (zu - zr)/Ft`` at the
+    static loads of ``vehicle.ms``, the two forces): the one output map of the continuous and the sampled-data
+    ride predictions (:mod:`synthesis.sampled_ride`)."""
+    Ft = vehicle.static_tyre_loads(vehicle.ms)
+    Cy = np.zeros((8, 8))
+    Dy = np.zeros((8, 2))
+    Cy[0:2], Dy[0:2] = car.Cacc, car.Dacc
+    Cy[2, 0] = Cy[3, 1] = 1.0
+    Cy[4, 4], Cy[5, 5] = vehicle.ktf / Ft[0], vehicle.ktr / Ft[1]
+    Dy[6:8] = np.eye(2)
+    return Cy, Dy
 
 
 def ride_frequency_response(vehicle: VehicleParams, spec: DesignSpec, K: np.ndarray | None, tau: float,
@@ -138,10 +153,8 @@ def ride_frequency_response(vehicle: VehicleParams, spec: DesignSpec, K: np.ndar
         rhs = bw + (e * car.B2[None] @ ue[..., None])[..., 0]
         X = np.linalg.solve(M, rhs[..., None])[..., 0]
         U = (e[..., 0] * ((Kx[None] @ X[..., None])[..., 0] + ue))
-    acc = (car.Cacc[None] @ X[..., None])[..., 0] + (car.Dacc[None] @ U[..., None])[..., 0]
-    Ft = vehicle.static_tyre_loads(vehicle.ms)
-    tyre = np.stack([vehicle.ktf / Ft[0] * X[:, 4], vehicle.ktr / Ft[1] * X[:, 5]], axis=-1)
-    return np.column_stack([acc, X[:, 0:2], tyre, U])
+    Cy, Dy = ride_output_maps(vehicle, car)
+    return (Cy[None] @ X[..., None])[..., 0] + (Dy[None] @ U[..., None])[..., 0]
 
 
 @dataclass(frozen=True)

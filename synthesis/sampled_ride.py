@@ -55,7 +55,7 @@ import math
 import numpy as np
 
 from suspension_core.params import DesignSpec, VehicleParams
-from synthesis.comfort import RIDE_KEYS, RideResponse
+from synthesis.comfort import RIDE_KEYS, RideResponse, ride_output_maps
 from synthesis.discretize import delayed_zoh, preview_filter_zoh
 from vehicle.halfcar import half_car
 from vehicle.road import N0, N00_DEFAULT, iso8608_g0
@@ -141,18 +141,6 @@ def road_sample_psd(f: np.ndarray, road_class: str, speed: float, Ts: float, *, 
     return np.asarray(Ts * out)
 
 
-def _output_maps(vehicle: VehicleParams, car) -> tuple[np.ndarray, np.ndarray]:
-    """``(Cy, Dy)``: :data:`synthesis.comfort.RIDE_KEYS` as ``Cy x + Dy u_applied``."""
-    Ft = vehicle.static_tyre_loads(vehicle.ms)
-    Cy = np.zeros((8, 8))
-    Dy = np.zeros((8, 2))
-    Cy[0:2], Dy[0:2] = car.Cacc, car.Dacc
-    Cy[2, 0] = Cy[3, 1] = 1.0
-    Cy[4, 4], Cy[5, 5] = vehicle.ktf / Ft[0], vehicle.ktr / Ft[1]
-    Dy[6:8] = np.eye(2)
-    return Cy, Dy
-
-
 def sampled_ride_psd(vehicle: VehicleParams, K: np.ndarray | None, tau: float, ms: float, *, Ts: float,
                      road_class: str = "B", speed: float | None = None, dx: float = ROAD_DX,
                      n00: float = N00_DEFAULT, preview_filter: tuple[np.ndarray, np.ndarray] | None = None,
@@ -170,7 +158,7 @@ def sampled_ride_psd(vehicle: VehicleParams, K: np.ndarray | None, tau: float, m
     d = vehicle.wheelbase / v
     car = half_car(vehicle, ms, q1=1.0, q2=1.0, zmax=1.0, umax=1.0, static_mass=vehicle.ms)
     A, B1, B2 = car.A, car.B1, car.B2
-    Cy, Dy = _output_maps(vehicle, car)
+    Cy, Dy = ride_output_maps(vehicle, car)
     fb = np.logspace(math.log10(f_min), math.log10(0.5 / Ts), n_freq)
     nus = fb[:, None] + np.arange(-n_alias, n_alias + 1)[None] / Ts            # (F, I)
     S = held_road_velocity_psd(nus, road_class, v, dx=dx, n00=n00)
